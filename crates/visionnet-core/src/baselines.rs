@@ -1,0 +1,1 @@
+//! Constant-velocity and linear baselines (SPEC §7). Filled by the pipeline work.

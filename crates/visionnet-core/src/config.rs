@@ -1,0 +1,186 @@
+//! Every hyper-parameter of the model (SPEC §8), read from the `config` metadata of a weights
+//! file. The engine never guesses these: a weights file that lacks a key is rejected.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+
+/// Version of the weights-file contract this engine reads (`format_version` metadata).
+pub const FORMAT_VERSION: u32 = 1;
+
+/// Hyper-parameters of one VisionNet model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    /// Preset name (`paper` or `compact`), informational.
+    pub preset: String,
+    /// Observed steps `T_obs`.
+    pub t_obs: usize,
+    /// Total steps `T_pred`; the network predicts `T = t_pred - t_obs`.
+    pub t_pred: usize,
+    /// Seconds between steps.
+    pub dt: f64,
+    /// Cells per side of the square grid (`H = W = grid`).
+    pub grid: usize,
+    /// Side of the grid in metres (`E`).
+    pub extent_m: f64,
+    /// Fraction of the grid behind the target along its heading.
+    pub anchor: f64,
+    /// Default agent width in metres, used by B-DIS when a track gives none.
+    pub width: f64,
+    /// Encoder width `C`.
+    pub enc_width: usize,
+    /// Channel widths of the three transposed convolutions of the decoders.
+    pub dec_widths: [usize; 3],
+    /// Keep the B-DIS term of Eq. 14 and 19.
+    pub use_basic_dis: bool,
+    /// Keep the N-DIS term of Eq. 14 and 19.
+    pub use_noise_dis: bool,
+    /// Weight of `L_r` (Eq. 24).
+    pub alpha: f64,
+    /// Weight of `L_d` (Eq. 24); 0 disables the interactive loss.
+    pub beta: f64,
+    /// Weight of the spatial cross-entropy `L_ce` (SPEC §6).
+    pub lambda_ce: f64,
+    /// Side of the window the decoder takes the soft-argmax over (SPEC §7).
+    pub decode_window: usize,
+}
+
+impl Config {
+    /// The `paper` preset: 128 cells over 20 m, encoder width 32.
+    pub fn paper() -> Self {
+        Self {
+            preset: "paper".into(),
+            grid: 128,
+            extent_m: 20.0,
+            enc_width: 32,
+            ..Self::compact()
+        }
+    }
+
+    /// The `compact` preset: 64 cells over 16 m, encoder width 16.
+    pub fn compact() -> Self {
+        Self {
+            preset: "compact".into(),
+            t_obs: 8,
+            t_pred: 20,
+            dt: 0.4,
+            grid: 64,
+            extent_m: 16.0,
+            anchor: 0.25,
+            width: 0.5,
+            enc_width: 16,
+            dec_widths: [16, 32, 64],
+            use_basic_dis: true,
+            use_noise_dis: true,
+            alpha: 1.0,
+            beta: 0.1,
+            lambda_ce: 1.0,
+            decode_window: 7,
+        }
+    }
+
+    /// A preset by name.
+    pub fn preset(name: &str) -> Result<Self> {
+        match name {
+            "paper" => Ok(Self::paper()),
+            "compact" => Ok(Self::compact()),
+            other => Err(Error::Config(format!(
+                "unknown preset `{other}` (expected `paper` or `compact`)"
+            ))),
+        }
+    }
+
+    /// Future steps `T`.
+    pub fn t_future(&self) -> usize {
+        self.t_pred - self.t_obs
+    }
+
+    /// Cell side in metres.
+    pub fn cell_m(&self) -> f64 {
+        self.extent_m / self.grid as f64
+    }
+
+    /// Whether the interaction network exists (either DIS term is on).
+    pub fn has_interaction(&self) -> bool {
+        self.use_basic_dis || self.use_noise_dis
+    }
+
+    /// Parses and checks a config from its JSON text.
+    pub fn from_json(text: &str) -> Result<Self> {
+        let config: Config =
+            serde_json::from_str(text).map_err(|e| Error::Config(format!("invalid JSON: {e}")))?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// The config as JSON text.
+    pub fn to_json(&self) -> String {
+        serde_json::to_string(self).expect("a Config always serialises")
+    }
+
+    /// Rejects configurations the networks cannot be built for.
+    pub fn validate(&self) -> Result<()> {
+        let fail = |m: String| Err(Error::Config(m));
+        if self.t_obs < 2 || self.t_obs % 2 != 0 {
+            return fail(format!("t_obs = {} must be even and at least 2", self.t_obs));
+        }
+        if self.t_pred <= self.t_obs {
+            return fail(format!(
+                "t_pred = {} must exceed t_obs = {}",
+                self.t_pred, self.t_obs
+            ));
+        }
+        if self.grid < 8 || self.grid % 8 != 0 {
+            return fail(format!("grid = {} must be a positive multiple of 8", self.grid));
+        }
+        if !(self.dt.is_finite() && self.dt > 0.0) {
+            return fail(format!("dt = {} must be positive", self.dt));
+        }
+        if !(self.extent_m.is_finite() && self.extent_m > 0.0) {
+            return fail(format!("extent_m = {} must be positive", self.extent_m));
+        }
+        if !(0.0..1.0).contains(&self.anchor) {
+            return fail(format!("anchor = {} must lie in [0, 1)", self.anchor));
+        }
+        if !(self.width.is_finite() && self.width > 0.0) {
+            return fail(format!("width = {} must be positive", self.width));
+        }
+        if self.enc_width == 0 || self.dec_widths.contains(&0) {
+            return fail("enc_width and dec_widths must be positive".into());
+        }
+        if self.decode_window == 0 || self.decode_window % 2 == 0 {
+            return fail(format!(
+                "decode_window = {} must be odd",
+                self.decode_window
+            ));
+        }
+        for (name, v) in [("alpha", self.alpha), ("beta", self.beta), ("lambda_ce", self.lambda_ce)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return fail(format!("{name} = {v} must be finite and non-negative"));
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_validate_and_round_trip() {
+        for c in [Config::paper(), Config::compact()] {
+            c.validate().unwrap();
+            assert_eq!(Config::from_json(&c.to_json()).unwrap(), c);
+        }
+    }
+
+    #[test]
+    fn unknown_key_is_rejected() {
+        let mut v: serde_json::Value = serde_json::from_str(&Config::compact().to_json()).unwrap();
+        v["bogus"] = 1.into();
+        let err = Config::from_json(&v.to_string()).unwrap_err().to_string();
+        assert!(err.contains("bogus"), "{err}");
+    }
+}

@@ -1,0 +1,1 @@
+//! Tracks files and the window protocol of SPEC §1.

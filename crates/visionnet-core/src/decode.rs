@@ -1,0 +1,1 @@
+//! Decoding predicted OGM logits into positions (SPEC §7).

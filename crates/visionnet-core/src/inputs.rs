@@ -1,0 +1,98 @@
+//! The tensors the two networks take for a batch of `N` targets, each in its own frame
+//! (SPEC §3), and the ground truth the losses compare against.
+//!
+//! Interaction pairs: for every target `i`, each agent `j` in range of `i`'s grid (the target
+//! itself included) is one row `p` of `features`, `basic_dis` and `noise_dis`, drawn in the
+//! frame of target `i`; `pair_target[p] = i`. `self_pair[i]` is the row of the target itself,
+//! whose B-DIS and N-DIS feed the mask of Eq. 19.
+
+use ndarray::{Array2, Array3, Array4};
+
+use crate::error::{Error, Result};
+
+/// Network inputs for `N` targets and `P` (target, agent) pairs.
+#[derive(Debug, Clone)]
+pub struct NetworkInputs {
+    /// Observed OGMs `O_i`: `[N, T_obs, H, W]`.
+    pub ogm: Array4<f32>,
+    /// Motion-state features per pair: `[P, T_obs, 6]` = `(x/E, y/E, v, a, cos θ, sin θ)`.
+    pub features: Array3<f32>,
+    /// B-DIS per pair: `[P, T_obs, H, W]`.
+    pub basic_dis: Array4<f32>,
+    /// Normalised N-DIS per pair: `[P, T_obs, H, W]`.
+    pub noise_dis: Array4<f32>,
+    /// Target index of each pair: `[P]`, non-decreasing.
+    pub pair_target: Vec<usize>,
+    /// Pair row of each target itself: `[N]`.
+    pub self_pair: Vec<usize>,
+}
+
+/// Ground truth for the losses of SPEC §6.
+#[derive(Debug, Clone)]
+pub struct GroundTruth {
+    /// Future OGMs `O_gt`: `[N, T, H, W]`.
+    pub ogm: Array4<f32>,
+    /// Range indicator of Eq. 22 per target and future step: `[N, T]`, 1 or 0.
+    pub valid: Array2<f32>,
+}
+
+impl NetworkInputs {
+    /// Number of targets `N`.
+    pub fn num_targets(&self) -> usize {
+        self.ogm.shape()[0]
+    }
+
+    /// Number of pairs `P`.
+    pub fn num_pairs(&self) -> usize {
+        self.features.shape()[0]
+    }
+
+    /// Checks the shapes against each other and against `(t_obs, grid)`, and that indices are
+    /// in range, so that a forward pass never indexes out of bounds.
+    pub fn validate(&self, t_obs: usize, grid: usize) -> Result<()> {
+        let n = self.num_targets();
+        let p = self.num_pairs();
+        let check = |name: &str, got: &[usize], expected: &[usize]| {
+            if got != expected {
+                Err(Error::shape(name, expected, got))
+            } else {
+                Ok(())
+            }
+        };
+        check("ogm", self.ogm.shape(), &[n, t_obs, grid, grid])?;
+        check("features", self.features.shape(), &[p, t_obs, 6])?;
+        check("basic_dis", self.basic_dis.shape(), &[p, t_obs, grid, grid])?;
+        check("noise_dis", self.noise_dis.shape(), &[p, t_obs, grid, grid])?;
+        check("pair_target", &[self.pair_target.len()], &[p])?;
+        check("self_pair", &[self.self_pair.len()], &[n])?;
+        if self.pair_target.windows(2).any(|w| w[0] > w[1]) {
+            return Err(Error::invalid("pair_target", "must be non-decreasing"));
+        }
+        if let Some(&bad) = self.pair_target.iter().find(|&&t| t >= n) {
+            return Err(Error::invalid(
+                "pair_target",
+                format!("target index {bad} out of range for {n} targets"),
+            ));
+        }
+        for (i, &sp) in self.self_pair.iter().enumerate() {
+            if sp >= p || self.pair_target[sp] != i {
+                return Err(Error::invalid(
+                    "self_pair",
+                    format!("entry {i} = {sp} is not a pair of target {i}"),
+                ));
+            }
+        }
+        let finite = |name: &str, values: &[f32]| {
+            if values.iter().any(|v| !v.is_finite()) {
+                Err(Error::invalid(name, "contains NaN or infinity"))
+            } else {
+                Ok(())
+            }
+        };
+        finite("ogm", self.ogm.as_slice_memory_order().unwrap_or(&[]))?;
+        finite("features", self.features.as_slice_memory_order().unwrap_or(&[]))?;
+        finite("basic_dis", self.basic_dis.as_slice_memory_order().unwrap_or(&[]))?;
+        finite("noise_dis", self.noise_dis.as_slice_memory_order().unwrap_or(&[]))?;
+        Ok(())
+    }
+}

@@ -1,0 +1,1 @@
+//! The interaction network (Eq. 14-18).

@@ -1,0 +1,1 @@
+//! Motion states (SPEC §2, Eq. 5-7).

@@ -1,0 +1,48 @@
+//! # visionnet-core
+//!
+//! The VisionNet engine (Zhu, Qian, Ren and Xia, "VisionNet: A Drivable-space-based
+//! Interactive Motion Prediction Network for Autonomous Driving"), following the model
+//! contract in `SPEC.md`:
+//!
+//! | paper | module |
+//! |---|---|
+//! | tracks, windows (§1) | [`data`] |
+//! | motion states, Eq. 5-7 (§2) | [`kinematics`] |
+//! | target frame and grid, Eq. 1-2 (§3) | [`frame`] |
+//! | OGM, B-DIS, N-DIS (§4) | [`raster`] |
+//! | per-target network inputs | [`scene`], [`inputs`] |
+//! | conv, transposed conv, linear, max over agents | [`kernels`] |
+//! | K-nets, encoders, decoders | [`layers`] |
+//! | interaction network, Eq. 14-18 | [`interaction`] |
+//! | prediction network, Eq. 19-21 | [`prediction`] |
+//! | both together | [`model`] |
+//! | losses, Eq. 22-24 and `L_ce` (§6) | [`loss`] |
+//! | decoding to positions (§7) | [`decode`] |
+//! | ADE / FDE / MSE and baselines (§7) | [`metrics`], [`baselines`] |
+//! | safetensors weights (§8) | [`weights`] |
+//!
+//! The crate knows nothing of command lines or Python; `visionnet-cli` and `visionnet-py`
+//! are thin layers over it.
+
+pub mod baselines;
+pub mod config;
+pub mod data;
+pub mod decode;
+pub mod error;
+pub mod frame;
+pub mod inputs;
+pub mod interaction;
+pub mod kernels;
+pub mod kinematics;
+pub mod layers;
+pub mod loss;
+pub mod metrics;
+pub mod model;
+pub mod prediction;
+pub mod raster;
+pub mod scene;
+pub mod threads;
+pub mod weights;
+
+pub use config::Config;
+pub use error::{Error, Result};

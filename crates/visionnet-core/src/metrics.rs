@@ -1,0 +1,1 @@
+//! ADE, FDE and MSE (SPEC §7).

@@ -1,0 +1,1 @@
+//! VisionNet: the interaction and prediction networks together.

@@ -1,0 +1,1 @@
+//! The prediction network (Eq. 19-21).

@@ -1,0 +1,1 @@
+//! Loading safetensors weights exported by the PyTorch reference (SPEC §8).

@@ -1,0 +1,1 @@
+//! Python bindings of the VisionNet engine; see the bindings issue.

@@ -1,0 +1,58 @@
+"""Hyper-parameters of SPEC §8; field for field the Rust `Config`."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+FORMAT_VERSION = 1
+
+
+@dataclasses.dataclass
+class Config:
+    preset: str = "compact"
+    t_obs: int = 8
+    t_pred: int = 20
+    dt: float = 0.4
+    grid: int = 64
+    extent_m: float = 16.0
+    anchor: float = 0.25
+    width: float = 0.5
+    enc_width: int = 16
+    dec_widths: tuple[int, int, int] = (16, 32, 64)
+    use_basic_dis: bool = True
+    use_noise_dis: bool = True
+    alpha: float = 1.0
+    beta: float = 0.1
+    lambda_ce: float = 1.0
+    decode_window: int = 7
+
+    @property
+    def t_future(self) -> int:
+        return self.t_pred - self.t_obs
+
+    @property
+    def has_interaction(self) -> bool:
+        return self.use_basic_dis or self.use_noise_dis
+
+    def to_json(self) -> str:
+        d = dataclasses.asdict(self)
+        d["dec_widths"] = list(d["dec_widths"])
+        return json.dumps(d)
+
+    @classmethod
+    def from_json(cls, text: str) -> "Config":
+        d = json.loads(text)
+        d["dec_widths"] = tuple(d["dec_widths"])
+        return cls(**d)
+
+
+def preset(name: str, **overrides) -> Config:
+    """The `paper` (128 cells, 20 m, C = 32) or `compact` (64 cells, 16 m, C = 16) preset."""
+    if name == "compact":
+        cfg = Config()
+    elif name == "paper":
+        cfg = Config(preset="paper", grid=128, extent_m=20.0, enc_width=32)
+    else:
+        raise ValueError(f"unknown preset {name!r} (expected 'paper' or 'compact')")
+    return dataclasses.replace(cfg, **overrides)
