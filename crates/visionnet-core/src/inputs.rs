@@ -47,11 +47,11 @@ impl NetworkInputs {
         self.features.shape()[0]
     }
 
-    /// Checks the shapes against each other and against `(t_obs, grid)`, and that indices are
-    /// in range, so that a forward pass never indexes out of bounds.
+    /// Checks the shapes against `N = self_pair.len()`, `P = pair_target.len()` and
+    /// `(t_obs, grid)`, that indices are in range and values finite, so that a forward pass never indexes out of bounds.
     pub fn validate(&self, t_obs: usize, grid: usize) -> Result<()> {
-        let n = self.num_targets();
-        let p = self.num_pairs();
+        let n = self.self_pair.len();
+        let p = self.pair_target.len();
         let check = |name: &str, got: &[usize], expected: &[usize]| {
             if got != expected {
                 Err(Error::shape(name, expected, got))
@@ -63,8 +63,6 @@ impl NetworkInputs {
         check("features", self.features.shape(), &[p, t_obs, 6])?;
         check("basic_dis", self.basic_dis.shape(), &[p, t_obs, grid, grid])?;
         check("noise_dis", self.noise_dis.shape(), &[p, t_obs, grid, grid])?;
-        check("pair_target", &[self.pair_target.len()], &[p])?;
-        check("self_pair", &[self.self_pair.len()], &[n])?;
         if self.pair_target.windows(2).any(|w| w[0] > w[1]) {
             return Err(Error::invalid("pair_target", "must be non-decreasing"));
         }

@@ -1,1 +1,131 @@
-//! The interaction network (Eq. 14-18).
+//! The interaction network (paper §III-B, Eq. 14-18).
+//!
+//! For every (target, agent) pair `p`, drawn in the target's frame:
+//! `Dr_p = h(σ(K_b(X_p)) ⊙ DB_p + σ(K'_n(X_p)) ⊙ max(DN_p, 1e-6)^softplus(C_n(X_p)))` (Eq. 14),
+//! then per target `M = max_p ReLU(C_p(Dr_p))` over its pairs (Eq. 16), and the global drivable
+//! spaces `D = σ(Decode_k(Encode_k(M)))` (Eq. 17-18), `[N, T, H, W]`.
+//!
+//! Pairs are processed in chunks of whole targets, so the per-pair maps (three K-net outputs
+//! per pair) never exist for the whole scene at once.
+
+use ndarray::{s, Array4, ArrayView3, ArrayView4, Axis, Zip};
+
+use crate::config::Config;
+use crate::error::Result;
+use crate::inputs::NetworkInputs;
+use crate::kernels::activation::{relu, sigmoid, softplus};
+use crate::kernels::conv::Conv2d;
+use crate::kernels::pool::max_over_agents;
+use crate::layers::{conv, in_place, ConvSpec, Decoder, Encoder, KNet};
+use crate::weights::Vars;
+
+/// Lower bound of the normalised N-DIS before the learned exponent (SPEC §5).
+pub const DN_FLOOR: f32 = 1e-6;
+
+/// At most this many pairs go through the K-nets at once.
+const PAIR_CHUNK: usize = 256;
+
+pub struct InteractionNetwork {
+    basic_weight: Option<KNet>,
+    noise_weight: Option<KNet>,
+    noise_exponent: Option<KNet>,
+    h: Conv2d,
+    c_p: Conv2d,
+    encode_k: Encoder,
+    decode_k: Decoder,
+}
+
+impl InteractionNetwork {
+    /// Loads the network under the prefix `interaction`.
+    pub fn load(vars: &Vars, config: &Config) -> Result<Self> {
+        let t = config.t_obs;
+        let (basic_weight, noise_weight, noise_exponent) = (
+            config.use_basic_dis.then(|| KNet::load(&vars.pp("k_b"), config)).transpose()?,
+            config.use_noise_dis.then(|| KNet::load(&vars.pp("k_n"), config)).transpose()?,
+            config.use_noise_dis.then(|| KNet::load(&vars.pp("c_n"), config)).transpose()?,
+        );
+        Ok(Self {
+            basic_weight,
+            noise_weight,
+            noise_exponent,
+            h: conv(vars, "h", ConvSpec { groups: t, ..ConvSpec::new(t, t, 3, 1, 1) }, true)?,
+            c_p: conv(vars, "c_p", ConvSpec::new(t, t, 3, 1, 1), true)?,
+            encode_k: Encoder::load(&vars.pp("encode_k"), t, config.enc_width)?,
+            decode_k: Decoder::load(&vars.pp("decode_k"), 4 * config.enc_width, config.dec_widths, config.t_future())?,
+        })
+    }
+
+    /// Eq. 14 for a block of pairs: `Dr` `[P, T_obs, H, W]`.
+    pub fn driving_spaces(
+        &self,
+        features: ArrayView3<f32>,
+        basic_dis: ArrayView4<f32>,
+        noise_dis: ArrayView4<f32>,
+    ) -> Result<Array4<f32>> {
+        let mut dr = Array4::<f32>::zeros(basic_dis.raw_dim());
+        if let Some(k_b) = &self.basic_weight {
+            let mut w = k_b.forward(features)?;
+            in_place(&mut w, sigmoid);
+            Zip::from(&mut dr).and(&w).and(&basic_dis).for_each(|d, &w, &b| *d += w * b);
+        }
+        if let (Some(k_n), Some(c_n)) = (&self.noise_weight, &self.noise_exponent) {
+            let mut w = k_n.forward(features)?;
+            in_place(&mut w, sigmoid);
+            let mut e = c_n.forward(features)?;
+            in_place(&mut e, softplus);
+            Zip::from(&mut dr)
+                .and(&w)
+                .and(&e)
+                .and(&noise_dis)
+                .for_each(|d, &w, &e, &n| *d += w * n.max(DN_FLOOR).powf(e));
+        }
+        self.h.forward(dr.view())
+    }
+
+    /// The fusion maps `M` `[N, T_obs, H, W]` of Eq. 16.
+    pub fn fusion(&self, inputs: &NetworkInputs) -> Result<Array4<f32>> {
+        let n = inputs.num_targets();
+        let shape = inputs.basic_dis.shape();
+        let mut fused_all = Array4::<f32>::zeros((n, shape[1], shape[2], shape[3]));
+        let mut start = 0;
+        while start < inputs.num_pairs() {
+            // Whole targets only, at least one target per chunk.
+            let first_target = inputs.pair_target[start];
+            let mut end = start;
+            while end < inputs.num_pairs()
+                && (end - start < PAIR_CHUNK || inputs.pair_target[end] == inputs.pair_target[end - 1])
+            {
+                end += 1;
+            }
+            let last_target = inputs.pair_target[end - 1];
+            let dr = self.driving_spaces(
+                inputs.features.slice(s![start..end, .., ..]),
+                inputs.basic_dis.slice(s![start..end, .., .., ..]),
+                inputs.noise_dis.slice(s![start..end, .., .., ..]),
+            )?;
+            let mut fused = self.c_p.forward(dr.view())?;
+            in_place(&mut fused, relu);
+            let local: Vec<usize> = inputs.pair_target[start..end].iter().map(|t| t - first_target).collect();
+            let m = max_over_agents(fused.view(), &local, last_target - first_target + 1)?;
+            fused_all
+                .slice_mut(s![first_target..=last_target, .., .., ..])
+                .assign(&m);
+            start = end;
+        }
+        Ok(fused_all)
+    }
+
+    /// The global drivable spaces `D` `[N, T, H, W]` (Eq. 17-18).
+    pub fn forward(&self, inputs: &NetworkInputs) -> Result<Array4<f32>> {
+        let m = self.fusion(inputs)?;
+        let z = self.encode_k.forward(m.view())?;
+        let mut d = self.decode_k.forward(z.view())?;
+        in_place(&mut d, sigmoid);
+        Ok(d)
+    }
+}
+
+/// Rows `idx` of a `[P, C, H, W]` array, as `[idx.len(), C, H, W]`.
+pub(crate) fn gather_rows(a: ArrayView4<f32>, idx: &[usize]) -> Array4<f32> {
+    a.select(Axis(0), idx)
+}

@@ -1,1 +1,124 @@
-//! VisionNet: the interaction and prediction networks together.
+//! VisionNet: the interaction network (Eq. 14-18) and the prediction network (Eq. 19-21),
+//! loaded from one weights file (SPEC §8).
+//!
+//! ```no_run
+//! use visionnet_core::model::VisionNet;
+//! let model = VisionNet::from_file("weights/visionnet-compact.safetensors".as_ref())?;
+//! println!("{} cells over {} m", model.config().grid, model.config().extent_m);
+//! # Ok::<(), visionnet_core::Error>(())
+//! ```
+
+use std::path::Path;
+
+use ndarray::Array4;
+
+use crate::config::Config;
+use crate::error::Result;
+use crate::inputs::NetworkInputs;
+use crate::interaction::{gather_rows, InteractionNetwork};
+use crate::kernels::activation::sigmoid;
+use crate::layers::in_place;
+use crate::prediction::PredictionNetwork;
+use crate::weights::WeightStore;
+
+/// What one forward pass returns for `N` targets, each `[N, T, H, W]`.
+#[derive(Debug, Clone)]
+pub struct Outputs {
+    /// `Decode_p` logits, before the sigmoid (read by the decoder of SPEC §7 and `L_ce`).
+    pub logits: Array4<f32>,
+    /// Predicted OGMs `Ô = σ(logits)`.
+    pub ogm: Array4<f32>,
+    /// Global drivable spaces `D` (absent without an interaction network).
+    pub gdas: Option<Array4<f32>>,
+    /// Mask `M_c` (absent without an interaction network).
+    pub mask: Option<Array4<f32>>,
+}
+
+pub struct VisionNet {
+    config: Config,
+    training: serde_json::Value,
+    format_version: u32,
+    parameter_counts: Vec<(String, usize)>,
+    interaction: Option<InteractionNetwork>,
+    prediction: PredictionNetwork,
+}
+
+impl VisionNet {
+    /// Loads a weights file.
+    pub fn from_file(path: &Path) -> Result<Self> {
+        Self::from_store(WeightStore::from_file(path)?)
+    }
+
+    /// Loads a weights file held in memory; `name` names it in errors.
+    pub fn from_bytes(bytes: &[u8], name: &str) -> Result<Self> {
+        Self::from_store(WeightStore::from_bytes(bytes, name)?)
+    }
+
+    /// Builds the model from decoded weights; fails on any missing, extra or misshapen tensor.
+    pub fn from_store(store: WeightStore) -> Result<Self> {
+        let config = store.config().clone();
+        let root = store.root();
+        let interaction = config
+            .has_interaction()
+            .then(|| InteractionNetwork::load(&root.pp("interaction"), &config))
+            .transpose()?;
+        let prediction = PredictionNetwork::load(&root.pp("prediction"), &config)?;
+        store.finish()?;
+        let mut parameter_counts = Vec::new();
+        if interaction.is_some() {
+            parameter_counts.push(("interaction".to_string(), store.count_parameters("interaction.")));
+        }
+        parameter_counts.push(("prediction".to_string(), store.count_parameters("prediction.")));
+        Ok(Self {
+            training: store.training().clone(),
+            format_version: store.format_version(),
+            config,
+            parameter_counts,
+            interaction,
+            prediction,
+        })
+    }
+
+    /// The model's hyper-parameters.
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+
+    /// The `training` metadata of the weights file.
+    pub fn training(&self) -> &serde_json::Value {
+        &self.training
+    }
+
+    /// The `format_version` of the weights file.
+    pub fn format_version(&self) -> u32 {
+        self.format_version
+    }
+
+    /// Learned parameters per network (`interaction`, `prediction`), BatchNorm statistics excluded.
+    pub fn parameter_counts(&self) -> Vec<(String, usize)> {
+        self.parameter_counts.clone()
+    }
+
+    /// One forward pass over a batch of targets. Runs on the current rayon pool; wrap it in
+    /// `pool.install` (see [`crate::threads::build_pool`]) to choose the thread count.
+    pub fn forward(&self, inputs: &NetworkInputs) -> Result<Outputs> {
+        inputs.validate(self.config.t_obs, self.config.grid)?;
+        let (gdas, mask) = match &self.interaction {
+            Some(interaction) => {
+                let gdas = interaction.forward(inputs)?;
+                let own_basic = gather_rows(inputs.basic_dis.view(), &inputs.self_pair);
+                let own_noise = gather_rows(inputs.noise_dis.view(), &inputs.self_pair);
+                let mask = self.prediction.mask(own_basic.view(), own_noise.view())?;
+                (Some(gdas), Some(mask))
+            }
+            None => (None, None),
+        };
+        let logits = self.prediction.forward(
+            inputs.ogm.view(),
+            gdas.as_ref().zip(mask.as_ref()).map(|(d, m)| (d.view(), m.view())),
+        )?;
+        let mut ogm = logits.clone();
+        in_place(&mut ogm, sigmoid);
+        Ok(Outputs { logits, ogm, gdas, mask })
+    }
+}

@@ -1,1 +1,114 @@
-//! The prediction network (Eq. 19-21).
+//! The prediction network (paper §III-C, Eq. 19-21).
+//!
+//! Mask (Eq. 19): `M_c = f_c(1 - DB_i) + f_c(1 - DN_i)`, one shared
+//! `f_c = σ ∘ Conv(3, 1, T) ∘ ReLU ∘ Conv(3, 1, T_pred)`, on the target's own B-DIS and N-DIS.
+//! Fusion (Eq. 20): `z = concat(Encode_p(O_i), Encode_c(M_c ⊙ D))`, observed first.
+//! Synthesis (Eq. 21): logits `= Decode_p(z)`, `Ô = σ(logits)`, `[N, T, H, W]`.
+//! Without an interaction network (the paper's Baseline), `z = Encode_p(O_i)`.
+
+use ndarray::{concatenate, Array4, ArrayView4, Axis, Zip};
+
+use crate::config::Config;
+use crate::error::{Error, Result};
+use crate::kernels::activation::{relu, sigmoid};
+use crate::kernels::conv::Conv2d;
+use crate::layers::{conv, in_place, ConvSpec, Decoder, Encoder};
+use crate::weights::Vars;
+
+/// `f_c` of Eq. 19.
+pub struct MaskNet {
+    conv1: Conv2d,
+    conv2: Conv2d,
+}
+
+impl MaskNet {
+    pub fn load(vars: &Vars, config: &Config) -> Result<Self> {
+        Ok(Self {
+            conv1: conv(vars, "conv1", ConvSpec::new(config.t_obs, config.t_pred, 3, 1, 1), true)?,
+            conv2: conv(vars, "conv2", ConvSpec::new(config.t_pred, config.t_future(), 3, 1, 1), true)?,
+        })
+    }
+
+    /// `f_c(1 - x)` for rasters `x` `[N, T_obs, H, W]`.
+    pub fn forward_complement(&self, x: ArrayView4<f32>) -> Result<Array4<f32>> {
+        let complement = x.mapv(|v| 1.0 - v);
+        let mut y = self.conv1.forward(complement.view())?;
+        in_place(&mut y, relu);
+        let mut y = self.conv2.forward(y.view())?;
+        in_place(&mut y, sigmoid);
+        Ok(y)
+    }
+}
+
+pub struct PredictionNetwork {
+    encode_p: Encoder,
+    mask_net: Option<MaskNet>,
+    encode_c: Option<Encoder>,
+    decode_p: Decoder,
+    use_basic_dis: bool,
+    use_noise_dis: bool,
+}
+
+impl PredictionNetwork {
+    /// Loads the network under the prefix `prediction`.
+    pub fn load(vars: &Vars, config: &Config) -> Result<Self> {
+        let c = config.enc_width;
+        let interaction = config.has_interaction();
+        Ok(Self {
+            encode_p: Encoder::load(&vars.pp("encode_p"), config.t_obs, c)?,
+            mask_net: interaction.then(|| MaskNet::load(&vars.pp("f_c"), config)).transpose()?,
+            encode_c: interaction
+                .then(|| Encoder::load(&vars.pp("encode_c"), config.t_future(), c))
+                .transpose()?,
+            decode_p: Decoder::load(
+                &vars.pp("decode_p"),
+                if interaction { 8 * c } else { 4 * c },
+                config.dec_widths,
+                config.t_future(),
+            )?,
+            use_basic_dis: config.use_basic_dis,
+            use_noise_dis: config.use_noise_dis,
+        })
+    }
+
+    /// `M_c` of Eq. 19 from the targets' own B-DIS and N-DIS `[N, T_obs, H, W]`.
+    pub fn mask(&self, basic_dis: ArrayView4<f32>, noise_dis: ArrayView4<f32>) -> Result<Array4<f32>> {
+        let f_c = self
+            .mask_net
+            .as_ref()
+            .ok_or_else(|| Error::Config("the mask needs an interaction network".into()))?;
+        let mut mask: Option<Array4<f32>> = None;
+        for (on, raster) in [(self.use_basic_dis, basic_dis), (self.use_noise_dis, noise_dis)] {
+            if on {
+                let m = f_c.forward_complement(raster)?;
+                mask = Some(match mask {
+                    Some(acc) => acc + &m,
+                    None => m,
+                });
+            }
+        }
+        mask.ok_or_else(|| Error::Config("the mask needs B-DIS or N-DIS".into()))
+    }
+
+    /// Logits `[N, T, H, W]` (Eq. 20-21); `gdas_and_mask` is `(D, M_c)` when the model has an
+    /// interaction network.
+    pub fn forward(
+        &self,
+        ogm: ArrayView4<f32>,
+        gdas_and_mask: Option<(ArrayView4<f32>, ArrayView4<f32>)>,
+    ) -> Result<Array4<f32>> {
+        let z_p = self.encode_p.forward(ogm)?;
+        let z = match (&self.encode_c, gdas_and_mask) {
+            (Some(encode_c), Some((gdas, mask))) => {
+                let mut filtered = mask.to_owned();
+                Zip::from(&mut filtered).and(&gdas).for_each(|m, &d| *m *= d);
+                let z_c = encode_c.forward(filtered.view())?;
+                concatenate(Axis(1), &[z_p.view(), z_c.view()])
+                    .map_err(|e| Error::invalid("z", e.to_string()))?
+            }
+            (None, None) => z_p,
+            _ => return Err(Error::Config("GDAS given to a model without interaction network, or missing".into())),
+        };
+        self.decode_p.forward(z.view())
+    }
+}

@@ -1,0 +1,41 @@
+//! `Decode_k` and `Decode_p` (SPEC §5): ConvT(4, 2, w0), ReLU, ConvT(4, 2, w1), ReLU,
+//! ConvT(4, 2, w2), ReLU, Conv(3, 1, T). `[N, Cin, H/8, W/8]` → logits `[N, T, H, W]`; the
+//! sigmoid is the caller's, since the decoder of SPEC §7 and `L_ce` read the logits.
+
+use ndarray::{Array4, ArrayView4};
+
+use crate::error::Result;
+use crate::kernels::activation::relu;
+use crate::kernels::conv::Conv2d;
+use crate::kernels::deconv::ConvTranspose2d;
+use crate::layers::{conv, deconv4x2, in_place, ConvSpec};
+use crate::weights::Vars;
+
+pub struct Decoder {
+    deconvs: [ConvTranspose2d; 3],
+    conv_out: Conv2d,
+}
+
+impl Decoder {
+    pub fn load(vars: &Vars, cin: usize, widths: [usize; 3], cout: usize) -> Result<Self> {
+        let [w0, w1, w2] = widths;
+        Ok(Self {
+            deconvs: [
+                deconv4x2(vars, "deconv1", cin, w0)?,
+                deconv4x2(vars, "deconv2", w0, w1)?,
+                deconv4x2(vars, "deconv3", w1, w2)?,
+            ],
+            conv_out: conv(vars, "conv_out", ConvSpec::new(w2, cout, 3, 1, 1), true)?,
+        })
+    }
+
+    pub fn forward(&self, z: ArrayView4<f32>) -> Result<Array4<f32>> {
+        let mut x = self.deconvs[0].forward(z)?;
+        in_place(&mut x, relu);
+        for deconv in &self.deconvs[1..] {
+            x = deconv.forward(x.view())?;
+            in_place(&mut x, relu);
+        }
+        self.conv_out.forward(x.view())
+    }
+}

@@ -1,0 +1,61 @@
+//! `Encode_k`, `Encode_p` and `Encode_c` (SPEC §5): stem Conv(3, 2, C)-BN-ReLU, then
+//! BasicBlock(C → 2C, stride 2) and BasicBlock(2C → 4C, stride 2), the ResNet-18 block with a
+//! 1x1 conv + BN shortcut. `[N, Cin, H, W]` → `[N, 4C, H/8, W/8]`. BatchNorm folded at load.
+
+use ndarray::{Array4, ArrayView4, Zip};
+
+use crate::error::Result;
+use crate::kernels::activation::relu;
+use crate::kernels::conv::Conv2d;
+use crate::layers::{conv_bn, in_place, ConvSpec};
+use crate::weights::Vars;
+
+/// The ResNet-18 BasicBlock: `ReLU(BN(conv2(ReLU(BN(conv1 x)))) + BN(shortcut x))`.
+pub struct BasicBlock {
+    conv1: Conv2d,
+    conv2: Conv2d,
+    shortcut: Conv2d,
+}
+
+impl BasicBlock {
+    pub fn load(vars: &Vars, cin: usize, cout: usize, stride: usize) -> Result<Self> {
+        Ok(Self {
+            conv1: conv_bn(vars, "conv1", "bn1", ConvSpec::new(cin, cout, 3, stride, 1))?,
+            conv2: conv_bn(vars, "conv2", "bn2", ConvSpec::new(cout, cout, 3, 1, 1))?,
+            shortcut: conv_bn(vars, "shortcut_conv", "shortcut_bn", ConvSpec::new(cin, cout, 1, stride, 0))?,
+        })
+    }
+
+    pub fn forward(&self, x: ArrayView4<f32>) -> Result<Array4<f32>> {
+        let mut y = self.conv1.forward(x)?;
+        in_place(&mut y, relu);
+        let mut y = self.conv2.forward(y.view())?;
+        let s = self.shortcut.forward(x)?;
+        Zip::from(&mut y).and(&s).for_each(|a, &b| *a = (*a + b).max(0.0));
+        Ok(y)
+    }
+}
+
+pub struct Encoder {
+    stem: Conv2d,
+    block1: BasicBlock,
+    block2: BasicBlock,
+}
+
+impl Encoder {
+    /// Loads an encoder of `cin` input channels and width `width` (= C).
+    pub fn load(vars: &Vars, cin: usize, width: usize) -> Result<Self> {
+        Ok(Self {
+            stem: conv_bn(vars, "stem_conv", "stem_bn", ConvSpec::new(cin, width, 3, 2, 1))?,
+            block1: BasicBlock::load(&vars.pp("block1"), width, 2 * width, 2)?,
+            block2: BasicBlock::load(&vars.pp("block2"), 2 * width, 4 * width, 2)?,
+        })
+    }
+
+    pub fn forward(&self, x: ArrayView4<f32>) -> Result<Array4<f32>> {
+        let mut y = self.stem.forward(x)?;
+        in_place(&mut y, relu);
+        let y = self.block1.forward(y.view())?;
+        self.block2.forward(y.view())
+    }
+}

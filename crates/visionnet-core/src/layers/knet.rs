@@ -1,0 +1,62 @@
+//! The K-net of SPEC §5, used three times in Eq. 14 (`K_b`, `K'_n`, `C_n`).
+//!
+//! features `[P, T_obs, 6]` → Linear(6 T_obs → 2 T_obs (H/4)(W/4)) → ReLU → reshape
+//! `[P, 2 T_obs, H/4, W/4]` → ConvT(4, 2, T_obs/2) → ReLU → ConvT(4, 2, T_obs) →
+//! `[P, T_obs, H, W]`, before the output activation (the caller's: sigmoid or softplus).
+
+use ndarray::{Array4, ArrayView3};
+
+use crate::config::Config;
+use crate::error::{Error, Result};
+use crate::kernels::activation::relu;
+use crate::kernels::deconv::ConvTranspose2d;
+use crate::kernels::linear::Linear;
+use crate::layers::{deconv4x2, in_place};
+use crate::weights::Vars;
+
+pub struct KNet {
+    fc: Linear,
+    deconv1: ConvTranspose2d,
+    deconv2: ConvTranspose2d,
+    t_obs: usize,
+    quarter: usize,
+}
+
+impl KNet {
+    pub fn load(vars: &Vars, config: &Config) -> Result<Self> {
+        let t = config.t_obs;
+        let quarter = config.grid / 4;
+        let fc_vars = vars.pp("fc");
+        let fc_out = 2 * t * quarter * quarter;
+        let fc = Linear::new(
+            fc_vars.prefix(),
+            fc_vars.tensor2("weight", [fc_out, 6 * t])?,
+            Some(fc_vars.tensor1("bias", fc_out)?),
+        )?;
+        Ok(Self {
+            fc,
+            deconv1: deconv4x2(vars, "deconv1", 2 * t, t / 2)?,
+            deconv2: deconv4x2(vars, "deconv2", t / 2, t)?,
+            t_obs: t,
+            quarter,
+        })
+    }
+
+    /// Pre-activation output `[P, T_obs, H, W]` for the features `[P, T_obs, 6]`.
+    pub fn forward(&self, features: ArrayView3<f32>) -> Result<Array4<f32>> {
+        let p = features.shape()[0];
+        let flat = features
+            .as_standard_layout()
+            .into_owned()
+            .into_shape_with_order((p, 6 * self.t_obs))
+            .map_err(|e| Error::invalid("features", e.to_string()))?;
+        let mut hidden = self.fc.forward(flat.view())?;
+        in_place(&mut hidden, relu);
+        let hidden = hidden
+            .into_shape_with_order((p, 2 * self.t_obs, self.quarter, self.quarter))
+            .map_err(|e| Error::invalid("k-net hidden", e.to_string()))?;
+        let mut x = self.deconv1.forward(hidden.view())?;
+        in_place(&mut x, relu);
+        self.deconv2.forward(x.view())
+    }
+}
