@@ -1,0 +1,36 @@
+#!/usr/bin/env bash
+# Runs every test of the project on a fresh machine: installs what the tests need (rustfmt,
+# clippy, and a Python virtual environment with maturin, numpy, pytest and ruff), then runs
+# formatting and lint checks, the Rust test suite (parity with PyTorch from committed fixtures,
+# pipeline, CLI) and the Python suite of `visionnet_py`. PyTorch is not needed: tests that
+# want it skip with a reason.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+step() { printf '\n==> %s\n' "$*"; }
+
+step "toolchain components"
+rustup component add rustfmt clippy >/dev/null 2>&1 || echo "rustup: could not add rustfmt/clippy (continuing with what is installed)"
+
+step "cargo fmt --check"
+cargo fmt --all -- --check
+
+step "cargo clippy"
+cargo clippy --workspace --all-targets -- -D warnings
+
+step "cargo test"
+cargo test --workspace
+
+if [ -f crates/visionnet-py/pyproject.toml ]; then
+    step "python environment (.venv)"
+    [ -x .venv/bin/python ] || python3 -m venv .venv
+    .venv/bin/python -m pip install -q --disable-pip-version-check maturin numpy pytest ruff
+    step "build visionnet_py"
+    .venv/bin/maturin develop --release -q -m crates/visionnet-py/pyproject.toml
+    step "ruff"
+    .venv/bin/ruff check training crates/visionnet-py/python crates/visionnet-py/tests
+    step "pytest"
+    .venv/bin/python -m pytest -q crates/visionnet-py/tests
+fi
+
+step "all tests passed"
