@@ -21,7 +21,9 @@ use visionnet_core::threads::build_pool;
 const MAP_TOL: f32 = 1e-4;
 
 fn fixture(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures").join(name)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures")
+        .join(name)
 }
 
 struct Case {
@@ -30,7 +32,9 @@ struct Case {
 
 impl Case {
     fn load(tag: &str) -> Self {
-        Self { bytes: std::fs::read(fixture(&format!("network_{tag}.case.safetensors"))).unwrap() }
+        Self {
+            bytes: std::fs::read(fixture(&format!("network_{tag}.case.safetensors"))).unwrap(),
+        }
     }
     fn st(&self) -> SafeTensors<'_> {
         SafeTensors::deserialize(&self.bytes).unwrap()
@@ -42,14 +46,21 @@ impl Case {
         let st = self.st();
         let t = st.tensor(name).unwrap();
         assert_eq!(t.dtype(), Dtype::F32, "{name}");
-        let v: Vec<f32> = t.data().chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect();
+        let v: Vec<f32> = t
+            .data()
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes(b.try_into().unwrap()))
+            .collect();
         ArrayD::from_shape_vec(IxDyn(t.shape()), v).unwrap()
     }
     fn index(&self, name: &str) -> Vec<usize> {
         let st = self.st();
         let t = st.tensor(name).unwrap();
         assert_eq!(t.dtype(), Dtype::I64, "{name}");
-        t.data().chunks_exact(8).map(|b| i64::from_le_bytes(b.try_into().unwrap()) as usize).collect()
+        t.data()
+            .chunks_exact(8)
+            .map(|b| i64::from_le_bytes(b.try_into().unwrap()) as usize)
+            .collect()
     }
     fn losses(&self) -> serde_json::Value {
         let (_, meta) = SafeTensors::read_metadata(&self.bytes).unwrap();
@@ -58,8 +69,14 @@ impl Case {
     }
     fn inputs(&self) -> NetworkInputs {
         NetworkInputs {
-            ogm: self.f32("ogm").into_dimensionality::<ndarray::Ix4>().unwrap(),
-            features: self.f32("features").into_dimensionality::<ndarray::Ix3>().unwrap(),
+            ogm: self
+                .f32("ogm")
+                .into_dimensionality::<ndarray::Ix4>()
+                .unwrap(),
+            features: self
+                .f32("features")
+                .into_dimensionality::<ndarray::Ix3>()
+                .unwrap(),
             basic_dis: self.f32("basic_dis").into_dimensionality().unwrap(),
             noise_dis: self.f32("noise_dis").into_dimensionality().unwrap(),
             pair_target: self.index("pair_target"),
@@ -69,18 +86,25 @@ impl Case {
     fn truth(&self) -> GroundTruth {
         GroundTruth {
             ogm: self.f32("ogm_gt").into_dimensionality().unwrap(),
-            valid: self.f32("valid").into_dimensionality::<ndarray::Ix2>().unwrap(),
+            valid: self
+                .f32("valid")
+                .into_dimensionality::<ndarray::Ix2>()
+                .unwrap(),
         }
     }
 }
 
 fn max_abs_diff(a: &Array4<f32>, b: &ArrayD<f32>) -> f32 {
     assert_eq!(a.shape(), b.shape());
-    a.iter().zip(b.iter()).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+    a.iter()
+        .zip(b.iter())
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
 }
 
 fn check_case(tag: &str) {
-    let model = VisionNet::from_file(&fixture(&format!("network_{tag}.weights.safetensors"))).unwrap();
+    let model =
+        VisionNet::from_file(&fixture(&format!("network_{tag}.weights.safetensors"))).unwrap();
     let case = Case::load(tag);
     let inputs = case.inputs();
     let out = model.forward(&inputs).unwrap();
@@ -109,7 +133,11 @@ fn check_case(tag: &str) {
         ("total", got.total, 1e-5),
     ] {
         let w: f64 = want[name].as_str().unwrap().parse().unwrap();
-        let rel = if w == 0.0 { value.abs() } else { ((value - w) / w).abs() };
+        let rel = if w == 0.0 {
+            value.abs()
+        } else {
+            ((value - w) / w).abs()
+        };
         println!("{tag}: {name} = {value:.8} (torch {w:.8}, rel err {rel:.1e})");
         assert!(rel <= tol, "{tag}: {name} rust {value} torch {w} rel {rel}");
     }
@@ -139,8 +167,14 @@ fn paper_matches_pytorch() {
 fn identical_at_one_and_two_threads() {
     let model = VisionNet::from_file(&fixture("network_compact.weights.safetensors")).unwrap();
     let inputs = Case::load("compact").inputs();
-    let one = build_pool(Some(1)).unwrap().install(|| model.forward(&inputs)).unwrap();
-    let two = build_pool(Some(2)).unwrap().install(|| model.forward(&inputs)).unwrap();
+    let one = build_pool(Some(1))
+        .unwrap()
+        .install(|| model.forward(&inputs))
+        .unwrap();
+    let two = build_pool(Some(2))
+        .unwrap()
+        .install(|| model.forward(&inputs))
+        .unwrap();
     assert_eq!(one.logits, two.logits);
     assert_eq!(one.gdas, two.gdas);
     assert_eq!(one.mask, two.mask);

@@ -19,7 +19,14 @@ fn edited(
     let mut meta = header.metadata().clone().unwrap();
     let mut tensors: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = st
         .iter()
-        .map(|(n, v)| (n.to_string(), v.dtype(), v.shape().to_vec(), v.data().to_vec()))
+        .map(|(n, v)| {
+            (
+                n.to_string(),
+                v.dtype(),
+                v.shape().to_vec(),
+                v.data().to_vec(),
+            )
+        })
         .collect();
     edit(&mut tensors, &mut meta);
     let views: Vec<(String, TensorView)> = tensors
@@ -68,7 +75,10 @@ fn not_safetensors() {
 #[test]
 fn missing_tensor() {
     let bytes = edited(|t, _| t.retain(|(n, ..)| n != "prediction.decode_p.conv_out.bias"));
-    assert_mentions(&error_of(&bytes), &["missing tensor", "prediction.decode_p.conv_out.bias"]);
+    assert_mentions(
+        &error_of(&bytes),
+        &["missing tensor", "prediction.decode_p.conv_out.bias"],
+    );
 }
 
 #[test]
@@ -80,16 +90,25 @@ fn extra_tensor() {
 #[test]
 fn wrong_shape() {
     let bytes = edited(|t, _| {
-        let e = t.iter_mut().find(|(n, ..)| n == "interaction.c_p.bias").unwrap();
+        let e = t
+            .iter_mut()
+            .find(|(n, ..)| n == "interaction.c_p.bias")
+            .unwrap();
         e.2 = vec![4, 2];
     });
-    assert_mentions(&error_of(&bytes), &["interaction.c_p.bias", "expected shape [8]", "[4, 2]"]);
+    assert_mentions(
+        &error_of(&bytes),
+        &["interaction.c_p.bias", "expected shape [8]", "[4, 2]"],
+    );
 }
 
 #[test]
 fn wrong_dtype() {
     let bytes = edited(|t, _| {
-        let e = t.iter_mut().find(|(n, ..)| n == "interaction.c_p.bias").unwrap();
+        let e = t
+            .iter_mut()
+            .find(|(n, ..)| n == "interaction.c_p.bias")
+            .unwrap();
         e.1 = Dtype::I32;
     });
     assert_mentions(&error_of(&bytes), &["interaction.c_p.bias", "F32", "I32"]);
@@ -98,7 +117,10 @@ fn wrong_dtype() {
 #[test]
 fn nan_value() {
     let bytes = edited(|t, _| {
-        let e = t.iter_mut().find(|(n, ..)| n == "interaction.c_p.bias").unwrap();
+        let e = t
+            .iter_mut()
+            .find(|(n, ..)| n == "interaction.c_p.bias")
+            .unwrap();
         e.3[4..8].copy_from_slice(&f32::NAN.to_le_bytes());
     });
     assert_mentions(&error_of(&bytes), &["interaction.c_p.bias", "not finite"]);
@@ -127,13 +149,17 @@ fn unknown_metadata_and_unsupported_config() {
     assert_mentions(&error_of(&bytes), &["format_version", "99"]);
 
     let bytes = edited(|_, m| {
-        let c = m["config"].replace("\"grid\": 64", "\"grid\": 60").replace("\"grid\":64", "\"grid\":60");
+        let c = m["config"]
+            .replace("\"grid\": 64", "\"grid\": 60")
+            .replace("\"grid\":64", "\"grid\":60");
         m.insert("config".into(), c);
     });
     assert_mentions(&error_of(&bytes), &["config", "grid = 60"]);
 
     let bytes = edited(|_, m| {
-        let c = m["config"].replace("\"t_obs\": 8, ", "").replace("\"t_obs\":8,", "");
+        let c = m["config"]
+            .replace("\"t_obs\": 8, ", "")
+            .replace("\"t_obs\":8,", "");
         m.insert("config".into(), c);
     });
     assert_mentions(&error_of(&bytes), &["config", "t_obs"]);
@@ -142,7 +168,12 @@ fn unknown_metadata_and_unsupported_config() {
 #[test]
 fn batchnorm_step_counter_is_ignored() {
     let bytes = edited(|t, _| {
-        t.push(("prediction.encode_p.stem_bn.num_batches_tracked".into(), Dtype::I64, vec![], vec![0; 8]))
+        t.push((
+            "prediction.encode_p.stem_bn.num_batches_tracked".into(),
+            Dtype::I64,
+            vec![],
+            vec![0; 8],
+        ))
     });
     VisionNet::from_bytes(&bytes, "w").unwrap();
 }

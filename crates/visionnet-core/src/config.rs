@@ -122,8 +122,11 @@ impl Config {
     /// Rejects configurations the networks cannot be built for.
     pub fn validate(&self) -> Result<()> {
         let fail = |m: String| Err(Error::Config(m));
-        if self.t_obs < 2 || self.t_obs % 2 != 0 {
-            return fail(format!("t_obs = {} must be even and at least 2", self.t_obs));
+        if self.t_obs < 2 || !self.t_obs.is_multiple_of(2) {
+            return fail(format!(
+                "t_obs = {} must be even and at least 2",
+                self.t_obs
+            ));
         }
         if self.t_pred <= self.t_obs {
             return fail(format!(
@@ -131,8 +134,11 @@ impl Config {
                 self.t_pred, self.t_obs
             ));
         }
-        if self.grid < 8 || self.grid % 8 != 0 {
-            return fail(format!("grid = {} must be a positive multiple of 8", self.grid));
+        if self.grid < 8 || !self.grid.is_multiple_of(8) {
+            return fail(format!(
+                "grid = {} must be a positive multiple of 8",
+                self.grid
+            ));
         }
         if !(self.dt.is_finite() && self.dt > 0.0) {
             return fail(format!("dt = {} must be positive", self.dt));
@@ -149,13 +155,17 @@ impl Config {
         if self.enc_width == 0 || self.dec_widths.contains(&0) {
             return fail("enc_width and dec_widths must be positive".into());
         }
-        if self.decode_window == 0 || self.decode_window % 2 == 0 {
+        if self.decode_window == 0 || self.decode_window.is_multiple_of(2) {
             return fail(format!(
                 "decode_window = {} must be odd",
                 self.decode_window
             ));
         }
-        for (name, v) in [("alpha", self.alpha), ("beta", self.beta), ("lambda_ce", self.lambda_ce)] {
+        for (name, v) in [
+            ("alpha", self.alpha),
+            ("beta", self.beta),
+            ("lambda_ce", self.lambda_ce),
+        ] {
             if !(v.is_finite() && v >= 0.0) {
                 return fail(format!("{name} = {v} must be finite and non-negative"));
             }

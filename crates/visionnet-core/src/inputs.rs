@@ -88,9 +88,18 @@ impl NetworkInputs {
             }
         };
         finite("ogm", self.ogm.as_slice_memory_order().unwrap_or(&[]))?;
-        finite("features", self.features.as_slice_memory_order().unwrap_or(&[]))?;
-        finite("basic_dis", self.basic_dis.as_slice_memory_order().unwrap_or(&[]))?;
-        finite("noise_dis", self.noise_dis.as_slice_memory_order().unwrap_or(&[]))?;
+        finite(
+            "features",
+            self.features.as_slice_memory_order().unwrap_or(&[]),
+        )?;
+        finite(
+            "basic_dis",
+            self.basic_dis.as_slice_memory_order().unwrap_or(&[]),
+        )?;
+        finite(
+            "noise_dis",
+            self.noise_dis.as_slice_memory_order().unwrap_or(&[]),
+        )?;
         Ok(())
     }
 }

@@ -40,18 +40,40 @@ impl InteractionNetwork {
     pub fn load(vars: &Vars, config: &Config) -> Result<Self> {
         let t = config.t_obs;
         let (basic_weight, noise_weight, noise_exponent) = (
-            config.use_basic_dis.then(|| KNet::load(&vars.pp("k_b"), config)).transpose()?,
-            config.use_noise_dis.then(|| KNet::load(&vars.pp("k_n"), config)).transpose()?,
-            config.use_noise_dis.then(|| KNet::load(&vars.pp("c_n"), config)).transpose()?,
+            config
+                .use_basic_dis
+                .then(|| KNet::load(&vars.pp("k_b"), config))
+                .transpose()?,
+            config
+                .use_noise_dis
+                .then(|| KNet::load(&vars.pp("k_n"), config))
+                .transpose()?,
+            config
+                .use_noise_dis
+                .then(|| KNet::load(&vars.pp("c_n"), config))
+                .transpose()?,
         );
         Ok(Self {
             basic_weight,
             noise_weight,
             noise_exponent,
-            h: conv(vars, "h", ConvSpec { groups: t, ..ConvSpec::new(t, t, 3, 1, 1) }, true)?,
+            h: conv(
+                vars,
+                "h",
+                ConvSpec {
+                    groups: t,
+                    ..ConvSpec::new(t, t, 3, 1, 1)
+                },
+                true,
+            )?,
             c_p: conv(vars, "c_p", ConvSpec::new(t, t, 3, 1, 1), true)?,
             encode_k: Encoder::load(&vars.pp("encode_k"), t, config.enc_width)?,
-            decode_k: Decoder::load(&vars.pp("decode_k"), 4 * config.enc_width, config.dec_widths, config.t_future())?,
+            decode_k: Decoder::load(
+                &vars.pp("decode_k"),
+                4 * config.enc_width,
+                config.dec_widths,
+                config.t_future(),
+            )?,
         })
     }
 
@@ -66,7 +88,10 @@ impl InteractionNetwork {
         if let Some(k_b) = &self.basic_weight {
             let mut w = k_b.forward(features)?;
             in_place(&mut w, sigmoid);
-            Zip::from(&mut dr).and(&w).and(&basic_dis).for_each(|d, &w, &b| *d += w * b);
+            Zip::from(&mut dr)
+                .and(&w)
+                .and(&basic_dis)
+                .for_each(|d, &w, &b| *d += w * b);
         }
         if let (Some(k_n), Some(c_n)) = (&self.noise_weight, &self.noise_exponent) {
             let mut w = k_n.forward(features)?;
@@ -93,7 +118,8 @@ impl InteractionNetwork {
             let first_target = inputs.pair_target[start];
             let mut end = start;
             while end < inputs.num_pairs()
-                && (end - start < PAIR_CHUNK || inputs.pair_target[end] == inputs.pair_target[end - 1])
+                && (end - start < PAIR_CHUNK
+                    || inputs.pair_target[end] == inputs.pair_target[end - 1])
             {
                 end += 1;
             }
@@ -105,7 +131,10 @@ impl InteractionNetwork {
             )?;
             let mut fused = self.c_p.forward(dr.view())?;
             in_place(&mut fused, relu);
-            let local: Vec<usize> = inputs.pair_target[start..end].iter().map(|t| t - first_target).collect();
+            let local: Vec<usize> = inputs.pair_target[start..end]
+                .iter()
+                .map(|t| t - first_target)
+                .collect();
             let m = max_over_agents(fused.view(), &local, last_target - first_target + 1)?;
             fused_all
                 .slice_mut(s![first_target..=last_target, .., .., ..])

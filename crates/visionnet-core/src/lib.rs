@@ -19,6 +19,7 @@
 //! | losses, Eq. 22-24 and `L_ce` (§6) | [`loss`] |
 //! | decoding to positions (§7) | [`decode`] |
 //! | ADE / FDE / MSE and baselines (§7) | [`metrics`], [`baselines`] |
+//! | evaluation of a fold | [`evaluate`] |
 //! | safetensors weights (§8) | [`weights`] |
 //!
 //! The crate knows nothing of command lines or Python; `visionnet-cli` and `visionnet-py`
@@ -29,6 +30,7 @@ pub mod config;
 pub mod data;
 pub mod decode;
 pub mod error;
+pub mod evaluate;
 pub mod frame;
 pub mod inputs;
 pub mod interaction;

@@ -37,11 +37,18 @@ fn check(name: &str, got: &[usize], expected: &[usize]) -> Result<()> {
 
 /// Per-(target, step) sums of `f` over the grid, in a fixed order.
 fn per_step_sums(n: usize, t: usize, f: impl Fn(usize, usize) -> f64 + Sync) -> Vec<f64> {
-    (0..n * t).into_par_iter().map(|k| f(k / t, k % t)).collect()
+    (0..n * t)
+        .into_par_iter()
+        .map(|k| f(k / t, k % t))
+        .collect()
 }
 
 /// `L_r` of Eq. 22.
-pub fn reconstruction_loss(ogm_hat: ArrayView4<f32>, ogm_gt: ArrayView4<f32>, valid: ArrayView2<f32>) -> Result<f64> {
+pub fn reconstruction_loss(
+    ogm_hat: ArrayView4<f32>,
+    ogm_gt: ArrayView4<f32>,
+    valid: ArrayView2<f32>,
+) -> Result<f64> {
     let sh = ogm_gt.shape();
     check("ogm_hat", ogm_hat.shape(), sh)?;
     check("valid", valid.shape(), &sh[..2])?;
@@ -91,7 +98,11 @@ pub fn interactive_loss(
 }
 
 /// `L_ce` of SPEC §6.
-pub fn cross_entropy_loss(logits: ArrayView4<f32>, ogm_gt: ArrayView4<f32>, valid: ArrayView2<f32>) -> Result<f64> {
+pub fn cross_entropy_loss(
+    logits: ArrayView4<f32>,
+    ogm_gt: ArrayView4<f32>,
+    valid: ArrayView2<f32>,
+) -> Result<f64> {
     let sh = ogm_gt.shape();
     check("logits", logits.shape(), sh)?;
     check("valid", valid.shape(), &sh[..2])?;
@@ -105,7 +116,12 @@ pub fn cross_entropy_loss(logits: ArrayView4<f32>, ogm_gt: ArrayView4<f32>, vali
         let q = ogm_gt.index_axis(Axis(0), i);
         let q = q.index_axis(Axis(0), s);
         let max = z.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b)) as f64;
-        let log_sum = z.iter().map(|&v| (f64::from(v) - max).exp()).sum::<f64>().ln() + max;
+        let log_sum = z
+            .iter()
+            .map(|&v| (f64::from(v) - max).exp())
+            .sum::<f64>()
+            .ln()
+            + max;
         let q_sum = q.iter().map(|&v| f64::from(v)).sum::<f64>().max(1e-12);
         let ce: f64 = z
             .iter()
@@ -128,5 +144,11 @@ pub fn losses(config: &Config, outputs: &Outputs, truth: &GroundTruth) -> Result
     };
     let l = config.alpha * l_r + config.beta * l_d;
     let l_ce = cross_entropy_loss(outputs.logits.view(), truth.ogm.view(), valid)?;
-    Ok(Losses { l_r, l_d, l, l_ce, total: l + config.lambda_ce * l_ce })
+    Ok(Losses {
+        l_r,
+        l_d,
+        l,
+        l_ce,
+        total: l + config.lambda_ce * l_ce,
+    })
 }

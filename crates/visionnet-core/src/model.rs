@@ -66,9 +66,15 @@ impl VisionNet {
         store.finish()?;
         let mut parameter_counts = Vec::new();
         if interaction.is_some() {
-            parameter_counts.push(("interaction".to_string(), store.count_parameters("interaction.")));
+            parameter_counts.push((
+                "interaction".to_string(),
+                store.count_parameters("interaction."),
+            ));
         }
-        parameter_counts.push(("prediction".to_string(), store.count_parameters("prediction.")));
+        parameter_counts.push((
+            "prediction".to_string(),
+            store.count_parameters("prediction."),
+        ));
         Ok(Self {
             training: store.training().clone(),
             format_version: store.format_version(),
@@ -115,10 +121,78 @@ impl VisionNet {
         };
         let logits = self.prediction.forward(
             inputs.ogm.view(),
-            gdas.as_ref().zip(mask.as_ref()).map(|(d, m)| (d.view(), m.view())),
+            gdas.as_ref()
+                .zip(mask.as_ref())
+                .map(|(d, m)| (d.view(), m.view())),
         )?;
         let mut ogm = logits.clone();
         in_place(&mut ogm, sigmoid);
-        Ok(Outputs { logits, ogm, gdas, mask })
+        Ok(Outputs {
+            logits,
+            ogm,
+            gdas,
+            mask,
+        })
+    }
+}
+
+/// Everything one scene's prediction produces: world positions, the maps, and the frames.
+#[derive(Debug, Clone)]
+pub struct ScenePrediction {
+    /// `positions[i][t]`: world position of agent `i` at future step `t`.
+    pub positions: Vec<Vec<[f64; 2]>>,
+    /// The network's maps for every agent as a target.
+    pub outputs: Outputs,
+    /// The network inputs the maps were computed from.
+    pub inputs: NetworkInputs,
+    /// The frame of each target.
+    pub frames: Vec<crate::frame::TargetFrame>,
+}
+
+impl VisionNet {
+    /// Rasterises the observed histories (every agent a target, SPEC §1), runs the network
+    /// and decodes the predicted OGMs to world positions (SPEC §7).
+    pub fn predict_scene(&self, agents: &[crate::scene::AgentHistory]) -> Result<ScenePrediction> {
+        let scene = crate::scene::build_inputs(&self.config, agents)?;
+        let outputs = self.forward(&scene.inputs)?;
+        let positions =
+            crate::decode::decode_world(&self.config, outputs.logits.view(), &scene.frames)?;
+        Ok(ScenePrediction {
+            positions,
+            outputs,
+            inputs: scene.inputs,
+            frames: scene.frames,
+        })
+    }
+}
+
+impl crate::evaluate::Predictor for VisionNet {
+    fn name(&self) -> String {
+        format!("visionnet-{}", self.config.preset)
+    }
+
+    fn predict(
+        &self,
+        agents: &[crate::scene::AgentHistory],
+        t_future: usize,
+    ) -> Result<crate::evaluate::Prediction> {
+        if t_future != self.config.t_future() {
+            return Err(crate::Error::Config(format!(
+                "the model predicts {} steps, {t_future} were asked for",
+                self.config.t_future()
+            )));
+        }
+        if agents.is_empty() {
+            return Ok(crate::evaluate::Prediction::positions(Vec::new()));
+        }
+        let p = self.predict_scene(agents)?;
+        Ok(crate::evaluate::Prediction {
+            positions: p.positions,
+            maps: Some(crate::evaluate::PredictedMaps {
+                config: self.config.clone(),
+                frames: p.frames,
+                maps: p.outputs.ogm,
+            }),
+        })
     }
 }

@@ -24,8 +24,18 @@ pub struct MaskNet {
 impl MaskNet {
     pub fn load(vars: &Vars, config: &Config) -> Result<Self> {
         Ok(Self {
-            conv1: conv(vars, "conv1", ConvSpec::new(config.t_obs, config.t_pred, 3, 1, 1), true)?,
-            conv2: conv(vars, "conv2", ConvSpec::new(config.t_pred, config.t_future(), 3, 1, 1), true)?,
+            conv1: conv(
+                vars,
+                "conv1",
+                ConvSpec::new(config.t_obs, config.t_pred, 3, 1, 1),
+                true,
+            )?,
+            conv2: conv(
+                vars,
+                "conv2",
+                ConvSpec::new(config.t_pred, config.t_future(), 3, 1, 1),
+                true,
+            )?,
         })
     }
 
@@ -56,7 +66,9 @@ impl PredictionNetwork {
         let interaction = config.has_interaction();
         Ok(Self {
             encode_p: Encoder::load(&vars.pp("encode_p"), config.t_obs, c)?,
-            mask_net: interaction.then(|| MaskNet::load(&vars.pp("f_c"), config)).transpose()?,
+            mask_net: interaction
+                .then(|| MaskNet::load(&vars.pp("f_c"), config))
+                .transpose()?,
             encode_c: interaction
                 .then(|| Encoder::load(&vars.pp("encode_c"), config.t_future(), c))
                 .transpose()?,
@@ -72,13 +84,20 @@ impl PredictionNetwork {
     }
 
     /// `M_c` of Eq. 19 from the targets' own B-DIS and N-DIS `[N, T_obs, H, W]`.
-    pub fn mask(&self, basic_dis: ArrayView4<f32>, noise_dis: ArrayView4<f32>) -> Result<Array4<f32>> {
+    pub fn mask(
+        &self,
+        basic_dis: ArrayView4<f32>,
+        noise_dis: ArrayView4<f32>,
+    ) -> Result<Array4<f32>> {
         let f_c = self
             .mask_net
             .as_ref()
             .ok_or_else(|| Error::Config("the mask needs an interaction network".into()))?;
         let mut mask: Option<Array4<f32>> = None;
-        for (on, raster) in [(self.use_basic_dis, basic_dis), (self.use_noise_dis, noise_dis)] {
+        for (on, raster) in [
+            (self.use_basic_dis, basic_dis),
+            (self.use_noise_dis, noise_dis),
+        ] {
             if on {
                 let m = f_c.forward_complement(raster)?;
                 mask = Some(match mask {
@@ -101,13 +120,19 @@ impl PredictionNetwork {
         let z = match (&self.encode_c, gdas_and_mask) {
             (Some(encode_c), Some((gdas, mask))) => {
                 let mut filtered = mask.to_owned();
-                Zip::from(&mut filtered).and(&gdas).for_each(|m, &d| *m *= d);
+                Zip::from(&mut filtered)
+                    .and(&gdas)
+                    .for_each(|m, &d| *m *= d);
                 let z_c = encode_c.forward(filtered.view())?;
                 concatenate(Axis(1), &[z_p.view(), z_c.view()])
                     .map_err(|e| Error::invalid("z", e.to_string()))?
             }
             (None, None) => z_p,
-            _ => return Err(Error::Config("GDAS given to a model without interaction network, or missing".into())),
+            _ => {
+                return Err(Error::Config(
+                    "GDAS given to a model without interaction network, or missing".into(),
+                ))
+            }
         };
         self.decode_p.forward(z.view())
     }

@@ -68,20 +68,26 @@ impl WeightStore {
         };
         let format = get("format")?;
         if format != "visionnet" {
-            return Err(meta_err("format", format!("expected `visionnet`, got `{format}`")));
+            return Err(meta_err(
+                "format",
+                format!("expected `visionnet`, got `{format}`"),
+            ));
         }
         let version_text = get("format_version")?;
-        let format_version: u32 = version_text
-            .trim()
-            .parse()
-            .map_err(|_| meta_err("format_version", format!("not an integer: `{version_text}`")))?;
+        let format_version: u32 = version_text.trim().parse().map_err(|_| {
+            meta_err(
+                "format_version",
+                format!("not an integer: `{version_text}`"),
+            )
+        })?;
         if format_version != FORMAT_VERSION {
             return Err(meta_err(
                 "format_version",
                 format!("this engine reads version {FORMAT_VERSION}, the file is version {format_version}"),
             ));
         }
-        let config = Config::from_json(get("config")?).map_err(|e| meta_err("config", e.to_string()))?;
+        let config =
+            Config::from_json(get("config")?).map_err(|e| meta_err("config", e.to_string()))?;
         let training = match meta.get("training") {
             Some(text) => serde_json::from_str(text)
                 .map_err(|e| meta_err("training", format!("invalid JSON: {e}")))?,

@@ -2,3 +2,63 @@
 //! transposed convolution, linear, max over agents, activations, BatchNorm folding, and the
 //! GEMM they share. Layouts follow PyTorch (NCHW; conv weight `[Cout, Cin/groups, kh, kw]`,
 //! transposed-conv weight `[Cin, Cout/groups, kh, kw]`, linear weight `[out, in]`).
+//!
+//! Every kernel splits its work by image, tile or channel (never by the number of threads),
+//! so outputs are bit-identical whatever the size of the rayon pool.
+
+pub mod activation;
+pub mod batchnorm;
+pub mod conv;
+pub mod deconv;
+pub mod gemm;
+pub mod linear;
+pub mod pool;
+
+pub use activation::{relu, sigmoid, softplus};
+pub use batchnorm::fold_batchnorm;
+pub use conv::Conv2d;
+pub use deconv::ConvTranspose2d;
+pub use gemm::sgemm;
+pub use linear::Linear;
+pub use pool::max_over_agents;
+
+/// A raw pointer that rayon tasks may share; each task writes a disjoint region.
+#[derive(Clone, Copy)]
+pub(crate) struct SharedMut(pub(crate) *mut f32);
+
+// SAFETY: used only to hand disjoint output regions to parallel tasks.
+unsafe impl Send for SharedMut {}
+unsafe impl Sync for SharedMut {}
+
+impl SharedMut {
+    /// The pointer; a method so that closures capture the whole (`Sync`) wrapper.
+    #[inline]
+    pub(crate) fn get(self) -> *mut f32 {
+        self.0
+    }
+}
+
+/// Output positions `o in lo..hi` (of `out_len`) whose input index `o * stride + offset`
+/// falls inside `0..in_len`.
+#[inline]
+pub(crate) fn valid_range(
+    out_len: usize,
+    in_len: usize,
+    stride: usize,
+    offset: isize,
+) -> (usize, usize) {
+    let s = stride as isize;
+    let lo = if offset >= 0 {
+        0
+    } else {
+        (-offset + s - 1) / s
+    };
+    let room = in_len as isize - offset;
+    let hi = if room <= 0 {
+        0
+    } else {
+        ((room + s - 1) / s).min(out_len as isize)
+    };
+    let lo = (lo as usize).min(out_len);
+    (lo, (hi as usize).max(lo))
+}

@@ -22,7 +22,12 @@ impl BasicBlock {
         Ok(Self {
             conv1: conv_bn(vars, "conv1", "bn1", ConvSpec::new(cin, cout, 3, stride, 1))?,
             conv2: conv_bn(vars, "conv2", "bn2", ConvSpec::new(cout, cout, 3, 1, 1))?,
-            shortcut: conv_bn(vars, "shortcut_conv", "shortcut_bn", ConvSpec::new(cin, cout, 1, stride, 0))?,
+            shortcut: conv_bn(
+                vars,
+                "shortcut_conv",
+                "shortcut_bn",
+                ConvSpec::new(cin, cout, 1, stride, 0),
+            )?,
         })
     }
 
@@ -31,7 +36,9 @@ impl BasicBlock {
         in_place(&mut y, relu);
         let mut y = self.conv2.forward(y.view())?;
         let s = self.shortcut.forward(x)?;
-        Zip::from(&mut y).and(&s).for_each(|a, &b| *a = (*a + b).max(0.0));
+        Zip::from(&mut y)
+            .and(&s)
+            .for_each(|a, &b| *a = (*a + b).max(0.0));
         Ok(y)
     }
 }
@@ -46,7 +53,12 @@ impl Encoder {
     /// Loads an encoder of `cin` input channels and width `width` (= C).
     pub fn load(vars: &Vars, cin: usize, width: usize) -> Result<Self> {
         Ok(Self {
-            stem: conv_bn(vars, "stem_conv", "stem_bn", ConvSpec::new(cin, width, 3, 2, 1))?,
+            stem: conv_bn(
+                vars,
+                "stem_conv",
+                "stem_bn",
+                ConvSpec::new(cin, width, 3, 2, 1),
+            )?,
             block1: BasicBlock::load(&vars.pp("block1"), width, 2 * width, 2)?,
             block2: BasicBlock::load(&vars.pp("block2"), 2 * width, 4 * width, 2)?,
         })

@@ -33,7 +33,14 @@ pub struct ConvSpec {
 impl ConvSpec {
     /// A `k x k` convolution with `groups = 1`.
     pub fn new(cin: usize, cout: usize, kernel: usize, stride: usize, padding: usize) -> Self {
-        Self { cin, cout, kernel, stride, padding, groups: 1 }
+        Self {
+            cin,
+            cout,
+            kernel,
+            stride,
+            padding,
+            groups: 1,
+        }
     }
 }
 
@@ -42,8 +49,19 @@ pub fn conv(vars: &Vars, name: &str, spec: ConvSpec, bias: bool) -> Result<Conv2
     let v = vars.pp(name);
     let k = spec.kernel;
     let weight = v.tensor4("weight", [spec.cout, spec.cin / spec.groups, k, k])?;
-    let bias = if bias { Some(v.tensor1("bias", spec.cout)?) } else { None };
-    Conv2d::new(v.prefix(), weight, bias, spec.stride, spec.padding, spec.groups)
+    let bias = if bias {
+        Some(v.tensor1("bias", spec.cout)?)
+    } else {
+        None
+    };
+    Conv2d::new(
+        v.prefix(),
+        weight,
+        bias,
+        spec.stride,
+        spec.padding,
+        spec.groups,
+    )
 }
 
 /// A bias-free convolution `conv_name` followed by the eval-mode BatchNorm `bn_name`,
@@ -64,7 +82,14 @@ pub fn conv_bn(vars: &Vars, conv_name: &str, bn_name: &str, spec: ConvSpec) -> R
         bn.tensor1("running_var", c)?.view(),
         BN_EPS,
     )?;
-    Conv2d::new(v.prefix(), weight, Some(bias), spec.stride, spec.padding, spec.groups)
+    Conv2d::new(
+        v.prefix(),
+        weight,
+        Some(bias),
+        spec.stride,
+        spec.padding,
+        spec.groups,
+    )
 }
 
 /// `name.weight` `[cin, cout, 4, 4]` and `name.bias` as a ConvTranspose2d(4, stride 2, padding 1).

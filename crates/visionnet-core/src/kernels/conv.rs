@@ -1,0 +1,342 @@
+//! 2-D convolution with PyTorch `Conv2d` semantics: NCHW input `[N, Cin, H, W]`, weight
+//! `[Cout, Cin/groups, kh, kw]`, optional bias `[Cout]`, square stride and zero padding,
+//! output `[N, Cout, (H + 2p - kh)/s + 1, (W + 2p - kw)/s + 1]`.
+//!
+//! Three paths, chosen once at construction:
+//! - depthwise (`Cin/groups == Cout/groups == 1`): a direct kernel, one task per output plane;
+//! - 1x1, stride 1, no padding: one GEMM per (image, pixel tile) straight on the input;
+//! - otherwise: per (image, pixel tile) an im2col of the tile, then one GEMM per group.
+//!
+//! Tiles have a fixed width derived from the layer's shape alone, so the result does not
+//! depend on the number of threads.
+
+use ndarray::{Array1, Array4, ArrayView4};
+use rayon::prelude::*;
+
+use super::gemm::sgemm_raw;
+use super::{valid_range, SharedMut};
+use crate::error::{Error, Result};
+
+/// Target size, in floats, of one im2col tile (about 512 KiB, inside L2).
+const IM2COL_TILE_FLOATS: usize = 1 << 17;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Path {
+    Depthwise,
+    Pointwise,
+    Im2col,
+}
+
+/// A 2-D convolution with its weights packed once.
+#[derive(Debug, Clone)]
+pub struct Conv2d {
+    name: String,
+    /// `[groups][Cout/groups][Cin/groups * kh * kw]`, row-major: the GEMM's left operand.
+    weight: Vec<f32>,
+    bias: Option<Vec<f32>>,
+    cin: usize,
+    cout: usize,
+    kh: usize,
+    kw: usize,
+    stride: usize,
+    padding: usize,
+    groups: usize,
+    path: Path,
+}
+
+impl Conv2d {
+    /// Builds the layer; `name` (e.g. the PyTorch `state_dict` prefix) appears in every error.
+    pub fn new(
+        name: &str,
+        weight: Array4<f32>,
+        bias: Option<Array1<f32>>,
+        stride: usize,
+        padding: usize,
+        groups: usize,
+    ) -> Result<Self> {
+        let (cout, cin_g, kh, kw) = weight.dim();
+        if groups == 0 {
+            return Err(Error::invalid(name, "groups must be at least 1"));
+        }
+        if stride == 0 {
+            return Err(Error::invalid(name, "stride must be at least 1"));
+        }
+        if cout == 0 || cin_g == 0 || kh == 0 || kw == 0 {
+            return Err(Error::invalid(
+                format!("{name}.weight"),
+                format!("empty weight of shape {:?}", weight.shape()),
+            ));
+        }
+        if cout % groups != 0 {
+            return Err(Error::invalid(
+                format!("{name}.weight"),
+                format!("{cout} output channels are not divisible by groups = {groups}"),
+            ));
+        }
+        if let Some(b) = &bias {
+            if b.len() != cout {
+                return Err(Error::shape(format!("{name}.bias"), &[cout], b.shape()));
+            }
+        }
+        let cin = cin_g * groups;
+        let cout_g = cout / groups;
+        let path = if cin_g == 1 && cout_g == 1 {
+            Path::Depthwise
+        } else if kh == 1 && kw == 1 && stride == 1 && padding == 0 {
+            Path::Pointwise
+        } else {
+            Path::Im2col
+        };
+        Ok(Conv2d {
+            name: name.to_string(),
+            weight: weight.as_standard_layout().iter().copied().collect(),
+            bias: bias.map(|b| b.to_vec()),
+            cin,
+            cout,
+            kh,
+            kw,
+            stride,
+            padding,
+            groups,
+            path,
+        })
+    }
+
+    /// Input channels `Cin`.
+    pub fn in_channels(&self) -> usize {
+        self.cin
+    }
+
+    /// Output channels `Cout`.
+    pub fn out_channels(&self) -> usize {
+        self.cout
+    }
+
+    /// Output spatial size for an `h x w` input, or an error when the input is too small.
+    pub fn output_size(&self, h: usize, w: usize) -> Result<(usize, usize)> {
+        let (p, s) = (self.padding, self.stride);
+        if h + 2 * p < self.kh || w + 2 * p < self.kw {
+            return Err(Error::invalid(
+                &self.name,
+                format!(
+                    "input {h}x{w} (padding {p}) is smaller than the {}x{} kernel",
+                    self.kh, self.kw
+                ),
+            ));
+        }
+        Ok(((h + 2 * p - self.kh) / s + 1, (w + 2 * p - self.kw) / s + 1))
+    }
+
+    /// Floating-point operations (multiply-adds x 2) for one image of size `h x w`.
+    pub fn flops(&self, h: usize, w: usize) -> u64 {
+        let (ho, wo) = self.output_size(h, w).unwrap_or((0, 0));
+        let per_output = (self.cin / self.groups * self.kh * self.kw) as u64;
+        2 * per_output * (self.cout * ho * wo) as u64
+    }
+
+    /// Applies the convolution to `[N, Cin, H, W]`, giving `[N, Cout, Ho, Wo]`.
+    pub fn forward(&self, input: ArrayView4<f32>) -> Result<Array4<f32>> {
+        let (n, c, h, w) = input.dim();
+        if c != self.cin {
+            return Err(Error::shape(
+                format!("{}: input", self.name),
+                &[n, self.cin, h, w],
+                input.shape(),
+            ));
+        }
+        let (ho, wo) = self.output_size(h, w)?;
+        let input = input.as_standard_layout();
+        let x = input
+            .as_slice()
+            .ok_or_else(|| Error::invalid(&self.name, "input is not contiguous"))?;
+        let mut out = vec![0.0f32; n * self.cout * ho * wo];
+        if !out.is_empty() {
+            match self.path {
+                Path::Depthwise => self.forward_depthwise(x, h, w, &mut out, ho, wo),
+                Path::Pointwise | Path::Im2col => self.forward_gemm(x, n, h, w, &mut out, ho, wo),
+            }
+        }
+        Array4::from_shape_vec((n, self.cout, ho, wo), out)
+            .map_err(|e| Error::invalid(&self.name, e.to_string()))
+    }
+
+    /// One task per output plane: `out[n, c] = bias[c] + sum w[c, ky, kx] * x[n, c, shifted]`.
+    fn forward_depthwise(
+        &self,
+        x: &[f32],
+        h: usize,
+        w: usize,
+        out: &mut [f32],
+        ho: usize,
+        wo: usize,
+    ) {
+        let (kh, kw, s) = (self.kh, self.kw, self.stride);
+        let pad = self.padding as isize;
+        out.par_chunks_mut(ho * wo)
+            .enumerate()
+            .for_each(|(plane, dst)| {
+                let ch = plane % self.cout;
+                let src = &x[plane * h * w..(plane + 1) * h * w];
+                let wts = &self.weight[ch * kh * kw..(ch + 1) * kh * kw];
+                dst.fill(self.bias.as_ref().map_or(0.0, |b| b[ch]));
+                for ky in 0..kh {
+                    let (oy_lo, oy_hi) = valid_range(ho, h, s, ky as isize - pad);
+                    for kx in 0..kw {
+                        let wt = wts[ky * kw + kx];
+                        let off = kx as isize - pad;
+                        let (ox_lo, ox_hi) = valid_range(wo, w, s, off);
+                        for oy in oy_lo..oy_hi {
+                            let iy = (oy * s + ky) - self.padding;
+                            let row = &src[iy * w..(iy + 1) * w];
+                            let drow = &mut dst[oy * wo..(oy + 1) * wo];
+                            if s == 1 {
+                                let ix0 = (ox_lo as isize + off) as usize;
+                                let srow = &row[ix0..ix0 + (ox_hi - ox_lo)];
+                                for (d, v) in drow[ox_lo..ox_hi].iter_mut().zip(srow) {
+                                    *d += wt * v;
+                                }
+                            } else {
+                                for (ox, d) in drow.iter_mut().enumerate().take(ox_hi).skip(ox_lo) {
+                                    *d += wt * row[((ox * s) as isize + off) as usize];
+                                }
+                            }
+                        }
+                    }
+                }
+            });
+    }
+
+    /// One task per (image, pixel tile): im2col (skipped on the 1x1 path), then a GEMM per
+    /// group into the tile's columns of the output.
+    #[allow(clippy::too_many_arguments)]
+    fn forward_gemm(
+        &self,
+        x: &[f32],
+        n: usize,
+        h: usize,
+        w: usize,
+        out: &mut [f32],
+        ho: usize,
+        wo: usize,
+    ) {
+        let cin_g = self.cin / self.groups;
+        let cout_g = self.cout / self.groups;
+        let k = cin_g * self.kh * self.kw;
+        let pixels = ho * wo;
+        let tile = (IM2COL_TILE_FLOATS / k).clamp(128, 4096) / 32 * 32;
+        let tile = tile.min(pixels);
+        let tiles = pixels.div_ceil(tile);
+        let dst = SharedMut(out.as_mut_ptr());
+        (0..n * tiles).into_par_iter().for_each_init(
+            || {
+                vec![
+                    0.0f32;
+                    if self.path == Path::Im2col {
+                        k * tile
+                    } else {
+                        0
+                    }
+                ]
+            },
+            |cols, task| {
+                let (img, t) = (task / tiles, task % tiles);
+                let p0 = t * tile;
+                let len = tile.min(pixels - p0);
+                let image = &x[img * self.cin * h * w..(img + 1) * self.cin * h * w];
+                for g in 0..self.groups {
+                    let group_in = &image[g * cin_g * h * w..(g + 1) * cin_g * h * w];
+                    let (b_ptr, b_rs) = if self.path == Path::Pointwise {
+                        (group_in[p0..].as_ptr(), (h * w) as isize)
+                    } else {
+                        self.im2col(group_in, h, w, wo, p0, len, &mut cols[..k * len]);
+                        (cols.as_ptr(), len as isize)
+                    };
+                    let c_off = (img * self.cout + g * cout_g) * pixels + p0;
+                    // SAFETY: the tile `[img, g*cout_g.., p0..p0+len]` belongs to this task
+                    // alone; `b` and the weights are read-only and inside their buffers.
+                    unsafe {
+                        let c_ptr = dst.get().add(c_off);
+                        if let Some(bias) = &self.bias {
+                            for co in 0..cout_g {
+                                let row =
+                                    std::slice::from_raw_parts_mut(c_ptr.add(co * pixels), len);
+                                row.fill(bias[g * cout_g + co]);
+                            }
+                        }
+                        sgemm_raw(
+                            cout_g,
+                            len,
+                            k,
+                            self.weight[g * cout_g * k..].as_ptr(),
+                            k as isize,
+                            1,
+                            b_ptr,
+                            b_rs,
+                            1,
+                            c_ptr,
+                            pixels as isize,
+                            1,
+                            self.bias.is_some(),
+                        );
+                    }
+                }
+            },
+        );
+    }
+
+    /// Columns `p0..p0+len` of the im2col matrix of one group, `cols[(ci, ky, kx), p]`.
+    #[allow(clippy::too_many_arguments)]
+    fn im2col(
+        &self,
+        x: &[f32],
+        h: usize,
+        w: usize,
+        wo: usize,
+        p0: usize,
+        len: usize,
+        cols: &mut [f32],
+    ) {
+        let (kh, kw, s, pad) = (self.kh, self.kw, self.stride, self.padding);
+        let cin_g = self.cin / self.groups;
+        let oy_first = p0 / wo;
+        let oy_last = (p0 + len - 1) / wo;
+        for ci in 0..cin_g {
+            let plane = &x[ci * h * w..(ci + 1) * h * w];
+            for ky in 0..kh {
+                for kx in 0..kw {
+                    let row = &mut cols[((ci * kh + ky) * kw + kx) * len..][..len];
+                    let off = kx as isize - pad as isize;
+                    let (ox_lo, ox_hi) = valid_range(wo, w, s, off);
+                    for oy in oy_first..=oy_last {
+                        let seg_lo = if oy == oy_first { p0 % wo } else { 0 };
+                        let seg_hi = if oy == oy_last {
+                            (p0 + len - 1) % wo + 1
+                        } else {
+                            wo
+                        };
+                        let seg = &mut row[oy * wo + seg_lo - p0..oy * wo + seg_hi - p0];
+                        let iy = (oy * s + ky) as isize - pad as isize;
+                        if iy < 0 || iy >= h as isize {
+                            seg.fill(0.0);
+                            continue;
+                        }
+                        let src = &plane[iy as usize * w..(iy as usize + 1) * w];
+                        let lo = ox_lo.clamp(seg_lo, seg_hi);
+                        let hi = ox_hi.clamp(lo, seg_hi);
+                        seg[..lo - seg_lo].fill(0.0);
+                        seg[hi - seg_lo..].fill(0.0);
+                        let mid = &mut seg[lo - seg_lo..hi - seg_lo];
+                        if s == 1 {
+                            let ix0 = (lo as isize + off) as usize;
+                            mid.copy_from_slice(&src[ix0..ix0 + (hi - lo)]);
+                        } else {
+                            for (i, d) in mid.iter_mut().enumerate() {
+                                *d = src[(((lo + i) * s) as isize + off) as usize];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+}

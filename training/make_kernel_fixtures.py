@@ -1,0 +1,127 @@
+"""Generate tests/fixtures/kernels.safetensors: PyTorch reference outputs for the CPU kernels
+of crates/visionnet-core/src/kernels (checked by tests/kernels.rs).
+
+Run from the repository root:  python3 training/make_kernel_fixtures.py
+Seed 20240611, float32 throughout. Each case `<kind>.<case>` stores its tensors as
+`<kind>.<case>.<tensor>`; its parameters (stride, padding, groups, ...) are a JSON object in
+the safetensors metadata under the key `<kind>.<case>`.
+"""
+
+import json
+from pathlib import Path
+
+import torch
+from safetensors.torch import save_file
+
+SEED = 20240611
+OUT = Path(__file__).resolve().parent.parent / "tests" / "fixtures" / "kernels.safetensors"
+
+tensors: dict[str, torch.Tensor] = {}
+meta: dict[str, str] = {"seed": str(SEED), "generator": "training/make_kernel_fixtures.py"}
+
+
+def put(key: str, params: dict, **arrays: torch.Tensor) -> None:
+    meta[key] = json.dumps(params)
+    for name, t in arrays.items():
+        tensors[f"{key}.{name}"] = t.detach().contiguous().to(torch.float32)
+
+
+def conv_case(key, n, cin, cout, h, w, k, stride, padding, groups, bias):
+    conv = torch.nn.Conv2d(cin, cout, k, stride, padding, groups=groups, bias=bias)
+    x = torch.randn(n, cin, h, w)
+    arrays = dict(input=x, weight=conv.weight, output=conv(x))
+    if bias:
+        arrays["bias"] = conv.bias
+    put(key, dict(stride=stride, padding=padding, groups=groups), **arrays)
+
+
+def deconv_case(key, n, cin, cout, h, w, k, stride, padding, bias):
+    deconv = torch.nn.ConvTranspose2d(cin, cout, k, stride, padding, bias=bias)
+    x = torch.randn(n, cin, h, w)
+    arrays = dict(input=x, weight=deconv.weight, output=deconv(x))
+    if bias:
+        arrays["bias"] = deconv.bias
+    put(key, dict(stride=stride, padding=padding), **arrays)
+
+
+def main() -> None:
+    torch.manual_seed(SEED)
+    with torch.no_grad():
+        conv_case("conv.k3s1p1_bias", 2, 3, 5, 13, 11, 3, 1, 1, 1, True)
+        conv_case("conv.k3s2p1", 1, 4, 6, 13, 11, 3, 2, 1, 1, False)
+        conv_case("conv.k3s2p0_odd", 3, 8, 12, 12, 13, 3, 2, 0, 1, False)
+        conv_case("conv.k3s1p0_groups2", 2, 4, 6, 9, 7, 3, 1, 0, 2, True)
+        conv_case("conv.depthwise", 2, 8, 8, 13, 11, 3, 1, 1, 8, True)
+        conv_case("conv.depthwise_s2", 1, 8, 8, 12, 9, 3, 2, 1, 8, False)
+        conv_case("conv.groups4_mult2", 2, 4, 8, 7, 6, 3, 1, 1, 4, True)
+        conv_case("conv.k1s2", 2, 8, 16, 9, 9, 1, 2, 0, 1, False)
+        conv_case("conv.k1s1_bias", 2, 5, 7, 6, 5, 1, 1, 0, 1, True)
+        conv_case("conv.k5s1p2", 1, 3, 4, 10, 9, 5, 1, 2, 1, True)
+        # Several pixel tiles per image (im2col tile = 448 columns for K = 144).
+        conv_case("conv.tiled", 1, 16, 8, 24, 23, 3, 1, 1, 1, True)
+
+        deconv_case("deconv.k4s2p1_bias", 2, 4, 3, 5, 7, 4, 2, 1, True)
+        deconv_case("deconv.k4s2p1", 1, 8, 4, 8, 8, 4, 2, 1, False)
+        deconv_case("deconv.k4s2p1_many_out", 2, 4, 20, 3, 4, 4, 2, 1, True)
+        deconv_case("deconv.k3s2p0_odd", 3, 6, 5, 3, 5, 3, 2, 0, True)
+        deconv_case("deconv.k3s1p1", 1, 5, 6, 7, 6, 3, 1, 1, False)
+
+        for key, batch, fin, fout, bias in [
+            ("linear.bias", 5, 48, 64, True),
+            ("linear.many_rows", 37, 12, 10, False),
+            ("linear.one_row", 1, 48, 96, True),
+        ]:
+            lin = torch.nn.Linear(fin, fout, bias=bias)
+            x = torch.randn(batch, fin)
+            arrays = dict(input=x, weight=lin.weight, output=lin(x))
+            if bias:
+                arrays["bias"] = lin.bias
+            put(key, {}, **arrays)
+
+        for key, bias, stride in [("bn.no_bias", False, 2), ("bn.bias", True, 1)]:
+            conv = torch.nn.Conv2d(6, 8, 3, stride, 1, bias=bias)
+            bn = torch.nn.BatchNorm2d(8, eps=1e-5)
+            bn.weight.copy_(torch.rand(8) + 0.5)
+            bn.bias.copy_(torch.randn(8))
+            bn.running_mean.copy_(torch.randn(8))
+            bn.running_var.copy_(torch.rand(8) + 0.1)
+            bn.eval()
+            x = torch.randn(2, 6, 11, 9)
+            arrays = dict(
+                input=x,
+                weight=conv.weight,
+                gamma=bn.weight,
+                beta=bn.bias,
+                mean=bn.running_mean,
+                var=bn.running_var,
+                output=bn(conv(x)),
+            )
+            if bias:
+                arrays["bias"] = conv.bias
+            put(key, dict(stride=stride, padding=1, groups=1, eps=bn.eps), **arrays)
+
+        special = torch.tensor(
+            [-1e4, -100.0, -88.0, -30.0, -20.5, -20.0, -1e-3, -0.0, 0.0, 1e-3, 0.5, 15.0, 19.99,
+             20.0, 20.01, 25.0, 88.0, 100.0, 1e4]
+        )
+        x = torch.cat([special, torch.randn(200) * 12.0])
+        put("act.mixed", {}, input=x, sigmoid=torch.sigmoid(x),
+            softplus=torch.nn.functional.softplus(x), relu=torch.relu(x))
+
+        pair_target = [0, 2, 0, 2, 2, 1, 0]
+        n_targets = 4  # target 3 has no rows: zeros
+        maps = torch.randn(len(pair_target), 3, 4, 5)
+        fused = torch.zeros(n_targets, 3, 4, 5)
+        for i in range(n_targets):
+            rows = [p for p, t in enumerate(pair_target) if t == i]
+            if rows:
+                fused[i] = torch.relu(maps[rows].amax(dim=0))
+        put("pool.fusion", dict(pair_target=pair_target, n_targets=n_targets), maps=maps, output=fused)
+
+    OUT.parent.mkdir(parents=True, exist_ok=True)
+    save_file(tensors, str(OUT), metadata=meta)
+    print(f"wrote {OUT} ({OUT.stat().st_size} bytes, {len(tensors)} tensors)")
+
+
+if __name__ == "__main__":
+    main()

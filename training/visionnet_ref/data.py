@@ -1,0 +1,125 @@
+"""Training data from the engine itself: windows and rasters come from `visionnet_py`, so the
+reference trains on exactly what the Rust engine infers from.
+
+A split is a list of tracks files. `fold_files(data, fold, split)` gives a fold's files;
+the fold `general` is the union of the distinct `*_train.txt` (or `*_val.txt`) files of all
+folds.
+"""
+
+from __future__ import annotations
+
+import random
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import visionnet_py as vp
+
+
+def fold_files(data: Path, fold: str, split: str) -> list[Path]:
+    """Tracks files of `data/fold/split`, or for `general` the distinct files of every fold."""
+    if fold != "general":
+        files = sorted(p for p in (data / fold / split).iterdir() if p.is_file())
+        if not files:
+            raise FileNotFoundError(f"{data / fold / split}: no tracks files")
+        return files
+    by_name: dict[str, Path] = {}
+    for fold_dir in sorted(p for p in data.iterdir() if p.is_dir()):
+        split_dir = fold_dir / split
+        if split_dir.is_dir():
+            for p in sorted(split_dir.iterdir()):
+                if p.is_file() and p.name.endswith(f"_{split}.txt"):
+                    by_name.setdefault(p.name, p)
+    if not by_name:
+        raise FileNotFoundError(f"{data}: no *_{split}.txt files under any fold")
+    return [by_name[k] for k in sorted(by_name)]
+
+
+def load_windows(files: list[Path], t_obs: int, t_pred: int, stride: int, width: float) -> list[dict]:
+    out = []
+    for f in files:
+        tracks = vp.read_tracks(str(f))
+        out.extend(vp.windows(tracks, t_obs=t_obs, t_pred=t_pred, stride=stride, default_width=width))
+    return out
+
+
+def _select_targets(r: dict, keep: np.ndarray) -> dict:
+    """Keeps targets `keep` (sorted indices) of a rasterised window and their pairs."""
+    pair_target = r["pair_target"]
+    pair_keep = np.isin(pair_target, keep)
+    remap = -np.ones(len(r["ogm"]), dtype=np.int64)
+    remap[keep] = np.arange(len(keep))
+    old_rows = np.flatnonzero(pair_keep)
+    row_remap = -np.ones(len(pair_target), dtype=np.int64)
+    row_remap[old_rows] = np.arange(len(old_rows))
+    return {
+        "ogm": r["ogm"][keep],
+        "features": r["features"][pair_keep],
+        "basic_dis": r["basic_dis"][pair_keep],
+        "noise_dis": r["noise_dis"][pair_keep],
+        "pair_target": remap[pair_target[pair_keep]],
+        "self_pair": row_remap[r["self_pair"][keep]],
+        "ogm_gt": r["ogm_gt"][keep],
+        "valid": r["valid"][keep],
+    }
+
+
+def _concat(parts: list[dict]) -> dict[str, torch.Tensor]:
+    n_off, p_off = 0, 0
+    pair_target, self_pair = [], []
+    for part in parts:
+        pair_target.append(part["pair_target"] + n_off)
+        self_pair.append(part["self_pair"] + p_off)
+        n_off += len(part["ogm"])
+        p_off += len(part["features"])
+    batch = {k: torch.from_numpy(np.concatenate([p[k] for p in parts])) for k in
+             ("ogm", "features", "basic_dis", "noise_dis", "ogm_gt", "valid")}
+    batch["pair_target"] = torch.from_numpy(np.concatenate(pair_target))
+    batch["self_pair"] = torch.from_numpy(np.concatenate(self_pair))
+    return batch
+
+
+class Batches:
+    """Batches of `batch` targets drawn from shuffled windows; each epoch has its own order,
+    fixed by (seed, epoch), so training can resume at any batch."""
+
+    def __init__(self, windows: list[dict], config: dict, batch: int, seed: int, flip: bool = False):
+        self.windows, self.config, self.batch, self.seed, self.flip = windows, config, batch, seed, flip
+        self.t_obs = config["t_obs"]
+
+    def epoch(self, epoch: int, start: int = 0):
+        rng = random.Random(self.seed * 1_000_003 + epoch)
+        order = list(range(len(self.windows)))
+        rng.shuffle(order)
+        plan: list[list[tuple[int, list[int]]]] = []
+        current, have = [], 0
+        for w in order:
+            a = len(self.windows[w]["agent_ids"])
+            targets = list(range(a))
+            rng.shuffle(targets)
+            while targets:
+                take = targets[: self.batch - have]
+                targets = targets[len(take):]
+                current.append((w, sorted(take)))
+                have += len(take)
+                if have == self.batch:
+                    plan.append(current)
+                    current, have = [], 0
+        if current:
+            plan.append(current)
+        flips = [rng.random() < 0.5 for _ in range(len(plan))]
+        for k in range(start, len(plan)):
+            yield k, len(plan), self._make(plan[k], flips[k] and self.flip)
+
+    def _make(self, items, flip: bool) -> dict[str, torch.Tensor]:
+        parts = []
+        for w, keep in items:
+            win = self.windows[w]
+            pos = win["positions"]
+            if flip:
+                pos = pos * np.array([1.0, -1.0])
+            r = vp.rasterize(pos[:, : self.t_obs], future=pos[:, self.t_obs:], widths=win["widths"],
+                             config=self.config)
+            parts.append(_select_targets(r, np.asarray(keep, dtype=np.int64)))
+        return _concat(parts)
