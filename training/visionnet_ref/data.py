@@ -119,7 +119,8 @@ class Batches:
             pos = win["positions"]
             if flip:
                 pos = pos * np.array([1.0, -1.0])
-            r = vp.rasterize(pos[:, : self.t_obs], future=pos[:, self.t_obs:], widths=win["widths"],
-                             config=self.config)
+            r = vp.rasterize(np.ascontiguousarray(pos[:, : self.t_obs]),
+                             future=np.ascontiguousarray(pos[:, self.t_obs:]),
+                             widths=win["widths"], config=self.config)
             parts.append(_select_targets(r, np.asarray(keep, dtype=np.int64)))
         return _concat(parts)

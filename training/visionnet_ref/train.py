@@ -200,7 +200,7 @@ def main(argv=None) -> int:
             loss["total"].backward()
             opt.step()
             for name, v in loss.items():
-                sums[name] = sums.get(name, 0.0) + float(v)
+                sums[name] = sums.get(name, 0.0) + float(v.detach())
             count[0] += 1
             state["step"] += 1
             state["elapsed_s"] = elapsed0 + time.time() - t_start

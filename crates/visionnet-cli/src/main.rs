@@ -1,4 +1,166 @@
-//! `visionnet`: command-line front of the VisionNet engine.
-fn main() {
-    println!("visionnet {}", env!("CARGO_PKG_VERSION"));
+//! `visionnet`: command-line front of the VisionNet engine. It parses, calls
+//! `visionnet-core`, and prints; every idea of the model lives in the core crate.
+
+mod common;
+mod eval;
+mod info;
+mod predict;
+mod render;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand, ValueEnum};
+
+use common::Failure;
+
+const AFTER_HELP: &str = "\
+Exit codes:
+  0  success
+  1  failure while running (writing output, internal error)
+  2  bad input or usage (unreadable or malformed tracks or weights file, bad option)
+
+Weights: without --weights the built-in `visionnet-compact` weights are used
+(weights/visionnet-compact.safetensors, compiled into this binary). Until a trained file is
+shipped these are an untrained random initialisation: `visionnet info` shows `trained: false`
+in the training metadata, and their predictions are meaningless.";
+
+/// VisionNet motion prediction: turn observed tracks into occupancy grid maps and
+/// predict the next positions of every agent.
+#[derive(Parser, Debug)]
+#[command(name = "visionnet", version, about, after_help = AFTER_HELP)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Evaluate a predictor on a fold's test split (ADE/FDE/MSE, Social-GAN windows).
+    #[command(after_help = AFTER_HELP)]
+    Eval(EvalArgs),
+    /// Predict the next positions of every agent seen in the last observed frames.
+    #[command(after_help = AFTER_HELP)]
+    Predict(PredictArgs),
+    /// Show a weights file: preset, config, parameter counts, training metadata.
+    #[command(after_help = AFTER_HELP)]
+    Info(InfoArgs),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ModelKind {
+    /// The network (built-in weights unless --weights).
+    Visionnet,
+    /// Constant velocity: the last observed step repeated.
+    Cv,
+    /// x and y each fitted by least squares against time, extrapolated.
+    Linear,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct EvalArgs {
+    /// Data folder holding one folder per fold, each with test/ tracks files. Default:
+    /// $VISIONNET_DATA, else ../shared/data/eth_ucy searched from the current directory and
+    /// from the executable's folders upwards.
+    #[arg(long, value_name = "DIR")]
+    pub data: Option<PathBuf>,
+    /// Fold to evaluate (a folder of DIR, e.g. eth, hotel, univ, zara1, zara2).
+    #[arg(long)]
+    pub fold: String,
+    /// Predictor.
+    #[arg(long, value_enum, default_value = "visionnet")]
+    pub model: ModelKind,
+    /// Weights file for --model visionnet (default: the built-in weights).
+    #[arg(long, value_name = "W")]
+    pub weights: Option<PathBuf>,
+    /// Print the report as JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
+    /// Worker threads (default: $RAYON_NUM_THREADS, else all CPUs).
+    #[arg(long, value_name = "N")]
+    pub threads: Option<usize>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Format {
+    Csv,
+    Json,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct PredictArgs {
+    /// Tracks file: CSV with header `frame,agent_id,x,y[,width][,type]`, or ETH/UCY
+    /// `frame ped x y` (whitespace); `-` reads standard input.
+    #[arg(value_name = "TRACKS")]
+    pub tracks: PathBuf,
+    /// Observe the T_obs frames ending at this frame id (default: the last T_obs frames).
+    #[arg(long, value_name = "FRAME")]
+    pub at: Option<i64>,
+    /// Weights file (default: the built-in weights).
+    #[arg(long, value_name = "W")]
+    pub weights: Option<PathBuf>,
+    /// Output format: CSV rows `frame,agent_id,x,y`, or JSON.
+    #[arg(long, value_enum, default_value = "csv")]
+    pub format: Format,
+    /// Write to FILE (atomically: a temporary file in the same folder, then renamed)
+    /// instead of standard output.
+    #[arg(long, value_name = "FILE")]
+    pub out: Option<PathBuf>,
+    /// Worker threads (default: $RAYON_NUM_THREADS, else all CPUs).
+    #[arg(long, value_name = "N")]
+    pub threads: Option<usize>,
+    /// Seconds between consecutive frames of the input (default: the model's dt, 0.4 s
+    /// for ETH/UCY at 2.5 Hz). Used for speeds and accelerations.
+    #[arg(long, value_name = "S")]
+    pub dt: Option<f64>,
+    /// Write one PNG per target into DIR: observed track and predictions (top), predicted
+    /// OGMs every other step, filtered GDAS M_c*D, and the ground truth when the file holds
+    /// the future frames.
+    #[arg(long, value_name = "DIR")]
+    pub render: Option<PathBuf>,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct InfoArgs {
+    /// Weights file (default: the built-in weights).
+    #[arg(value_name = "WEIGHTS")]
+    pub weights: Option<PathBuf>,
+    /// Print as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn run(cli: Cli) -> Result<(), Failure> {
+    match cli.command {
+        Command::Eval(args) => eval::run(&args),
+        Command::Predict(args) => predict::run(&args),
+        Command::Info(args) => info::run(&args),
+    }
+}
+
+/// The error and its causes on one line, leaving out a cause its parent already quotes
+/// (core errors print their source inline).
+fn message(error: &anyhow::Error) -> String {
+    let mut text = String::new();
+    for cause in error.chain() {
+        let part = cause.to_string();
+        if !text.contains(&part) {
+            if !text.is_empty() {
+                text.push_str(": ");
+            }
+            text.push_str(&part);
+        }
+    }
+    text
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(failure) => {
+            eprintln!("visionnet: error: {}", message(&failure.error));
+            ExitCode::from(failure.code)
+        }
+    }
 }

@@ -1,1 +1,299 @@
-//! From observed tracks to per-target network inputs.
+//! From observed tracks to per-target network inputs ([`NetworkInputs`], SPEC §2-4).
+//!
+//! Every agent is a target, in input order. For target `i` the interaction pairs are agent `i`
+//! itself (always) and every other agent whose observed positions all lie inside `i`'s grid
+//! (the range filter of SPEC §3); pair rows are grouped by target in increasing target order,
+//! agents in input order within a target. Rasterisation runs in parallel over targets on the
+//! current rayon pool; the result does not depend on the number of threads.
+
+use ndarray::{Array2, Array3, Array4};
+use rayon::prelude::*;
+
+use crate::config::Config;
+use crate::error::{Error, Result};
+use crate::frame::{Grid, TargetFrame};
+use crate::inputs::{GroundTruth, NetworkInputs};
+use crate::kinematics::{motion_states, travel, MotionState};
+use crate::raster::{draw_basic_dis, draw_noise_dis, draw_ogm};
+
+/// The observed track of one agent.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AgentHistory {
+    /// Agent id from the tracks file.
+    pub id: i64,
+    /// `T_obs` world positions, oldest first.
+    pub positions: Vec<[f64; 2]>,
+    /// Width in metres (B-DIS).
+    pub width: f64,
+}
+
+/// Network inputs and the frame of each target (to map outputs back to the world).
+#[derive(Debug, Clone)]
+pub struct SceneInputs {
+    pub inputs: NetworkInputs,
+    /// `frames[i]`: the frame of target `i`.
+    pub frames: Vec<TargetFrame>,
+}
+
+/// The frame of a target: origin at its last observed position, x along its last heading.
+pub fn target_frame(positions: &[[f64; 2]], dt: f64) -> TargetFrame {
+    let states = motion_states(positions, dt);
+    let last = positions.len() - 1;
+    TargetFrame::new(positions[last], states[last].theta)
+}
+
+fn check_agents(config: &Config, agents: &[AgentHistory]) -> Result<()> {
+    for (k, a) in agents.iter().enumerate() {
+        let name = || format!("agents[{k}] (id {})", a.id);
+        if a.positions.len() != config.t_obs {
+            return Err(Error::invalid(
+                name(),
+                format!(
+                    "{} observed positions, t_obs = {}",
+                    a.positions.len(),
+                    config.t_obs
+                ),
+            ));
+        }
+        if a.positions.iter().flatten().any(|v| !v.is_finite()) {
+            return Err(Error::invalid(name(), "position is NaN or infinite"));
+        }
+        if !(a.width.is_finite() && a.width > 0.0) {
+            return Err(Error::invalid(
+                name(),
+                format!("width {} must be positive", a.width),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Builds the network inputs of every agent as a target.
+pub fn build_inputs(config: &Config, agents: &[AgentHistory]) -> Result<SceneInputs> {
+    config.validate()?;
+    check_agents(config, agents)?;
+    let t_obs = config.t_obs;
+    let grid = Grid::new(config);
+    let n_cells = grid.size * grid.size;
+    let step_len = t_obs * n_cells;
+
+    let states: Vec<Vec<MotionState>> = agents
+        .iter()
+        .map(|a| motion_states(&a.positions, config.dt))
+        .collect();
+    let frames: Vec<TargetFrame> = agents
+        .iter()
+        .zip(&states)
+        .map(|(a, s)| TargetFrame::new(a.positions[t_obs - 1], s[t_obs - 1].theta))
+        .collect();
+
+    // Pairs (target, agent) after the range filter.
+    let mut pairs: Vec<(usize, usize)> = Vec::new();
+    let mut self_pair = Vec::with_capacity(agents.len());
+    for (i, frame) in frames.iter().enumerate() {
+        for (j, a) in agents.iter().enumerate() {
+            if j == i {
+                self_pair.push(pairs.len());
+                pairs.push((i, j));
+            } else if a
+                .positions
+                .iter()
+                .all(|&p| grid.contains(frame.to_local(p)))
+            {
+                pairs.push((i, j));
+            }
+        }
+    }
+    let n = agents.len();
+    let p = pairs.len();
+
+    let mut ogm = Array4::<f32>::zeros((n, t_obs, grid.size, grid.size));
+    let mut basic = Array4::<f32>::zeros((p, t_obs, grid.size, grid.size));
+    let mut noise = Array4::<f32>::zeros((p, t_obs, grid.size, grid.size));
+    let mut features = Array3::<f32>::zeros((p, t_obs, 6));
+    ogm.as_slice_mut()
+        .expect("fresh array is contiguous")
+        .par_chunks_mut(step_len)
+        .zip(agents.par_iter().zip(frames.par_iter()))
+        .for_each(|(out, (agent, frame))| {
+            for (t, &pos) in agent.positions.iter().enumerate() {
+                draw_ogm(
+                    &grid,
+                    &mut out[t * n_cells..(t + 1) * n_cells],
+                    frame.to_local(pos),
+                );
+            }
+        });
+
+    let dt = config.dt;
+    let extent = config.extent_m;
+    let basic_slice = basic.as_slice_mut().expect("contiguous");
+    let noise_slice = noise.as_slice_mut().expect("contiguous");
+    let feature_slice = features.as_slice_mut().expect("contiguous");
+    basic_slice
+        .par_chunks_mut(step_len)
+        .zip(noise_slice.par_chunks_mut(step_len))
+        .zip(feature_slice.par_chunks_mut(t_obs * 6))
+        .zip(pairs.par_iter())
+        .for_each(|(((b, d), f), &(i, j))| {
+            let frame = &frames[i];
+            let agent = &agents[j];
+            for (t, (&pos, s)) in agent.positions.iter().zip(&states[j]).enumerate() {
+                let q = frame.to_local(pos);
+                let theta = frame.angle_to_local(s.theta);
+                let mu = travel(s, dt);
+                let cells = t * n_cells..(t + 1) * n_cells;
+                draw_basic_dis(&grid, &mut b[cells.clone()], q, theta, mu, agent.width);
+                draw_noise_dis(&grid, &mut d[cells], q, theta, mu);
+                let row = [
+                    q[0] / extent,
+                    q[1] / extent,
+                    s.v,
+                    s.a,
+                    theta.cos(),
+                    theta.sin(),
+                ];
+                for (k, v) in row.into_iter().enumerate() {
+                    f[t * 6 + k] = v as f32;
+                }
+            }
+        });
+
+    Ok(SceneInputs {
+        inputs: NetworkInputs {
+            ogm,
+            features,
+            basic_dis: basic,
+            noise_dis: noise,
+            pair_target: pairs.iter().map(|&(i, _)| i).collect(),
+            self_pair,
+        },
+        frames,
+    })
+}
+
+/// The ground truth of SPEC §6: future OGMs `O_gt` `[N, T, H, W]` in each target's frame and
+/// the range indicator `valid` `[N, T]` (1 where the ground-truth position lies in the grid).
+pub fn build_ground_truth(
+    config: &Config,
+    frames: &[TargetFrame],
+    futures: &[Vec<[f64; 2]>],
+) -> Result<GroundTruth> {
+    let t = config.t_future();
+    if frames.len() != futures.len() {
+        return Err(Error::shape("futures", &[frames.len()], &[futures.len()]));
+    }
+    for (i, f) in futures.iter().enumerate() {
+        if f.len() != t {
+            return Err(Error::shape(format!("futures[{i}]"), &[t], &[f.len()]));
+        }
+        if f.iter().flatten().any(|v| !v.is_finite()) {
+            return Err(Error::invalid(
+                format!("futures[{i}]"),
+                "NaN or infinite position",
+            ));
+        }
+    }
+    let grid = Grid::new(config);
+    let n_cells = grid.size * grid.size;
+    let n = frames.len();
+    let mut ogm = Array4::<f32>::zeros((n, t, grid.size, grid.size));
+    let mut valid = Array2::<f32>::zeros((n, t));
+    ogm.as_slice_mut()
+        .expect("contiguous")
+        .par_chunks_mut(t * n_cells)
+        .zip(valid.as_slice_mut().expect("contiguous").par_chunks_mut(t))
+        .zip(frames.par_iter().zip(futures.par_iter()))
+        .for_each(|((out, ok), (frame, future))| {
+            for (s, &pos) in future.iter().enumerate() {
+                let q = frame.to_local(pos);
+                draw_ogm(&grid, &mut out[s * n_cells..(s + 1) * n_cells], q);
+                ok[s] = if grid.contains(q) { 1.0 } else { 0.0 };
+            }
+        });
+    Ok(GroundTruth { ogm, valid })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn line(id: i64, start: [f64; 2], step: [f64; 2]) -> AgentHistory {
+        AgentHistory {
+            id,
+            positions: (0..8)
+                .map(|t| [start[0] + step[0] * t as f64, start[1] + step[1] * t as f64])
+                .collect(),
+            width: 0.5,
+        }
+    }
+
+    #[test]
+    fn pairs_follow_the_range_filter() {
+        let config = Config::compact();
+        let agents = vec![
+            line(1, [0.0, 0.0], [0.4, 0.0]),
+            line(2, [0.0, 2.0], [0.4, 0.0]),
+            line(3, [100.0, 0.0], [0.0, 0.4]),
+        ];
+        let s = build_inputs(&config, &agents).unwrap();
+        let inputs = &s.inputs;
+        inputs.validate(8, 64).unwrap();
+        assert_eq!(inputs.pair_target, vec![0, 0, 1, 1, 2]);
+        // Agents keep input order within a target: target 1's own row comes after agent 0's.
+        assert_eq!(inputs.self_pair, vec![0, 3, 4]);
+        // Target 0 moves along +x: its frame is the world translated to (2.8, 0).
+        assert!((s.frames[0].heading).abs() < 1e-12);
+        let f: Vec<f32> = inputs.features.slice(ndarray::s![1, 7, ..]).to_vec();
+        assert!((f[0] as f64 - 0.0).abs() < 1e-6 && (f[1] as f64 - 2.0 / 16.0).abs() < 1e-6);
+        assert!((f[2] - 1.0).abs() < 1e-6 && f[3].abs() < 1e-6 && (f[4] - 1.0).abs() < 1e-6);
+        // The target's own last OGM peaks at the origin cell (16, 32) of its grid.
+        assert!(inputs.ogm[[0, 7, 16, 32]] > 0.7);
+        let max = inputs.basic_dis.iter().cloned().fold(0f32, f32::max);
+        assert_eq!(max, 1.0);
+    }
+
+    #[test]
+    fn deterministic_across_thread_counts() {
+        let config = Config::compact();
+        let agents: Vec<_> = (0..6)
+            .map(|k| line(k, [k as f64, 0.5 * k as f64], [0.3, 0.1 * k as f64]))
+            .collect();
+        let run = |threads| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| build_inputs(&config, &agents).unwrap())
+        };
+        let (a, b) = (run(1), run(3));
+        assert_eq!(a.inputs.basic_dis, b.inputs.basic_dis);
+        assert_eq!(a.inputs.noise_dis, b.inputs.noise_dis);
+        assert_eq!(a.inputs.features, b.inputs.features);
+        assert_eq!(a.inputs.ogm, b.inputs.ogm);
+    }
+
+    #[test]
+    fn ground_truth_marks_out_of_range_steps() {
+        let config = Config::compact();
+        let frames = vec![TargetFrame::new([0.0, 0.0], 0.0)];
+        let future: Vec<[f64; 2]> = (1..=12).map(|t| [t as f64, 0.0]).collect();
+        let gt = build_ground_truth(&config, &frames, &[future]).unwrap();
+        let valid: Vec<f32> = gt.valid.iter().cloned().collect();
+        assert_eq!(valid[..11], [1.0; 11]);
+        assert_eq!(valid[11], 0.0); // x = 12 m is past (1 - anchor) E = 12 m
+        assert!(gt.ogm[[0, 0, 20, 32]] > 0.7);
+        assert!(build_ground_truth(&config, &frames, &[vec![]]).is_err());
+    }
+
+    #[test]
+    fn bad_agents_are_rejected() {
+        let config = Config::compact();
+        let mut a = line(1, [0.0, 0.0], [0.1, 0.0]);
+        a.positions.pop();
+        assert!(build_inputs(&config, &[a]).is_err());
+        let mut a = line(1, [0.0, 0.0], [0.1, 0.0]);
+        a.positions[3][0] = f64::NAN;
+        assert!(build_inputs(&config, &[a]).is_err());
+    }
+}

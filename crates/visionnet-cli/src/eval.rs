@@ -1,0 +1,97 @@
+//! `visionnet eval`: a predictor on a fold's test split.
+
+use anyhow::anyhow;
+use indicatif::{ProgressBar, ProgressStyle};
+use visionnet_core::baselines::{ConstantVelocity, Linear};
+use visionnet_core::evaluate::{evaluate_fold, list_folds, EvalOptions, FoldReport, Predictor};
+use visionnet_core::Config;
+
+use crate::common::{default_data_dir, load_model, Failure, InputContext};
+use crate::{EvalArgs, ModelKind};
+
+pub fn run(args: &EvalArgs) -> Result<(), Failure> {
+    let data = match &args.data {
+        Some(d) => d.clone(),
+        None => default_data_dir().ok_or_else(|| {
+            Failure::input(anyhow!(
+                "no data folder: pass --data DIR or set VISIONNET_DATA \
+                 (../shared/data/eth_ucy was not found)"
+            ))
+        })?,
+    };
+    if !data.join(&args.fold).join("test").is_dir() {
+        let folds = list_folds(&data).bad_input()?;
+        return Err(Failure::input(anyhow!(
+            "{}: no fold `{}` with a test/ folder (folds: {})",
+            data.display(),
+            args.fold,
+            if folds.is_empty() {
+                "none".to_string()
+            } else {
+                folds.join(", ")
+            }
+        )));
+    }
+    if args.weights.is_some() && args.model != ModelKind::Visionnet {
+        return Err(Failure::input(anyhow!(
+            "--weights applies to --model visionnet only"
+        )));
+    }
+    let pool = visionnet_core::threads::build_pool(args.threads).bad_input()?;
+    let network;
+    let (predictor, options): (&dyn Predictor, EvalOptions) = match args.model {
+        ModelKind::Visionnet => {
+            network = load_model(args.weights.as_deref())?;
+            let options = EvalOptions::from_config(network.config());
+            (&network, options)
+        }
+        ModelKind::Cv => (
+            &ConstantVelocity,
+            EvalOptions::from_config(&Config::compact()),
+        ),
+        ModelKind::Linear => (&Linear, EvalOptions::from_config(&Config::compact())),
+    };
+
+    let bar = ProgressBar::new(0);
+    bar.set_style(
+        ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} windows ({eta})")
+            .map_err(anyhow::Error::from)?
+            .progress_chars("=> "),
+    );
+    bar.set_message(format!("{} on {}", predictor.name(), args.fold));
+    let progress = |done: usize, total: usize| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    };
+    let report = pool.install(|| evaluate_fold(predictor, &data, &args.fold, &options, &progress));
+    bar.finish_and_clear();
+    let report = report.bad_input()?;
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&report).map_err(anyhow::Error::from)?
+        );
+    } else {
+        print_table(&report);
+    }
+    Ok(())
+}
+
+fn print_table(report: &FoldReport) {
+    println!("{} on {}/{}", report.predictor, report.fold, report.split);
+    println!(
+        "{:<24} {:>8} {:>8} {:>8} {:>8} {:>10}",
+        "file", "windows", "targets", "ADE", "FDE", "MSE"
+    );
+    let row = |r: &visionnet_core::evaluate::FileReport| {
+        let mse = r.mse.map_or("-".to_string(), |m| format!("{m:.3e}"));
+        println!(
+            "{:<24} {:>8} {:>8} {:>8.3} {:>8.3} {:>10}",
+            r.file, r.windows, r.targets, r.ade, r.fde, mse
+        );
+    };
+    for r in &report.files {
+        row(r);
+    }
+    row(&report.overall);
+}

@@ -1,0 +1,250 @@
+//! The real `visionnet` binary on real files: output rows and frame ids, formats, the atomic
+//! `--out`, `--render`, `eval` and `info`, and the exit codes of bad input.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_visionnet"))
+}
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn example() -> PathBuf {
+    repo().join("examples/zara_crossing.csv")
+}
+
+fn eth_ucy() -> Option<PathBuf> {
+    let dir = repo().join("../shared/data/eth_ucy");
+    if dir.is_dir() {
+        Some(dir)
+    } else {
+        eprintln!("skipped: {} is absent", dir.display());
+        None
+    }
+}
+
+fn run(cmd: &mut Command) -> (i32, String, String) {
+    let Output {
+        status,
+        stdout,
+        stderr,
+    } = cmd.output().expect("the binary runs");
+    (
+        status.code().unwrap_or(-1),
+        String::from_utf8(stdout).unwrap(),
+        String::from_utf8(stderr).unwrap(),
+    )
+}
+
+#[test]
+fn predict_csv_continues_the_frame_ids() {
+    let (code, out, err) = run(bin().arg("predict").arg(example()).args(["--threads", "2"]));
+    assert_eq!(code, 0, "{err}");
+    let mut lines = out.lines();
+    assert_eq!(lines.next(), Some("frame,agent_id,x,y"));
+    let rows: Vec<Vec<String>> = lines
+        .map(|l| l.split(',').map(String::from).collect())
+        .collect();
+    // 11 agents seen in all of the last 8 frames (5310..=5380, step 10), 12 steps each.
+    assert_eq!(rows.len(), 11 * 12);
+    let frames: std::collections::BTreeSet<i64> =
+        rows.iter().map(|r| r[0].parse().unwrap()).collect();
+    assert_eq!(frames, (1..=12).map(|k| 5380 + 10 * k).collect());
+    for r in &rows {
+        assert_eq!(r.len(), 4);
+        assert!(r[2].parse::<f64>().unwrap().is_finite());
+        assert!(r[3].parse::<f64>().unwrap().is_finite());
+    }
+}
+
+#[test]
+fn predict_at_json_and_atomic_out() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("pred.json");
+    let (code, stdout, err) = run(bin()
+        .arg("predict")
+        .arg(example())
+        .args(["--at", "5360", "--format", "json", "--out"])
+        .arg(&out));
+    assert_eq!(code, 0, "{err}");
+    assert!(stdout.is_empty());
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(v["observed_frames"][7], 5360);
+    assert_eq!(v["predicted_frames"][0], 5370);
+    assert_eq!(v["agents"].as_array().unwrap().len(), 11);
+    assert_eq!(v["agents"][0]["predicted"].as_array().unwrap().len(), 12);
+    // Only the output itself is left in the folder: the temporary file was renamed.
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+}
+
+#[test]
+fn predict_reads_stdin_and_notes_skipped_agents() {
+    use std::io::Write;
+    let mut text = String::new();
+    for f in 0..8 {
+        text += &format!(
+            "{}\t1.0\t{}\t0\n{}\t2.0\t0\t{}\n",
+            f * 10,
+            0.4 * f as f64,
+            f * 10,
+            0.3 * f as f64
+        );
+    }
+    text += "70\t3.0\t5\t5\n";
+    let mut child = bin()
+        .args(["predict", "-"])
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(text.as_bytes())
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(0));
+    let stdout = String::from_utf8(out.stdout).unwrap();
+    assert_eq!(stdout.lines().count(), 1 + 2 * 12);
+    assert!(stdout.lines().nth(1).unwrap().starts_with("80,1,"));
+    let stderr = String::from_utf8(out.stderr).unwrap();
+    assert!(stderr.contains("skipped agent(s) 3"), "{stderr}");
+}
+
+#[test]
+fn render_writes_one_png_per_target() {
+    let Some(data) = eth_ucy() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let (code, _, err) = run(bin()
+        .arg("predict")
+        .arg(data.join("eth/test/biwi_eth.txt"))
+        .args(["--at", "1000", "--render"])
+        .arg(dir.path()));
+    assert_eq!(code, 0, "{err}");
+    let mut names: Vec<String> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    assert_eq!(
+        names,
+        ["agent_2.png", "agent_3.png", "agent_6.png", "agent_7.png"]
+    );
+    let png = std::fs::read(dir.path().join("agent_2.png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+}
+
+#[test]
+fn bad_input_exits_with_2() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.csv");
+    std::fs::write(&bad, "frame,agent_id,x,y\n1,2,3,4\n2,2,oops,4\n").unwrap();
+    let (code, _, err) = run(bin().arg("predict").arg(&bad));
+    assert_eq!(code, 2);
+    assert!(err.starts_with("visionnet: error: "), "{err}");
+    assert!(
+        err.contains("bad.csv:3: x: `oops` is not a number"),
+        "{err}"
+    );
+
+    let (code, _, err) = run(bin().arg("predict").arg(dir.path().join("missing.csv")));
+    assert_eq!(code, 2);
+    assert!(err.contains("missing.csv"), "{err}");
+
+    let (code, _, err) = run(bin().arg("predict").arg(example()).args(["--at", "5300"]));
+    assert_eq!(code, 2, "{err}");
+    let (code, _, _) = run(bin().arg("predict").arg(example()).args(["--dt", "-1"]));
+    assert_eq!(code, 2);
+    let (code, _, _) = run(bin()
+        .arg("predict")
+        .arg(example())
+        .args(["--weights"])
+        .arg(&bad));
+    assert_eq!(code, 2);
+    let (code, _, _) = run(bin().args(["frobnicate"]));
+    assert_eq!(code, 2);
+    let (code, _, err) = run(bin()
+        .args(["eval", "--fold", "nope", "--model", "cv", "--data"])
+        .arg(dir.path()));
+    assert_eq!(code, 2);
+    assert!(err.contains("no fold `nope`"), "{err}");
+}
+
+#[test]
+fn eval_baseline_table_and_json() {
+    let Some(data) = eth_ucy() else { return };
+    let (code, out, err) = run(bin()
+        .args(["eval", "--fold", "eth", "--model", "cv", "--data"])
+        .arg(&data));
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("biwi_eth.txt"), "{out}");
+    let (code, out, err) = run(bin()
+        .args([
+            "eval", "--fold", "hotel", "--model", "linear", "--json", "--data",
+        ])
+        .arg(&data));
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["overall"]["windows"], 301);
+    assert_eq!(v["overall"]["targets"], 1053);
+    assert!(v["overall"]["mse"].is_null());
+}
+
+#[test]
+fn eval_network_on_a_small_fold_gives_mse() {
+    let dir = tempfile::tempdir().unwrap();
+    let test = dir.path().join("tiny/test");
+    std::fs::create_dir_all(&test).unwrap();
+    // Three straight walkers over 21 frames: two 20-frame windows of three targets.
+    let mut text = String::from("frame,agent_id,x,y\n");
+    for f in 0..21 {
+        for a in 0..3 {
+            text += &format!("{},{},{},{}\n", f * 10, a, 0.4 * f as f64, a as f64);
+        }
+    }
+    std::fs::write(test.join("a.csv"), text).unwrap();
+    let (code, out, err) = run(bin()
+        .args(["eval", "--fold", "tiny", "--json", "--data"])
+        .arg(dir.path()));
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["overall"]["windows"], 2);
+    assert_eq!(v["overall"]["targets"], 6);
+    assert!(v["overall"]["mse"].as_f64().unwrap() >= 0.0);
+}
+
+#[test]
+fn info_shows_config_and_parameters() {
+    let (code, out, err) = run(bin().args(["info", "--json"]));
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["preset"], "compact");
+    assert_eq!(v["config"]["grid"], 64);
+    assert!(v["parameters"]["prediction"].as_u64().unwrap() > 0);
+    let (code, out, _) = run(bin()
+        .arg("info")
+        .arg(repo().join("weights/visionnet-compact.safetensors")));
+    assert_eq!(code, 0);
+    assert!(
+        out.contains("parameters") && out.contains("training"),
+        "{out}"
+    );
+    let (code, _, out) = run(bin().args(["--help"]));
+    assert_eq!(code, 0, "{out}");
+}
+
+#[test]
+fn help_documents_exit_codes_and_untrained_weights() {
+    let (code, out, _) = run(bin().args(["predict", "--help"]));
+    assert_eq!(code, 0);
+    assert!(
+        out.contains("Exit codes") && out.contains("untrained"),
+        "{out}"
+    );
+}

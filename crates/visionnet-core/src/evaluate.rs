@@ -1,0 +1,335 @@
+//! Evaluation under the Social-GAN window protocol: ADE/FDE/MSE of a predictor on a fold.
+//!
+//! A data folder holds one folder per fold; a fold's `test/` (and `train/`, `val/`) hold
+//! tracks files. Every file is cut into windows of `t_pred` frames at stride 1 (SPEC §1); the
+//! predictor sees the first `t_obs` positions of every agent of a window and predicts the rest
+//! for each of them as a target. Errors are pooled over all targets of the fold.
+
+use std::path::{Path, PathBuf};
+
+use ndarray::Array4;
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::config::Config;
+use crate::data::{read_tracks_path, windows};
+use crate::error::{Error, Result};
+use crate::frame::TargetFrame;
+use crate::metrics::ErrorSums;
+use crate::scene::{build_ground_truth, AgentHistory};
+
+/// Predicted maps, for MSE: `maps` `[N, T, H, W]` (the sigmoid maps), drawn in `frames` on the
+/// grid of `config`.
+#[derive(Debug, Clone)]
+pub struct PredictedMaps {
+    pub config: Config,
+    pub frames: Vec<TargetFrame>,
+    pub maps: Array4<f32>,
+}
+
+/// What a predictor returns for the agents of one scene.
+#[derive(Debug, Clone)]
+pub struct Prediction {
+    /// `positions[i][t]`: world position of agent `i` at future step `t`.
+    pub positions: Vec<Vec<[f64; 2]>>,
+    /// The predicted occupancy maps, when the predictor makes them.
+    pub maps: Option<PredictedMaps>,
+}
+
+impl Prediction {
+    /// A prediction with positions only.
+    pub fn positions(positions: Vec<Vec<[f64; 2]>>) -> Self {
+        Self {
+            positions,
+            maps: None,
+        }
+    }
+}
+
+/// Anything that predicts future positions from observed histories.
+pub trait Predictor: Sync {
+    /// Name shown in reports.
+    fn name(&self) -> String;
+    /// Predicts `t_future` world positions for every agent of `agents` (each a target),
+    /// in input order.
+    fn predict(&self, agents: &[AgentHistory], t_future: usize) -> Result<Prediction>;
+}
+
+/// Protocol settings of an evaluation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EvalOptions {
+    pub t_obs: usize,
+    pub t_pred: usize,
+    /// Window stride in frames (the protocol: 1).
+    pub stride: usize,
+    /// Agent width when a file gives none.
+    pub default_width: f64,
+}
+
+impl EvalOptions {
+    /// The protocol for a model config (stride 1).
+    pub fn from_config(config: &Config) -> Self {
+        Self {
+            t_obs: config.t_obs,
+            t_pred: config.t_pred,
+            stride: 1,
+            default_width: config.width,
+        }
+    }
+}
+
+impl Default for EvalOptions {
+    fn default() -> Self {
+        Self::from_config(&Config::compact())
+    }
+}
+
+/// Metrics of one file (or of a whole fold).
+#[derive(Debug, Clone, Serialize)]
+pub struct FileReport {
+    /// File name (or `all`).
+    pub file: String,
+    pub windows: usize,
+    pub targets: usize,
+    pub ade: f64,
+    pub fde: f64,
+    /// `None` when the predictor gives no maps.
+    pub mse: Option<f64>,
+}
+
+/// Metrics of a predictor on a fold's split.
+#[derive(Debug, Clone, Serialize)]
+pub struct FoldReport {
+    pub predictor: String,
+    pub fold: String,
+    pub split: String,
+    pub files: Vec<FileReport>,
+    pub overall: FileReport,
+}
+
+/// The folds of a data folder: every sub-folder whose `test/` holds at least one file, sorted.
+pub fn list_folds(dir: &Path) -> Result<Vec<String>> {
+    let entries = std::fs::read_dir(dir).map_err(|source| Error::Io {
+        path: dir.to_path_buf(),
+        source,
+    })?;
+    let mut folds = Vec::new();
+    for entry in entries.flatten() {
+        let path = entry.path();
+        if path.is_dir()
+            && split_files(dir, &entry.file_name().to_string_lossy(), "test")
+                .is_ok_and(|f| !f.is_empty())
+        {
+            folds.push(entry.file_name().to_string_lossy().into_owned());
+        }
+    }
+    folds.sort();
+    Ok(folds)
+}
+
+/// The tracks files of `DIR/FOLD/SPLIT/`, sorted by name (hidden files skipped).
+pub fn split_files(dir: &Path, fold: &str, split: &str) -> Result<Vec<PathBuf>> {
+    let folder = dir.join(fold).join(split);
+    let entries = std::fs::read_dir(&folder).map_err(|source| Error::Io {
+        path: folder.clone(),
+        source,
+    })?;
+    let mut files: Vec<PathBuf> = entries
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| {
+            p.is_file()
+                && !p
+                    .file_name()
+                    .is_some_and(|n| n.to_string_lossy().starts_with('.'))
+        })
+        .collect();
+    files.sort();
+    Ok(files)
+}
+
+/// Scores one window; returns its error sums.
+fn score_window(
+    predictor: &dyn Predictor,
+    agents: &[AgentHistory],
+    futures: &[Vec<[f64; 2]>],
+) -> Result<ErrorSums> {
+    let t_future = futures.first().map_or(0, |f| f.len());
+    let prediction = predictor.predict(agents, t_future)?;
+    if prediction.positions.len() != agents.len()
+        || prediction.positions.iter().any(|p| p.len() != t_future)
+    {
+        return Err(Error::invalid(
+            format!("predictor `{}`", predictor.name()),
+            format!(
+                "returned {} tracks for {} agents (each must have {} steps)",
+                prediction.positions.len(),
+                agents.len(),
+                t_future
+            ),
+        ));
+    }
+    let mut sums = ErrorSums::default();
+    for (p, t) in prediction.positions.iter().zip(futures) {
+        sums.add_track(p, t);
+    }
+    if let Some(maps) = &prediction.maps {
+        let gt = build_ground_truth(&maps.config, &maps.frames, futures)?;
+        if gt.ogm.shape() != maps.maps.shape() {
+            return Err(Error::shape(
+                "predicted maps",
+                gt.ogm.shape(),
+                maps.maps.shape(),
+            ));
+        }
+        sums.add_maps(maps.maps.view(), gt.ogm.view());
+    }
+    Ok(sums)
+}
+
+/// Evaluates `predictor` on the files of `DIR/FOLD/SPLIT/`. `progress(done, total)` is called
+/// from the calling thread as windows complete (total = all windows of the split).
+pub fn evaluate_split(
+    predictor: &dyn Predictor,
+    dir: &Path,
+    fold: &str,
+    split: &str,
+    options: &EvalOptions,
+    progress: &dyn Fn(usize, usize),
+) -> Result<FoldReport> {
+    if options.t_obs == 0 || options.t_pred <= options.t_obs {
+        return Err(Error::invalid(
+            "eval options",
+            format!(
+                "t_pred = {} must exceed t_obs = {} > 0",
+                options.t_pred, options.t_obs
+            ),
+        ));
+    }
+    let files = split_files(dir, fold, split)?;
+    if files.is_empty() {
+        return Err(Error::Tracks {
+            file: dir.join(fold).join(split).display().to_string(),
+            reason: "no tracks files".into(),
+        });
+    }
+    let mut per_file = Vec::new();
+    for path in &files {
+        let tracks = read_tracks_path(path)?;
+        let w = windows(
+            &tracks,
+            options.t_pred,
+            options.stride,
+            options.default_width,
+        );
+        per_file.push((path, w));
+    }
+    let total: usize = per_file.iter().map(|(_, w)| w.len()).sum();
+    progress(0, total);
+    // Chunks keep the progress callback on this thread; sums are merged in window order, so
+    // the result does not depend on the number of threads.
+    const CHUNK: usize = 32;
+    let mut done = 0;
+    let mut overall = ErrorSums::default();
+    let mut reports = Vec::new();
+    for (path, wins) in &per_file {
+        let mut file_sums = ErrorSums::default();
+        for chunk in wins.chunks(CHUNK) {
+            let sums: Vec<Result<ErrorSums>> = chunk
+                .par_iter()
+                .map(|w| {
+                    score_window(
+                        predictor,
+                        &w.histories(options.t_obs),
+                        &w.futures(options.t_obs),
+                    )
+                })
+                .collect();
+            for s in sums {
+                file_sums.merge(&s?);
+            }
+            done += chunk.len();
+            progress(done, total);
+        }
+        overall.merge(&file_sums);
+        reports.push(report(
+            path.file_name().map_or_else(
+                || path.display().to_string(),
+                |n| n.to_string_lossy().into_owned(),
+            ),
+            wins.len(),
+            &file_sums,
+        ));
+    }
+    Ok(FoldReport {
+        predictor: predictor.name(),
+        fold: fold.to_string(),
+        split: split.to_string(),
+        overall: report("all".into(), total, &overall),
+        files: reports,
+    })
+}
+
+/// Evaluates `predictor` on a fold's `test/` split (the protocol of the paper's Table I).
+pub fn evaluate_fold(
+    predictor: &dyn Predictor,
+    dir: &Path,
+    fold: &str,
+    options: &EvalOptions,
+    progress: &dyn Fn(usize, usize),
+) -> Result<FoldReport> {
+    evaluate_split(predictor, dir, fold, "test", options, progress)
+}
+
+fn report(file: String, windows: usize, sums: &ErrorSums) -> FileReport {
+    FileReport {
+        file,
+        windows,
+        targets: sums.targets,
+        ade: sums.ade(),
+        fde: sums.fde(),
+        mse: sums.mse(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::baselines::{ConstantVelocity, Linear};
+    use std::cell::Cell;
+
+    #[test]
+    fn straight_walkers_score_zero() {
+        let dir = std::env::temp_dir().join(format!("visionnet-eval-{}", std::process::id()));
+        let test = dir.join("demo").join("test");
+        std::fs::create_dir_all(&test).unwrap();
+        let mut text = String::new();
+        for f in 0..25 {
+            for a in 0..3 {
+                text += &format!(
+                    "{}\t{}\t{}\t{}\n",
+                    f * 10,
+                    a,
+                    0.4 * f as f64,
+                    a as f64 - 0.1 * f as f64
+                );
+            }
+        }
+        std::fs::write(test.join("walk.txt"), text).unwrap();
+        assert_eq!(list_folds(&dir).unwrap(), vec!["demo".to_string()]);
+        let calls = Cell::new(0);
+        for p in [&ConstantVelocity as &dyn Predictor, &Linear] {
+            let r = evaluate_fold(p, &dir, "demo", &EvalOptions::default(), &|d, t| {
+                assert!(d <= t);
+                calls.set(calls.get() + 1);
+            })
+            .unwrap();
+            assert_eq!((r.overall.windows, r.overall.targets), (6, 18));
+            assert!(r.overall.ade < 1e-9 && r.overall.fde < 1e-9 && r.overall.mse.is_none());
+            assert_eq!(r.files[0].file, "walk.txt");
+        }
+        assert!(calls.get() >= 4);
+        assert!(evaluate_fold(&Linear, &dir, "nope", &EvalOptions::default(), &|_, _| {}).is_err());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
