@@ -24,9 +24,9 @@ cargo test --workspace
 if [ -f crates/visionnet-py/pyproject.toml ]; then
     step "python environment (.venv)"
     [ -x .venv/bin/python ] || python3 -m venv .venv
-    .venv/bin/python -m pip install -q --disable-pip-version-check maturin numpy pytest ruff
+    .venv/bin/python -m pip install -q --disable-pip-version-check maturin numpy pytest ruff safetensors
     step "build visionnet_py"
-    .venv/bin/maturin develop --release -q -m crates/visionnet-py/pyproject.toml
+    .venv/bin/maturin develop --release -q -m crates/visionnet-py/Cargo.toml
     step "ruff"
     .venv/bin/ruff check training crates/visionnet-py/python crates/visionnet-py/tests
     step "pytest"

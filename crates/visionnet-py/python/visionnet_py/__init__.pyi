@@ -1,0 +1,276 @@
+"""Type stubs of ``visionnet_py``: VisionNet motion prediction (Rust engine, numpy in and out).
+
+Shapes: ``N`` agents (each a target), ``T_obs`` observed steps (8), ``T`` future steps (12),
+``H = W = grid`` cells, ``P`` (target, agent) pairs inside a target's grid. Every array
+argument must be a C-contiguous numpy array of the stated dtype and shape, non-empty and
+finite; otherwise a ``ValueError`` says what was expected. A missing file raises
+``OSError`` (``FileNotFoundError``). Heavy work runs with the GIL released.
+"""
+
+import os
+from collections.abc import Mapping
+from typing import Any, Literal
+
+import numpy as np
+import numpy.typing as npt
+
+__version__: str
+
+PathLike = str | os.PathLike[str]
+FloatArray = npt.NDArray[np.float64] | npt.NDArray[np.float32]
+Widths = float | FloatArray | None
+
+class Model:
+    """A VisionNet model: weights, config, and a thread pool of its own.
+
+    Args:
+        weights: Path of a safetensors weights file (SPEC §8). ``None`` uses the
+            ``visionnet-compact`` weights compiled into the module.
+        threads: Worker threads of the model's pool. ``None`` reads ``RAYON_NUM_THREADS``,
+            else uses every CPU.
+
+    Raises:
+        OSError: The weights file cannot be read.
+        ValueError: The file is not a VisionNet weights file (a missing, extra or misshapen
+            tensor is named), or ``threads`` is 0.
+    """
+
+    def __init__(self, weights: PathLike | None = None, threads: int | None = None) -> None: ...
+    @property
+    def config(self) -> dict[str, Any]:
+        """Every hyper-parameter (``t_obs``, ``t_pred``, ``dt``, ``grid``, ``extent_m``, ...)."""
+    @property
+    def training(self) -> dict[str, Any]:
+        """The ``training`` metadata of the weights file (dataset, fold, epochs, losses, ...)."""
+    @property
+    def parameter_counts(self) -> dict[str, int]:
+        """Learned parameters per network: ``interaction`` (when present), ``prediction``."""
+    @property
+    def format_version(self) -> int:
+        """The weights file's ``format_version``."""
+    @property
+    def weights(self) -> str:
+        """The weights path, or ``<built-in visionnet-compact>``."""
+    @property
+    def threads(self) -> int:
+        """Worker threads of the model's pool."""
+    def predict(self, history: FloatArray, widths: Widths = None) -> npt.NDArray[np.float64]:
+        """Predicts the future positions of every agent of one scene.
+
+        Args:
+            history: World positions ``[N, T_obs, 2]`` (float64 or float32) in metres, the
+                ``T_obs`` observed steps of each agent, oldest first, ``dt`` apart.
+            widths: Agent widths in metres: ``None`` (``config["width"]``), one number for
+                all, or an array ``[N]``.
+
+        Returns:
+            World positions ``[N, T, 2]``, float64.
+        """
+    def forward(self, history: FloatArray, widths: Widths = None) -> dict[str, np.ndarray]:
+        """Runs the networks on one scene and returns maps, inputs and frames.
+
+        Args:
+            history: World positions ``[N, T_obs, 2]``.
+            widths: As for :meth:`predict`.
+
+        Returns:
+            ``ogm`` (sigmoid maps), ``logits``, ``gdas`` and ``mask`` (the last two absent
+            without an interaction network), float32 ``[N, T, H, W]``; the inputs
+            ``input_ogm`` ``[N, T_obs, H, W]``, ``features`` ``[P, T_obs, 6]``,
+            ``basic_dis``, ``noise_dis`` ``[P, T_obs, H, W]`` (float32), ``pair_target``
+            ``[P]``, ``self_pair`` ``[N]`` (int64); and the target frames ``origin``
+            ``[N, 2]``, ``heading`` ``[N]`` (float64, radians).
+        """
+    def forward_inputs(
+        self,
+        ogm: FloatArray,
+        features: FloatArray,
+        basic_dis: FloatArray,
+        noise_dis: FloatArray,
+        pair_target: npt.NDArray[np.int64],
+        self_pair: npt.NDArray[np.int64],
+    ) -> dict[str, npt.NDArray[np.float32]]:
+        """Runs the networks on given rasters (the entry point of parity tests).
+
+        Args:
+            ogm: Observed OGMs ``[N, T_obs, H, W]``.
+            features: Motion-state features ``[P, T_obs, 6]``.
+            basic_dis: B-DIS ``[P, T_obs, H, W]``.
+            noise_dis: Normalised N-DIS ``[P, T_obs, H, W]``.
+            pair_target: Target of each pair ``[P]``, non-decreasing, int64.
+            self_pair: Pair row of each target itself ``[N]``, int64.
+
+        Returns:
+            ``ogm``, ``logits``, and ``gdas``, ``mask`` when the model has an interaction
+            network; float32 ``[N, T, H, W]``.
+        """
+    def loss(
+        self, history: FloatArray, future: FloatArray, widths: Widths = None
+    ) -> dict[str, float]:
+        """The losses of SPEC §6 on one scene.
+
+        Args:
+            history: World positions ``[N, T_obs, 2]``.
+            future: True world positions ``[N, T, 2]``.
+            widths: As for :meth:`predict`.
+
+        Returns:
+            ``l_r`` (Eq. 22), ``l_d`` (Eq. 23), ``l`` (Eq. 24), ``l_ce`` and ``total``
+            ``= l + lambda_ce * l_ce``.
+        """
+    def evaluate(
+        self, data_dir: PathLike, fold: str, split: str = "test", stride: int = 1
+    ) -> dict[str, Any]:
+        """ADE/FDE/MSE of this model on ``data_dir/fold/split/``; see :func:`evaluate`."""
+
+ConfigLike = str | Model | Mapping[str, Any] | None
+
+class Tracks:
+    """The rows of one tracks file, sorted by (frame, agent). Read-only and dict-like:
+    ``tracks["x"]`` equals ``tracks.x``; keys ``frame``, ``agent_id``, ``x``, ``y``, ``width``.
+    """
+
+    @property
+    def name(self) -> str:
+        """The file the rows came from."""
+    @property
+    def frame(self) -> npt.NDArray[np.int64]:
+        """Frame id of every row ``[R]``."""
+    @property
+    def agent_id(self) -> npt.NDArray[np.int64]:
+        """Agent id of every row ``[R]``."""
+    @property
+    def x(self) -> npt.NDArray[np.float64]:
+        """x in metres ``[R]``."""
+    @property
+    def y(self) -> npt.NDArray[np.float64]:
+        """y in metres ``[R]``."""
+    @property
+    def width(self) -> npt.NDArray[np.float64]:
+        """Width in metres ``[R]``: the file's, else 0.5 (see :attr:`has_width`)."""
+    @property
+    def has_width(self) -> npt.NDArray[np.bool_]:
+        """Whether the file gives each row's width ``[R]``."""
+    @property
+    def frames(self) -> npt.NDArray[np.int64]:
+        """Unique frame ids, increasing."""
+    @property
+    def frame_step(self) -> int:
+        """The most common step between consecutive unique frame ids (10 for ETH/UCY)."""
+    def keys(self) -> list[str]: ...
+    def to_dict(self) -> dict[str, np.ndarray]:
+        """The columns as a dict of numpy arrays."""
+    def __getitem__(self, key: str) -> np.ndarray: ...
+    def __contains__(self, key: str) -> bool: ...
+    def __len__(self) -> int: ...
+
+def read_tracks(path: PathLike) -> Tracks:
+    """Reads a tracks file.
+
+    Args:
+        path: A CSV file with a header naming ``frame``, ``agent_id``, ``x``, ``y`` (and
+            optionally ``width``, ``type``), or an ETH/UCY file ``frame ped x y``
+            (whitespace-separated, no header).
+
+    Returns:
+        The rows, sorted by (frame, agent).
+
+    Raises:
+        OSError: The file cannot be read.
+        ValueError: A malformed row (the message names the file, line and column).
+    """
+
+def windows(
+    tracks: Tracks | Mapping[str, np.ndarray],
+    t_obs: int = 8,
+    t_pred: int = 20,
+    stride: int = 1,
+    default_width: float = 0.5,
+) -> list[dict[str, np.ndarray]]:
+    """Cuts tracks into the windows of the Social-GAN protocol (SPEC §1).
+
+    A window is ``t_pred`` consecutive unique frames; its agents are those present in all
+    of them (increasing id); a window counts only with at least 2 agents.
+
+    Args:
+        tracks: What :func:`read_tracks` returns, or a dict of 1-d arrays ``frame``,
+            ``agent_id``, ``x``, ``y`` and optionally ``width`` (NaN: not given).
+        t_obs: Observed steps (checked: ``0 < t_obs < t_pred``).
+        t_pred: Frames per window.
+        stride: Frames between window starts.
+        default_width: Width for agents whose file gives none.
+
+    Returns:
+        One dict per window: ``frames`` int64 ``[t_pred]``, ``agent_ids`` int64 ``[A]``,
+        ``positions`` float64 ``[A, t_pred, 2]``, ``widths`` float64 ``[A]``.
+    """
+
+def rasterize(
+    history: FloatArray,
+    future: FloatArray | None = None,
+    widths: Widths = None,
+    config: ConfigLike = None,
+) -> dict[str, np.ndarray]:
+    """Builds the per-target network inputs of one scene (SPEC §2-4), every agent a target.
+
+    Args:
+        history: World positions ``[N, T_obs, 2]``.
+        future: True world positions ``[N, T, 2]``, for the ground truth.
+        widths: As for :meth:`Model.predict`.
+        config: ``None`` (the built-in model's config), a preset name (``"compact"``,
+            ``"paper"``), a :class:`Model`, or a dict of config keys laid over the
+            built-in config.
+
+    Returns:
+        ``ogm`` ``[N, T_obs, H, W]``, ``features`` ``[P, T_obs, 6]``, ``basic_dis``,
+        ``noise_dis`` ``[P, T_obs, H, W]`` (float32), ``pair_target`` ``[P]``,
+        ``self_pair`` ``[N]`` (int64), ``origin`` ``[N, 2]``, ``heading`` ``[N]``; with
+        ``future``, also ``ogm_gt`` ``[N, T, H, W]`` and ``valid`` ``[N, T]`` (float32).
+    """
+
+def decode(
+    logits: FloatArray,
+    origin: FloatArray,
+    heading: FloatArray,
+    config: ConfigLike = None,
+) -> npt.NDArray[np.float64]:
+    """Decodes logits into world positions (SPEC §7: argmax, then a soft-argmax window).
+
+    Args:
+        logits: ``Decode_p`` logits ``[N, T, H, W]`` (before the sigmoid).
+        origin: Target-frame origins ``[N, 2]`` (world metres).
+        heading: Target-frame headings ``[N]`` (radians).
+        config: As for :func:`rasterize`.
+
+    Returns:
+        World positions ``[N, T, 2]``, float64.
+    """
+
+def evaluate(
+    data_dir: PathLike,
+    fold: str,
+    model: Literal["visionnet", "cv", "linear"] = "visionnet",
+    weights: PathLike | None = None,
+    split: str = "test",
+    stride: int = 1,
+    threads: int | None = None,
+) -> dict[str, Any]:
+    """ADE/FDE/MSE of a predictor on ``data_dir/fold/split/`` (as ``visionnet eval --json``).
+
+    Args:
+        data_dir: Folder with one folder per fold, each holding ``train``/``val``/``test``.
+        fold: Fold name, e.g. ``"zara1"``.
+        model: ``"visionnet"`` (the network), ``"cv"`` (constant velocity) or ``"linear"``.
+        weights: Weights file for ``"visionnet"`` (default: the built-in weights).
+        split: ``"test"``, ``"val"`` or ``"train"``.
+        stride: Frames between window starts (the protocol: 1).
+        threads: Worker threads (default: ``RAYON_NUM_THREADS``, else every CPU).
+
+    Returns:
+        ``{"predictor", "fold", "split", "files": [...], "overall": {...}}``, each file and
+        ``overall`` with ``file``, ``windows``, ``targets``, ``ade``, ``fde`` and ``mse``
+        (``None`` for the baselines).
+    """
+
+def ade_fde(pred: FloatArray, gt: FloatArray) -> tuple[float, float]:
+    """ADE and FDE (metres) of predicted against true positions, both ``[N, T, 2]``."""

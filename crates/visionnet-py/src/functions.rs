@@ -1,0 +1,220 @@
+//! Module-level functions: rasterising scenes, decoding logits, evaluating folds, ADE/FDE.
+
+use std::path::{Path, PathBuf};
+
+use ndarray::{Array1, Array2};
+use numpy::IntoPyArray;
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+use visionnet_core::baselines::{ConstantVelocity, Linear};
+use visionnet_core::decode::decode_world;
+use visionnet_core::evaluate::{evaluate_split, EvalOptions, Predictor};
+use visionnet_core::frame::TargetFrame;
+use visionnet_core::inputs::NetworkInputs;
+use visionnet_core::metrics::ErrorSums;
+use visionnet_core::model::VisionNet;
+use visionnet_core::scene::{build_ground_truth, build_inputs};
+use visionnet_core::threads::build_pool;
+use visionnet_core::Error;
+
+use crate::convert::{
+    config_from_py, futures, histories, int64_array, json_to_py, positions_array, tracks_of, Dim,
+    FloatArray,
+};
+use crate::errors::{value_error, IntoPyResult};
+use crate::model::load_network;
+
+/// Adds the network inputs to `dict` under the argument names of the PyTorch reference's
+/// `forward`; the observed OGMs go under `ogm_key`.
+pub fn inputs_to_dict(
+    dict: &Bound<'_, PyDict>,
+    inputs: NetworkInputs,
+    ogm_key: &str,
+) -> PyResult<()> {
+    let py = dict.py();
+    dict.set_item(ogm_key, inputs.ogm.into_pyarray(py))?;
+    dict.set_item("features", inputs.features.into_pyarray(py))?;
+    dict.set_item("basic_dis", inputs.basic_dis.into_pyarray(py))?;
+    dict.set_item("noise_dis", inputs.noise_dis.into_pyarray(py))?;
+    dict.set_item(
+        "pair_target",
+        int64_array(&inputs.pair_target).into_pyarray(py),
+    )?;
+    dict.set_item("self_pair", int64_array(&inputs.self_pair).into_pyarray(py))?;
+    Ok(())
+}
+
+/// Adds `origin` `[N, 2]` and `heading` `[N]` of the target frames to `dict`.
+pub fn frames_to_py(dict: &Bound<'_, PyDict>, frames: &[TargetFrame]) -> PyResult<()> {
+    let py = dict.py();
+    let mut origin = Array2::<f64>::zeros((frames.len(), 2));
+    for (i, f) in frames.iter().enumerate() {
+        origin[[i, 0]] = f.origin[0];
+        origin[[i, 1]] = f.origin[1];
+    }
+    let heading: Array1<f64> = frames.iter().map(|f| f.heading).collect();
+    dict.set_item("origin", origin.into_pyarray(py))?;
+    dict.set_item("heading", heading.into_pyarray(py))?;
+    Ok(())
+}
+
+/// Rasterises one scene into the per-target network inputs (keys = the arguments of
+/// `Model.forward_inputs`), with the ground truth when `future` is given.
+#[pyfunction]
+#[pyo3(signature = (history, future=None, widths=None, config=None))]
+pub fn rasterize<'py>(
+    py: Python<'py>,
+    history: &Bound<'py, PyAny>,
+    future: Option<&Bound<'py, PyAny>>,
+    widths: Option<&Bound<'py, PyAny>>,
+    config: Option<&Bound<'py, PyAny>>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let config = config_from_py(config)?;
+    let agents = histories(history, widths, &config)?;
+    let futures = future
+        .filter(|f| !f.is_none())
+        .map(|f| futures(f, agents.len(), &config))
+        .transpose()?;
+    let (scene, truth) = py
+        .detach(|| -> visionnet_core::Result<_> {
+            let scene = build_inputs(&config, &agents)?;
+            let truth = futures
+                .as_ref()
+                .map(|f| build_ground_truth(&config, &scene.frames, f))
+                .transpose()?;
+            Ok((scene, truth))
+        })
+        .py_err()?;
+    let dict = PyDict::new(py);
+    inputs_to_dict(&dict, scene.inputs, "ogm")?;
+    frames_to_py(&dict, &scene.frames)?;
+    if let Some(truth) = truth {
+        dict.set_item("ogm_gt", truth.ogm.into_pyarray(py))?;
+        dict.set_item("valid", truth.valid.into_pyarray(py))?;
+    }
+    Ok(dict)
+}
+
+/// Decodes logits `[N, T, H, W]` into world positions `[N, T, 2]` (SPEC §7).
+#[pyfunction]
+#[pyo3(signature = (logits, origin, heading, config=None))]
+pub fn decode<'py>(
+    py: Python<'py>,
+    logits: &Bound<'py, PyAny>,
+    origin: &Bound<'py, PyAny>,
+    heading: &Bound<'py, PyAny>,
+    config: Option<&Bound<'py, PyAny>>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let config = config_from_py(config)?;
+    let g = config.grid;
+    let logits = FloatArray::extract(
+        logits,
+        "logits",
+        &[Dim::Any("N"), Dim::Any("T"), Dim::Is(g), Dim::Is(g)],
+    )?;
+    let shape = logits.shape();
+    let (n, t) = (shape[0], shape[1]);
+    let logits = logits
+        .to_f32()
+        .into_owned()
+        .into_dimensionality::<ndarray::Ix4>()
+        .map_err(|e| value_error(format!("logits: {e}")))?;
+    let origin = FloatArray::extract(origin, "origin", &[Dim::Is(n), Dim::Is(2)])?
+        .to_f64()
+        .into_owned();
+    let heading = FloatArray::extract(heading, "heading", &[Dim::Is(n)])?
+        .to_f64()
+        .into_owned();
+    let frames: Vec<TargetFrame> = (0..n)
+        .map(|i| TargetFrame::new([origin[[i, 0]], origin[[i, 1]]], heading[[i]]))
+        .collect();
+    let positions = py
+        .detach(|| decode_world(&config, logits.view(), &frames))
+        .py_err()?;
+    Ok(positions_array(&positions, t).into_pyarray(py).into_any())
+}
+
+/// What an evaluation scores: the network or a baseline.
+pub enum Scorer<'a> {
+    Network(&'a VisionNet),
+    ConstantVelocity,
+    Linear,
+}
+
+/// Evaluates on `DIR/FOLD/SPLIT/` and returns the report as JSON (the `--json` of the CLI).
+pub fn evaluate_with(
+    scorer: &Scorer<'_>,
+    data_dir: &Path,
+    fold: &str,
+    split: &str,
+    stride: usize,
+) -> visionnet_core::Result<String> {
+    if stride == 0 {
+        return Err(Error::invalid("stride", "must be at least 1"));
+    }
+    let (predictor, mut options): (&dyn Predictor, EvalOptions) = match scorer {
+        Scorer::Network(net) => (*net, EvalOptions::from_config(net.config())),
+        Scorer::ConstantVelocity => (&ConstantVelocity, EvalOptions::default()),
+        Scorer::Linear => (&Linear, EvalOptions::default()),
+    };
+    options.stride = stride;
+    let report = evaluate_split(predictor, data_dir, fold, split, &options, &|_, _| {})?;
+    Ok(serde_json::to_string(&report).expect("a FoldReport always serialises"))
+}
+
+/// ADE/FDE/MSE of a predictor on a fold's split (the numbers of `visionnet eval --json`).
+#[pyfunction]
+#[pyo3(signature = (data_dir, fold, model="visionnet", weights=None, split="test", stride=1, threads=None))]
+#[allow(clippy::too_many_arguments)]
+pub fn evaluate<'py>(
+    py: Python<'py>,
+    data_dir: PathBuf,
+    fold: &str,
+    model: &str,
+    weights: Option<PathBuf>,
+    split: &str,
+    stride: usize,
+    threads: Option<usize>,
+) -> PyResult<Bound<'py, PyAny>> {
+    if !matches!(model, "visionnet" | "cv" | "linear") {
+        return Err(value_error(format!(
+            "model: expected \"visionnet\", \"cv\" or \"linear\", got {model:?}"
+        )));
+    }
+    if weights.is_some() && model != "visionnet" {
+        return Err(value_error(format!(
+            "weights: only used with model=\"visionnet\", got model={model:?}"
+        )));
+    }
+    let pool = build_pool(threads).py_err()?;
+    let report = py
+        .detach(|| {
+            pool.install(|| match model {
+                "cv" => evaluate_with(&Scorer::ConstantVelocity, &data_dir, fold, split, stride),
+                "linear" => evaluate_with(&Scorer::Linear, &data_dir, fold, split, stride),
+                _ => {
+                    let net = load_network(weights.as_ref())?;
+                    evaluate_with(&Scorer::Network(&net), &data_dir, fold, split, stride)
+                }
+            })
+        })
+        .py_err()?;
+    json_to_py(py, &report)
+}
+
+/// `(ADE, FDE)` of predicted against true positions, both `[N, T, 2]`.
+#[pyfunction]
+pub fn ade_fde(pred: &Bound<'_, PyAny>, gt: &Bound<'_, PyAny>) -> PyResult<(f64, f64)> {
+    let predicted = FloatArray::extract(pred, "pred", &[Dim::Any("N"), Dim::Any("T"), Dim::Is(2)])?;
+    let shape = predicted.shape();
+    let truth = FloatArray::extract(
+        gt,
+        "gt",
+        &[Dim::Is(shape[0]), Dim::Is(shape[1]), Dim::Is(2)],
+    )?;
+    let mut sums = ErrorSums::default();
+    for (p, t) in tracks_of(&predicted).iter().zip(&tracks_of(&truth)) {
+        sums.add_track(p, t);
+    }
+    Ok((sums.ade(), sums.fde()))
+}

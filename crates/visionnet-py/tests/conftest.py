@@ -1,0 +1,59 @@
+"""Shared fixtures of the visionnet_py suite: paths of the repository, the CLI binary and the
+ETH/UCY data (tests that need them skip with a reason when absent), and small scenes."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+import visionnet_py as vn
+
+REPO = Path(__file__).resolve().parents[3]
+FIXTURES = REPO / "tests" / "fixtures"
+DATA = Path(os.environ.get("VISIONNET_DATA", REPO.parent / "shared" / "data" / "eth_ucy"))
+
+
+def straight_scene(n: int, seed: int = 0, t_obs: int = 8, t_future: int = 0) -> np.ndarray:
+    """`n` walkers at ~1.3 m/s on nearby straight lines: float64 [n, t_obs + t_future, 2]."""
+    rng = np.random.default_rng(seed)
+    start = rng.uniform(-3.0, 3.0, size=(n, 1, 2))
+    angle = rng.uniform(0.0, 2.0 * np.pi, size=(n, 1, 1))
+    step = 0.4 * 1.3 * np.concatenate([np.cos(angle), np.sin(angle)], axis=2)
+    t = np.arange(t_obs + t_future, dtype=np.float64)[None, :, None]
+    return np.ascontiguousarray(start + t * step)
+
+
+@pytest.fixture(scope="session")
+def model() -> vn.Model:
+    return vn.Model(threads=2)
+
+
+@pytest.fixture(scope="session")
+def cli() -> Path:
+    """The `visionnet` binary: $VISIONNET_CLI, else {$CARGO_TARGET_DIR,target}/{release,debug}/,
+    else on PATH."""
+    candidates = [os.environ.get("VISIONNET_CLI")]
+    target = os.environ.get("CARGO_TARGET_DIR")
+    for root in [target, REPO / "target"]:
+        if root:
+            candidates += [Path(root) / "release" / "visionnet", Path(root) / "debug" / "visionnet"]
+    candidates.append(shutil.which("visionnet"))
+    for c in candidates:
+        if c and Path(c).is_file() and os.access(c, os.X_OK):
+            probe = subprocess.run([str(c), "--help"], capture_output=True, text=True)
+            if probe.returncode == 0 and "predict" in probe.stdout:
+                return Path(c)
+    pytest.skip(
+        "visionnet CLI not built (cargo build -p visionnet-cli --release, or set VISIONNET_CLI)"
+    )
+
+
+@pytest.fixture(scope="session")
+def data_dir() -> Path:
+    if not (DATA / "zara1" / "test").is_dir():
+        pytest.skip(f"ETH/UCY data not found at {DATA} (set VISIONNET_DATA)")
+    return DATA

@@ -1,0 +1,84 @@
+"""Tracks files, Social-GAN windows and fold evaluation."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import visionnet_py as vn
+
+
+def write_walkers(path: Path, frames: int = 25, agents: int = 3, width: bool = False) -> Path:
+    lines = ["frame,agent_id,x,y" + (",width" if width else "")]
+    for f in range(frames):
+        for a in range(agents):
+            row = f"{f * 10},{a},{0.4 * f},{a - 0.1 * f}"
+            lines.append(row + (f",{0.3 + 0.1 * a}" if width else ""))
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_read_tracks_columns(tmp_path: Path) -> None:
+    tracks = vn.read_tracks(write_walkers(tmp_path / "w.csv"))
+    assert len(tracks) == 75 and tracks.frame_step == 10
+    assert tracks["frame"].dtype == np.int64 and tracks["agent_id"].dtype == np.int64
+    assert tracks.x.dtype == np.float64 and tracks.y.shape == (75,)
+    np.testing.assert_array_equal(tracks.frames, np.arange(25) * 10)
+    np.testing.assert_array_equal(tracks.width, 0.5)
+    assert not tracks.has_width.any()
+    assert set(tracks.keys()) == {"frame", "agent_id", "x", "y", "width"} and "x" in tracks
+    d = tracks.to_dict()
+    np.testing.assert_array_equal(d["x"], tracks.x)
+    with pytest.raises(KeyError):
+        tracks["nope"]
+
+
+def test_windows_protocol(tmp_path: Path) -> None:
+    tracks = vn.read_tracks(write_walkers(tmp_path / "w.csv", width=True))
+    wins = vn.windows(tracks)
+    assert len(wins) == 6  # 25 frames, 20 per window, stride 1
+    w = wins[0]
+    assert set(w) == {"frames", "agent_ids", "positions", "widths"}
+    assert w["frames"].dtype == np.int64 and w["frames"].shape == (20,)
+    np.testing.assert_array_equal(w["agent_ids"], [0, 1, 2])
+    assert w["positions"].shape == (3, 20, 2) and w["positions"].dtype == np.float64
+    np.testing.assert_allclose(w["widths"], [0.3, 0.4, 0.5])
+    np.testing.assert_allclose(w["positions"][1, 5], [2.0, 0.5])
+    assert len(vn.windows(tracks, stride=4)) == 2
+    assert vn.windows(tracks, t_obs=2, t_pred=26) == []
+    # A dict of columns gives the same windows, and NaN widths take the default.
+    d = tracks.to_dict()
+    for a, b in zip(vn.windows(d), wins):
+        for key in a:
+            np.testing.assert_array_equal(a[key], b[key])
+    d["width"] = np.full(len(tracks), np.nan)
+    np.testing.assert_array_equal(vn.windows(d, default_width=0.7)[0]["widths"], 0.7)
+
+
+def test_eth_ucy_file(data_dir: Path) -> None:
+    path = sorted((data_dir / "zara1" / "test").iterdir())[0]
+    tracks = vn.read_tracks(path)
+    assert tracks.frame_step == 10
+    wins = vn.windows(tracks)
+    assert wins and all(len(w["agent_ids"]) >= 2 for w in wins)
+
+
+def test_evaluate_baselines(data_dir: Path) -> None:
+    cv = vn.evaluate(data_dir, "zara1", model="cv")
+    assert cv["fold"] == "zara1" and cv["split"] == "test"
+    overall = cv["overall"]
+    assert overall["file"] == "all" and overall["mse"] is None
+    assert overall["windows"] == sum(f["windows"] for f in cv["files"])
+    assert 0.0 < overall["ade"] < overall["fde"] < 5.0
+    linear = vn.evaluate(str(data_dir), "zara1", model="linear", stride=10)
+    assert linear["overall"]["windows"] < overall["windows"]
+
+
+def test_evaluate_network_smoke(data_dir: Path, model: vn.Model) -> None:
+    report = model.evaluate(data_dir, "zara1", stride=200)
+    overall = report["overall"]
+    assert overall["windows"] >= 1 and overall["mse"] is not None
+    assert np.isfinite([overall["ade"], overall["fde"], overall["mse"]]).all()
+    same = vn.evaluate(data_dir, "zara1", stride=200, threads=1)
+    assert same["overall"] == overall

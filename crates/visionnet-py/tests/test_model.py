@@ -1,0 +1,115 @@
+"""Model: predict, forward, loss, and the module functions that share its pipeline."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import visionnet_py as vn
+from conftest import REPO, straight_scene
+
+
+def test_version_and_metadata(model: vn.Model) -> None:
+    assert isinstance(vn.__version__, str) and vn.__version__.count(".") == 2
+    cfg = model.config
+    assert (cfg["t_obs"], cfg["t_pred"], cfg["grid"]) == (8, 20, 64)
+    assert cfg["preset"] == "compact"
+    assert set(model.parameter_counts) == {"interaction", "prediction"}
+    assert all(v > 0 for v in model.parameter_counts.values())
+    assert isinstance(model.training, dict)
+    assert model.threads == 2 and model.format_version >= 1
+    assert "compact" in repr(model)
+
+
+def test_predict_shape_and_finite(model: vn.Model) -> None:
+    history = straight_scene(5)
+    out = model.predict(history)
+    assert out.shape == (5, 12, 2) and out.dtype == np.float64
+    assert np.isfinite(out).all()
+    # The grid spans 16 m: a prediction is never further than that from the last position.
+    assert (np.linalg.norm(out - history[:, -1:, :], axis=2) < 16.0).all()
+
+
+def test_predict_float32_and_widths(model: vn.Model) -> None:
+    history = straight_scene(3, seed=1)
+    base = model.predict(history)
+    f32 = model.predict(history.astype(np.float32))
+    assert np.abs(f32 - base).max() < 0.05
+    same = model.predict(history, widths=np.full(3, model.config["width"]))
+    np.testing.assert_array_equal(same, base)
+    assert model.predict(history, widths=0.5).shape == (3, 12, 2)
+
+
+def test_weights_path_equals_builtin(model: vn.Model) -> None:
+    other = vn.Model(REPO / "weights" / "visionnet-compact.safetensors", threads=1)
+    history = straight_scene(4, seed=2)
+    np.testing.assert_array_equal(other.predict(history), model.predict(history))
+
+
+def test_forward_keys_and_decode(model: vn.Model) -> None:
+    history = straight_scene(4, seed=3)
+    out = model.forward(history)
+    n, t, g = 4, 12, 64
+    for key in ("ogm", "logits", "gdas", "mask"):
+        assert out[key].shape == (n, t, g, g) and out[key].dtype == np.float32, key
+    np.testing.assert_allclose(out["ogm"], 1.0 / (1.0 + np.exp(-out["logits"])), atol=1e-6)
+    p = out["features"].shape[0]
+    assert n <= p <= n * n
+    assert out["input_ogm"].shape == (n, 8, g, g)
+    assert out["basic_dis"].shape == out["noise_dis"].shape == (p, 8, g, g)
+    assert out["pair_target"].dtype == np.int64 and out["self_pair"].shape == (n,)
+    np.testing.assert_allclose(out["origin"], history[:, -1, :])
+    assert out["heading"].shape == (n,)
+    decoded = vn.decode(out["logits"], out["origin"], out["heading"])
+    np.testing.assert_array_equal(decoded, model.predict(history))
+    again = model.forward_inputs(
+        out["input_ogm"],
+        out["features"],
+        out["basic_dis"],
+        out["noise_dis"],
+        out["pair_target"],
+        out["self_pair"],
+    )
+    for key in ("ogm", "logits", "gdas", "mask"):
+        np.testing.assert_array_equal(again[key], out[key])
+
+
+def test_rasterize_matches_forward(model: vn.Model) -> None:
+    track = straight_scene(3, seed=4, t_future=12)
+    history, future = track[:, :8].copy(), track[:, 8:].copy()
+    r = vn.rasterize(history, future)
+    f = model.forward(history)
+    np.testing.assert_array_equal(r["ogm"], f["input_ogm"])
+    for key in ("features", "basic_dis", "noise_dis", "pair_target", "self_pair", "origin"):
+        np.testing.assert_array_equal(r[key], f[key])
+    assert r["ogm_gt"].shape == (3, 12, 64, 64) and r["valid"].shape == (3, 12)
+    assert r["ogm"].dtype == r["ogm_gt"].dtype == np.float32
+    for key in ("ogm", "basic_dis", "noise_dis", "ogm_gt"):
+        assert 0.0 <= r[key].min() and r[key].max() <= 1.0
+    assert "ogm_gt" not in vn.rasterize(history)
+    paper = vn.rasterize(history, config="paper")
+    assert paper["ogm"].shape == (3, 8, 128, 128)
+    wide = vn.rasterize(history, config={"grid": 32, "extent_m": 8.0})
+    assert wide["ogm"].shape == (3, 8, 32, 32)
+    assert vn.rasterize(history, config=model)["ogm"].shape == (3, 8, 64, 64)
+
+
+def test_loss(model: vn.Model) -> None:
+    track = straight_scene(3, seed=5, t_future=12)
+    losses = model.loss(track[:, :8].copy(), track[:, 8:].copy())
+    assert set(losses) == {"l_r", "l_d", "l", "l_ce", "total"}
+    cfg = model.config
+    assert losses["l"] == pytest.approx(cfg["alpha"] * losses["l_r"] + cfg["beta"] * losses["l_d"])
+    assert losses["total"] == pytest.approx(losses["l"] + cfg["lambda_ce"] * losses["l_ce"])
+    assert all(np.isfinite(v) and v >= 0 for v in losses.values())
+
+
+def test_ade_fde() -> None:
+    gt = straight_scene(2, t_future=12)[:, 8:].copy()
+    assert vn.ade_fde(gt, gt) == (0.0, 0.0)
+    shifted = gt + np.array([3.0, 4.0])
+    ade, fde = vn.ade_fde(shifted, gt)
+    assert ade == pytest.approx(5.0) and fde == pytest.approx(5.0)
+    ramp = gt.copy()
+    ramp[:, :, 0] += np.arange(12) * 0.1
+    ade, fde = vn.ade_fde(ramp, gt)
+    assert ade == pytest.approx(0.55) and fde == pytest.approx(1.1)
