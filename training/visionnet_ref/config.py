@@ -41,7 +41,7 @@ class Config:
         return json.dumps(d)
 
     @classmethod
-    def from_json(cls, text: str) -> "Config":
+    def from_json(cls, text: str) -> Config:
         d = json.loads(text)
         d["dec_widths"] = tuple(d["dec_widths"])
         return cls(**d)

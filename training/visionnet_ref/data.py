@@ -13,7 +13,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
 import visionnet_py as vp
 
 

@@ -23,7 +23,6 @@ import time
 from pathlib import Path
 
 import torch
-
 import visionnet_py as vp
 
 from .config import preset
@@ -184,7 +183,7 @@ def main(argv=None) -> int:
     progress = Progress(total_batches, state["step"])
     while state["step"] < total_batches:
         epoch, start = divmod(state["step"], per_epoch)
-        for k, _, batch in batches.epoch(epoch, start):
+        for _k, _, batch in batches.epoch(epoch, start):
             if state["step"] >= total_batches:
                 break
             if args.lr_final is not None:
