@@ -8,12 +8,13 @@
 //! Pairs are processed in chunks of whole targets, so the per-pair maps (three K-net outputs
 //! per pair) never exist for the whole scene at once.
 
-use ndarray::{s, Array4, ArrayView3, ArrayView4, Axis, Zip};
+use ndarray::{s, Array4, ArrayView3, ArrayView4, Axis};
+use rayon::prelude::*;
 
 use crate::config::Config;
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::inputs::NetworkInputs;
-use crate::kernels::activation::{relu, sigmoid, softplus};
+use crate::kernels::activation::{exp, ln, relu, sigmoid, sigmoid1, softplus1, CHUNK};
 use crate::kernels::conv::Conv2d;
 use crate::kernels::pool::max_over_agents;
 use crate::layers::{conv, in_place, ConvSpec, Decoder, Encoder, KNet};
@@ -84,26 +85,31 @@ impl InteractionNetwork {
         basic_dis: ArrayView4<f32>,
         noise_dis: ArrayView4<f32>,
     ) -> Result<Array4<f32>> {
+        let basic_weight = self
+            .basic_weight
+            .as_ref()
+            .map(|k| k.forward(features))
+            .transpose()?;
+        let noise = match (&self.noise_weight, &self.noise_exponent) {
+            (Some(k_n), Some(c_n)) => Some((k_n.forward(features)?, c_n.forward(features)?)),
+            _ => None,
+        };
+        let basic_dis = basic_dis.as_standard_layout();
+        let noise_dis = noise_dis.as_standard_layout();
+        let terms = DrivingSpaceTerms {
+            basic_weight: contiguous(basic_weight.as_ref())?,
+            basic_dis: basic_dis.as_slice().unwrap_or(&[]),
+            noise_weight: contiguous(noise.as_ref().map(|n| &n.0))?,
+            noise_exponent: contiguous(noise.as_ref().map(|n| &n.1))?,
+            noise_dis: noise_dis.as_slice().unwrap_or(&[]),
+        };
         let mut dr = Array4::<f32>::zeros(basic_dis.raw_dim());
-        if let Some(k_b) = &self.basic_weight {
-            let mut w = k_b.forward(features)?;
-            in_place(&mut w, sigmoid);
-            Zip::from(&mut dr)
-                .and(&w)
-                .and(&basic_dis)
-                .for_each(|d, &w, &b| *d += w * b);
-        }
-        if let (Some(k_n), Some(c_n)) = (&self.noise_weight, &self.noise_exponent) {
-            let mut w = k_n.forward(features)?;
-            in_place(&mut w, sigmoid);
-            let mut e = c_n.forward(features)?;
-            in_place(&mut e, softplus);
-            Zip::from(&mut dr)
-                .and(&w)
-                .and(&e)
-                .and(&noise_dis)
-                .for_each(|d, &w, &e, &n| *d += w * n.max(DN_FLOOR).powf(e));
-        }
+        let out = dr
+            .as_slice_mut()
+            .ok_or_else(|| Error::invalid("driving_spaces", "output is not contiguous"))?;
+        out.par_chunks_mut(CHUNK)
+            .enumerate()
+            .for_each(|(i, dst)| terms.eval(i * CHUNK, dst));
         self.h.forward(dr.view())
     }
 
@@ -151,6 +157,65 @@ impl InteractionNetwork {
         let mut d = self.decode_k.forward(z.view())?;
         in_place(&mut d, sigmoid);
         Ok(d)
+    }
+}
+
+fn contiguous(a: Option<&Array4<f32>>) -> Result<Option<&[f32]>> {
+    a.map(|a| {
+        a.as_slice()
+            .ok_or_else(|| Error::invalid("driving_spaces", "map is not contiguous"))
+    })
+    .transpose()
+}
+
+/// The maps of Eq. 14 for one block of pairs, flat and row-aligned.
+struct DrivingSpaceTerms<'a> {
+    basic_weight: Option<&'a [f32]>,
+    basic_dis: &'a [f32],
+    noise_weight: Option<&'a [f32]>,
+    noise_exponent: Option<&'a [f32]>,
+    noise_dis: &'a [f32],
+}
+
+impl DrivingSpaceTerms<'_> {
+    /// `dst[i] = σ(K_b) DB + σ(K'_n) max(DN, 1e-6)^softplus(C_n)` at flat offsets
+    /// `start..start + dst.len()`, in one pass (`a^e` as `exp(e ln a)`).
+    fn eval(&self, start: usize, dst: &mut [f32]) {
+        #[inline(always)]
+        fn body(t: &DrivingSpaceTerms, start: usize, dst: &mut [f32]) {
+            let range = start..start + dst.len();
+            if let Some(kb) = t.basic_weight {
+                for ((d, &k), &b) in dst
+                    .iter_mut()
+                    .zip(&kb[range.clone()])
+                    .zip(&t.basic_dis[range.clone()])
+                {
+                    *d = sigmoid1(k) * b;
+                }
+            }
+            if let (Some(kn), Some(cn)) = (t.noise_weight, t.noise_exponent) {
+                for (((d, &k), &c), &n) in dst
+                    .iter_mut()
+                    .zip(&kn[range.clone()])
+                    .zip(&cn[range.clone()])
+                    .zip(&t.noise_dis[range.clone()])
+                {
+                    *d += sigmoid1(k) * exp(softplus1(c) * ln(n.max(DN_FLOOR)));
+                }
+            }
+        }
+        #[cfg(target_arch = "x86_64")]
+        {
+            #[target_feature(enable = "avx512f,avx512dq,avx512vl,fma")]
+            unsafe fn wide(t: &DrivingSpaceTerms, start: usize, dst: &mut [f32]) {
+                body(t, start, dst)
+            }
+            if crate::kernels::has_avx512() {
+                // SAFETY: the CPU has the features `wide` was compiled for.
+                return unsafe { wide(self, start, dst) };
+            }
+        }
+        body(self, start, dst)
     }
 }
 

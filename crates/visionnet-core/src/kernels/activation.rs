@@ -1,32 +1,183 @@
 //! Elementwise activations, in place on slices, with PyTorch's semantics: `relu`, `sigmoid`
 //! (`1 / (1 + exp(-x))`) and `softplus` (beta 1, threshold 20: `x` above 20, else
 //! `ln(1 + exp(x))`). Long slices are split into fixed chunks over rayon.
+//!
+//! `exp` and `ln` are branch-free Cephes-style polynomials (within 2 ulp of libm over the
+//! ranges used here) so that the loops vectorise; on AVX-512 machines they run through a
+//! `target_feature` copy of the same code, with the same results (`mul_add` is a fused
+//! multiply-add on both paths).
 
 use rayon::prelude::*;
 
 /// Elements per rayon task; shorter slices run on the calling thread.
-const CHUNK: usize = 1 << 15;
+pub(crate) const CHUNK: usize = 1 << 15;
 
-fn apply(x: &mut [f32], f: impl Fn(f32) -> f32 + Sync) {
-    if x.len() <= CHUNK {
-        x.iter_mut().for_each(|v| *v = f(*v));
+const LOG2E: f32 = std::f32::consts::LOG2_E;
+const LN2_HI: f32 = 0.693_359_4;
+const LN2_LO: f32 = -2.121_944_4e-4;
+
+/// `e^x`: `x = n ln 2 + r`, `|r| <= ln 2 / 2`, degree-6 polynomial in `r`, times `2^n`.
+/// 0 below -87 (as the true value rounds to a denormal or 0), clamped at 88 above.
+#[inline(always)]
+pub(crate) fn exp(x: f32) -> f32 {
+    let underflow = x < -87.0;
+    let x = x.clamp(-87.0, 88.0);
+    let n = x.mul_add(LOG2E, 0.5).floor();
+    let r = n.mul_add(-LN2_HI, x);
+    let r = n.mul_add(-LN2_LO, r);
+    let mut p = 1.987_569_1e-4f32;
+    p = p.mul_add(r, 1.398_199_9e-3);
+    p = p.mul_add(r, 8.333_452e-3);
+    p = p.mul_add(r, 4.166_579_6e-2);
+    p = p.mul_add(r, 1.666_666_5e-1);
+    p = p.mul_add(r, 0.5);
+    let y = p.mul_add(r * r, r) + 1.0;
+    let y = y * f32::from_bits(((n as i32 + 127) as u32) << 23);
+    if underflow {
+        0.0
     } else {
-        x.par_chunks_mut(CHUNK)
-            .for_each(|c| c.iter_mut().for_each(|v| *v = f(*v)));
+        y
     }
 }
 
-/// `max(x, 0)`; NaN stays NaN, as in torch.
-pub fn relu(x: &mut [f32]) {
-    apply(x, |v| if v < 0.0 { 0.0 } else { v });
+/// `ln x` for positive normal `x`: `x = m 2^e`, `m` in `[sqrt(1/2), sqrt(2))`, degree-9
+/// polynomial in `m - 1`.
+#[inline(always)]
+pub(crate) fn ln(x: f32) -> f32 {
+    let bits = x.to_bits();
+    let mut e = ((bits >> 23) & 0xff) as i32 - 126;
+    let mut m = f32::from_bits((bits & 0x007f_ffff) | 0x3f00_0000); // [0.5, 1)
+    if m < std::f32::consts::FRAC_1_SQRT_2 {
+        e -= 1;
+        m += m;
+    }
+    let x = m - 1.0;
+    let z = x * x;
+    let mut p = 7.037_683_6e-2f32;
+    p = p.mul_add(x, -1.151_461e-1);
+    p = p.mul_add(x, 1.167_699_9e-1);
+    p = p.mul_add(x, -1.242_014_1e-1);
+    p = p.mul_add(x, 1.424_932_3e-1);
+    p = p.mul_add(x, -1.666_805_8e-1);
+    p = p.mul_add(x, 2.000_071_4e-1);
+    p = p.mul_add(x, -2.499_999_4e-1);
+    p = p.mul_add(x, 0.333_333_3);
+    let e = e as f32;
+    let mut y = p * x * z;
+    y = e.mul_add(LN2_LO, y);
+    y = z.mul_add(-0.5, y);
+    e.mul_add(LN2_HI, x + y)
 }
 
-/// `1 / (1 + exp(-x))`: exactly 0 or 1 only where f32 rounds it so.
+/// `ln(1 + y)` for `y` in `[0, 1]`, with the rounding of `1 + y` corrected.
+#[inline(always)]
+fn ln_1p(y: f32) -> f32 {
+    let u = 1.0 + y;
+    let c = y - (u - 1.0);
+    ln(u) + c / u
+}
+
+#[inline(always)]
+pub(crate) fn sigmoid1(v: f32) -> f32 {
+    1.0 / (1.0 + exp(-v))
+}
+
+/// `ln(1 + e^v)` as `max(v, 0) + ln(1 + e^-|v|)`, or `v` above torch's threshold 20.
+#[inline(always)]
+pub(crate) fn softplus1(v: f32) -> f32 {
+    let s = v.max(0.0) + ln_1p(exp(-v.abs()));
+    if v > 20.0 {
+        v
+    } else {
+        s
+    }
+}
+
+#[inline(always)]
+fn relu1(v: f32) -> f32 {
+    if v < 0.0 {
+        0.0
+    } else {
+        v
+    }
+}
+
+/// Runs `f` on fixed chunks of `x` (over rayon when long).
+fn apply(x: &mut [f32], f: fn(&mut [f32])) {
+    if x.len() <= CHUNK {
+        f(x);
+    } else {
+        x.par_chunks_mut(CHUNK).for_each(f);
+    }
+}
+
+/// Expands to a slice loop and, on x86-64 with AVX-512, a `target_feature` copy of it.
+macro_rules! vectorised {
+    ($name:ident, $scalar:ident) => {
+        fn $name(x: &mut [f32]) {
+            #[inline(always)]
+            fn body(x: &mut [f32]) {
+                x.iter_mut().for_each(|v| *v = $scalar(*v));
+            }
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f,avx512dq,avx512vl,fma")]
+                unsafe fn wide(x: &mut [f32]) {
+                    body(x)
+                }
+                if crate::kernels::has_avx512() {
+                    // SAFETY: the CPU has the features `wide` was compiled for.
+                    return unsafe { wide(x) };
+                }
+            }
+            body(x)
+        }
+    };
+}
+
+vectorised!(relu_slice, relu1);
+vectorised!(sigmoid_slice, sigmoid1);
+vectorised!(softplus_slice, softplus1);
+
+/// `max(x, 0)`; NaN stays NaN, as in torch.
+pub fn relu(x: &mut [f32]) {
+    apply(x, relu_slice);
+}
+
+/// `1 / (1 + exp(-x))`.
 pub fn sigmoid(x: &mut [f32]) {
-    apply(x, |v| 1.0 / (1.0 + (-v).exp()));
+    apply(x, sigmoid_slice);
 }
 
 /// `ln(1 + exp(x))`, or `x` where `x > 20` (torch's default threshold).
 pub fn softplus(x: &mut [f32]) {
-    apply(x, |v| if v > 20.0 { v } else { v.exp().ln_1p() });
+    apply(x, softplus_slice);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exp_and_ln_match_libm() {
+        let mut worst = (0.0f32, 0.0f32);
+        for i in 0..200_000 {
+            let x = -80.0 + i as f32 * 8e-4;
+            let rel = ((exp(x) - x.exp()) / x.exp()).abs();
+            worst.0 = worst.0.max(rel);
+            let y = 1e-30f32 * (1.0 + i as f32 * 1e-3).powi(40);
+            let err = (ln(y) - y.ln()).abs() / y.ln().abs().max(1.0);
+            worst.1 = worst.1.max(err);
+        }
+        assert!(worst.0 < 3e-7 && worst.1 < 3e-7, "{worst:?}");
+        for v in [-30.0f32, -5.0, -1e-3, 0.0, 1e-8, 0.5, 3.0, 19.9, 25.0] {
+            let want = if v > 20.0 { v } else { v.exp().ln_1p() };
+            assert!(
+                (softplus1(v) - want).abs() <= 2e-7 * want.max(1e-30) + 1e-37,
+                "{v}"
+            );
+            let want = 1.0 / (1.0 + (-v).exp());
+            assert!((sigmoid1(v) - want).abs() <= 2e-7, "{v}");
+        }
+    }
 }

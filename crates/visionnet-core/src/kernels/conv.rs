@@ -175,34 +175,41 @@ impl Conv2d {
         out.par_chunks_mut(ho * wo)
             .enumerate()
             .for_each(|(plane, dst)| {
-                let ch = plane % self.cout;
-                let src = &x[plane * h * w..(plane + 1) * h * w];
-                let wts = &self.weight[ch * kh * kw..(ch + 1) * kh * kw];
-                dst.fill(self.bias.as_ref().map_or(0.0, |b| b[ch]));
-                for ky in 0..kh {
-                    let (oy_lo, oy_hi) = valid_range(ho, h, s, ky as isize - pad);
-                    for kx in 0..kw {
-                        let wt = wts[ky * kw + kx];
-                        let off = kx as isize - pad;
-                        let (ox_lo, ox_hi) = valid_range(wo, w, s, off);
-                        for oy in oy_lo..oy_hi {
-                            let iy = (oy * s + ky) - self.padding;
-                            let row = &src[iy * w..(iy + 1) * w];
-                            let drow = &mut dst[oy * wo..(oy + 1) * wo];
-                            if s == 1 {
-                                let ix0 = (ox_lo as isize + off) as usize;
-                                let srow = &row[ix0..ix0 + (ox_hi - ox_lo)];
-                                for (d, v) in drow[ox_lo..ox_hi].iter_mut().zip(srow) {
-                                    *d += wt * v;
-                                }
-                            } else {
-                                for (ox, d) in drow.iter_mut().enumerate().take(ox_hi).skip(ox_lo) {
-                                    *d += wt * row[((ox * s) as isize + off) as usize];
+                super::wide(
+                    #[inline(always)]
+                    || {
+                        let ch = plane % self.cout;
+                        let src = &x[plane * h * w..(plane + 1) * h * w];
+                        let wts = &self.weight[ch * kh * kw..(ch + 1) * kh * kw];
+                        dst.fill(self.bias.as_ref().map_or(0.0, |b| b[ch]));
+                        for ky in 0..kh {
+                            let (oy_lo, oy_hi) = valid_range(ho, h, s, ky as isize - pad);
+                            for kx in 0..kw {
+                                let wt = wts[ky * kw + kx];
+                                let off = kx as isize - pad;
+                                let (ox_lo, ox_hi) = valid_range(wo, w, s, off);
+                                for oy in oy_lo..oy_hi {
+                                    let iy = (oy * s + ky) - self.padding;
+                                    let row = &src[iy * w..(iy + 1) * w];
+                                    let drow = &mut dst[oy * wo..(oy + 1) * wo];
+                                    if s == 1 {
+                                        let ix0 = (ox_lo as isize + off) as usize;
+                                        let srow = &row[ix0..ix0 + (ox_hi - ox_lo)];
+                                        for (d, v) in drow[ox_lo..ox_hi].iter_mut().zip(srow) {
+                                            *d += wt * v;
+                                        }
+                                    } else {
+                                        for (ox, d) in
+                                            drow.iter_mut().enumerate().take(ox_hi).skip(ox_lo)
+                                        {
+                                            *d += wt * row[((ox * s) as isize + off) as usize];
+                                        }
+                                    }
                                 }
                             }
                         }
-                    }
-                }
+                    },
+                )
             });
     }
 
@@ -239,53 +246,61 @@ impl Conv2d {
                 ]
             },
             |cols, task| {
-                let (img, t) = (task / tiles, task % tiles);
-                let p0 = t * tile;
-                let len = tile.min(pixels - p0);
-                let image = &x[img * self.cin * h * w..(img + 1) * self.cin * h * w];
-                for g in 0..self.groups {
-                    let group_in = &image[g * cin_g * h * w..(g + 1) * cin_g * h * w];
-                    let (b_ptr, b_rs) = if self.path == Path::Pointwise {
-                        (group_in[p0..].as_ptr(), (h * w) as isize)
-                    } else {
-                        self.im2col(group_in, h, w, wo, p0, len, &mut cols[..k * len]);
-                        (cols.as_ptr(), len as isize)
-                    };
-                    let c_off = (img * self.cout + g * cout_g) * pixels + p0;
-                    // SAFETY: the tile `[img, g*cout_g.., p0..p0+len]` belongs to this task
-                    // alone; `b` and the weights are read-only and inside their buffers.
-                    unsafe {
-                        let c_ptr = dst.get().add(c_off);
-                        if let Some(bias) = &self.bias {
-                            for co in 0..cout_g {
-                                let row =
-                                    std::slice::from_raw_parts_mut(c_ptr.add(co * pixels), len);
-                                row.fill(bias[g * cout_g + co]);
+                super::wide(
+                    #[inline(always)]
+                    || {
+                        let (img, t) = (task / tiles, task % tiles);
+                        let p0 = t * tile;
+                        let len = tile.min(pixels - p0);
+                        let image = &x[img * self.cin * h * w..(img + 1) * self.cin * h * w];
+                        for g in 0..self.groups {
+                            let group_in = &image[g * cin_g * h * w..(g + 1) * cin_g * h * w];
+                            let (b_ptr, b_rs) = if self.path == Path::Pointwise {
+                                (group_in[p0..].as_ptr(), (h * w) as isize)
+                            } else {
+                                self.im2col(group_in, h, w, wo, p0, len, &mut cols[..k * len]);
+                                (cols.as_ptr(), len as isize)
+                            };
+                            let c_off = (img * self.cout + g * cout_g) * pixels + p0;
+                            // SAFETY: the tile `[img, g*cout_g.., p0..p0+len]` belongs to this task
+                            // alone; `b` and the weights are read-only and inside their buffers.
+                            unsafe {
+                                let c_ptr = dst.get().add(c_off);
+                                if let Some(bias) = &self.bias {
+                                    for co in 0..cout_g {
+                                        let row = std::slice::from_raw_parts_mut(
+                                            c_ptr.add(co * pixels),
+                                            len,
+                                        );
+                                        row.fill(bias[g * cout_g + co]);
+                                    }
+                                }
+                                sgemm_raw(
+                                    cout_g,
+                                    len,
+                                    k,
+                                    self.weight[g * cout_g * k..].as_ptr(),
+                                    k as isize,
+                                    1,
+                                    b_ptr,
+                                    b_rs,
+                                    1,
+                                    c_ptr,
+                                    pixels as isize,
+                                    1,
+                                    self.bias.is_some(),
+                                );
                             }
                         }
-                        sgemm_raw(
-                            cout_g,
-                            len,
-                            k,
-                            self.weight[g * cout_g * k..].as_ptr(),
-                            k as isize,
-                            1,
-                            b_ptr,
-                            b_rs,
-                            1,
-                            c_ptr,
-                            pixels as isize,
-                            1,
-                            self.bias.is_some(),
-                        );
-                    }
-                }
+                    },
+                )
             },
         );
     }
 
     /// Columns `p0..p0+len` of the im2col matrix of one group, `cols[(ci, ky, kx), p]`.
     #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
     fn im2col(
         &self,
         x: &[f32],

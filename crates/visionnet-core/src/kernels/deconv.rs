@@ -11,7 +11,7 @@ use ndarray::{Array1, Array4, ArrayView4};
 use rayon::prelude::*;
 
 use super::gemm::sgemm_raw;
-use super::valid_range;
+use super::{valid_range, SharedMut};
 use crate::error::{Error, Result};
 
 /// GEMM rows per task (output channels x kh x kw), rounded to whole output channels.
@@ -30,7 +30,17 @@ pub struct ConvTranspose2d {
     kw: usize,
     stride: usize,
     padding: usize,
+    /// For ConvTranspose(4, 2, 1): per output parity `(a, b)`, the 2x2 sub-pixel convolution
+    /// `[Cout, Cin * 4]` (columns `(ci, ty, tx)`), the GEMM's left operand.
+    subpixel: Option<[Vec<f32>; 4]>,
 }
+
+/// Input taps of ConvTranspose(4, 2, 1) for output parity `a`: `(input offset, kernel index)`.
+/// `out[2m + a] += w[k] * x[m + offset]`, from `2 * iy - 1 + k = 2m + a`.
+const SUBPIXEL_TAPS: [[(isize, usize); 2]; 2] = [[(-1, 3), (0, 1)], [(0, 2), (1, 0)]];
+
+/// Target number of input pixels (columns) per sub-pixel GEMM: small images are batched.
+const SUBPIXEL_COLUMNS: usize = 1024;
 
 impl ConvTranspose2d {
     /// Builds the layer; `name` appears in every error.
@@ -60,8 +70,25 @@ impl ConvTranspose2d {
         for ((ci, co, ky, kx), &v) in weight.indexed_iter() {
             weight_t[((co * kh + ky) * kw + kx) * cin + ci] = v;
         }
+        let subpixel = (stride == 2 && padding == 1 && kh == 4 && kw == 4).then(|| {
+            std::array::from_fn(|parity| {
+                let (a, b) = (parity / 2, parity % 2);
+                let mut wp = vec![0.0f32; cout * cin * 4];
+                for co in 0..cout {
+                    for ci in 0..cin {
+                        for (ty, &(_, ky)) in SUBPIXEL_TAPS[a].iter().enumerate() {
+                            for (tx, &(_, kx)) in SUBPIXEL_TAPS[b].iter().enumerate() {
+                                wp[co * cin * 4 + ci * 4 + ty * 2 + tx] = weight[[ci, co, ky, kx]];
+                            }
+                        }
+                    }
+                }
+                wp
+            })
+        });
         Ok(ConvTranspose2d {
             name: name.to_string(),
+            subpixel,
             weight_t,
             bias: bias.map(|b| b.to_vec()),
             cin,
@@ -106,6 +133,11 @@ impl ConvTranspose2d {
 
     /// Applies the transposed convolution to `[N, Cin, H, W]`, giving `[N, Cout, Ho, Wo]`.
     pub fn forward(&self, input: ArrayView4<f32>) -> Result<Array4<f32>> {
+        self.forward_with(input, false)
+    }
+
+    /// [`Self::forward`], followed by a ReLU when `relu` (fused into the output pass).
+    pub fn forward_with(&self, input: ArrayView4<f32>, relu: bool) -> Result<Array4<f32>> {
         let (n, c, h, w) = input.dim();
         if c != self.cin {
             return Err(Error::shape(
@@ -122,7 +154,9 @@ impl ConvTranspose2d {
         let taps = self.kh * self.kw;
         let block = (ROWS_PER_TASK / taps).max(1);
         let mut out = vec![0.0f32; n * self.cout * ho * wo];
-        if !out.is_empty() {
+        if let Some(subpixel) = &self.subpixel {
+            self.forward_subpixel(subpixel, x, n, h, w, &mut out, relu);
+        } else if !out.is_empty() {
             out.par_chunks_mut(self.cout * ho * wo)
                 .zip(x.par_chunks(self.cin * h * w))
                 .for_each(|(image_out, image_in)| {
@@ -169,9 +203,109 @@ impl ConvTranspose2d {
                             },
                         );
                 });
+            if relu {
+                super::activation::relu(&mut out);
+            }
         }
         Array4::from_shape_vec((n, self.cout, ho, wo), out)
             .map_err(|e| Error::invalid(&self.name, e.to_string()))
+    }
+
+    /// ConvTranspose(4, 2, 1) as four 2x2 convolutions, one per output parity: per task
+    /// (block of images, parity) an im2col of `K = 4 Cin` rows over the block's input pixels,
+    /// one GEMM, then a strided write (bias and ReLU fused) into the output. Blocks are sized
+    /// from the image size alone.
+    #[allow(clippy::too_many_arguments)]
+    fn forward_subpixel(
+        &self,
+        weights: &[Vec<f32>; 4],
+        x: &[f32],
+        n: usize,
+        h: usize,
+        w: usize,
+        out: &mut [f32],
+        relu: bool,
+    ) {
+        let (cin, cout) = (self.cin, self.cout);
+        let (ho, wo) = (2 * h, 2 * w);
+        let hw = h * w;
+        let k = 4 * cin;
+        let images = (SUBPIXEL_COLUMNS / hw).clamp(1, n.max(1));
+        let blocks = n.div_ceil(images);
+        let dst = SharedMut(out.as_mut_ptr());
+        (0..blocks * 4).into_par_iter().for_each_init(
+            || {
+                (
+                    vec![0.0f32; k * images * hw],
+                    vec![0.0f32; cout * images * hw],
+                )
+            },
+            |(cols, tmp), task| {
+                super::wide(
+                    #[inline(always)]
+                    || {
+                        let (blk, parity) = (task / 4, task % 4);
+                        let (a, b) = (parity / 2, parity % 2);
+                        let img0 = blk * images;
+                        let count = images.min(n - img0);
+                        let cols_n = count * hw;
+                        for i in 0..count {
+                            let image = &x[(img0 + i) * cin * hw..(img0 + i + 1) * cin * hw];
+                            for ci in 0..cin {
+                                let plane = &image[ci * hw..(ci + 1) * hw];
+                                for (ty, &(dy, _)) in SUBPIXEL_TAPS[a].iter().enumerate() {
+                                    for (tx, &(dx, _)) in SUBPIXEL_TAPS[b].iter().enumerate() {
+                                        let row = &mut cols
+                                            [(ci * 4 + ty * 2 + tx) * cols_n + i * hw..][..hw];
+                                        shifted_copy(plane, h, w, dy, dx, row);
+                                    }
+                                }
+                            }
+                        }
+                        // SAFETY: `cols` is `k x cols_n`, `tmp` is `cout x cols_n`, the weights are
+                        // `cout x k`; all three are private to this task or read-only.
+                        unsafe {
+                            sgemm_raw(
+                                cout,
+                                cols_n,
+                                k,
+                                weights[parity].as_ptr(),
+                                k as isize,
+                                1,
+                                cols.as_ptr(),
+                                cols_n as isize,
+                                1,
+                                tmp.as_mut_ptr(),
+                                cols_n as isize,
+                                1,
+                                false,
+                            );
+                        }
+                        for i in 0..count {
+                            for co in 0..cout {
+                                let bias = self.bias.as_ref().map_or(0.0, |bias| bias[co]);
+                                let src = &tmp[co * cols_n + i * hw..][..hw];
+                                let plane = ((img0 + i) * cout + co) * ho * wo;
+                                for m in 0..h {
+                                    // SAFETY: the output pixels of parity (a, b) of this block's
+                                    // images are written by this task alone.
+                                    let drow = unsafe {
+                                        std::slice::from_raw_parts_mut(
+                                            dst.get().add(plane + (2 * m + a) * wo),
+                                            wo,
+                                        )
+                                    };
+                                    for (j, &v) in src[m * w..(m + 1) * w].iter().enumerate() {
+                                        let v = v + bias;
+                                        drow[2 * j + b] = if relu && v < 0.0 { 0.0 } else { v };
+                                    }
+                                }
+                            }
+                        }
+                    },
+                )
+            },
+        );
     }
 
     /// Scatters the `taps x (h*w)` columns of one output channel into its `ho x wo` plane.
@@ -193,6 +327,32 @@ impl ConvTranspose2d {
                     }
                 }
             }
+        }
+    }
+}
+
+/// `row[m * w + n] = plane[(m + dy) * w + n + dx]`, zero outside the plane.
+#[inline(always)]
+fn shifted_copy(plane: &[f32], h: usize, w: usize, dy: isize, dx: isize, row: &mut [f32]) {
+    for m in 0..h {
+        let dst = &mut row[m * w..(m + 1) * w];
+        let iy = m as isize + dy;
+        if iy < 0 || iy >= h as isize {
+            dst.fill(0.0);
+            continue;
+        }
+        let src = &plane[iy as usize * w..(iy as usize + 1) * w];
+        match dx {
+            0 => dst.copy_from_slice(src),
+            1 => {
+                dst[..w - 1].copy_from_slice(&src[1..]);
+                dst[w - 1] = 0.0;
+            }
+            -1 => {
+                dst[1..].copy_from_slice(&src[..w - 1]);
+                dst[0] = 0.0;
+            }
+            _ => unreachable!("sub-pixel taps are one pixel apart"),
         }
     }
 }

@@ -62,3 +62,34 @@ pub(crate) fn valid_range(
     let lo = (lo as usize).min(out_len);
     (lo, (hi as usize).max(lo))
 }
+
+/// Whether the CPU runs the AVX-512 copies of the elementwise loops (checked once).
+#[cfg(target_arch = "x86_64")]
+pub(crate) fn has_avx512() -> bool {
+    use std::sync::OnceLock;
+    static HAS: OnceLock<bool> = OnceLock::new();
+    *HAS.get_or_init(|| {
+        is_x86_feature_detected!("avx512f")
+            && is_x86_feature_detected!("avx512dq")
+            && is_x86_feature_detected!("avx512vl")
+            && is_x86_feature_detected!("fma")
+    })
+}
+
+/// Runs `f` inside an AVX-512 `target_feature` frame when the CPU has it, so that the
+/// (inlined) loops of `f` vectorise with 16 lanes; the arithmetic is the same either way.
+#[inline(always)]
+pub(crate) fn wide<R>(f: impl FnOnce() -> R) -> R {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx512f,avx512dq,avx512vl,fma")]
+        unsafe fn frame<R>(f: impl FnOnce() -> R) -> R {
+            f()
+        }
+        if has_avx512() {
+            // SAFETY: the CPU has the features `frame` was compiled for.
+            return unsafe { frame(f) };
+        }
+    }
+    f()
+}

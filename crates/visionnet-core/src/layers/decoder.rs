@@ -5,10 +5,9 @@
 use ndarray::{Array4, ArrayView4};
 
 use crate::error::Result;
-use crate::kernels::activation::relu;
 use crate::kernels::conv::Conv2d;
 use crate::kernels::deconv::ConvTranspose2d;
-use crate::layers::{conv, deconv4x2, in_place, ConvSpec};
+use crate::layers::{conv, deconv4x2, ConvSpec};
 use crate::weights::Vars;
 
 pub struct Decoder {
@@ -30,11 +29,9 @@ impl Decoder {
     }
 
     pub fn forward(&self, z: ArrayView4<f32>) -> Result<Array4<f32>> {
-        let mut x = self.deconvs[0].forward(z)?;
-        in_place(&mut x, relu);
+        let mut x = self.deconvs[0].forward_with(z, true)?;
         for deconv in &self.deconvs[1..] {
-            x = deconv.forward(x.view())?;
-            in_place(&mut x, relu);
+            x = deconv.forward_with(x.view(), true)?;
         }
         self.conv_out.forward(x.view())
     }

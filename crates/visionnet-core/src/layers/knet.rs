@@ -55,8 +55,7 @@ impl KNet {
         let hidden = hidden
             .into_shape_with_order((p, 2 * self.t_obs, self.quarter, self.quarter))
             .map_err(|e| Error::invalid("k-net hidden", e.to_string()))?;
-        let mut x = self.deconv1.forward(hidden.view())?;
-        in_place(&mut x, relu);
+        let x = self.deconv1.forward_with(hidden.view(), true)?;
         self.deconv2.forward(x.view())
     }
 }

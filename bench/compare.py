@@ -1,0 +1,323 @@
+"""Side-by-side latency of the Rust engine, PyTorch eager and ONNX Runtime on one scene.
+
+    python3 bench/compare.py --threads 1 2 --agents 10 50 --preset compact paper
+
+For each preset (weights: tests/fixtures/network_<preset>.weights.safetensors, the parity
+fixtures) and each scene size, the Rust timing program (examples/bench_predict.rs) draws a
+scene of synthetic walkers, rasterises it with the engine (scene::build_inputs) and writes
+the network inputs once to a .safetensors file; the three targets then run the same forward
+pass on those same inputs, each in its own process (so peak RSS is per target, read with
+os.wait4), at each thread count:
+
+- rust:  `VisionNet::forward` in a rayon pool of `--threads` workers (the `scene` column
+  times `VisionNet::predict_scene`: rasterisation + forward + decoding);
+- torch: the reference model (training/visionnet_ref), `torch.inference_mode`,
+  `torch.set_num_threads`;
+- ort:   the reference exported to ONNX (opset 18), `intra_op_num_threads`, all graph
+  optimisations.
+
+Latency is the median over `--iters` runs after one warm-up. GFLOP/s is the engine's
+analytic FLOP count (2 x multiply-adds of every conv / transposed conv / linear layer) over
+its median; the GEMM peak is the best of the engine's sgemm and torch.mm at n = 2048 on the
+same thread count, measured in the same run. The outputs are checked against torch's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+OUT = ROOT / "bench" / "out"
+
+
+# ---------------------------------------------------------------- workers (own processes)
+
+
+def worker_torch(args) -> None:
+    import torch
+
+    sys.path.insert(0, str(ROOT / "training"))
+    from safetensors.torch import load_file
+    from visionnet_ref.export import load
+
+    torch.set_num_threads(args.threads)
+    model, _ = load(args.weights)
+    inputs = load_file(args.inputs)
+    inputs.pop("positions")
+    with torch.inference_mode():
+        out = model(**inputs)
+        times = []
+        for _ in range(args.iters):
+            t0 = time.perf_counter()
+            out = model(**inputs)
+            times.append((time.perf_counter() - t0) * 1e3)
+    if args.logits:
+        out["logits"].numpy().astype("float32").tofile(args.logits)
+    print(json.dumps({"times_ms": times}))
+
+
+def worker_export(args) -> None:
+    import torch
+
+    sys.path.insert(0, str(ROOT / "training"))
+    from safetensors.torch import load_file
+    from visionnet_ref.export import load
+
+    model, _ = load(args.weights)
+    inputs = load_file(args.inputs)
+    inputs.pop("positions")
+    names = ["ogm", "features", "basic_dis", "noise_dis", "pair_target", "self_pair"]
+
+    # Eq. 16 as one max per target over its (static) rows instead of scatter_reduce, which the
+    # ONNX exporter turns into a graph ORT cannot shape-infer; same arithmetic (max is exact).
+    net = getattr(model, "interaction", None)
+    rows = [torch.nonzero(inputs["pair_target"] == i).flatten() for i in range(inputs["ogm"].shape[0])]
+
+    def interaction_forward(features, basic_dis, noise_dis, pair_target, num_targets):
+        fused = torch.nn.functional.relu(net.c_p(net.driving_spaces(features, basic_dis, noise_dis)))
+        m = torch.stack([fused.index_select(0, r).amax(0) for r in rows])
+        return torch.sigmoid(net.decode_k(net.encode_k(m)))
+
+    if hasattr(model, "interaction"):
+        net.forward = interaction_forward
+
+    class Wrapped(torch.nn.Module):
+        def __init__(self, m):
+            super().__init__()
+            self.m = m
+
+        def forward(self, ogm, features, basic_dis, noise_dis, pair_target, self_pair):
+            out = self.m(ogm, features, basic_dis, noise_dis, pair_target, self_pair)
+            return out["logits"], out["ogm"]
+
+    import warnings
+
+    warnings.filterwarnings("ignore", category=DeprecationWarning)
+    with torch.no_grad():
+        torch.onnx.export(
+            Wrapped(model).eval(),
+            tuple(inputs[n] for n in names),
+            args.onnx,
+            input_names=names,
+            output_names=["logits", "ogm_hat"],
+            opset_version=18,
+            dynamo=False,
+        )
+    print(json.dumps({"onnx": args.onnx}))
+
+
+def worker_ort(args) -> None:
+    import numpy as np
+    import onnxruntime as ort
+    from safetensors.numpy import load_file
+
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = args.threads
+    opts.inter_op_num_threads = 1
+    opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    sess = ort.InferenceSession(args.onnx, opts, providers=["CPUExecutionProvider"])
+    inputs = load_file(args.inputs)
+    feed = {i.name: inputs[i.name] for i in sess.get_inputs()}
+    out = sess.run(None, feed)
+    times = []
+    for _ in range(args.iters):
+        t0 = time.perf_counter()
+        out = sess.run(None, feed)
+        times.append((time.perf_counter() - t0) * 1e3)
+    if args.logits:
+        np.asarray(out[0], dtype=np.float32).tofile(args.logits)
+    print(json.dumps({"times_ms": times}))
+
+
+def worker_torch_sgemm(args) -> None:
+    import torch
+
+    torch.set_num_threads(args.threads)
+    n = args.n
+    a, b = torch.rand(n, n), torch.rand(n, n)
+    torch.mm(a, b)
+    times = []
+    for _ in range(args.iters):
+        t0 = time.perf_counter()
+        torch.mm(a, b)
+        times.append(time.perf_counter() - t0)
+    print(json.dumps({"gflops": 2 * n**3 / median(times) / 1e9}))
+
+
+# ---------------------------------------------------------------- driver
+
+
+def median(v):
+    v = sorted(v)
+    n = len(v)
+    return v[n // 2] if n % 2 else 0.5 * (v[n // 2 - 1] + v[n // 2])
+
+
+def run_rss(cmd: list[str], env=None) -> tuple[dict | list, float]:
+    """Runs `cmd` and reads its own peak RSS (ru_maxrss, KiB on Linux) with os.wait4."""
+    with open(os.devnull, "w") as devnull:
+        outfile = OUT / "stdout.tmp"
+        with open(outfile, "w") as fo, open(OUT / "stderr.tmp", "w") as fe:
+            proc = subprocess.Popen(cmd, stdout=fo, stderr=fe, env=env, stdin=devnull)
+            _, status, usage = os.wait4(proc.pid, 0)
+            proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)} failed:\n{(OUT / 'stderr.tmp').read_text()}")
+    lines = [json.loads(l) for l in outfile.read_text().splitlines() if l.startswith("{")]
+    return (lines[0] if len(lines) == 1 else lines), usage.ru_maxrss / 1024
+
+
+def cfg_of(preset: str) -> dict:
+    base = dict(t_obs=8, t_pred=20, grid=64, enc_width=16, dec_widths=(16, 32, 64))
+    if preset == "paper":
+        base.update(grid=128, enc_width=32)
+    return base
+
+
+def network_flops(preset: str, n: int, p: int) -> float:
+    """2 x multiply-adds of every conv, transposed conv and linear layer of one forward."""
+    c = cfg_of(preset)
+    t, g, C = c["t_obs"], c["grid"], c["enc_width"]
+    tf = c["t_pred"] - t
+    w0, w1, w2 = c["dec_widths"]
+
+    def conv(cin, cout, k, ho, groups=1):
+        return 2 * cin // groups * k * k * cout * ho * ho
+
+    def deconv(cin, cout, hin):
+        return 2 * cin * cout * 16 * hin * hin
+
+    def encoder(cin):
+        f = conv(cin, C, 3, g // 2)
+        f += conv(C, 2 * C, 3, g // 4) + conv(2 * C, 2 * C, 3, g // 4) + conv(C, 2 * C, 1, g // 4)
+        f += conv(2 * C, 4 * C, 3, g // 8) + conv(4 * C, 4 * C, 3, g // 8) + conv(2 * C, 4 * C, 1, g // 8)
+        return f
+
+    def decoder(cin):
+        return deconv(cin, w0, g // 8) + deconv(w0, w1, g // 4) + deconv(w1, w2, g // 2) + conv(w2, tf, 3, g)
+
+    q = g // 4
+    knet = 2 * 6 * t * 2 * t * q * q + deconv(2 * t, t // 2, q) + deconv(t // 2, t, 2 * q)
+    per_pair = 3 * knet + conv(t, t, 3, g, groups=t) + conv(t, t, 3, g)
+    mask = 2 * (conv(t, c["t_pred"], 3, g) + conv(c["t_pred"], tf, 3, g))
+    per_target = encoder(t) + decoder(4 * C) + mask + encoder(t) + encoder(tf) + decoder(8 * C)
+    return p * per_pair + n * per_target
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--agents", type=int, nargs="+", default=[10, 50])
+    ap.add_argument("--preset", nargs="+", default=["compact", "paper"], choices=["compact", "paper"])
+    ap.add_argument("--iters", type=int, default=7, help="timed runs per target (median quoted)")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--no-build", action="store_true", help="use the already built timing program")
+    ap.add_argument("--json", help="also write the rows to this file")
+    ap.add_argument("--worker", choices=["torch", "ort", "export", "torch_sgemm"], help=argparse.SUPPRESS)
+    ap.add_argument("--weights", help=argparse.SUPPRESS)
+    ap.add_argument("--inputs", help=argparse.SUPPRESS)
+    ap.add_argument("--onnx", help=argparse.SUPPRESS)
+    ap.add_argument("--logits", help=argparse.SUPPRESS)
+    ap.add_argument("--n", type=int, default=2048, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.worker:
+        args.threads = args.threads[0]
+        {"torch": worker_torch, "ort": worker_ort, "export": worker_export, "torch_sgemm": worker_torch_sgemm}[
+            args.worker
+        ](args)
+        return
+    import numpy as np
+
+    OUT.mkdir(parents=True, exist_ok=True)
+    target = Path(os.environ.get("CARGO_TARGET_DIR", ROOT / "target"))
+    subprocess.run(
+        ["true"] if args.no_build else ["cargo", "build", "--release", "--quiet", "-p", "visionnet-suite", "--example", "bench_predict"],
+        cwd=ROOT,
+        check=True,
+    )
+    # A private copy, so that a rebuild during the run cannot swap the binary under it.
+    rust = str(OUT / "bench_predict")
+    shutil.copy2(target / "release" / "examples" / "bench_predict", rust)
+    me = [sys.executable, str(Path(__file__).resolve())]
+
+    print(f"# {time.strftime('%Y-%m-%d %H:%M')}, {os.cpu_count()} logical CPUs, {cpu_name()}")
+    peak = {}
+    for th in args.threads:
+        r, _ = run_rss([rust, "sgemm", str(th), "2048", "5"])
+        t, _ = run_rss(me + ["--worker", "torch_sgemm", "--threads", str(th), "--n", "2048", "--iters", "5"])
+        peak[th] = max(r["gflops"], t["gflops"])
+        print(f"# sgemm 2048^3 at {th} thread(s): engine {r['gflops']:.1f} GFLOP/s, torch.mm {t['gflops']:.1f} GFLOP/s")
+
+    rows = []
+    header = (
+        f"| preset | agents | pairs | threads | rust ms | rust scene ms | torch ms | ort ms | "
+        f"speed-up vs best | rust GFLOP/s | % of sgemm peak | RSS MiB rust / torch / ort | max abs diff vs torch |"
+    )
+    print()
+    print(header)
+    print("|" + "---|" * 13)
+    for preset in args.preset:
+        weights = str(ROOT / "tests" / "fixtures" / f"network_{preset}.weights.safetensors")
+        for n in args.agents:
+            inputs = str(OUT / f"inputs_{preset}_{n}.safetensors")
+            info, _ = run_rss([rust, "prepare", preset, str(n), str(args.seed), inputs])
+            onnx = str(OUT / f"visionnet_{preset}_{n}.onnx")
+            run_rss(me + ["--worker", "export", "--weights", weights, "--inputs", inputs, "--onnx", onnx])
+            flops = network_flops(preset, n, info["pairs"])
+            for th in args.threads:
+                it = str(args.iters)
+                lr, lt, lo = (str(OUT / f"logits_{w}.bin") for w in ("rust", "torch", "ort"))
+                r, r_rss = run_rss([rust, "time", weights, inputs, str(th), it, lr])
+                t, t_rss = run_rss(me + ["--worker", "torch", "--weights", weights, "--inputs", inputs,
+                                         "--threads", str(th), "--iters", it, "--logits", lt])
+                o, o_rss = run_rss(me + ["--worker", "ort", "--onnx", onnx, "--inputs", inputs,
+                                         "--threads", str(th), "--iters", it, "--logits", lo])
+                ref = np.fromfile(lt, dtype=np.float32)
+                d_rust = float(np.abs(np.fromfile(lr, dtype=np.float32) - ref).max())
+                d_ort = float(np.abs(np.fromfile(lo, dtype=np.float32) - ref).max())
+                t_ms, o_ms = median(t["times_ms"]), median(o["times_ms"])
+                best = min(t_ms, o_ms)
+                gflops = flops / (r["median_ms"] * 1e-3) / 1e9
+                row = dict(preset=preset, agents=n, pairs=info["pairs"], threads=th, rust_ms=r["median_ms"],
+                           rust_scene_ms=r["scene_median_ms"], torch_ms=t_ms, ort_ms=o_ms,
+                           speedup=best / r["median_ms"], gflop=flops / 1e9, gflops=gflops,
+                           peak_gflops=peak[th], rss_mib=(r_rss, t_rss, o_rss), diff_rust=d_rust, diff_ort=d_ort)
+                rows.append(row)
+                print(
+                    f"| {preset} | {n} | {info['pairs']} | {th} | {r['median_ms']:.1f} | {r['scene_median_ms']:.1f} | "
+                    f"{t_ms:.1f} | {o_ms:.1f} | {row['speedup']:.2f}x | {gflops:.1f} | "
+                    f"{100 * gflops / peak[th]:.0f}% | {r_rss:.0f} / {t_rss:.0f} / {o_rss:.0f} | "
+                    f"rust {d_rust:.1e}, ort {d_ort:.1e} |",
+                    flush=True,
+                )
+    print()
+    for th in args.threads:
+        r, _ = run_rss([rust, "kernels", str(ROOT / "tests/fixtures/network_compact.weights.safetensors"), "10",
+                        str(th), "7"])
+        for k in r if isinstance(r, list) else [r]:
+            print(f"# kernel {k['kernel']} at {th} thread(s): {k['gflops']:.1f} GFLOP/s "
+                  f"({100 * k['gflops'] / peak[th]:.0f}% of the sgemm peak)")
+    if args.json:
+        Path(args.json).write_text(json.dumps(dict(peak=peak, rows=rows), indent=1))
+
+
+def cpu_name() -> str:
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return shutil.which("uname") or "unknown CPU"
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,360 @@
+//! Timing program for the comparison harness (`bench/compare.py`); not a user tool.
+//!
+//! ```text
+//! bench_predict prepare <preset> <agents> <seed> <inputs.safetensors>
+//!     synthetic walkers -> scene::build_inputs -> the network inputs (and the agents' tracks)
+//! bench_predict time <weights> <inputs> <threads> <iters> [logits.bin]
+//!     median of `VisionNet::forward` and of `VisionNet::predict_scene`, as one JSON line
+//! bench_predict sgemm <threads> <n> <iters>
+//!     square sgemm GFLOP/s with the engine's GEMM (`threads` independent GEMMs in parallel)
+//! bench_predict kernels <weights> <targets> <threads> <iters>
+//!     GFLOP/s of the heaviest convolutions on this preset's shapes, one JSON line each
+//! ```
+
+use std::collections::HashMap;
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use ndarray::{Array3, Array4};
+use rayon::prelude::*;
+use safetensors::{serialize, Dtype, SafeTensors};
+use visionnet_core::config::Config;
+use visionnet_core::inputs::NetworkInputs;
+use visionnet_core::kernels::{sgemm, Conv2d, ConvTranspose2d};
+use visionnet_core::model::VisionNet;
+use visionnet_core::scene::{build_inputs, AgentHistory};
+use visionnet_core::threads::build_pool;
+
+/// A small deterministic generator (the bench must not depend on `rand`).
+struct Lcg(u64);
+
+impl Lcg {
+    fn next(&mut self) -> f64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (self.0 >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+/// Walkers on a plaza at about 0.06 agents per m² (Zara-like density), 0.8-1.6 m/s, gently
+/// turning; the plaza grows with the number of agents.
+fn walkers(config: &Config, n: usize, seed: u64) -> Vec<AgentHistory> {
+    let mut rng = Lcg(seed.wrapping_mul(0x9E3779B97F4A7C15) ^ 0xD1B54A32D192ED03);
+    let side = (n as f64 / 0.06).sqrt().max(8.0);
+    (0..n)
+        .map(|id| {
+            let mut p = [rng.next() * side, rng.next() * side];
+            let mut heading = rng.next() * std::f64::consts::TAU;
+            let speed = 0.8 + 0.8 * rng.next();
+            let turn = (rng.next() - 0.5) * 0.2;
+            let positions = (0..config.t_obs)
+                .map(|_| {
+                    let here = p;
+                    p[0] += speed * config.dt * heading.cos();
+                    p[1] += speed * config.dt * heading.sin();
+                    heading += turn;
+                    here
+                })
+                .collect();
+            AgentHistory {
+                id: id as i64,
+                positions,
+                width: config.width,
+            }
+        })
+        .collect()
+}
+
+fn f32_bytes(v: &[f32]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+fn prepare(preset: &str, agents: usize, seed: u64, out: &str) -> Result<()> {
+    let config = Config::preset(preset)?;
+    let tracks = walkers(&config, agents, seed);
+    let scene = build_inputs(&config, &tracks)?;
+    let x = &scene.inputs;
+    let idx =
+        |v: &[usize]| -> Vec<u8> { v.iter().flat_map(|&i| (i as i64).to_le_bytes()).collect() };
+    let positions: Vec<f64> = tracks
+        .iter()
+        .flat_map(|a| a.positions.iter().flatten().copied())
+        .collect();
+    let mut data: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = vec![
+        (
+            "ogm".into(),
+            Dtype::F32,
+            x.ogm.shape().to_vec(),
+            f32_bytes(x.ogm.as_slice().unwrap()),
+        ),
+        (
+            "features".into(),
+            Dtype::F32,
+            x.features.shape().to_vec(),
+            f32_bytes(x.features.as_slice().unwrap()),
+        ),
+        (
+            "basic_dis".into(),
+            Dtype::F32,
+            x.basic_dis.shape().to_vec(),
+            f32_bytes(x.basic_dis.as_slice().unwrap()),
+        ),
+        (
+            "noise_dis".into(),
+            Dtype::F32,
+            x.noise_dis.shape().to_vec(),
+            f32_bytes(x.noise_dis.as_slice().unwrap()),
+        ),
+        (
+            "pair_target".into(),
+            Dtype::I64,
+            vec![x.pair_target.len()],
+            idx(&x.pair_target),
+        ),
+        (
+            "self_pair".into(),
+            Dtype::I64,
+            vec![x.self_pair.len()],
+            idx(&x.self_pair),
+        ),
+    ];
+    data.push((
+        "positions".into(),
+        Dtype::F64,
+        vec![agents, config.t_obs, 2],
+        positions.iter().flat_map(|v| v.to_le_bytes()).collect(),
+    ));
+    let views: Vec<(String, safetensors::tensor::TensorView)> = data
+        .iter()
+        .map(|(name, dtype, shape, bytes)| {
+            Ok((
+                name.clone(),
+                safetensors::tensor::TensorView::new(*dtype, shape.clone(), bytes)?,
+            ))
+        })
+        .collect::<Result<_>>()?;
+    let meta: HashMap<String, String> = [
+        ("preset".to_string(), preset.to_string()),
+        ("agents".to_string(), agents.to_string()),
+        ("pairs".to_string(), x.num_pairs().to_string()),
+    ]
+    .into();
+    std::fs::write(out, serialize(views, Some(meta))?)?;
+    println!(
+        "{{\"agents\": {agents}, \"pairs\": {}, \"preset\": \"{preset}\"}}",
+        x.num_pairs()
+    );
+    Ok(())
+}
+
+fn tensor<'a>(st: &'a SafeTensors, name: &str) -> Result<(Vec<usize>, &'a [u8])> {
+    let t = st.tensor(name).with_context(|| format!("tensor {name}"))?;
+    Ok((t.shape().to_vec(), t.data()))
+}
+
+fn read_f32(st: &SafeTensors, name: &str) -> Result<(Vec<usize>, Vec<f32>)> {
+    let (shape, data) = tensor(st, name)?;
+    Ok((
+        shape,
+        data.chunks_exact(4)
+            .map(|b| f32::from_le_bytes(b.try_into().unwrap()))
+            .collect(),
+    ))
+}
+
+fn read_index(st: &SafeTensors, name: &str) -> Result<Vec<usize>> {
+    let (_, data) = tensor(st, name)?;
+    Ok(data
+        .chunks_exact(8)
+        .map(|b| i64::from_le_bytes(b.try_into().unwrap()) as usize)
+        .collect())
+}
+
+fn load_inputs(bytes: &[u8]) -> Result<(NetworkInputs, Vec<AgentHistory>)> {
+    let st = SafeTensors::deserialize(bytes)?;
+    let four = |name: &str| -> Result<Array4<f32>> {
+        let (s, v) = read_f32(&st, name)?;
+        Ok(Array4::from_shape_vec((s[0], s[1], s[2], s[3]), v)?)
+    };
+    let (fs, fv) = read_f32(&st, "features")?;
+    let inputs = NetworkInputs {
+        ogm: four("ogm")?,
+        features: Array3::from_shape_vec((fs[0], fs[1], fs[2]), fv)?,
+        basic_dis: four("basic_dis")?,
+        noise_dis: four("noise_dis")?,
+        pair_target: read_index(&st, "pair_target")?,
+        self_pair: read_index(&st, "self_pair")?,
+    };
+    let (ps, pdata) = tensor(&st, "positions")?;
+    let pos: Vec<f64> = pdata
+        .chunks_exact(8)
+        .map(|b| f64::from_le_bytes(b.try_into().unwrap()))
+        .collect();
+    let agents = (0..ps[0])
+        .map(|i| AgentHistory {
+            id: i as i64,
+            positions: (0..ps[1])
+                .map(|t| [pos[(i * ps[1] + t) * 2], pos[(i * ps[1] + t) * 2 + 1]])
+                .collect(),
+            width: 0.5,
+        })
+        .collect();
+    Ok((inputs, agents))
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    let n = v.len();
+    if !n.is_multiple_of(2) {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+fn timed<T>(iters: usize, mut f: impl FnMut() -> T) -> Vec<f64> {
+    (0..iters)
+        .map(|_| {
+            let t0 = Instant::now();
+            std::hint::black_box(f());
+            t0.elapsed().as_secs_f64() * 1e3
+        })
+        .collect()
+}
+
+fn time(
+    weights: &str,
+    inputs: &str,
+    threads: usize,
+    iters: usize,
+    logits_out: Option<&str>,
+) -> Result<()> {
+    let model = VisionNet::from_file(weights.as_ref())?;
+    let bytes = std::fs::read(inputs)?;
+    let (inputs, agents) = load_inputs(&bytes)?;
+    let mut agents = agents;
+    for a in &mut agents {
+        a.width = model.config().width;
+    }
+    let pool = build_pool(Some(threads))?;
+    let (forward_ms, scene_ms, logits) = pool.install(|| -> Result<_> {
+        let warm = model.forward(&inputs)?;
+        let forward_ms = timed(iters, || model.forward(&inputs).unwrap());
+        let scene_ms = timed(iters.div_ceil(2).max(1), || {
+            model.predict_scene(&agents).unwrap()
+        });
+        Ok((forward_ms, scene_ms, warm.logits))
+    })?;
+    if let Some(path) = logits_out {
+        std::fs::write(path, f32_bytes(logits.as_slice().unwrap()))?;
+    }
+    println!(
+        "{{\"median_ms\": {:.4}, \"min_ms\": {:.4}, \"scene_median_ms\": {:.4}, \"iters\": {iters}}}",
+        median(forward_ms.clone()),
+        forward_ms.iter().cloned().fold(f64::INFINITY, f64::min),
+        median(scene_ms),
+    );
+    Ok(())
+}
+
+fn sgemm_peak(threads: usize, n: usize, iters: usize) -> Result<()> {
+    let a: Vec<f32> = (0..n * n).map(|i| (i % 7) as f32 * 0.1).collect();
+    let b: Vec<f32> = (0..n * n).map(|i| (i % 5) as f32 * 0.1).collect();
+    let pool = build_pool(Some(threads))?;
+    // `threads` row blocks of one GEMM, one per worker.
+    let rows = n.div_ceil(threads);
+    let mut c = vec![0.0f32; n * n];
+    let ms = pool.install(|| {
+        timed(iters, || {
+            c.par_chunks_mut(rows * n).enumerate().for_each(|(i, dst)| {
+                let m = dst.len() / n;
+                sgemm(m, n, n, &a[i * rows * n..], n, &b, n, dst, n, false);
+            })
+        })
+    });
+    let best = ms.iter().cloned().fold(f64::INFINITY, f64::min);
+    let gflops = 2.0 * (n as f64).powi(3) / (median(ms) * 1e-3) / 1e9;
+    let best_gflops = 2.0 * (n as f64).powi(3) / (best * 1e-3) / 1e9;
+    println!("{{\"gflops\": {gflops:.2}, \"best_gflops\": {best_gflops:.2}}}");
+    Ok(())
+}
+
+fn kernels(weights: &str, targets: usize, threads: usize, iters: usize) -> Result<()> {
+    let model = VisionNet::from_file(weights.as_ref())?;
+    let c = model.config().clone();
+    let pool = build_pool(Some(threads))?;
+    let g = c.grid;
+    let [_, w1, w2] = c.dec_widths;
+    let t = c.t_future();
+    let fill = |n: usize| -> Vec<f32> {
+        (0..n)
+            .map(|i| ((i * 37) % 101) as f32 / 101.0 - 0.3)
+            .collect()
+    };
+    let conv_out = Conv2d::new(
+        "conv_out",
+        Array4::from_shape_vec((t, w2, 3, 3), fill(t * w2 * 9))?,
+        Some(ndarray::Array1::from_vec(fill(t))),
+        1,
+        1,
+        1,
+    )?;
+    let deconv3 = ConvTranspose2d::new(
+        "deconv3",
+        Array4::from_shape_vec((w1, w2, 4, 4), fill(w1 * w2 * 16))?,
+        Some(ndarray::Array1::from_vec(fill(w2))),
+        2,
+        1,
+    )?;
+    let x_conv = Array4::from_shape_vec((targets, w2, g, g), fill(targets * w2 * g * g))?;
+    let x_deconv =
+        Array4::from_shape_vec((targets, w1, g / 2, g / 2), fill(targets * w1 * g * g / 4))?;
+    let report = |name: String, flops: u64, ms: Vec<f64>| {
+        let med = median(ms);
+        println!(
+            "{{\"kernel\": \"{name}\", \"median_ms\": {med:.4}, \"gflops\": {:.2}}}",
+            flops as f64 / (med * 1e-3) / 1e9
+        );
+    };
+    pool.install(|| -> Result<()> {
+        conv_out.forward(x_conv.view())?;
+        let ms = timed(iters, || conv_out.forward(x_conv.view()).unwrap());
+        report(
+            format!("conv2d_c{w2}_o{t}_h{g}_k3_n{targets}"),
+            conv_out.flops(g, g) * targets as u64,
+            ms,
+        );
+        deconv3.forward(x_deconv.view())?;
+        let ms = timed(iters, || deconv3.forward(x_deconv.view()).unwrap());
+        report(
+            format!("conv_transpose2d_c{w1}_o{w2}_h{}_k4_n{targets}", g / 2),
+            deconv3.flops(g / 2, g / 2) * targets as u64,
+            ms,
+        );
+        Ok(())
+    })
+}
+
+fn main() -> Result<()> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let a = |i: usize| -> Result<&str> {
+        args.get(i)
+            .map(String::as_str)
+            .with_context(|| format!("missing argument {i}; see the module docs"))
+    };
+    match a(0)? {
+        "prepare" => prepare(a(1)?, a(2)?.parse()?, a(3)?.parse()?, a(4)?),
+        "time" => time(
+            a(1)?,
+            a(2)?,
+            a(3)?.parse()?,
+            a(4)?.parse()?,
+            args.get(5).map(String::as_str),
+        ),
+        "sgemm" => sgemm_peak(a(1)?.parse()?, a(2)?.parse()?, a(3)?.parse()?),
+        "kernels" => kernels(a(1)?, a(2)?.parse()?, a(3)?.parse()?, a(4)?.parse()?),
+        other => bail!("unknown command `{other}`; see the module docs"),
+    }
+}
