@@ -78,7 +78,8 @@ pub fn default_data_dir() -> Option<PathBuf> {
 }
 
 /// Writes `bytes` to `path` through a temporary file in the same folder, then renames it,
-/// so that a reader never sees a half-written file.
+/// so that a reader never sees a half-written file and a failure leaves `path` as it was
+/// (the temporary file is removed).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
     use anyhow::Context;
     let dir = match path.parent() {
@@ -96,6 +97,10 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
     let result = (|| -> anyhow::Result<()> {
         let mut file = std::fs::File::create(&tmp)
             .with_context(|| format!("{}: cannot create", tmp.display()))?;
+        // A replaced file keeps its permissions.
+        if let Ok(meta) = std::fs::metadata(path) {
+            let _ = file.set_permissions(meta.permissions());
+        }
         file.write_all(bytes)
             .and_then(|()| file.sync_all())
             .with_context(|| format!("{}: cannot write", tmp.display()))?;

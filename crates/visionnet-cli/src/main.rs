@@ -18,7 +18,13 @@ const AFTER_HELP: &str = "\
 Exit codes:
   0  success
   1  failure while running (writing output, internal error)
-  2  bad input or usage (unreadable or malformed tracks or weights file, bad option)
+  2  bad input or usage: an unreadable or malformed tracks file (`FILE:LINE: COLUMN: what
+     was wrong`), weights file (naming the tensor or metadata key), or option
+
+Tracks are streamed: `predict` keeps only the observed frames in memory, whatever the size
+of the file. Coordinates must be finite with |x|, |y| <= 1e7 m. Agents not seen in all
+observed frames are skipped with a note on stderr. With --out, a failed run leaves FILE as it
+was.
 
 Weights: without --weights the built-in `visionnet-compact` weights are used
 (weights/visionnet-compact.safetensors, compiled into this binary). Until a trained file is

@@ -3,7 +3,9 @@
 use std::fmt::Write as _;
 
 use anyhow::{anyhow, Context};
-use visionnet_core::data::{observation, read_tracks_path, Observation, Tracks};
+use visionnet_core::data::{
+    most_common_step, observation, read_frames_path, FrameSpan, Observation, Tracks,
+};
 use visionnet_core::decode::decode_world;
 use visionnet_core::scene::build_inputs;
 
@@ -23,8 +25,31 @@ pub fn run(args: &PredictArgs) -> Result<(), Failure> {
         config.dt = dt;
     }
     let pool = visionnet_core::threads::build_pool(args.threads).bad_input()?;
-    let tracks = read_tracks_path(&args.tracks).bad_input()?;
+    let t_future = config.t_future();
+    // Streamed: only the observed frames (and, for --render's ground truth, the frames after
+    // them) are kept, so memory does not grow with the file.
+    let span = FrameSpan {
+        before: config.t_obs,
+        after: if args.render.is_some() && args.at.is_some() {
+            t_future
+        } else {
+            0
+        },
+        at: args.at,
+    };
+    let (tracks, _) = read_frames_path(&args.tracks, span).bad_input()?;
     let obs = observation(&tracks, config.t_obs, args.at, config.width).bad_input()?;
+    let frame_step = most_common_step(&obs.frames);
+    if obs.frames.windows(2).any(|w| w[1] - w[0] != frame_step) {
+        let ids: Vec<String> = obs.frames.iter().map(|f| f.to_string()).collect();
+        eprintln!(
+            "visionnet: note: observed frame ids {} are unevenly spaced; they are taken as \
+             consecutive steps of {} s, and predicted ids continue with the most common step {}",
+            ids.join(", "),
+            config.dt,
+            frame_step
+        );
+    }
     if !obs.skipped.is_empty() {
         let ids: Vec<String> = obs.skipped.iter().map(|id| id.to_string()).collect();
         eprintln!(
@@ -35,7 +60,6 @@ pub fn run(args: &PredictArgs) -> Result<(), Failure> {
             obs.frames[config.t_obs - 1]
         );
     }
-    let t_future = config.t_future();
     let (scene, outputs, positions) = pool
         .install(|| -> visionnet_core::Result<_> {
             let scene = build_inputs(&config, &obs.agents)?;
@@ -47,28 +71,13 @@ pub fn run(args: &PredictArgs) -> Result<(), Failure> {
 
     let last = *obs.frames.last().expect("t_obs >= 2 frames");
     let future_frames: Vec<i64> = (1..=t_future as i64)
-        .map(|k| last + k * tracks.frame_step)
+        .map(|k| last + k * frame_step)
         .collect();
     let text = match args.format {
         Format::Csv => csv(&obs, &future_frames, &positions),
-        Format::Json => json(&tracks, &obs, &future_frames, &positions)?,
+        Format::Json => json(&tracks, &obs, frame_step, &future_frames, &positions)?,
     };
-    match &args.out {
-        Some(path) => write_atomic(path, text.as_bytes())?,
-        None => {
-            use std::io::Write;
-            let mut out = std::io::stdout().lock();
-            // A closed pipe (`| head`) is not an error worth a message.
-            if let Err(e) = out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
-                if e.kind() != std::io::ErrorKind::BrokenPipe {
-                    return Err(anyhow::Error::new(e)
-                        .context("writing standard output")
-                        .into());
-                }
-            }
-        }
-    }
-
+    // Images first, output last: a run that fails leaves --out as it was.
     if let Some(dir) = &args.render {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("{}: cannot create", dir.display()))?;
@@ -94,6 +103,22 @@ pub fn run(args: &PredictArgs) -> Result<(), Failure> {
             dir.display()
         );
     }
+    match &args.out {
+        Some(path) => write_atomic(path, text.as_bytes())?,
+        None => {
+            use std::io::Write;
+            let mut out = std::io::stdout().lock();
+            // A closed pipe (`| head`) is not an error worth a message.
+            if let Err(e) = out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
+                if e.kind() != std::io::ErrorKind::BrokenPipe {
+                    return Err(anyhow::Error::new(e)
+                        .context("writing standard output")
+                        .into());
+                }
+            }
+        }
+    }
+
     Ok(())
 }
 
@@ -125,6 +150,7 @@ fn csv(obs: &Observation, frames: &[i64], positions: &[Vec<[f64; 2]>]) -> String
 fn json(
     tracks: &Tracks,
     obs: &Observation,
+    frame_step: i64,
     frames: &[i64],
     positions: &[Vec<[f64; 2]>],
 ) -> Result<String, Failure> {
@@ -142,7 +168,7 @@ fn json(
         .collect();
     let value = serde_json::json!({
         "source": tracks.name,
-        "frame_step": tracks.frame_step,
+        "frame_step": frame_step,
         "observed_frames": obs.frames,
         "predicted_frames": frames,
         "skipped": obs.skipped,
