@@ -312,10 +312,12 @@ fn kernels(weights: &str, targets: usize, threads: usize, iters: usize) -> Resul
     let x_deconv =
         Array4::from_shape_vec((targets, w1, g / 2, g / 2), fill(targets * w1 * g * g / 4))?;
     let report = |name: String, flops: u64, ms: Vec<f64>| {
+        let best = ms.iter().copied().fold(f64::INFINITY, f64::min);
         let med = median(ms);
         println!(
-            "{{\"kernel\": \"{name}\", \"median_ms\": {med:.4}, \"gflops\": {:.2}}}",
-            flops as f64 / (med * 1e-3) / 1e9
+            "{{\"kernel\": \"{name}\", \"median_ms\": {med:.4}, \"gflops\": {:.2}, \"best_gflops\": {:.2}}}",
+            flops as f64 / (med * 1e-3) / 1e9,
+            flops as f64 / (best * 1e-3) / 1e9
         );
     };
     pool.install(|| -> Result<()> {

@@ -14,7 +14,7 @@ use rayon::prelude::*;
 use crate::config::Config;
 use crate::error::{Error, Result};
 use crate::inputs::NetworkInputs;
-use crate::kernels::activation::{exp, ln, relu, sigmoid, sigmoid1, softplus1, CHUNK};
+use crate::kernels::activation::{exp, ln, sigmoid, sigmoid1, softplus1, CHUNK};
 use crate::kernels::conv::Conv2d;
 use crate::kernels::pool::max_over_agents;
 use crate::layers::{conv, in_place, ConvSpec, Decoder, Encoder, KNet};
@@ -23,8 +23,10 @@ use crate::weights::Vars;
 /// Lower bound of the normalised N-DIS before the learned exponent (SPEC §5).
 pub const DN_FLOOR: f32 = 1e-6;
 
-/// At most this many pairs go through the K-nets at once.
-const PAIR_CHUNK: usize = 256;
+/// At most this many pairs go through the K-nets at once (whole targets may exceed it): small
+/// enough that the per-pair maps of one chunk (K-net outputs, `Dr`, `C_p`) stay in cache
+/// between the passes.
+const PAIR_CHUNK: usize = 32;
 
 pub struct InteractionNetwork {
     basic_weight: Option<KNet>,
@@ -135,8 +137,7 @@ impl InteractionNetwork {
                 inputs.basic_dis.slice(s![start..end, .., .., ..]),
                 inputs.noise_dis.slice(s![start..end, .., .., ..]),
             )?;
-            let mut fused = self.c_p.forward(dr.view())?;
-            in_place(&mut fused, relu);
+            let fused = self.c_p.forward_with(dr.view(), true)?;
             let local: Vec<usize> = inputs.pair_target[start..end]
                 .iter()
                 .map(|t| t - first_target)

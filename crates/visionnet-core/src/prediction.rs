@@ -10,7 +10,7 @@ use ndarray::{concatenate, Array4, ArrayView4, Axis, Zip};
 
 use crate::config::Config;
 use crate::error::{Error, Result};
-use crate::kernels::activation::{relu, sigmoid};
+use crate::kernels::activation::sigmoid;
 use crate::kernels::conv::Conv2d;
 use crate::layers::{conv, in_place, ConvSpec, Decoder, Encoder};
 use crate::weights::Vars;
@@ -42,8 +42,7 @@ impl MaskNet {
     /// `f_c(1 - x)` for rasters `x` `[N, T_obs, H, W]`.
     pub fn forward_complement(&self, x: ArrayView4<f32>) -> Result<Array4<f32>> {
         let complement = x.mapv(|v| 1.0 - v);
-        let mut y = self.conv1.forward(complement.view())?;
-        in_place(&mut y, relu);
+        let y = self.conv1.forward_with(complement.view(), true)?;
         let mut y = self.conv2.forward(y.view())?;
         in_place(&mut y, sigmoid);
         Ok(y)

@@ -32,7 +32,11 @@ pub(crate) fn exp(x: f32) -> f32 {
     p = p.mul_add(r, 1.666_666_5e-1);
     p = p.mul_add(r, 0.5);
     let y = p.mul_add(r * r, r) + 1.0;
-    let y = y * f32::from_bits(((n as i32 + 127) as u32) << 23);
+    // 2^n from the bits of 1.5 * 2^23 + n (exact for |n| < 2^22): the same integer as
+    // `n as i32`, without the saturating conversion that keeps LLVM from vectorising.
+    const SHIFTER: f32 = 12_582_912.0;
+    let n_int = (n + SHIFTER).to_bits().wrapping_sub(SHIFTER.to_bits());
+    let y = y * f32::from_bits(n_int.wrapping_add(127) << 23);
     if underflow {
         0.0
     } else {

@@ -42,7 +42,14 @@ pub struct Conv2d {
     padding: usize,
     groups: usize,
     path: Path,
+    /// For 3x3 / stride 1 / padding 1 on an AVX-512 CPU: the weights packed for
+    /// [`super::direct::conv3x3_rows`].
+    direct: Option<Vec<f32>>,
 }
+
+/// Narrowest image the direct 3x3 kernel takes (below, half its lanes would idle and the
+/// GEMM path is faster).
+const DIRECT_MIN_WIDTH: usize = 16;
 
 impl Conv2d {
     /// Builds the layer; `name` (e.g. the PyTorch `state_dict` prefix) appears in every error.
@@ -87,9 +94,18 @@ impl Conv2d {
         } else {
             Path::Im2col
         };
+        let weight: Vec<f32> = weight.as_standard_layout().iter().copied().collect();
+        let direct = (groups == 1
+            && kh == 3
+            && kw == 3
+            && stride == 1
+            && padding == 1
+            && super::has_avx512_direct())
+        .then(|| super::direct::pack_conv3x3(&weight, cout, cin));
         Ok(Conv2d {
             name: name.to_string(),
-            weight: weight.as_standard_layout().iter().copied().collect(),
+            weight,
+            direct,
             bias: bias.map(|b| b.to_vec()),
             cin,
             cout,
@@ -136,6 +152,12 @@ impl Conv2d {
 
     /// Applies the convolution to `[N, Cin, H, W]`, giving `[N, Cout, Ho, Wo]`.
     pub fn forward(&self, input: ArrayView4<f32>) -> Result<Array4<f32>> {
+        self.forward_with(input, false)
+    }
+
+    /// [`Self::forward`], followed by a ReLU when `relu` (fused into the store on the direct
+    /// path).
+    pub fn forward_with(&self, input: ArrayView4<f32>, relu: bool) -> Result<Array4<f32>> {
         let (n, c, h, w) = input.dim();
         if c != self.cin {
             return Err(Error::shape(
@@ -149,15 +171,109 @@ impl Conv2d {
         let x = input
             .as_slice()
             .ok_or_else(|| Error::invalid(&self.name, "input is not contiguous"))?;
-        let mut out = vec![0.0f32; n * self.cout * ho * wo];
-        if !out.is_empty() {
-            match self.path {
-                Path::Depthwise => self.forward_depthwise(x, h, w, &mut out, ho, wo),
-                Path::Pointwise | Path::Im2col => self.forward_gemm(x, n, h, w, &mut out, ho, wo),
+        #[cfg(target_arch = "x86_64")]
+        if let Some(packed) = &self.direct {
+            if w >= DIRECT_MIN_WIDTH {
+                let out = self.forward_direct(packed, x, n, h, w, relu);
+                return Array4::from_shape_vec((n, self.cout, ho, wo), out)
+                    .map_err(|e| Error::invalid(&self.name, e.to_string()));
             }
         }
+        let mut out = vec![0.0f32; n * self.cout * ho * wo];
+        if relu {
+            self.forward_into(x, n, h, w, &mut out, ho, wo);
+            super::activation::relu(&mut out);
+            return Array4::from_shape_vec((n, self.cout, ho, wo), out)
+                .map_err(|e| Error::invalid(&self.name, e.to_string()));
+        }
+        self.forward_into(x, n, h, w, &mut out, ho, wo);
         Array4::from_shape_vec((n, self.cout, ho, wo), out)
             .map_err(|e| Error::invalid(&self.name, e.to_string()))
+    }
+
+    /// The direct AVX-512 3x3 kernel: one task per (image, channel block, band of rows).
+    #[cfg(target_arch = "x86_64")]
+    fn forward_direct(
+        &self,
+        packed: &[f32],
+        x: &[f32],
+        n: usize,
+        h: usize,
+        w: usize,
+        relu: bool,
+    ) -> Vec<f32> {
+        use super::direct::{channel_blocks, conv3x3_rows, dispatch_block, pack_rows, Plane};
+        const BAND_ROWS: usize = 16;
+        let len = n * self.cout * h * w;
+        let mut out: Vec<f32> = Vec::with_capacity(len);
+        let blocks = channel_blocks(self.cout);
+        let bands = h.div_ceil(BAND_ROWS);
+        let zeros = vec![0.0f32; self.cout];
+        let bias = self.bias.as_deref().unwrap_or(&zeros);
+        let dst = SharedMut(out.as_mut_ptr());
+        let g = Plane {
+            cin: self.cin,
+            h,
+            w,
+        };
+        (0..n * bands).into_par_iter().for_each(|task| {
+            let (img, band) = (task / bands, task % bands);
+            let rows = band * BAND_ROWS..((band + 1) * BAND_ROWS).min(h);
+            let image = &x[img * self.cin * h * w..(img + 1) * self.cin * h * w];
+            super::direct::SCRATCH.with_borrow_mut(|scratch| {
+                let row0 = pack_rows(
+                    image,
+                    g,
+                    rows.start as isize - 1..rows.end as isize + 1,
+                    scratch,
+                );
+                for &(start, cb) in &blocks {
+                    // SAFETY: the CPU has AVX-512F (checked when `packed` was built); the
+                    // packed rows, the block's weights and biases are in bounds; this task
+                    // alone writes rows `rows` of image `img`.
+                    unsafe {
+                        let xs = scratch.as_ptr();
+                        let wp = packed.as_ptr().add(start * self.cin * 9);
+                        let b = bias.as_ptr().add(start);
+                        let o = dst.get().add((img * self.cout + start) * h * w);
+                        let r = rows.clone();
+                        if w >= 32 {
+                            dispatch_block!(
+                                cb,
+                                conv3x3_rows::<_, 2>(xs, row0, g, wp, b, o, r, relu)
+                            );
+                        } else {
+                            dispatch_block!(
+                                cb,
+                                conv3x3_rows::<_, 1>(xs, row0, g, wp, b, o, r, relu)
+                            );
+                        }
+                    }
+                }
+            });
+        });
+        // SAFETY: the tasks above wrote every element of the `len` outputs.
+        unsafe { out.set_len(len) };
+        out
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn forward_into(
+        &self,
+        x: &[f32],
+        n: usize,
+        h: usize,
+        w: usize,
+        out: &mut [f32],
+        ho: usize,
+        wo: usize,
+    ) {
+        if !out.is_empty() {
+            match self.path {
+                Path::Depthwise => self.forward_depthwise(x, h, w, out, ho, wo),
+                Path::Pointwise | Path::Im2col => self.forward_gemm(x, n, h, w, out, ho, wo),
+            }
+        }
     }
 
     /// One task per output plane: `out[n, c] = bias[c] + sum w[c, ky, kx] * x[n, c, shifted]`.

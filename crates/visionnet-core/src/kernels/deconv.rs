@@ -33,6 +33,8 @@ pub struct ConvTranspose2d {
     /// For ConvTranspose(4, 2, 1): per output parity `(a, b)`, the 2x2 sub-pixel convolution
     /// `[Cout, Cin * 4]` (columns `(ci, ty, tx)`), the GEMM's left operand.
     subpixel: Option<[Vec<f32>; 4]>,
+    /// The same four 2x2 convolutions packed for [`super::direct::subpixel_rows`] (AVX-512).
+    subpixel_direct: Option<Vec<f32>>,
 }
 
 /// Input taps of ConvTranspose(4, 2, 1) for output parity `a`: `(input offset, kernel index)`.
@@ -86,9 +88,18 @@ impl ConvTranspose2d {
                 wp
             })
         });
+        let subpixel_direct = (subpixel.is_some() && super::has_avx512_direct()).then(|| {
+            super::direct::pack_subpixel(
+                |ci, co, ky, kx| weight[[ci, co, ky, kx]],
+                cin,
+                cout,
+                &SUBPIXEL_TAPS,
+            )
+        });
         Ok(ConvTranspose2d {
             name: name.to_string(),
             subpixel,
+            subpixel_direct,
             weight_t,
             bias: bias.map(|b| b.to_vec()),
             cin,
@@ -151,6 +162,12 @@ impl ConvTranspose2d {
         let x = input
             .as_slice()
             .ok_or_else(|| Error::invalid(&self.name, "input is not contiguous"))?;
+        #[cfg(target_arch = "x86_64")]
+        if let Some(packed) = &self.subpixel_direct {
+            let out = self.forward_subpixel_direct(packed, x, n, h, w, relu);
+            return Array4::from_shape_vec((n, self.cout, ho, wo), out)
+                .map_err(|e| Error::invalid(&self.name, e.to_string()));
+        }
         let taps = self.kh * self.kw;
         let block = (ROWS_PER_TASK / taps).max(1);
         let mut out = vec![0.0f32; n * self.cout * ho * wo];
@@ -209,6 +226,69 @@ impl ConvTranspose2d {
         }
         Array4::from_shape_vec((n, self.cout, ho, wo), out)
             .map_err(|e| Error::invalid(&self.name, e.to_string()))
+    }
+
+    /// ConvTranspose(4, 2, 1) with the direct AVX-512 sub-pixel kernel: one task per (image,
+    /// channel block, output row parity, band of input rows).
+    #[cfg(target_arch = "x86_64")]
+    fn forward_subpixel_direct(
+        &self,
+        packed: &[f32],
+        x: &[f32],
+        n: usize,
+        h: usize,
+        w: usize,
+        relu: bool,
+    ) -> Vec<f32> {
+        use super::direct::{channel_blocks, dispatch_block, pack_rows, subpixel_rows, Plane};
+        const BAND_ROWS: usize = 16;
+        let (cin, cout) = (self.cin, self.cout);
+        let len = n * cout * 4 * h * w;
+        let mut out: Vec<f32> = Vec::with_capacity(len);
+        let blocks = channel_blocks(cout);
+        let bands = h.div_ceil(BAND_ROWS);
+        let zeros = vec![0.0f32; cout];
+        let bias = self.bias.as_deref().unwrap_or(&zeros);
+        let dst = SharedMut(out.as_mut_ptr());
+        let g = Plane { cin, h, w };
+        let offsets = [
+            [SUBPIXEL_TAPS[0][0].0, SUBPIXEL_TAPS[0][1].0],
+            [SUBPIXEL_TAPS[1][0].0, SUBPIXEL_TAPS[1][1].0],
+        ];
+        (0..n * bands).into_par_iter().for_each(|task| {
+            let (img, band) = (task / bands, task % bands);
+            let rows = band * BAND_ROWS..((band + 1) * BAND_ROWS).min(h);
+            let image = &x[img * cin * h * w..(img + 1) * cin * h * w];
+            super::direct::SCRATCH.with_borrow_mut(|scratch| {
+                let row0 = pack_rows(
+                    image,
+                    g,
+                    rows.start as isize - 1..rows.end as isize + 1,
+                    scratch,
+                );
+                for &(start, cb) in &blocks {
+                    for (a, &offs) in offsets.iter().enumerate() {
+                        // SAFETY: the CPU has AVX-512F (checked when `packed` was built); the
+                        // packed rows, the block's weights and biases are in bounds; this task
+                        // alone writes output rows `2m + a`, `m` in `rows`, of image `img`.
+                        unsafe {
+                            let xs = scratch.as_ptr();
+                            let wp = packed.as_ptr().add(start * cin * 16 + a * cin * 8 * cb);
+                            let b = bias.as_ptr().add(start);
+                            let o = dst.get().add((img * cout + start) * 4 * h * w);
+                            let r = rows.clone();
+                            dispatch_block!(
+                                cb,
+                                subpixel_rows::<_>(xs, row0, g, wp, b, o, r, a, offs, relu)
+                            );
+                        }
+                    }
+                }
+            });
+        });
+        // SAFETY: the tasks above wrote every element of the `len` outputs.
+        unsafe { out.set_len(len) };
+        out
     }
 
     /// ConvTranspose(4, 2, 1) as four 2x2 convolutions, one per output parity: per task

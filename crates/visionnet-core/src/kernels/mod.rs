@@ -10,6 +10,7 @@ pub mod activation;
 pub mod batchnorm;
 pub mod conv;
 pub mod deconv;
+pub(crate) mod direct;
 pub mod gemm;
 pub mod linear;
 pub mod pool;
@@ -74,6 +75,18 @@ pub(crate) fn has_avx512() -> bool {
             && is_x86_feature_detected!("avx512vl")
             && is_x86_feature_detected!("fma")
     })
+}
+
+/// Whether the direct AVX-512 convolution kernels can run (always `false` off x86-64).
+pub(crate) fn has_avx512_direct() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        has_avx512()
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
 }
 
 /// Runs `f` inside an AVX-512 `target_feature` frame when the CPU has it, so that the

@@ -2,13 +2,17 @@
 //! ConvT(4, 2, w2), ReLU, Conv(3, 1, T). `[N, Cin, H/8, W/8]` → logits `[N, T, H, W]`; the
 //! sigmoid is the caller's, since the decoder of SPEC §7 and `L_ce` read the logits.
 
-use ndarray::{Array4, ArrayView4};
+use ndarray::{s, Array4, ArrayView4};
 
 use crate::error::Result;
 use crate::kernels::conv::Conv2d;
 use crate::kernels::deconv::ConvTranspose2d;
 use crate::layers::{conv, deconv4x2, ConvSpec};
 use crate::weights::Vars;
+
+/// Images per pass through the four layers; each image is computed on its own, so the result
+/// does not depend on it.
+const IMAGES_PER_PASS: usize = 4;
 
 pub struct Decoder {
     deconvs: [ConvTranspose2d; 3],
@@ -29,6 +33,26 @@ impl Decoder {
     }
 
     pub fn forward(&self, z: ArrayView4<f32>) -> Result<Array4<f32>> {
+        let n = z.shape()[0];
+        if n <= IMAGES_PER_PASS {
+            return self.forward_block(z);
+        }
+        // A few images at a time: the 8x upsampled intermediates of a block stay in cache
+        // instead of going through memory (and fresh pages) for the whole batch.
+        let mut out: Option<Array4<f32>> = None;
+        for start in (0..n).step_by(IMAGES_PER_PASS) {
+            let end = (start + IMAGES_PER_PASS).min(n);
+            let y = self.forward_block(z.slice(s![start..end, .., .., ..]))?;
+            let out = out.get_or_insert_with(|| {
+                let (_, c, h, w) = y.dim();
+                Array4::zeros((n, c, h, w))
+            });
+            out.slice_mut(s![start..end, .., .., ..]).assign(&y);
+        }
+        Ok(out.expect("n > IMAGES_PER_PASS images give at least one block"))
+    }
+
+    fn forward_block(&self, z: ArrayView4<f32>) -> Result<Array4<f32>> {
         let mut x = self.deconvs[0].forward_with(z, true)?;
         for deconv in &self.deconvs[1..] {
             x = deconv.forward_with(x.view(), true)?;

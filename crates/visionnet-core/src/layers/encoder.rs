@@ -5,9 +5,8 @@
 use ndarray::{Array4, ArrayView4, Zip};
 
 use crate::error::Result;
-use crate::kernels::activation::relu;
 use crate::kernels::conv::Conv2d;
-use crate::layers::{conv_bn, in_place, ConvSpec};
+use crate::layers::{conv_bn, ConvSpec};
 use crate::weights::Vars;
 
 /// The ResNet-18 BasicBlock: `ReLU(BN(conv2(ReLU(BN(conv1 x)))) + BN(shortcut x))`.
@@ -32,8 +31,7 @@ impl BasicBlock {
     }
 
     pub fn forward(&self, x: ArrayView4<f32>) -> Result<Array4<f32>> {
-        let mut y = self.conv1.forward(x)?;
-        in_place(&mut y, relu);
+        let y = self.conv1.forward_with(x, true)?;
         let mut y = self.conv2.forward(y.view())?;
         let s = self.shortcut.forward(x)?;
         Zip::from(&mut y)
@@ -65,8 +63,7 @@ impl Encoder {
     }
 
     pub fn forward(&self, x: ArrayView4<f32>) -> Result<Array4<f32>> {
-        let mut y = self.stem.forward(x)?;
-        in_place(&mut y, relu);
+        let y = self.stem.forward_with(x, true)?;
         let y = self.block1.forward(y.view())?;
         self.block2.forward(y.view())
     }

@@ -1,0 +1,333 @@
+//! AVX-512 direct kernels for the two shapes that dominate the decoders: the 3x3, stride-1,
+//! padding-1 convolution and the sub-pixel form of ConvTranspose(4, 2, 1) (four 2x2
+//! convolutions, one per output parity). NCHW in and out, so the layers around them keep
+//! their layout.
+//!
+//! Register tile: up to [`MAX_BLOCK`] output channels x 32 pixels of one output row (conv), or
+//! x 16 input columns of one row for both column parities (transposed conv, interleaved in
+//! registers before one contiguous store). Weights are packed once at load as
+//! `[channel block][Cin][taps][block width]` and broadcast from memory. The input rows a
+//! band of output rows reads are first copied to a per-thread scratch as `[row][Cin][W + 2]`
+//! with a zero column each side, so the loads need no masks and the zero padding costs
+//! nothing. Every output is the same sum in the same order whatever the thread count.
+
+#[cfg(target_arch = "x86_64")]
+use std::arch::x86_64::*;
+
+/// Output channels per register tile: 2 x 12 accumulators + inputs + a broadcast fit in the
+/// 32 zmm registers.
+pub(crate) const MAX_BLOCK: usize = 12;
+
+/// Output-channel blocks `(start, len)`: `ceil(cout / 12)` blocks of near-equal width.
+pub(crate) fn channel_blocks(cout: usize) -> Vec<(usize, usize)> {
+    let n = cout.div_ceil(MAX_BLOCK).max(1);
+    let mut blocks = Vec::with_capacity(n);
+    let mut start = 0;
+    for i in 0..n {
+        let len = cout / n + usize::from(i < cout % n);
+        blocks.push((start, len));
+        start += len;
+    }
+    blocks
+}
+
+/// Packs a 3x3 conv weight `[Cout, Cin, 3, 3]` (row-major) as `[block][Cin][9][len]`; block
+/// `(start, len)` begins at `start * Cin * 9`.
+pub(crate) fn pack_conv3x3(weight: &[f32], cout: usize, cin: usize) -> Vec<f32> {
+    let mut packed = vec![0.0f32; cout * cin * 9];
+    for (start, len) in channel_blocks(cout) {
+        let base = start * cin * 9;
+        for ci in 0..cin {
+            for tap in 0..9 {
+                for c in 0..len {
+                    packed[base + (ci * 9 + tap) * len + c] =
+                        weight[((start + c) * cin + ci) * 9 + tap];
+                }
+            }
+        }
+    }
+    packed
+}
+
+/// Packs the four sub-pixel 2x2 weights of ConvTranspose(4, 2, 1) (`w(ci, co, ky, kx)`) as
+/// `[block][a][Cin][ty][4][len]`, the 4 taps being `(b, tx)` = (0,0), (0,1), (1,0), (1,1), i.e.
+/// input column offsets -1, 0 (parity 0) and 0, +1 (parity 1). Block `(start, len)` begins at
+/// `start * Cin * 16`.
+pub(crate) fn pack_subpixel(
+    w: impl Fn(usize, usize, usize, usize) -> f32,
+    cin: usize,
+    cout: usize,
+    taps: &[[(isize, usize); 2]; 2],
+) -> Vec<f32> {
+    let mut packed = vec![0.0f32; cout * cin * 16];
+    for (start, len) in channel_blocks(cout) {
+        let base = start * cin * 16;
+        for (a, taps_a) in taps.iter().enumerate() {
+            for ci in 0..cin {
+                for (ty, &(_, ky)) in taps_a.iter().enumerate() {
+                    for (t, (b, tx)) in [(0, 0), (0, 1), (1, 0), (1, 1)].into_iter().enumerate() {
+                        let kx = taps[b][tx].1;
+                        for c in 0..len {
+                            packed[base + ((((a * cin + ci) * 2 + ty) * 4 + t) * len) + c] =
+                                w(ci, start + c, ky, kx);
+                        }
+                    }
+                }
+            }
+        }
+    }
+    packed
+}
+
+/// Lanes `lo..hi` (clamped to `0..16`) set.
+#[inline(always)]
+fn lane_mask(lo: isize, hi: isize) -> u16 {
+    let lo = lo.clamp(0, 16) as u32;
+    let hi = hi.clamp(0, 16) as u32;
+    if hi <= lo {
+        0
+    } else {
+        let ones = if hi - lo == 16 {
+            u16::MAX
+        } else {
+            ((1u32 << (hi - lo)) - 1) as u16
+        };
+        ones << lo
+    }
+}
+
+/// Geometry of one image for [`conv3x3_rows`] and [`subpixel_rows`].
+#[derive(Clone, Copy)]
+pub(crate) struct Plane {
+    pub cin: usize,
+    pub h: usize,
+    pub w: usize,
+}
+
+impl Plane {
+    /// Row pitch of the padded scratch: one zero column each side.
+    #[inline(always)]
+    pub(crate) fn pitch(self) -> usize {
+        self.w + 2
+    }
+}
+
+thread_local! {
+    /// Per-thread packed input rows of the direct kernels, reused across calls.
+    pub(crate) static SCRATCH: std::cell::RefCell<Vec<f32>> =
+        const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// Floats read past the last padded row by the unmasked loads of the kernels.
+const SLACK: usize = 48;
+
+/// Copies input rows `rows` (clipped to the image) of the image `x` `[Cin, H, W]` into
+/// `scratch` as `[row][Cin][W + 2]`, a zero column each side: the rows one output row reads
+/// become contiguous (input planes are a power of two apart, and reading 3 x Cin of them at
+/// once thrashes the caches' sets). Returns the first row copied.
+pub(crate) fn pack_rows(
+    x: &[f32],
+    g: Plane,
+    rows: std::ops::Range<isize>,
+    scratch: &mut Vec<f32>,
+) -> usize {
+    let lo = rows.start.max(0) as usize;
+    let hi = (rows.end.max(0) as usize).min(g.h).max(lo);
+    let pitch = g.pitch();
+    let need = (hi - lo) * g.cin * pitch + SLACK;
+    if scratch.len() < need {
+        scratch.resize(need, 0.0);
+    }
+    let hw = g.h * g.w;
+    for iy in lo..hi {
+        for ci in 0..g.cin {
+            let dst = &mut scratch[((iy - lo) * g.cin + ci) * pitch..][..pitch];
+            dst[0] = 0.0;
+            dst[1..=g.w].copy_from_slice(&x[ci * hw + iy * g.w..][..g.w]);
+            dst[g.w + 1] = 0.0;
+        }
+    }
+    lo
+}
+
+/// Output rows `rows` of one 3x3 / stride 1 / padding 1 convolution, for the channel block
+/// of width `CB`: `x` the packed rows of [`pack_rows`] starting at input row `row0`, `wp` the
+/// block's packed weights, `bias` the block's `CB` biases, `out` the block's first output
+/// plane (planes `H*W` apart).
+///
+/// # Safety
+/// AVX-512F must be available; `x` must hold every input row `rows` reads (plus the slack),
+/// `wp`, `bias` and `out` must cover the extents above, and no other thread may write the
+/// block's output rows `rows`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+pub(crate) unsafe fn conv3x3_rows<const CB: usize, const NV: usize>(
+    x: *const f32,
+    row0: usize,
+    g: Plane,
+    wp: *const f32,
+    bias: *const f32,
+    out: *mut f32,
+    rows: std::ops::Range<usize>,
+    relu: bool,
+) {
+    let Plane { cin, h, w } = g;
+    let hw = h * w;
+    let pitch = g.pitch();
+    let span = 16 * NV;
+    let zero = _mm512_setzero_ps();
+    for oy in rows {
+        let mut ox0 = 0;
+        while ox0 < w {
+            let mut acc = [[zero; NV]; CB];
+            for (c, a) in acc.iter_mut().enumerate() {
+                let b = _mm512_set1_ps(*bias.add(c));
+                for v in a.iter_mut() {
+                    *v = b;
+                }
+            }
+            for ky in 0..3usize {
+                let iy = (oy + ky) as isize - 1;
+                if iy < 0 || iy >= h as isize {
+                    continue;
+                }
+                // Padded column ox0 + 16v + kx is input column ox0 + 16v + kx - 1.
+                let base = x.add((iy as usize - row0) * cin * pitch + ox0);
+                let wk0 = wp.add(ky * 3 * CB);
+                for ci in 0..cin {
+                    let row = base.add(ci * pitch);
+                    let wk = wk0.add(ci * 9 * CB);
+                    for kx in 0..3 {
+                        let mut inp = [zero; NV];
+                        for (v, iv) in inp.iter_mut().enumerate() {
+                            *iv = _mm512_loadu_ps(row.add(16 * v + kx));
+                        }
+                        let wt = wk.add(kx * CB);
+                        for (c, a) in acc.iter_mut().enumerate() {
+                            let b = _mm512_set1_ps(*wt.add(c));
+                            for v in 0..NV {
+                                a[v] = _mm512_fmadd_ps(inp[v], b, a[v]);
+                            }
+                        }
+                    }
+                }
+            }
+            for (c, a) in acc.iter().enumerate() {
+                let dst = out.add(c * hw + oy * w + ox0);
+                for (v, &val) in a.iter().enumerate() {
+                    let m = lane_mask(0, w as isize - (ox0 + 16 * v) as isize);
+                    let val = if relu { _mm512_max_ps(val, zero) } else { val };
+                    _mm512_mask_storeu_ps(dst.wrapping_add(16 * v), m, val);
+                }
+            }
+            ox0 += span;
+        }
+    }
+}
+
+/// Input rows `rows` of ConvTranspose(4, 2, 1) in sub-pixel form, output row parity `a`, for
+/// the channel block of width `CB`: writes output rows `2m + a` for `m` in `rows`, both
+/// column parities. `x` the packed rows of [`pack_rows`] starting at input row `row0`, `wp`
+/// the block's packed weights for parity `a`, `bias` the block's `CB` biases, `out` the
+/// block's first output plane (`2H x 2W`). `offsets` are the two input row offsets of
+/// output row parity `a`.
+///
+/// # Safety
+/// As for [`conv3x3_rows`].
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+pub(crate) unsafe fn subpixel_rows<const CB: usize>(
+    x: *const f32,
+    row0: usize,
+    g: Plane,
+    wp: *const f32,
+    bias: *const f32,
+    out: *mut f32,
+    rows: std::ops::Range<usize>,
+    a: usize,
+    offsets: [isize; 2],
+    relu: bool,
+) {
+    let Plane { cin, h, w } = g;
+    let hw = h * w;
+    let pitch = g.pitch();
+    let wo = 2 * w;
+    let out_plane = 4 * hw;
+    let idx_lo = _mm512_setr_epi32(0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23);
+    let idx_hi = _mm512_setr_epi32(8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31);
+    let zero = _mm512_setzero_ps();
+    for m in rows {
+        let mut j0 = 0;
+        while j0 < w {
+            let mut even = [zero; CB];
+            let mut odd = [zero; CB];
+            for c in 0..CB {
+                let b = _mm512_set1_ps(*bias.add(c));
+                even[c] = b;
+                odd[c] = b;
+            }
+            for (ty, &dy) in offsets.iter().enumerate() {
+                let iy = m as isize + dy;
+                if iy < 0 || iy >= h as isize {
+                    continue;
+                }
+                // Padded columns j0 + l + 0, 1, 2 are input columns j0 + l - 1, + 0, + 1.
+                let base = x.add((iy as usize - row0) * cin * pitch + j0);
+                let wk0 = wp.add(ty * 4 * CB);
+                for ci in 0..cin {
+                    let row = base.add(ci * pitch);
+                    let left = _mm512_loadu_ps(row);
+                    let mid = _mm512_loadu_ps(row.add(1));
+                    let right = _mm512_loadu_ps(row.add(2));
+                    let wk = wk0.add(ci * 8 * CB);
+                    for c in 0..CB {
+                        even[c] = _mm512_fmadd_ps(left, _mm512_set1_ps(*wk.add(c)), even[c]);
+                        even[c] = _mm512_fmadd_ps(mid, _mm512_set1_ps(*wk.add(CB + c)), even[c]);
+                        odd[c] = _mm512_fmadd_ps(mid, _mm512_set1_ps(*wk.add(2 * CB + c)), odd[c]);
+                        odd[c] =
+                            _mm512_fmadd_ps(right, _mm512_set1_ps(*wk.add(3 * CB + c)), odd[c]);
+                    }
+                }
+            }
+            let valid = 2 * (w - j0).min(16) as isize;
+            let m_lo = lane_mask(0, valid);
+            let m_hi = lane_mask(0, valid - 16);
+            for c in 0..CB {
+                let mut lo = _mm512_permutex2var_ps(even[c], idx_lo, odd[c]);
+                let mut hi = _mm512_permutex2var_ps(even[c], idx_hi, odd[c]);
+                if relu {
+                    lo = _mm512_max_ps(lo, zero);
+                    hi = _mm512_max_ps(hi, zero);
+                }
+                let dst = out.add(c * out_plane + (2 * m + a) * wo + 2 * j0);
+                _mm512_mask_storeu_ps(dst, m_lo, lo);
+                _mm512_mask_storeu_ps(dst.wrapping_add(16), m_hi, hi);
+            }
+            j0 += 16;
+        }
+    }
+}
+
+/// Dispatches a const-generic kernel on the block width `cb` (1..=12).
+macro_rules! dispatch_block {
+    ($cb:expr, $f:ident :: <_ $(, $rest:tt)*> ($($arg:expr),* $(,)?)) => {
+        match $cb {
+            1 => $f::<1 $(, $rest)*>($($arg),*),
+            2 => $f::<2 $(, $rest)*>($($arg),*),
+            3 => $f::<3 $(, $rest)*>($($arg),*),
+            4 => $f::<4 $(, $rest)*>($($arg),*),
+            5 => $f::<5 $(, $rest)*>($($arg),*),
+            6 => $f::<6 $(, $rest)*>($($arg),*),
+            7 => $f::<7 $(, $rest)*>($($arg),*),
+            8 => $f::<8 $(, $rest)*>($($arg),*),
+            9 => $f::<9 $(, $rest)*>($($arg),*),
+            10 => $f::<10 $(, $rest)*>($($arg),*),
+            11 => $f::<11 $(, $rest)*>($($arg),*),
+            12 => $f::<12 $(, $rest)*>($($arg),*),
+            _ => unreachable!("channel blocks are at most MAX_BLOCK wide"),
+        }
+    };
+}
+pub(crate) use dispatch_block;
