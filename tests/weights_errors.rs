@@ -1,5 +1,5 @@
 //! The weights loader on damaged files: every case is an error naming the tensor or the
-//! problem, never a panic. The files are made here by editing the shipped untrained model
+//! problem, never a panic. The files are made here by editing the shipped model
 //! (`weights/visionnet-compact.safetensors`).
 
 use std::collections::HashMap;

@@ -27,9 +27,11 @@ observed frames are skipped with a note on stderr. With --out, a failed run leav
 was.
 
 Weights: without --weights the built-in `visionnet-compact` weights are used
-(weights/visionnet-compact.safetensors, compiled into this binary). Until a trained file is
-shipped these are an untrained random initialisation: `visionnet info` shows `trained: false`
-in the training metadata, and their predictions are meaningless.";
+(weights/visionnet-compact.safetensors, compiled into this binary): the general model,
+trained on the distinct train files of all ETH/UCY folds and selected on their val files;
+`visionnet info` shows its training metadata (how long it was trained, its val ADE/FDE).
+It has seen the train part of every ETH/UCY scene, so score a fold with that fold's own
+weights (--weights weights/visionnet-compact-<fold>.safetensors) where they exist.";
 
 /// VisionNet motion prediction: turn observed tracks into occupancy grid maps and
 /// predict the next positions of every agent.

@@ -240,11 +240,11 @@ fn info_shows_config_and_parameters() {
 }
 
 #[test]
-fn help_documents_exit_codes_and_untrained_weights() {
+fn help_documents_exit_codes_and_built_in_weights() {
     let (code, out, _) = run(bin().args(["predict", "--help"]));
     assert_eq!(code, 0);
     assert!(
-        out.contains("Exit codes") && out.contains("untrained"),
+        out.contains("Exit codes") && out.contains("training metadata"),
         "{out}"
     );
 }
