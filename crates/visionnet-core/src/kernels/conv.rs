@@ -14,7 +14,7 @@ use ndarray::{Array1, Array4, ArrayView4};
 use rayon::prelude::*;
 
 use super::gemm::sgemm_raw;
-use super::{valid_range, SharedMut};
+use super::{layer_input, valid_range, SharedMut};
 use crate::error::{Error, Result};
 
 /// Target size, in floats, of one im2col tile (about 512 KiB, inside L2).
@@ -158,16 +158,9 @@ impl Conv2d {
     /// [`Self::forward`], followed by a ReLU when `relu` (fused into the store on the direct
     /// path).
     pub fn forward_with(&self, input: ArrayView4<f32>, relu: bool) -> Result<Array4<f32>> {
-        let (n, c, h, w) = input.dim();
-        if c != self.cin {
-            return Err(Error::shape(
-                format!("{}: input", self.name),
-                &[n, self.cin, h, w],
-                input.shape(),
-            ));
-        }
+        let (n, _, h, w) = input.dim();
+        let input = layer_input(&self.name, self.cin, &input)?;
         let (ho, wo) = self.output_size(h, w)?;
-        let input = input.as_standard_layout();
         let x = input
             .as_slice()
             .ok_or_else(|| Error::invalid(&self.name, "input is not contiguous"))?;

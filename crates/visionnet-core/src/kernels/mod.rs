@@ -106,3 +106,21 @@ pub(crate) fn wide<R>(f: impl FnOnce() -> R) -> R {
     }
     f()
 }
+
+/// The input check every layer makes: `[N, cin, H, W]` with the layer's `cin`, returned in
+/// standard (C-contiguous) layout; the error names the layer.
+pub(crate) fn layer_input<'a>(
+    name: &str,
+    cin: usize,
+    input: &'a ndarray::ArrayView4<'_, f32>,
+) -> crate::error::Result<ndarray::CowArray<'a, f32, ndarray::Ix4>> {
+    let (n, c, h, w) = input.dim();
+    if c != cin {
+        return Err(crate::error::Error::shape(
+            format!("{name}: input"),
+            &[n, cin, h, w],
+            input.shape(),
+        ));
+    }
+    Ok(input.as_standard_layout())
+}
