@@ -1,19 +1,33 @@
 #!/usr/bin/env bash
-# Trains the shipped models: the general model (all folds' distinct train files, selected on
-# their val files) and one per ETH/UCY fold, `compact` preset. Every run checkpoints every few
-# minutes; run this script again to go on where it stopped (--resume). Budget knobs:
-# EPOCHS (default 1), STRIDE (training window stride, default 4), MAX_MINUTES per run.
+# Trains the shipped models with the recipes they were shipped with (README, Training): the
+# general model (all folds' distinct train files, selected on their val files) and one per
+# ETH/UCY fold, `compact` preset, window stride 4, Adam 1e-3, batch 16. Every run checkpoints
+# every few minutes; run this script again to go on where it stopped (--resume).
+# MAX_MINUTES caps each run (it pauses cleanly; run again to go on). THREADS (default 2).
 # Needs torch and visionnet_py (maturin develop) in the Python environment.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-EPOCHS=${EPOCHS:-1}
-STRIDE=${STRIDE:-4}
 MAX_MINUTES=${MAX_MINUTES:-}
+THREADS=${THREADS:-2}
 extra=()
 [ -n "$MAX_MINUTES" ] && extra+=(--max-minutes "$MAX_MINUTES")
 export PYTHONPATH="crates/visionnet-py/python:training${PYTHONPATH:+:$PYTHONPATH}"
-for fold in general eth hotel univ zara1 zara2; do
+
+# model   epochs   learning-rate schedule
+recipes="
+general   1        constant
+eth       1        cosine
+hotel     1        cosine
+univ      3        cosine
+zara1     1        cosine
+zara2     1        cosine
+"
+while read -r fold epochs schedule; do
+    [ -z "$fold" ] && continue
+    sched=()
+    [ "$schedule" = cosine ] && sched=(--lr-final 1e-4)
     out=weights/visionnet-compact-$fold.safetensors
-    python3 -m visionnet_ref.train --fold "$fold" --epochs "$EPOCHS" --stride "$STRIDE" \
-        --val-stride 10 --checkpoint-minutes 4 --out "$out" --resume "${extra[@]}"
-done
+    [ "$fold" = general ] && out=weights/visionnet-compact.safetensors
+    python3 -m visionnet_ref.train --fold "$fold" --epochs "$epochs" --stride 4 --val-stride 10 \
+        --threads "$THREADS" --checkpoint-minutes 4 --out "$out" --resume "${sched[@]}" "${extra[@]}" < /dev/null
+done <<< "$recipes"

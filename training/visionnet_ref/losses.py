@@ -1,5 +1,5 @@
 """Losses of SPEC §6: L_r (Eq. 22), L_d (Eq. 23), L = alpha L_r + beta L_d (Eq. 24), and the
-spatial cross-entropy L_ce."""
+spatial cross-entropy L_ce; and, for training only, the soft-argmax displacement term L_sa."""
 
 from __future__ import annotations
 
@@ -29,8 +29,27 @@ def cross_entropy_loss(logits, ogm_gt, valid):
     return (valid * ce).sum() / valid.sum().clamp_min(1.0)
 
 
-def losses(out: dict, ogm_gt, valid, cfg) -> dict:
-    """All four losses and the training objective `total = L + lambda_ce L_ce`."""
+def soft_argmax_loss(logits, ogm_gt, valid, cell_m: float):
+    """L_sa: mean over valid steps of the distance in metres between the expectation of the
+    spatial softmax of the logits and the centroid of O_gt (the true position, up to the
+    blob's cut at the border). A training-only term beyond SPEC §6: it is not part of the
+    weights contract and the engine does not compute it."""
+    n, t, h, w = logits.shape
+    p = F.softmax(logits.reshape(n, t, -1), dim=-1).reshape(n, t, h, w)
+    q = ogm_gt / ogm_gt.sum((-2, -1), keepdim=True).clamp_min(1e-12)
+    rows = torch.arange(h, dtype=logits.dtype, device=logits.device)
+    cols = torch.arange(w, dtype=logits.dtype, device=logits.device)
+
+    def centre(m):
+        return torch.stack([(m.sum(-1) * rows).sum(-1), (m.sum(-2) * cols).sum(-1)], dim=-1)
+
+    d = cell_m * (centre(p) - centre(q)).pow(2).sum(-1).add(1e-12).sqrt()
+    return (valid * d).sum() / valid.sum().clamp_min(1.0)
+
+
+def losses(out: dict, ogm_gt, valid, cfg, lambda_sa: float = 0.0) -> dict:
+    """All four losses of SPEC §6 and the training objective `total = L + lambda_ce L_ce`
+    (`+ lambda_sa L_sa` when `lambda_sa > 0`)."""
     l_r = reconstruction_loss(out["ogm"], ogm_gt, valid)
     if "gdas" in out:
         l_d = interactive_loss(ogm_gt, out["mask"], out["gdas"], valid)
@@ -38,4 +57,9 @@ def losses(out: dict, ogm_gt, valid, cfg) -> dict:
         l_d = torch.zeros((), dtype=ogm_gt.dtype, device=ogm_gt.device)
     l_total = cfg.alpha * l_r + cfg.beta * l_d
     l_ce = cross_entropy_loss(out["logits"], ogm_gt, valid)
-    return {"l_r": l_r, "l_d": l_d, "l": l_total, "l_ce": l_ce, "total": l_total + cfg.lambda_ce * l_ce}
+    out_losses = {"l_r": l_r, "l_d": l_d, "l": l_total, "l_ce": l_ce, "total": l_total + cfg.lambda_ce * l_ce}
+    if lambda_sa > 0:
+        l_sa = soft_argmax_loss(out["logits"], ogm_gt, valid, cfg.extent_m / cfg.grid)
+        out_losses["l_sa"] = l_sa
+        out_losses["total"] = out_losses["total"] + lambda_sa * l_sa
+    return out_losses

@@ -49,6 +49,8 @@ def parse_args(argv=None):
     ap.add_argument("--alpha", type=float, default=1.0)
     ap.add_argument("--beta", type=float, default=0.1)
     ap.add_argument("--lambda-ce", type=float, default=1.0)
+    ap.add_argument("--lambda-sa", type=float, default=0.0,
+                    help="weight of the training-only soft-argmax displacement term L_sa (metres)")
     ap.add_argument("--no-basic-dis", action="store_true")
     ap.add_argument("--no-noise-dis", action="store_true")
     ap.add_argument("--flip", action="store_true", help="mirror half the batches (y -> -y)")
@@ -140,7 +142,8 @@ def main(argv=None) -> int:
             "trained": True, "dataset": "eth_ucy", "fold": args.fold, "preset": args.preset,
             "epochs": round(state["step"] / per_epoch, 3), "batches": state["step"], "batch": args.batch,
             "window_stride": args.stride, "lr": args.lr, "lr_final": args.lr_final, "seed": args.seed,
-            "flip": args.flip, "objective": f"{cfg.alpha} L_r + {cfg.beta} L_d + {cfg.lambda_ce} L_ce",
+            "flip": args.flip, "objective": f"{cfg.alpha} L_r + {cfg.beta} L_d + {cfg.lambda_ce} L_ce"
+                         + (f" + {args.lambda_sa} L_sa" if args.lambda_sa > 0 else ""),
             "train_files": [f.name for f in train_files], "val_files": [f.name for f in val_files],
             "final_losses": state["history"][-1]["losses"] if state["history"] else None,
             "elapsed_s": round(state["elapsed_s"], 1), **(extra or {}),
@@ -194,7 +197,7 @@ def main(argv=None) -> int:
                     g["lr"] = lr
             out = model(batch["ogm"], batch["features"], batch["basic_dis"], batch["noise_dis"],
                         batch["pair_target"], batch["self_pair"])
-            loss = losses(out, batch["ogm_gt"], batch["valid"], cfg)
+            loss = losses(out, batch["ogm_gt"], batch["valid"], cfg, args.lambda_sa)
             opt.zero_grad(set_to_none=True)
             loss["total"].backward()
             opt.step()
