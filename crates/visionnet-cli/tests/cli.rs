@@ -240,6 +240,28 @@ fn info_shows_config_and_parameters() {
 }
 
 #[test]
+fn info_shows_training_metadata_of_every_shipped_model() {
+    for fold in ["general", "eth", "hotel", "univ", "zara1", "zara2"] {
+        let name = if fold == "general" {
+            "visionnet-compact.safetensors".to_string()
+        } else {
+            format!("visionnet-compact-{fold}.safetensors")
+        };
+        let (code, out, err) = run(bin()
+            .args(["info", "--json"])
+            .arg(repo().join("weights").join(&name)));
+        assert_eq!(code, 0, "{name}: {err}");
+        let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+        let training = &v["training"];
+        assert_eq!(training["trained"], true, "{name}");
+        assert_eq!(training["fold"], fold, "{name}");
+        assert_eq!(training["dataset"], "eth_ucy", "{name}");
+        assert!(training["epochs"].as_f64().unwrap() > 0.0, "{name}");
+        assert!(training["val_ade"].as_f64().is_some(), "{name}");
+    }
+}
+
+#[test]
 fn help_documents_exit_codes_and_built_in_weights() {
     let (code, out, _) = run(bin().args(["predict", "--help"]));
     assert_eq!(code, 0);

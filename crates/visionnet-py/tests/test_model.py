@@ -113,3 +113,16 @@ def test_ade_fde() -> None:
     ramp[:, :, 0] += np.arange(12) * 0.1
     ade, fde = vn.ade_fde(ramp, gt)
     assert ade == pytest.approx(0.55) and fde == pytest.approx(1.1)
+
+
+SHIPPED = ["visionnet-compact"] + [f"visionnet-compact-{f}" for f in ("eth", "hotel", "univ", "zara1", "zara2")]
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_weights_load_with_training_metadata(name: str) -> None:
+    m = vn.Model(REPO / "weights" / f"{name}.safetensors", threads=1)
+    fold = name.removeprefix("visionnet-compact").removeprefix("-") or "general"
+    assert m.training["trained"] is True and m.training["fold"] == fold
+    assert m.training["dataset"] == "eth_ucy" and m.training["epochs"] > 0
+    out = m.predict(straight_scene(3, seed=4))
+    assert out.shape == (3, 12, 2) and np.isfinite(out).all()
