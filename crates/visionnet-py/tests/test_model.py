@@ -115,7 +115,8 @@ def test_ade_fde() -> None:
     assert ade == pytest.approx(0.55) and fde == pytest.approx(1.1)
 
 
-SHIPPED = ["visionnet-compact"] + [f"visionnet-compact-{f}" for f in ("eth", "hotel", "univ", "zara1", "zara2")]
+FOLDS = ("eth", "hotel", "univ", "zara1", "zara2")
+SHIPPED = ["visionnet-compact"] + [f"visionnet-compact-{f}" for f in FOLDS]
 
 
 @pytest.mark.parametrize("name", SHIPPED)
