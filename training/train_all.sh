@@ -18,9 +18,9 @@ recipes="
 general   1        constant
 eth       1        cosine
 hotel     1        cosine
-univ      3        cosine
-zara1     1        cosine
-zara2     1        cosine
+univ      8        cosine
+zara1     2        cosine
+zara2     2        cosine
 "
 while read -r fold epochs schedule; do
     [ -z "$fold" ] && continue
