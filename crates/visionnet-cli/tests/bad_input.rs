@@ -3,31 +3,12 @@
 //! with code 2 and a message naming the file, line and column (or the tensor); and a failed
 //! run never touches an existing `--out` file.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::path::Path;
 
 use serde_json::{json, Map, Value};
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_visionnet"))
-}
-
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
-
-fn run(cmd: &mut Command) -> (i32, String, String) {
-    let Output {
-        status,
-        stdout,
-        stderr,
-    } = cmd.output().expect("the binary runs");
-    (
-        status.code().unwrap_or(-1),
-        String::from_utf8(stdout).unwrap(),
-        String::from_utf8(stderr).unwrap(),
-    )
-}
+mod common;
+use common::{bin, repo, run};
 
 /// `predict` on a file holding `bytes`: (exit code, stdout, stderr).
 fn predict_bytes(bytes: &[u8], extra: &[&str]) -> (i32, String, String) {

@@ -1,16 +1,10 @@
 //! The real `visionnet` binary on real files: output rows and frame ids, formats, the atomic
 //! `--out`, `--render`, `eval` and `info`, and the exit codes of bad input.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::path::PathBuf;
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_visionnet"))
-}
-
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
+mod common;
+use common::{bin, repo, run};
 
 fn example() -> PathBuf {
     repo().join("examples/zara_crossing.csv")
@@ -24,19 +18,6 @@ fn eth_ucy() -> Option<PathBuf> {
         eprintln!("skipped: {} is absent", dir.display());
         None
     }
-}
-
-fn run(cmd: &mut Command) -> (i32, String, String) {
-    let Output {
-        status,
-        stdout,
-        stderr,
-    } = cmd.output().expect("the binary runs");
-    (
-        status.code().unwrap_or(-1),
-        String::from_utf8(stdout).unwrap(),
-        String::from_utf8(stderr).unwrap(),
-    )
 }
 
 #[test]

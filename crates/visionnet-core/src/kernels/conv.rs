@@ -173,13 +173,10 @@ impl Conv2d {
             }
         }
         let mut out = vec![0.0f32; n * self.cout * ho * wo];
-        if relu {
-            self.forward_into(x, n, h, w, &mut out, ho, wo);
-            super::activation::relu(&mut out);
-            return Array4::from_shape_vec((n, self.cout, ho, wo), out)
-                .map_err(|e| Error::invalid(&self.name, e.to_string()));
-        }
         self.forward_into(x, n, h, w, &mut out, ho, wo);
+        if relu {
+            super::activation::relu(&mut out);
+        }
         Array4::from_shape_vec((n, self.cout, ho, wo), out)
             .map_err(|e| Error::invalid(&self.name, e.to_string()))
     }
