@@ -11,6 +11,10 @@
 //!     GFLOP/s of the heaviest convolutions on this preset's shapes, one JSON line each
 //! ```
 
+/// Same allocator as the `visionnet` binary and `visionnet_py`, so the harness times what users run.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 use std::collections::HashMap;
 use std::time::Instant;
 

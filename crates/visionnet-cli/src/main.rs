@@ -1,6 +1,12 @@
 //! `visionnet`: command-line front of the VisionNet engine. It parses, calls
 //! `visionnet-core`, and prints; every idea of the model lives in the core crate.
 
+/// The engine allocates each layer's activations per call; mimalloc keeps the freed pages for
+/// the next forward pass, where the system allocator unmaps them and page-faults them in
+/// again (docs/DESIGN.md, *Memory*).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 mod common;
 mod eval;
 mod info;

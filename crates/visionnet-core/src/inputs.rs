@@ -80,26 +80,58 @@ impl NetworkInputs {
                 ));
             }
         }
-        let finite = |name: &str, values: &[f32]| {
-            if values.iter().any(|v| !v.is_finite()) {
-                Err(Error::invalid(name, "contains NaN or infinity"))
-            } else {
-                Ok(())
-            }
-        };
-        finite("ogm", self.ogm.as_slice_memory_order().unwrap_or(&[]))?;
-        finite(
-            "features",
-            self.features.as_slice_memory_order().unwrap_or(&[]),
-        )?;
-        finite(
-            "basic_dis",
-            self.basic_dis.as_slice_memory_order().unwrap_or(&[]),
-        )?;
-        finite(
-            "noise_dis",
-            self.noise_dis.as_slice_memory_order().unwrap_or(&[]),
-        )?;
+        finite("ogm", self.ogm.view())?;
+        finite("features", self.features.view())?;
+        finite("basic_dis", self.basic_dis.view())?;
+        finite("noise_dis", self.noise_dis.view())?;
         Ok(())
+    }
+}
+
+/// An error naming `name` if any value of `a` is NaN or infinite. Contiguous arrays are
+/// scanned in branch-free chunks (the scan vectorises); others element by element.
+fn finite<D: ndarray::Dimension>(name: &str, a: ndarray::ArrayView<f32, D>) -> Result<()> {
+    const EXP: u32 = 0x7f80_0000;
+    let bad = match a.as_slice_memory_order() {
+        Some(values) => values.chunks(256).any(|c| {
+            c.iter()
+                .fold(false, |acc, v| acc | (v.to_bits() & EXP == EXP))
+        }),
+        None => a.iter().any(|v| !v.is_finite()),
+    };
+    if bad {
+        Err(Error::invalid(name, "contains NaN or infinity"))
+    } else {
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::finite;
+    use ndarray::{Array2, ShapeBuilder};
+
+    #[test]
+    fn every_nan_and_infinity_is_found_contiguous_or_not() {
+        for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, -f32::NAN] {
+            for at in [0, 1, 255, 256, 257, 999] {
+                let mut v = vec![0.5f32; 1000];
+                v[at] = bad;
+                let a = Array2::from_shape_vec((10, 100), v.clone()).unwrap();
+                let err = finite("basic_dis", a.view()).unwrap_err().to_string();
+                assert!(
+                    err.contains("basic_dis") && err.contains("NaN or infinity"),
+                    "{err}"
+                );
+                let f = Array2::from_shape_vec((10, 100).f(), v).unwrap();
+                assert!(finite("x", f.view()).is_err());
+                assert!(finite("x", f.t()).is_err());
+                let strided = a.slice(ndarray::s![.., ..;3]);
+                assert_eq!(finite("x", strided).is_err(), (at % 100) % 3 == 0);
+            }
+        }
+        let ok = Array2::from_elem((7, 300), f32::MAX);
+        assert!(finite("x", ok.view()).is_ok());
+        assert!(finite("x", ok.slice(ndarray::s![.., ..;2])).is_ok());
     }
 }

@@ -8,6 +8,12 @@
 
 use pyo3::prelude::*;
 
+/// The engine allocates each layer's activations per call; mimalloc keeps the freed pages for
+/// the next forward pass, where the system allocator unmaps them and page-faults them in
+/// again (docs/DESIGN.md, *Memory*).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 pub mod convert;
 pub mod data;
 pub mod errors;

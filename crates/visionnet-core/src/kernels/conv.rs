@@ -192,40 +192,27 @@ impl Conv2d {
         w: usize,
         relu: bool,
     ) -> Vec<f32> {
-        use super::direct::{channel_blocks, conv3x3_rows, dispatch_block, pack_rows, Plane};
-        const BAND_ROWS: usize = 16;
-        let len = n * self.cout * h * w;
-        let mut out: Vec<f32> = Vec::with_capacity(len);
+        use super::direct::{channel_blocks, conv3x3_rows, dispatch_block, run_bands, Plane};
         let blocks = channel_blocks(self.cout);
-        let bands = h.div_ceil(BAND_ROWS);
-        let zeros = vec![0.0f32; self.cout];
-        let bias = self.bias.as_deref().unwrap_or(&zeros);
-        let dst = SharedMut(out.as_mut_ptr());
-        let g = Plane {
-            cin: self.cin,
-            h,
-            w,
-        };
-        (0..n * bands).into_par_iter().for_each(|task| {
-            let (img, band) = (task / bands, task % bands);
-            let rows = band * BAND_ROWS..((band + 1) * BAND_ROWS).min(h);
-            let image = &x[img * self.cin * h * w..(img + 1) * self.cin * h * w];
-            super::direct::SCRATCH.with_borrow_mut(|scratch| {
-                let row0 = pack_rows(
-                    image,
-                    g,
-                    rows.start as isize - 1..rows.end as isize + 1,
-                    scratch,
-                );
-                for &(start, cb) in &blocks {
-                    // SAFETY: the CPU has AVX-512F (checked when `packed` was built); the
-                    // packed rows, the block's weights and biases are in bounds; this task
-                    // alone writes rows `rows` of image `img`.
-                    unsafe {
-                        let xs = scratch.as_ptr();
-                        let wp = packed.as_ptr().add(start * self.cin * 9);
-                        let b = bias.as_ptr().add(start);
-                        let o = dst.get().add((img * self.cout + start) * h * w);
+        let (cin, cout) = (self.cin, self.cout);
+        let g = Plane { cin, h, w };
+        // SAFETY: each task writes rows `rows` of image `img` for every channel block, so the
+        // tasks together write all `n * cout * h * w` outputs, each exactly once; the CPU has
+        // AVX-512F (checked when `packed` was built); the packed rows, the block's weights
+        // and biases are in bounds.
+        unsafe {
+            run_bands(
+                x,
+                n,
+                g,
+                self.bias.as_deref(),
+                cout,
+                n * cout * h * w,
+                |img, rows, xs, row0, bias, dst| {
+                    for &(start, cb) in &blocks {
+                        let wp = packed.as_ptr().add(start * cin * 9);
+                        let b = bias.add(start);
+                        let o = dst.add((img * cout + start) * h * w);
                         let r = rows.clone();
                         if w >= 32 {
                             dispatch_block!(
@@ -239,12 +226,9 @@ impl Conv2d {
                             );
                         }
                     }
-                }
-            });
-        });
-        // SAFETY: the tasks above wrote every element of the `len` outputs.
-        unsafe { out.set_len(len) };
-        out
+                },
+            )
+        }
     }
 
     #[allow(clippy::too_many_arguments)]

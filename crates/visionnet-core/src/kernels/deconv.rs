@@ -233,42 +233,32 @@ impl ConvTranspose2d {
         w: usize,
         relu: bool,
     ) -> Vec<f32> {
-        use super::direct::{channel_blocks, dispatch_block, pack_rows, subpixel_rows, Plane};
-        const BAND_ROWS: usize = 16;
+        use super::direct::{channel_blocks, dispatch_block, run_bands, subpixel_rows, Plane};
         let (cin, cout) = (self.cin, self.cout);
-        let len = n * cout * 4 * h * w;
-        let mut out: Vec<f32> = Vec::with_capacity(len);
         let blocks = channel_blocks(cout);
-        let bands = h.div_ceil(BAND_ROWS);
-        let zeros = vec![0.0f32; cout];
-        let bias = self.bias.as_deref().unwrap_or(&zeros);
-        let dst = SharedMut(out.as_mut_ptr());
         let g = Plane { cin, h, w };
         let offsets = [
             [SUBPIXEL_TAPS[0][0].0, SUBPIXEL_TAPS[0][1].0],
             [SUBPIXEL_TAPS[1][0].0, SUBPIXEL_TAPS[1][1].0],
         ];
-        (0..n * bands).into_par_iter().for_each(|task| {
-            let (img, band) = (task / bands, task % bands);
-            let rows = band * BAND_ROWS..((band + 1) * BAND_ROWS).min(h);
-            let image = &x[img * cin * h * w..(img + 1) * cin * h * w];
-            super::direct::SCRATCH.with_borrow_mut(|scratch| {
-                let row0 = pack_rows(
-                    image,
-                    g,
-                    rows.start as isize - 1..rows.end as isize + 1,
-                    scratch,
-                );
-                for &(start, cb) in &blocks {
-                    for (a, &offs) in offsets.iter().enumerate() {
-                        // SAFETY: the CPU has AVX-512F (checked when `packed` was built); the
-                        // packed rows, the block's weights and biases are in bounds; this task
-                        // alone writes output rows `2m + a`, `m` in `rows`, of image `img`.
-                        unsafe {
-                            let xs = scratch.as_ptr();
+        // SAFETY: each task writes output rows `2m + a`, `m` in `rows`, both parities `a`, of
+        // image `img` for every channel block, so the tasks together write all
+        // `n * cout * 4 * h * w` outputs, each once; the CPU has AVX-512F (checked when
+        // `packed` was built); the packed rows, the block's weights and biases are in bounds.
+        unsafe {
+            run_bands(
+                x,
+                n,
+                g,
+                self.bias.as_deref(),
+                cout,
+                n * cout * 4 * h * w,
+                |img, rows, xs, row0, bias, dst| {
+                    for &(start, cb) in &blocks {
+                        for (a, &offs) in offsets.iter().enumerate() {
                             let wp = packed.as_ptr().add(start * cin * 16 + a * cin * 8 * cb);
-                            let b = bias.as_ptr().add(start);
-                            let o = dst.get().add((img * cout + start) * 4 * h * w);
+                            let b = bias.add(start);
+                            let o = dst.add((img * cout + start) * 4 * h * w);
                             let r = rows.clone();
                             dispatch_block!(
                                 cb,
@@ -276,12 +266,9 @@ impl ConvTranspose2d {
                             );
                         }
                     }
-                }
-            });
-        });
-        // SAFETY: the tasks above wrote every element of the `len` outputs.
-        unsafe { out.set_len(len) };
-        out
+                },
+            )
+        }
     }
 
     /// ConvTranspose(4, 2, 1) as four 2x2 convolutions, one per output parity: per task

@@ -150,6 +150,53 @@ pub(crate) fn pack_rows(
     lo
 }
 
+/// Input rows per task of the direct kernels.
+const BAND_ROWS: usize = 16;
+
+/// The task plan both direct kernels share: `len` outputs written in parallel, one task per
+/// (image, band of [`BAND_ROWS`] input rows). Each task gets its image's rows of the band,
+/// with one halo row each side, packed by [`pack_rows`] into the thread's scratch, and calls
+/// `task(img, rows, packed, row0, bias, out)`; `bias` is the layer's (zeros if it has none),
+/// `out` the output buffer's start.
+///
+/// # Safety
+/// `task` must write only its own band's outputs of image `img`, and the tasks together
+/// must write every one of the `len` outputs (the buffer is returned as initialised).
+#[cfg(target_arch = "x86_64")]
+pub(crate) unsafe fn run_bands<F>(
+    x: &[f32],
+    n: usize,
+    g: Plane,
+    bias: Option<&[f32]>,
+    cout: usize,
+    len: usize,
+    task: F,
+) -> Vec<f32>
+where
+    F: Fn(usize, std::ops::Range<usize>, *const f32, usize, *const f32, *mut f32) + Sync,
+{
+    use rayon::prelude::*;
+    let mut out: Vec<f32> = Vec::with_capacity(len);
+    let zeros = vec![0.0f32; cout];
+    let bias = bias.unwrap_or(&zeros);
+    let dst = super::SharedMut(out.as_mut_ptr());
+    let image_len = g.cin * g.h * g.w;
+    let bands = g.h.div_ceil(BAND_ROWS);
+    (0..n * bands).into_par_iter().for_each(|t| {
+        let (img, band) = (t / bands, t % bands);
+        let rows = band * BAND_ROWS..((band + 1) * BAND_ROWS).min(g.h);
+        let image = &x[img * image_len..(img + 1) * image_len];
+        SCRATCH.with_borrow_mut(|scratch| {
+            let halo = rows.start as isize - 1..rows.end as isize + 1;
+            let row0 = pack_rows(image, g, halo, scratch);
+            task(img, rows, scratch.as_ptr(), row0, bias.as_ptr(), dst.get());
+        });
+    });
+    // SAFETY: the caller's tasks wrote every element of the `len` outputs.
+    unsafe { out.set_len(len) };
+    out
+}
+
 /// Output rows `rows` of one 3x3 / stride 1 / padding 1 convolution, for the channel block
 /// of width `CB`: `x` the packed rows of [`pack_rows`] starting at input row `row0`, `wp` the
 /// block's packed weights, `bias` the block's `CB` biases, `out` the block's first output
