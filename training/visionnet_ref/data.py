@@ -1,9 +1,7 @@
 """Training data from the engine itself: windows and rasters come from `visionnet_py`, so the
 reference trains on exactly what the Rust engine infers from.
 
-A split is a list of tracks files. `fold_files(data, fold, split)` gives a fold's files;
-the fold `general` is the union of the distinct `*_train.txt` (or `*_val.txt`) files of all
-folds.
+A split is a list of tracks files (`splits.fold_files`).
 """
 
 from __future__ import annotations
@@ -14,25 +12,6 @@ from pathlib import Path
 import numpy as np
 import torch
 import visionnet_py as vp
-
-
-def fold_files(data: Path, fold: str, split: str) -> list[Path]:
-    """Tracks files of `data/fold/split`, or for `general` the distinct files of every fold."""
-    if fold != "general":
-        files = sorted(p for p in (data / fold / split).iterdir() if p.is_file())
-        if not files:
-            raise FileNotFoundError(f"{data / fold / split}: no tracks files")
-        return files
-    by_name: dict[str, Path] = {}
-    for fold_dir in sorted(p for p in data.iterdir() if p.is_dir()):
-        split_dir = fold_dir / split
-        if split_dir.is_dir():
-            for p in sorted(split_dir.iterdir()):
-                if p.is_file() and p.name.endswith(f"_{split}.txt"):
-                    by_name.setdefault(p.name, p)
-    if not by_name:
-        raise FileNotFoundError(f"{data}: no *_{split}.txt files under any fold")
-    return [by_name[k] for k in sorted(by_name)]
 
 
 def load_windows(files: list[Path], t_obs: int, t_pred: int, stride: int, width: float) -> list[dict]:

@@ -26,10 +26,11 @@ import torch
 import visionnet_py as vp
 
 from .config import preset
-from .data import Batches, fold_files, load_windows
+from .data import Batches, load_windows
 from .export import export
 from .losses import losses
 from .model import VisionNet
+from .splits import fold_files
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -1,0 +1,139 @@
+"""Chooses a trained model's decoder window (SPEC §7, config `decode_window`) on its val files.
+
+The decoder takes the argmax cell of each future step's logits, then the expectation of the
+softmax over the `decode_window x decode_window` cells around it (SPEC default 7). The window
+is a decoding setting, not a weight: this tool runs the engine once per val window
+(`visionnet_py.Model.forward`), decodes the logits with every candidate window
+(`visionnet_py.decode`), and writes the one with the lowest val ADE into the file's `config`,
+with the scores under `training.decode_window`. The weights are untouched. Torch-free.
+
+    python3 -m visionnet_ref.decode_window weights/visionnet-compact-zara1.safetensors --fold zara1
+    python3 -m visionnet_ref.decode_window weights/visionnet-compact.safetensors --fold general
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import struct
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import visionnet_py as vp
+
+from .splits import fold_files
+
+REPO = Path(__file__).resolve().parents[2]
+CANDIDATES = (5, 7, 9, 11, 13, 15, 19, 25)
+
+
+def score_windows(
+    weights: str | Path, files: list[Path], candidates: tuple[int, ...], stride: int, threads: int | None
+) -> dict[int, tuple[float, float, int]]:
+    """`{window: (ADE, FDE, targets)}` of the model on the windows of `files` at `stride`."""
+    model = vp.Model(str(weights), threads=threads)
+    cfg = dict(model.config)
+    t_obs, t_pred = cfg["t_obs"], cfg["t_pred"]
+    errors: dict[int, list[np.ndarray]] = {k: [] for k in candidates}
+    for f in files:
+        tracks = vp.read_tracks(str(f))
+        for win in vp.windows(tracks, t_obs=t_obs, t_pred=t_pred, stride=stride, default_width=cfg["width"]):
+            pos = win["positions"]
+            history = np.ascontiguousarray(pos[:, :t_obs])
+            out = model.forward(history, win["widths"])
+            for k in candidates:
+                pred = vp.decode(out["logits"], out["origin"], out["heading"], config={**cfg, "decode_window": k})
+                errors[k].append(np.linalg.norm(pred - pos[:, t_obs:], axis=-1))
+    scores = {}
+    for k, parts in errors.items():
+        if not parts:
+            raise ValueError(f"no windows in {[str(f) for f in files]} at stride {stride}")
+        e = np.concatenate(parts)
+        scores[k] = (float(e.mean()), float(e[:, -1].mean()), int(e.shape[0]))
+    return scores
+
+
+def read_header(path: str | Path) -> tuple[dict, bytes]:
+    """The safetensors header of `path` (parsed) and the tensor bytes that follow it."""
+    data = Path(path).read_bytes()
+    if len(data) < 8:
+        raise ValueError(f"{path}: too short for a safetensors file")
+    (n,) = struct.unpack("<Q", data[:8])
+    if 8 + n > len(data):
+        raise ValueError(f"{path}: header length {n} runs past the end of the file ({len(data)} bytes)")
+    return json.loads(data[8 : 8 + n]), data[8 + n :]
+
+
+def set_decode_window(path: str | Path, window: int, record: dict) -> None:
+    """Writes `window` into the file's config and `record` under `training.decode_window`
+    (atomically: a temporary file renamed over the original)."""
+    if window < 1 or window % 2 == 0:
+        raise ValueError(f"decode_window = {window} must be odd and positive")
+    header, body = read_header(path)
+    meta = header.get("__metadata__") or {}
+    if meta.get("format") != "visionnet":
+        raise ValueError(f"{path}: not a VisionNet weights file")
+    config = json.loads(meta["config"])
+    config["decode_window"] = window
+    training = json.loads(meta["training"])
+    training["decode_window"] = record
+    meta["config"] = json.dumps(config)
+    meta["training"] = json.dumps(training)
+    header["__metadata__"] = meta
+    raw = json.dumps(header, separators=(",", ":")).encode()
+    raw += b" " * (-len(raw) % 8)
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(struct.pack("<Q", len(raw)) + raw + body)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("weights", type=Path, help="weights file to score and update in place")
+    ap.add_argument("--fold", required=True, help="eth, hotel, univ, zara1, zara2 or general")
+    ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data" / "eth_ucy")
+    ap.add_argument("--split", default="val", help="split that decides (default val; never test)")
+    ap.add_argument("--stride", type=int, default=1, help="frames between window starts (default 1)")
+    ap.add_argument("--candidates", default=",".join(map(str, CANDIDATES)), help="odd windows to try")
+    ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--dry-run", action="store_true", help="print the scores, change nothing")
+    args = ap.parse_args(argv)
+    if args.split == "test":
+        ap.error("the decoder window is chosen on val or train, never on test")
+    try:
+        candidates = tuple(int(c) for c in args.candidates.split(","))
+    except ValueError:
+        ap.error(f"--candidates: expected comma-separated integers, got {args.candidates!r}")
+    if any(c < 1 or c % 2 == 0 for c in candidates):
+        ap.error(f"--candidates: every window must be odd and positive, got {candidates}")
+    files = fold_files(args.data, args.fold, args.split)
+    scores = score_windows(args.weights, files, candidates, args.stride, args.threads)
+    for k, (ade, fde, n) in scores.items():
+        print(f"decode_window {k:>2}: {args.split} ADE {ade:.4f} FDE {fde:.4f} ({n} targets)")
+    best = min(candidates, key=lambda k: (scores[k][0], k))
+    print(f"chosen: {best}")
+    if not args.dry_run:
+        record = {
+            "chosen": best,
+            "selected_on": args.split,
+            "stride": args.stride,
+            "files": [f.name for f in files],
+            "ade": {str(k): round(v[0], 5) for k, v in scores.items()},
+            "fde": {str(k): round(v[1], 5) for k, v in scores.items()},
+        }
+        set_decode_window(args.weights, best, record)
+        print(f"wrote decode_window = {best} to {args.weights}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
