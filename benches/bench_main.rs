@@ -14,6 +14,7 @@ use criterion::{criterion_group, criterion_main, Criterion};
 
 mod kernels;
 mod predict;
+mod walkers;
 
 fn short() -> Criterion {
     Criterion::default()

@@ -109,18 +109,30 @@ impl VisionNet {
     /// `pool.install` (see [`crate::threads::build_pool`]) to choose the thread count.
     pub fn forward(&self, inputs: &NetworkInputs) -> Result<Outputs> {
         inputs.validate(self.config.t_obs, self.config.grid)?;
-        let (gdas, mask) = match &self.interaction {
+        // The interaction network (GDAS) and the target-only work (the mask, Encode_p) are
+        // independent: run them side by side, so small scenes keep every thread busy.
+        let (gdas, mask, z_p) = match &self.interaction {
             Some(interaction) => {
-                let gdas = interaction.forward(inputs)?;
-                let own_basic = gather_rows(inputs.basic_dis.view(), &inputs.self_pair);
-                let own_noise = gather_rows(inputs.noise_dis.view(), &inputs.self_pair);
-                let mask = self.prediction.mask(own_basic.view(), own_noise.view())?;
-                (Some(gdas), Some(mask))
+                let (gdas, own) = rayon::join(
+                    || interaction.forward(inputs),
+                    || -> Result<_> {
+                        let own_basic = gather_rows(inputs.basic_dis.view(), &inputs.self_pair);
+                        let own_noise = gather_rows(inputs.noise_dis.view(), &inputs.self_pair);
+                        let mask = self.prediction.mask(own_basic.view(), own_noise.view())?;
+                        Ok((mask, self.prediction.encode_observed(inputs.ogm.view())?))
+                    },
+                );
+                let (mask, z_p) = own?;
+                (Some(gdas?), Some(mask), z_p)
             }
-            None => (None, None),
+            None => (
+                None,
+                None,
+                self.prediction.encode_observed(inputs.ogm.view())?,
+            ),
         };
-        let logits = self.prediction.forward(
-            inputs.ogm.view(),
+        let logits = self.prediction.forward_encoded(
+            z_p,
             gdas.as_ref()
                 .zip(mask.as_ref())
                 .map(|(d, m)| (d.view(), m.view())),

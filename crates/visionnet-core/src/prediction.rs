@@ -115,7 +115,22 @@ impl PredictionNetwork {
         ogm: ArrayView4<f32>,
         gdas_and_mask: Option<(ArrayView4<f32>, ArrayView4<f32>)>,
     ) -> Result<Array4<f32>> {
-        let z_p = self.encode_p.forward(ogm)?;
+        let z_p = self.encode_observed(ogm)?;
+        self.forward_encoded(z_p, gdas_and_mask)
+    }
+
+    /// `Encode_p(O_i)`, the observed half of `z` (Eq. 20); it needs nothing from the
+    /// interaction network, so the model computes it alongside.
+    pub fn encode_observed(&self, ogm: ArrayView4<f32>) -> Result<Array4<f32>> {
+        self.encode_p.forward(ogm)
+    }
+
+    /// [`Self::forward`] from `z_p = Self::encode_observed(O_i)`.
+    pub fn forward_encoded(
+        &self,
+        z_p: Array4<f32>,
+        gdas_and_mask: Option<(ArrayView4<f32>, ArrayView4<f32>)>,
+    ) -> Result<Array4<f32>> {
         let z = match (&self.encode_c, gdas_and_mask) {
             (Some(encode_c), Some((gdas, mask))) => {
                 let mut filtered = mask.to_owned();
