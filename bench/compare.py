@@ -171,7 +171,7 @@ def run_rss(cmd: list[str], env=None) -> tuple[dict | list, float]:
             proc.returncode = os.waitstatus_to_exitcode(status)
     if proc.returncode != 0:
         raise SystemExit(f"{' '.join(cmd)} failed:\n{(OUT / 'stderr.tmp').read_text()}")
-    lines = [json.loads(l) for l in outfile.read_text().splitlines() if l.startswith("{")]
+    lines = [json.loads(line) for line in outfile.read_text().splitlines() if line.startswith("{")]
     return (lines[0] if len(lines) == 1 else lines), usage.ru_maxrss / 1024
 
 
@@ -238,11 +238,8 @@ def main() -> None:
 
     OUT.mkdir(parents=True, exist_ok=True)
     target = Path(os.environ.get("CARGO_TARGET_DIR", ROOT / "target"))
-    subprocess.run(
-        ["true"] if args.no_build else ["cargo", "build", "--release", "--quiet", "-p", "visionnet-suite", "--example", "bench_predict"],
-        cwd=ROOT,
-        check=True,
-    )
+    build = ["cargo", "build", "--release", "--quiet", "-p", "visionnet-suite", "--example", "bench_predict"]
+    subprocess.run(["true"] if args.no_build else build, cwd=ROOT, check=True)
     # A private copy, so that a rebuild during the run cannot swap the binary under it.
     rust = str(OUT / "bench_predict")
     shutil.copy2(target / "release" / "examples" / "bench_predict", rust)
@@ -258,8 +255,8 @@ def main() -> None:
 
     rows = []
     header = (
-        f"| preset | agents | pairs | threads | rust ms | rust scene ms | torch ms | ort ms | "
-        f"speed-up vs best | rust GFLOP/s | % of sgemm peak | RSS MiB rust / torch / ort | max abs diff vs torch |"
+        "| preset | agents | pairs | threads | rust ms | rust scene ms | torch ms | ort ms | "
+        "speed-up vs best | rust GFLOP/s | % of sgemm peak | RSS MiB rust / torch / ort | max abs diff vs torch |"
     )
     print()
     print(header)

@@ -28,7 +28,7 @@ if [ -f crates/visionnet-py/pyproject.toml ]; then
     step "build visionnet_py"
     .venv/bin/maturin develop --release -q -m crates/visionnet-py/Cargo.toml
     step "ruff"
-    .venv/bin/ruff check training crates/visionnet-py/python crates/visionnet-py/tests
+    .venv/bin/ruff check training bench scripts crates/visionnet-py/python crates/visionnet-py/tests
     step "pytest"
     .venv/bin/python -m pytest -q crates/visionnet-py/tests
 fi

@@ -15,7 +15,7 @@ export PYTHONPATH="crates/visionnet-py/python:training${PYTHONPATH:+:$PYTHONPATH
 
 # model   epochs   learning-rate schedule
 recipes="
-general   1        constant
+general   2        cosine
 eth       1        cosine
 hotel     1        cosine
 univ      8        cosine

@@ -1,0 +1,59 @@
+"""Where a model's error against constant velocity comes from: the displacement along the
+target's last heading at the last predicted step, binned by the last observed speed, for the
+model, the ground truth and constant velocity (means, metres). Torch-free.
+
+    python3 scripts/along_track.py weights/visionnet-compact-zara1.safetensors zara1 test
+    python3 scripts/along_track.py weights/visionnet-compact-zara1.safetensors zara1 val --stride 10
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import visionnet_py as vp
+
+REPO = Path(__file__).resolve().parents[1]
+BINS = [(0.0, 0.6), (0.6, 1.0), (1.0, 1.4), (1.4, 9.0)]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("weights")
+    ap.add_argument("fold")
+    ap.add_argument("split", choices=["train", "val", "test"])
+    ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data" / "eth_ucy")
+    ap.add_argument("--stride", type=int, default=1)
+    args = ap.parse_args()
+    model = vp.Model(args.weights)
+    cfg = model.config
+    t_obs, dt = cfg["t_obs"], cfg["dt"]
+    rows = []
+    for f in sorted((args.data / args.fold / args.split).iterdir()):
+        for win in vp.windows(vp.read_tracks(str(f)), stride=args.stride, default_width=cfg["width"]):
+            pos = win["positions"]
+            hist = np.ascontiguousarray(pos[:, :t_obs])
+            pred = model.predict(hist, win["widths"])
+            step = hist[:, -1] - hist[:, -2]
+            heading = np.arctan2(step[:, 1], step[:, 0])
+            along = np.stack([np.cos(heading), np.sin(heading)], axis=1)
+            horizon = pos.shape[1] - t_obs
+            rows.append(np.stack([
+                np.linalg.norm(step, axis=1) / dt,
+                np.einsum("ni,ni->n", pred[:, -1] - hist[:, -1], along),
+                np.einsum("ni,ni->n", pos[:, -1] - hist[:, -1], along),
+                horizon * np.linalg.norm(step, axis=1),
+            ], axis=1))
+    r = np.concatenate(rows)
+    print(f"{args.fold}/{args.split}: {len(r)} targets; displacement along the last heading, last step (m)")
+    print("speed m/s   targets   model   truth   constant velocity")
+    for lo, hi in BINS:
+        s = (r[:, 0] >= lo) & (r[:, 0] < hi)
+        if s.any():
+            means = "   ".join(f"{r[s, k].mean():5.2f}" for k in (1, 2, 3))
+            print(f"{lo:.1f}-{hi:.1f}   {s.sum():7d}   {means}")
+
+
+if __name__ == "__main__":
+    main()
