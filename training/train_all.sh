@@ -16,7 +16,7 @@ export PYTHONPATH="crates/visionnet-py/python:training${PYTHONPATH:+:$PYTHONPATH
 # model   epochs   learning-rate schedule
 recipes="
 general   2        cosine
-eth       1        cosine
+eth       2        cosine
 hotel     1        cosine
 univ      8        cosine
 zara1     2        cosine
