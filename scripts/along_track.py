@@ -9,19 +9,23 @@ model, the ground truth and constant velocity (means, metres). Torch-free.
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
 import visionnet_py as vp
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "training"))
+from visionnet_ref.splits import fold_files  # noqa: E402
+
 BINS = [(0.0, 0.6), (0.6, 1.0), (1.0, 1.4), (1.4, 9.0)]
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("weights")
-    ap.add_argument("fold")
+    ap.add_argument("fold", help="eth, hotel, univ, zara1, zara2 or general")
     ap.add_argument("split", choices=["train", "val", "test"])
     ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data" / "eth_ucy")
     ap.add_argument("--stride", type=int, default=1)
@@ -30,20 +34,21 @@ def main() -> None:
     cfg = model.config
     t_obs, dt = cfg["t_obs"], cfg["dt"]
     rows = []
-    for f in sorted((args.data / args.fold / args.split).iterdir()):
+    for f in fold_files(args.data, args.fold, args.split):
         for win in vp.windows(vp.read_tracks(str(f)), stride=args.stride, default_width=cfg["width"]):
             pos = win["positions"]
             hist = np.ascontiguousarray(pos[:, :t_obs])
             pred = model.predict(hist, win["widths"])
             step = hist[:, -1] - hist[:, -2]
+            step_len = np.linalg.norm(step, axis=1)
             heading = np.arctan2(step[:, 1], step[:, 0])
             along = np.stack([np.cos(heading), np.sin(heading)], axis=1)
             horizon = pos.shape[1] - t_obs
             rows.append(np.stack([
-                np.linalg.norm(step, axis=1) / dt,
+                step_len / dt,
                 np.einsum("ni,ni->n", pred[:, -1] - hist[:, -1], along),
                 np.einsum("ni,ni->n", pos[:, -1] - hist[:, -1], along),
-                horizon * np.linalg.norm(step, axis=1),
+                horizon * step_len,
             ], axis=1))
     r = np.concatenate(rows)
     print(f"{args.fold}/{args.split}: {len(r)} targets; displacement along the last heading, last step (m)")

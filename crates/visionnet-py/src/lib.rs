@@ -10,7 +10,7 @@ use pyo3::prelude::*;
 
 /// The engine allocates each layer's activations per call; mimalloc keeps the freed pages for
 /// the next forward pass, where the system allocator unmaps them and page-faults them in
-/// again (docs/DESIGN.md, *Memory*).
+/// again (docs/DESIGN.md, *Batching and memory*).
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
