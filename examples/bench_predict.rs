@@ -9,6 +9,8 @@
 //!     square sgemm GFLOP/s with the engine's GEMM (`threads` independent GEMMs in parallel)
 //! bench_predict kernels <weights> <targets> <threads> <iters>
 //!     GFLOP/s of the heaviest convolutions on this preset's shapes, one JSON line each
+//! bench_predict stages <weights> <inputs> <threads> <iters>
+//!     milliseconds per forward of each stage and layer (build with `--features profile`)
 //! ```
 
 /// Same allocator as the `visionnet` binary and `visionnet_py`, so the harness times what users run.
@@ -225,6 +227,34 @@ fn time(
     Ok(())
 }
 
+/// Per-stage milliseconds per forward, slowest first (nested stages overlap their parents).
+fn stages(weights: &str, inputs: &str, threads: usize, iters: usize) -> Result<()> {
+    if !cfg!(feature = "profile") {
+        bail!("`stages` needs the profiler: build with `--features profile`");
+    }
+    let model = VisionNet::from_file(weights.as_ref())?;
+    let bytes = std::fs::read(inputs)?;
+    let (inputs, _) = load_inputs(&bytes)?;
+    let pool = build_pool(Some(threads))?;
+    let (forward_ms, mut totals) = pool.install(|| -> Result<_> {
+        model.forward(&inputs)?;
+        visionnet_core::profile::take();
+        let forward_ms = timed(iters, || model.forward(&inputs).unwrap());
+        Ok((forward_ms, visionnet_core::profile::take()))
+    })?;
+    totals.sort_by_key(|t| std::cmp::Reverse(t.1));
+    println!(
+        "forward median {:.2} ms over {iters} runs at {threads} thread(s)",
+        median(forward_ms)
+    );
+    println!("{:>10}  {:>6}  stage", "ms/forward", "calls");
+    for (name, total, calls) in totals {
+        let ms = total.as_secs_f64() * 1e3 / iters as f64;
+        println!("{ms:>10.2}  {:>6}  {name}", calls / iters);
+    }
+    Ok(())
+}
+
 fn sgemm_peak(threads: usize, n: usize, iters: usize) -> Result<()> {
     let a: Vec<f32> = (0..n * n).map(|i| (i % 7) as f32 * 0.1).collect();
     let b: Vec<f32> = (0..n * n).map(|i| (i % 5) as f32 * 0.1).collect();
@@ -321,6 +351,7 @@ fn main() -> Result<()> {
             a(4)?.parse()?,
             args.get(5).map(String::as_str),
         ),
+        "stages" => stages(a(1)?, a(2)?, a(3)?.parse()?, a(4)?.parse()?),
         "sgemm" => sgemm_peak(a(1)?.parse()?, a(2)?.parse()?, a(3)?.parse()?),
         "kernels" => kernels(a(1)?, a(2)?.parse()?, a(3)?.parse()?, a(4)?.parse()?),
         other => bail!("unknown command `{other}`; see the module docs"),

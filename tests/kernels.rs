@@ -644,3 +644,52 @@ fn throughput_report() -> Result<()> {
     }
     Ok(())
 }
+
+/// The same-size depthwise path (whole 16-lane blocks and the scalar tail, `w = 37`) against
+/// a naive loop that adds the bias, then the taps in `ky, kx` order, skipping those outside
+/// the image: the same sums in the same order, so equal to the bit; and the form that takes
+/// its rows from a producer equal to the one that reads them from memory.
+#[test]
+fn same_size_depthwise_matches_a_naive_loop_and_its_producer_form() -> Result<()> {
+    let (n, c, h, w) = (2, 5, 19, 37);
+    let weight = arr4(21, (c, 1, 3, 3));
+    let bias = lcg(22, c);
+    let dw = Conv2d::new(
+        "dw",
+        weight.clone(),
+        Some(Array1::from(bias.clone())),
+        1,
+        1,
+        c,
+    )?;
+    assert!(dw.is_same_size_depthwise());
+    let x = arr4(23, (n, c, h, w));
+    let got = dw.forward(x.view())?;
+    let mut want = Array4::<f32>::zeros((n, c, h, w));
+    for ((i, ch, y, xx), out) in want.indexed_iter_mut() {
+        let mut acc = bias[ch];
+        for ky in 0..3 {
+            for kx in 0..3 {
+                let (iy, ix) = (y as isize + ky as isize - 1, xx as isize + kx as isize - 1);
+                if iy >= 0 && ix >= 0 && (iy as usize) < h && (ix as usize) < w {
+                    acc += weight[[ch, 0, ky, kx]] * x[[i, ch, iy as usize, ix as usize]];
+                }
+            }
+        }
+        *out = acc;
+    }
+    assert_eq!(got, want);
+    let produced = dw.forward_depthwise_planes(n, h, w, |plane, y, row| {
+        let (i, ch) = (plane / c, plane % c);
+        for (xx, v) in row.iter_mut().enumerate() {
+            *v = x[[i, ch, y, xx]];
+        }
+    })?;
+    assert_eq!(produced, want);
+    let strided = Conv2d::new("dw_s2", weight, None, 2, 1, c)?;
+    assert!(!strided.is_same_size_depthwise());
+    assert!(strided
+        .forward_depthwise_planes(n, h, w, |_, _, _| {})
+        .is_err());
+    Ok(())
+}

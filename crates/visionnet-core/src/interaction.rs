@@ -9,12 +9,11 @@
 //! per pair) never exist for the whole scene at once.
 
 use ndarray::{s, Array4, ArrayView3, ArrayView4, Axis};
-use rayon::prelude::*;
 
 use crate::config::Config;
 use crate::error::{Error, Result};
 use crate::inputs::NetworkInputs;
-use crate::kernels::activation::{exp, ln, sigmoid, sigmoid1, softplus1, CHUNK};
+use crate::kernels::activation::{exp, ln, sigmoid, sigmoid1, softplus1};
 use crate::kernels::conv::Conv2d;
 use crate::kernels::pool::max_over_agents;
 use crate::layers::{conv, in_place, ConvSpec, Decoder, Encoder, KNet};
@@ -27,6 +26,9 @@ pub const DN_FLOOR: f32 = 1e-6;
 /// enough that the per-pair maps of one chunk (K-net outputs, `Dr`, `C_p`) stay in cache
 /// between the passes.
 const PAIR_CHUNK: usize = 32;
+
+/// Block length of Eq. 14's pass (one AVX-512 register of floats).
+const LANES: usize = 16;
 
 pub struct InteractionNetwork {
     basic_weight: Option<KNet>,
@@ -90,10 +92,13 @@ impl InteractionNetwork {
         let basic_weight = self
             .basic_weight
             .as_ref()
-            .map(|k| k.forward(features))
+            .map(|k| crate::stage!("interaction.k_b", k.forward(features)))
             .transpose()?;
         let noise = match (&self.noise_weight, &self.noise_exponent) {
-            (Some(k_n), Some(c_n)) => Some((k_n.forward(features)?, c_n.forward(features)?)),
+            (Some(k_n), Some(c_n)) => Some((
+                crate::stage!("interaction.k_n", k_n.forward(features))?,
+                crate::stage!("interaction.c_n", c_n.forward(features))?,
+            )),
             _ => None,
         };
         let basic_dis = basic_dis.as_standard_layout();
@@ -105,14 +110,18 @@ impl InteractionNetwork {
             noise_exponent: contiguous(noise.as_ref().map(|n| &n.1))?,
             noise_dis: noise_dis.as_slice().unwrap_or(&[]),
         };
-        let mut dr = Array4::<f32>::zeros(basic_dis.raw_dim());
-        let out = dr
-            .as_slice_mut()
-            .ok_or_else(|| Error::invalid("driving_spaces", "output is not contiguous"))?;
-        out.par_chunks_mut(CHUNK)
-            .enumerate()
-            .for_each(|(i, dst)| terms.eval(i * CHUNK, dst));
-        self.h.forward(dr.view())
+        let (pairs, t, h, w) = basic_dis.dim();
+        // Eq. 14's maps are made row by row inside the depthwise pass of `h`: `Dr` before
+        // `h` is never stored.
+        let dr = crate::stage!(
+            "interaction.eq14_h",
+            self.h
+                .forward_depthwise_planes(pairs, h, w, |plane, y, row| {
+                    terms.eval((plane * h + y) * w, row)
+                })
+        )?;
+        debug_assert_eq!(dr.dim().1, t);
+        Ok(dr)
     }
 
     /// The fusion maps `M` `[N, T_obs, H, W]` of Eq. 16.
@@ -137,12 +146,15 @@ impl InteractionNetwork {
                 inputs.basic_dis.slice(s![start..end, .., .., ..]),
                 inputs.noise_dis.slice(s![start..end, .., .., ..]),
             )?;
-            let fused = self.c_p.forward_with(dr.view(), true)?;
+            let fused = crate::stage!("interaction.c_p", self.c_p.forward_with(dr.view(), true))?;
             let local: Vec<usize> = inputs.pair_target[start..end]
                 .iter()
                 .map(|t| t - first_target)
                 .collect();
-            let m = max_over_agents(fused.view(), &local, last_target - first_target + 1)?;
+            let m = crate::stage!(
+                "interaction.max_over_agents",
+                max_over_agents(fused.view(), &local, last_target - first_target + 1)
+            )?;
             fused_all
                 .slice_mut(s![first_target..=last_target, .., .., ..])
                 .assign(&m);
@@ -154,8 +166,8 @@ impl InteractionNetwork {
     /// The global drivable spaces `D` `[N, T, H, W]` (Eq. 17-18).
     pub fn forward(&self, inputs: &NetworkInputs) -> Result<Array4<f32>> {
         let m = self.fusion(inputs)?;
-        let z = self.encode_k.forward(m.view())?;
-        let mut d = self.decode_k.forward(z.view())?;
+        let z = crate::stage!("interaction.encode_k", self.encode_k.forward(m.view()))?;
+        let mut d = crate::stage!("interaction.decode_k", self.decode_k.forward(z.view()))?;
         in_place(&mut d, sigmoid);
         Ok(d)
     }
@@ -183,25 +195,41 @@ impl DrivingSpaceTerms<'_> {
     /// `start..start + dst.len()`, in one pass (`a^e` as `exp(e ln a)`).
     fn eval(&self, start: usize, dst: &mut [f32]) {
         #[inline(always)]
+        fn all_zero(v: &[f32]) -> bool {
+            v.iter().fold(0u32, |a, &x| a | x.to_bits()) & 0x7fff_ffff == 0
+        }
+        #[inline(always)]
         fn body(t: &DrivingSpaceTerms, start: usize, dst: &mut [f32]) {
-            let range = start..start + dst.len();
-            if let Some(kb) = t.basic_weight {
-                for ((d, &k), &b) in dst
-                    .iter_mut()
-                    .zip(&kb[range.clone()])
-                    .zip(&t.basic_dis[range.clone()])
-                {
-                    *d = sigmoid1(k) * b;
+            // Blocks of 16 lanes; where a raster block is all zero the term is known without
+            // reading it: `σ(K_b) · 0 = 0`, and `max(0, 1e-6)^e = exp(e ln 1e-6)` (the same
+            // arithmetic as the general case, with `ln` of the floor computed once).
+            let ln_floor = ln(DN_FLOOR);
+            for (i, d) in dst.chunks_mut(LANES).enumerate() {
+                let range = start + i * LANES..start + i * LANES + d.len();
+                match t.basic_weight {
+                    Some(kb) if !all_zero(&t.basic_dis[range.clone()]) => {
+                        for ((d, &k), &b) in d
+                            .iter_mut()
+                            .zip(&kb[range.clone()])
+                            .zip(&t.basic_dis[range.clone()])
+                        {
+                            *d = sigmoid1(k) * b;
+                        }
+                    }
+                    _ => d.fill(0.0),
                 }
-            }
-            if let (Some(kn), Some(cn)) = (t.noise_weight, t.noise_exponent) {
-                for (((d, &k), &c), &n) in dst
-                    .iter_mut()
-                    .zip(&kn[range.clone()])
-                    .zip(&cn[range.clone()])
-                    .zip(&t.noise_dis[range.clone()])
-                {
-                    *d += sigmoid1(k) * exp(softplus1(c) * ln(n.max(DN_FLOOR)));
+                if let (Some(kn), Some(cn)) = (t.noise_weight, t.noise_exponent) {
+                    let noise_dis = &t.noise_dis[range.clone()];
+                    let (kn, cn) = (&kn[range.clone()], &cn[range]);
+                    if all_zero(noise_dis) {
+                        for ((d, &k), &c) in d.iter_mut().zip(kn).zip(cn) {
+                            *d += sigmoid1(k) * exp(softplus1(c) * ln_floor);
+                        }
+                    } else {
+                        for (((d, &k), &c), &n) in d.iter_mut().zip(kn).zip(cn).zip(noise_dis) {
+                            *d += sigmoid1(k) * exp(softplus1(c) * ln(n.max(DN_FLOOR)));
+                        }
+                    }
                 }
             }
         }

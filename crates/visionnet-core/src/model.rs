@@ -108,7 +108,10 @@ impl VisionNet {
     /// One forward pass over a batch of targets. Runs on the current rayon pool; wrap it in
     /// `pool.install` (see [`crate::threads::build_pool`]) to choose the thread count.
     pub fn forward(&self, inputs: &NetworkInputs) -> Result<Outputs> {
-        inputs.validate(self.config.t_obs, self.config.grid)?;
+        crate::stage!(
+            "validate",
+            inputs.validate(self.config.t_obs, self.config.grid)
+        )?;
         // The interaction network (GDAS) and the target-only work (the mask, Encode_p) are
         // independent: run them side by side, so small scenes keep every thread busy.
         let (gdas, mask, z_p) = match &self.interaction {

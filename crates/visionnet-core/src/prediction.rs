@@ -10,44 +10,9 @@ use ndarray::{concatenate, Array4, ArrayView4, Axis, Zip};
 
 use crate::config::Config;
 use crate::error::{Error, Result};
-use crate::kernels::activation::sigmoid;
-use crate::kernels::conv::Conv2d;
-use crate::layers::{conv, in_place, ConvSpec, Decoder, Encoder};
+use crate::layers::{Decoder, Encoder};
+pub use crate::mask::MaskNet;
 use crate::weights::Vars;
-
-/// `f_c` of Eq. 19.
-pub struct MaskNet {
-    conv1: Conv2d,
-    conv2: Conv2d,
-}
-
-impl MaskNet {
-    pub fn load(vars: &Vars, config: &Config) -> Result<Self> {
-        Ok(Self {
-            conv1: conv(
-                vars,
-                "conv1",
-                ConvSpec::new(config.t_obs, config.t_pred, 3, 1, 1),
-                true,
-            )?,
-            conv2: conv(
-                vars,
-                "conv2",
-                ConvSpec::new(config.t_pred, config.t_future(), 3, 1, 1),
-                true,
-            )?,
-        })
-    }
-
-    /// `f_c(1 - x)` for rasters `x` `[N, T_obs, H, W]`.
-    pub fn forward_complement(&self, x: ArrayView4<f32>) -> Result<Array4<f32>> {
-        let complement = x.mapv(|v| 1.0 - v);
-        let y = self.conv1.forward_with(complement.view(), true)?;
-        let mut y = self.conv2.forward(y.view())?;
-        in_place(&mut y, sigmoid);
-        Ok(y)
-    }
-}
 
 pub struct PredictionNetwork {
     encode_p: Encoder,
@@ -98,7 +63,7 @@ impl PredictionNetwork {
             (self.use_noise_dis, noise_dis),
         ] {
             if on {
-                let m = f_c.forward_complement(raster)?;
+                let m = crate::stage!("prediction.f_c", f_c.forward_complement(raster))?;
                 mask = Some(match mask {
                     Some(acc) => acc + &m,
                     None => m,
@@ -122,7 +87,7 @@ impl PredictionNetwork {
     /// `Encode_p(O_i)`, the observed half of `z` (Eq. 20); it needs nothing from the
     /// interaction network, so the model computes it alongside.
     pub fn encode_observed(&self, ogm: ArrayView4<f32>) -> Result<Array4<f32>> {
-        self.encode_p.forward(ogm)
+        crate::stage!("prediction.encode_p", self.encode_p.forward(ogm))
     }
 
     /// [`Self::forward`] from `z_p = Self::encode_observed(O_i)`.
@@ -137,7 +102,7 @@ impl PredictionNetwork {
                 Zip::from(&mut filtered)
                     .and(&gdas)
                     .for_each(|m, &d| *m *= d);
-                let z_c = encode_c.forward(filtered.view())?;
+                let z_c = crate::stage!("prediction.encode_c", encode_c.forward(filtered.view()))?;
                 concatenate(Axis(1), &[z_p.view(), z_c.view()])
                     .map_err(|e| Error::invalid("z", e.to_string()))?
             }
@@ -148,6 +113,6 @@ impl PredictionNetwork {
                 ))
             }
         };
-        self.decode_p.forward(z.view())
+        crate::stage!("prediction.decode_p", self.decode_p.forward(z.view()))
     }
 }

@@ -158,6 +158,12 @@ impl Conv2d {
     /// [`Self::forward`], followed by a ReLU when `relu` (fused into the store on the direct
     /// path).
     pub fn forward_with(&self, input: ArrayView4<f32>, relu: bool) -> Result<Array4<f32>> {
+        crate::stage!(
+            format!("conv {}", self.name),
+            self.forward_layer(input, relu)
+        )
+    }
+    fn forward_layer(&self, input: ArrayView4<f32>, relu: bool) -> Result<Array4<f32>> {
         let (n, _, h, w) = input.dim();
         let input = layer_input(&self.name, self.cin, &input)?;
         let (ho, wo) = self.output_size(h, w)?;
@@ -250,6 +256,58 @@ impl Conv2d {
         }
     }
 
+    /// Whether this is a depthwise convolution that keeps the image size (stride 1,
+    /// `2 * padding + 1 == k`), the case [`Self::forward_depthwise_planes`] takes.
+    pub fn is_same_size_depthwise(&self) -> bool {
+        self.path == Path::Depthwise
+            && self.stride == 1
+            && self.kh == self.kw
+            && 2 * self.padding + 1 == self.kh
+    }
+
+    /// A same-size depthwise convolution of `n` images `[n, Cin, h, w]` whose rows are not
+    /// stored anywhere: `fill(plane, y, row)` writes row `y` of input plane `plane`
+    /// (`plane = image * Cin + channel`) into `row` (`w` floats) just before the plane is
+    /// convolved, so a producer (Eq. 14's maps) and the convolution share one pass over
+    /// memory. One task per plane; the result is the same as [`Self::forward`] on the
+    /// stored input.
+    pub fn forward_depthwise_planes(
+        &self,
+        n: usize,
+        h: usize,
+        w: usize,
+        fill: impl Fn(usize, usize, &mut [f32]) + Sync,
+    ) -> Result<Array4<f32>> {
+        if !self.is_same_size_depthwise() {
+            return Err(Error::invalid(
+                &self.name,
+                "forward_depthwise_planes needs a same-size depthwise convolution",
+            ));
+        }
+        let (k, p) = (self.kh, self.padding);
+        let (hp, wp) = (h + 2 * p, w + 2 * p);
+        let mut out = vec![0.0f32; n * self.cout * h * w];
+        if !out.is_empty() {
+            out.par_chunks_mut(h * w).enumerate().for_each_init(
+                || vec![0.0f32; hp * wp],
+                |pad, (plane, dst)| {
+                    for y in 0..h {
+                        fill(plane, y, &mut pad[(y + p) * wp + p..][..w]);
+                    }
+                    let ch = plane % self.cout;
+                    let bias = self.bias.as_ref().map_or(0.0, |b| b[ch]);
+                    let wts = &self.weight[ch * k * k..(ch + 1) * k * k];
+                    super::wide(
+                        #[inline(always)]
+                        || depthwise_plane(pad, wp, k, wts, bias, h, w, dst),
+                    );
+                },
+            );
+        }
+        Array4::from_shape_vec((n, self.cout, h, w), out)
+            .map_err(|e| Error::invalid(&self.name, e.to_string()))
+    }
+
     /// One task per output plane: `out[n, c] = bias[c] + sum w[c, ky, kx] * x[n, c, shifted]`.
     fn forward_depthwise(
         &self,
@@ -260,6 +318,27 @@ impl Conv2d {
         ho: usize,
         wo: usize,
     ) {
+        if self.is_same_size_depthwise() {
+            let (k, p) = (self.kh, self.padding);
+            let (hp, wp) = (h + 2 * p, w + 2 * p);
+            out.par_chunks_mut(h * w).enumerate().for_each_init(
+                || vec![0.0f32; hp * wp],
+                |pad, (plane, dst)| {
+                    let src = &x[plane * h * w..(plane + 1) * h * w];
+                    for (y, row) in src.chunks_exact(w).enumerate() {
+                        pad[(y + p) * wp + p..][..w].copy_from_slice(row);
+                    }
+                    let ch = plane % self.cout;
+                    let bias = self.bias.as_ref().map_or(0.0, |b| b[ch]);
+                    let wts = &self.weight[ch * k * k..(ch + 1) * k * k];
+                    super::wide(
+                        #[inline(always)]
+                        || depthwise_plane(pad, wp, k, wts, bias, h, w, dst),
+                    );
+                },
+            );
+            return;
+        }
         let (kh, kw, s) = (self.kh, self.kw, self.stride);
         let pad = self.padding as isize;
         out.par_chunks_mut(ho * wo)
@@ -442,6 +521,52 @@ impl Conv2d {
                     }
                 }
             }
+        }
+    }
+}
+
+/// Lanes of one accumulator block of [`depthwise_plane`] (one AVX-512 register).
+const DW_LANES: usize = 16;
+
+/// `dst[y, x] = bias + sum_{ky, kx} wts[ky, kx] * pad[y + ky, x + kx]` for one zero-padded
+/// plane (`pad` rows of `wp` floats); taps added in `ky, kx` order, as the strided path does.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn depthwise_plane(
+    pad: &[f32],
+    wp: usize,
+    k: usize,
+    wts: &[f32],
+    bias: f32,
+    h: usize,
+    w: usize,
+    dst: &mut [f32],
+) {
+    for (y, drow) in dst.chunks_exact_mut(w).enumerate().take(h) {
+        let mut x0 = 0;
+        while x0 + DW_LANES <= w {
+            let mut acc = [bias; DW_LANES];
+            for ky in 0..k {
+                let src = &pad[(y + ky) * wp + x0..];
+                for kx in 0..k {
+                    let wt = wts[ky * k + kx];
+                    let s = &src[kx..kx + DW_LANES];
+                    for l in 0..DW_LANES {
+                        acc[l] += wt * s[l];
+                    }
+                }
+            }
+            drow[x0..x0 + DW_LANES].copy_from_slice(&acc);
+            x0 += DW_LANES;
+        }
+        for (x, d) in drow.iter_mut().enumerate().skip(x0) {
+            let mut acc = bias;
+            for ky in 0..k {
+                for kx in 0..k {
+                    acc += wts[ky * k + kx] * pad[(y + ky) * wp + x + kx];
+                }
+            }
+            *d = acc;
         }
     }
 }

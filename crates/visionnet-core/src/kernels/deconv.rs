@@ -149,6 +149,13 @@ impl ConvTranspose2d {
 
     /// [`Self::forward`], followed by a ReLU when `relu` (fused into the output pass).
     pub fn forward_with(&self, input: ArrayView4<f32>, relu: bool) -> Result<Array4<f32>> {
+        crate::stage!(
+            format!("deconv {}", self.name),
+            self.forward_layer(input, relu)
+        )
+    }
+
+    fn forward_layer(&self, input: ArrayView4<f32>, relu: bool) -> Result<Array4<f32>> {
         let (n, _, h, w) = input.dim();
         let input = layer_input(&self.name, self.cin, &input)?;
         let (ho, wo) = self.output_size(h, w)?;

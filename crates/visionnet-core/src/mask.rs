@@ -1,0 +1,267 @@
+//! `f_c` of Eq. 19: `σ ∘ Conv(3, 1, T) ∘ ReLU ∘ Conv(3, 1, T_pred)`, applied to `1 - DB_i`
+//! and `1 - DN_i`.
+//!
+//! The rasters are mostly zero, so `1 - x` is mostly one, and an output cell whose 5x5
+//! receptive field (two 3x3 layers) holds no nonzero input equals the same cell of
+//! `f_c(1)`, the map of an all-ones input. That map is computed once at load; per image only
+//! the bounding box of the nonzero input cells, grown by the receptive field, goes through
+//! the two convolutions, and its result is written over a copy of `f_c(1)`. The arithmetic
+//! of every computed cell is the dense one (the same kernels on the same neighbourhood).
+
+use ndarray::{s, Array3, Array4, ArrayView3, ArrayView4, Axis};
+use rayon::prelude::*;
+
+use crate::config::Config;
+use crate::error::Result;
+use crate::kernels::activation::sigmoid;
+use crate::kernels::conv::Conv2d;
+use crate::layers::{conv, in_place, ConvSpec};
+use crate::weights::Vars;
+
+/// Rows (and columns) one 3x3 layer reaches on either side.
+const REACH: usize = 1;
+/// Layers of `f_c`.
+const LAYERS: usize = 2;
+/// Narrowest box given to the convolutions (the direct kernel's minimum width).
+const MIN_BOX_WIDTH: usize = 16;
+
+pub struct MaskNet {
+    conv1: Conv2d,
+    conv2: Conv2d,
+    /// `σ(f_c(1))` `[T, grid, grid]`: the output wherever the input is zero around a cell.
+    ones: Array3<f32>,
+}
+
+/// A window of one image's output and its computed cells `[T, rows, cols]`.
+type Computed = (Window, Array3<f32>);
+
+/// `[lo, hi)` row and column ranges.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Window {
+    rows: (usize, usize),
+    cols: (usize, usize),
+}
+
+impl MaskNet {
+    pub fn load(vars: &Vars, config: &Config) -> Result<Self> {
+        let conv1 = conv(
+            vars,
+            "conv1",
+            ConvSpec::new(config.t_obs, config.t_pred, 3, 1, 1),
+            true,
+        )?;
+        let conv2 = conv(
+            vars,
+            "conv2",
+            ConvSpec::new(config.t_pred, config.t_future(), 3, 1, 1),
+            true,
+        )?;
+        Self::from_convs(conv1, conv2, config.grid)
+    }
+
+    /// `f_c` from its two layers, for rasters of `grid x grid` cells.
+    pub fn from_convs(conv1: Conv2d, conv2: Conv2d, grid: usize) -> Result<Self> {
+        let ones = Array4::<f32>::ones((1, conv1.in_channels(), grid, grid));
+        let ones = Self::dense(&conv1, &conv2, ones.view())?.index_axis_move(Axis(0), 0);
+        Ok(Self { conv1, conv2, ones })
+    }
+
+    fn dense(conv1: &Conv2d, conv2: &Conv2d, x: ArrayView4<f32>) -> Result<Array4<f32>> {
+        let y = conv1.forward_with(x, true)?;
+        let mut y = conv2.forward(y.view())?;
+        in_place(&mut y, sigmoid);
+        Ok(y)
+    }
+
+    /// `f_c(1 - x)` for rasters `x` `[N, T_obs, H, W]`, computed densely (the reference for
+    /// [`Self::forward_complement`]).
+    pub fn forward_complement_dense(&self, x: ArrayView4<f32>) -> Result<Array4<f32>> {
+        let complement = x.mapv(|v| 1.0 - v);
+        Self::dense(&self.conv1, &self.conv2, complement.view())
+    }
+
+    /// `f_c(1 - x)` for rasters `x` `[N, T_obs, H, W]`: `f_c(1)` outside the nonzero cells'
+    /// reach, the two convolutions on a window around them (see the module note).
+    pub fn forward_complement(&self, x: ArrayView4<f32>) -> Result<Array4<f32>> {
+        let (n, c, h, w) = x.dim();
+        let (t, gh, gw) = self.ones.dim();
+        if c != self.conv1.in_channels() || (h, w) != (gh, gw) {
+            return self.forward_complement_dense(x);
+        }
+        let x = x.as_standard_layout();
+        let windows: Vec<Result<Option<Computed>>> = (0..n)
+            .into_par_iter()
+            .map(|i| {
+                let image = x.index_axis(Axis(0), i);
+                let Some(nonzero) = nonzero_box(image) else {
+                    return Ok(None);
+                };
+                let reach = REACH * LAYERS;
+                if std::env::var("BOXDBG").is_ok() {
+                    eprintln!("box {:?}", nonzero);
+                }
+                // Input window: the nonzero box grown by the two layers' reach twice over
+                // (once for the output cells it changes, once for the inputs those need).
+                let input = Window {
+                    rows: grow(nonzero.rows, 2 * reach, h, 1),
+                    cols: grow(nonzero.cols, 2 * reach, w, MIN_BOX_WIDTH),
+                };
+                let band = image
+                    .slice(s![
+                        ..,
+                        input.rows.0..input.rows.1,
+                        input.cols.0..input.cols.1
+                    ])
+                    .mapv(|v| 1.0 - v)
+                    .insert_axis(Axis(0));
+                let y =
+                    Self::dense(&self.conv1, &self.conv2, band.view())?.index_axis_move(Axis(0), 0);
+                // Output cells within `reach` of a window edge that is not an image edge saw
+                // zero padding instead of their neighbours: keep the inner part only.
+                let inner = |(lo, hi): (usize, usize), len: usize| {
+                    (
+                        if lo > 0 { lo + reach } else { 0 },
+                        if hi < len { hi - reach } else { len },
+                    )
+                };
+                let keep = Window {
+                    rows: inner(input.rows, h),
+                    cols: inner(input.cols, w),
+                };
+                let y = y
+                    .slice(s![
+                        ..,
+                        keep.rows.0 - input.rows.0..keep.rows.1 - input.rows.0,
+                        keep.cols.0 - input.cols.0..keep.cols.1 - input.cols.0
+                    ])
+                    .to_owned();
+                Ok(Some((keep, y)))
+            })
+            .collect();
+        let mut out = Array4::<f32>::zeros((n, t, h, w));
+        for (mut o, window) in out.outer_iter_mut().zip(windows) {
+            o.assign(&self.ones);
+            if let Some((keep, y)) = window? {
+                o.slice_mut(s![.., keep.rows.0..keep.rows.1, keep.cols.0..keep.cols.1])
+                    .assign(&y);
+            }
+        }
+        Ok(out)
+    }
+}
+
+/// `[lo, hi)` grown by `by` on both sides inside `[0, len)`, then to at least `min` long.
+fn grow((lo, hi): (usize, usize), by: usize, len: usize, min: usize) -> (usize, usize) {
+    let (mut lo, mut hi) = (lo.saturating_sub(by), (hi + by).min(len));
+    while hi - lo < min.min(len) {
+        lo = lo.saturating_sub(1);
+        if hi - lo < min.min(len) && hi < len {
+            hi += 1;
+        }
+    }
+    (lo, hi)
+}
+
+/// Bounding box of the cells that are nonzero in any channel of `[C, H, W]`.
+fn nonzero_box(image: ArrayView3<f32>) -> Option<Window> {
+    let (_, h, w) = image.dim();
+    let mut rows = (usize::MAX, 0);
+    let mut cols = (usize::MAX, 0);
+    for plane in image.outer_iter() {
+        for y in 0..h {
+            let row = plane.row(y);
+            let row = row.as_slice().expect("standard layout");
+            let first = row.iter().position(|v| v.to_bits() & 0x7fff_ffff != 0);
+            if let Some(first) = first {
+                let last = row.iter().rposition(|v| v.to_bits() & 0x7fff_ffff != 0);
+                let last = last.expect("a first nonzero implies a last");
+                rows = (rows.0.min(y), rows.1.max(y + 1));
+                cols = (cols.0.min(first), cols.1.max(last + 1));
+            }
+        }
+    }
+    (rows.1 > 0 && w > 0).then_some(Window { rows, cols })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn layer(name: &str, cout: usize, cin: usize, seed: u32) -> Conv2d {
+        let mut state = seed;
+        let mut next = move || {
+            state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            (state >> 8) as f32 / (1u32 << 24) as f32 - 0.5
+        };
+        let w = Array4::from_shape_simple_fn((cout, cin, 3, 3), &mut next);
+        let b = ndarray::Array1::from_shape_simple_fn(cout, &mut next);
+        Conv2d::new(name, w, Some(b), 1, 1, 1).unwrap()
+    }
+
+    /// The windowed form against the dense one on rasters that are empty, touch a corner,
+    /// sit in the middle, span the image, or are dense: equal to the last bit (the same
+    /// kernels on the same neighbourhoods), so the bound is 0.
+    #[test]
+    fn windowed_mask_equals_the_dense_one() {
+        let (t_obs, t_pred, t, g) = (8, 12, 12, 64);
+        let f_c = MaskNet::from_convs(
+            layer("conv1", t_pred, t_obs, 1),
+            layer("conv2", t, t_pred, 2),
+            g,
+        )
+        .unwrap();
+        let mut x = Array4::<f32>::zeros((5, t_obs, g, g));
+        x[[1, 0, 0, 0]] = 0.7;
+        x[[1, 7, 63, 63]] = 0.2;
+        for c in 0..t_obs {
+            for y in 20..35 {
+                for xx in 25 + c..40 {
+                    x[[2, c, y, xx]] = ((y * xx) % 7) as f32 / 7.0;
+                }
+            }
+            x[[3, c, 2 * c + 3, 60 - c]] = 1.0;
+        }
+        x.index_axis_mut(Axis(0), 4)
+            .indexed_iter_mut()
+            .for_each(|((c, y, xx), v)| *v = ((c + y + xx) % 5) as f32 / 4.0);
+        let dense = f_c.forward_complement_dense(x.view()).unwrap();
+        let windowed = f_c.forward_complement(x.view()).unwrap();
+        let worst = dense
+            .iter()
+            .zip(&windowed)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        assert_eq!(worst, 0.0);
+        // Another grid size goes the dense way.
+        let small = Array4::<f32>::zeros((1, t_obs, 16, 16));
+        assert_eq!(
+            f_c.forward_complement(small.view()).unwrap(),
+            f_c.forward_complement_dense(small.view()).unwrap()
+        );
+    }
+
+    #[test]
+    fn grow_stays_inside_and_reaches_the_minimum() {
+        assert_eq!(grow((10, 12), 4, 64, 16), (3, 19));
+        assert_eq!(grow((0, 3), 4, 64, 16), (0, 16));
+        assert_eq!(grow((60, 64), 4, 64, 16), (48, 64));
+        assert_eq!(grow((2, 5), 4, 8, 16), (0, 8));
+        assert_eq!(grow((20, 40), 4, 64, 1), (16, 44));
+    }
+
+    #[test]
+    fn nonzero_box_spans_every_channel() {
+        let mut x = Array3::<f32>::zeros((2, 8, 8));
+        assert_eq!(nonzero_box(x.view()), None);
+        x[[0, 2, 3]] = 0.5;
+        x[[1, 5, 1]] = 1e-3;
+        x[[1, 4, 6]] = -0.0; // a signed zero is zero
+        assert_eq!(
+            nonzero_box(x.view()),
+            Some(Window {
+                rows: (2, 6),
+                cols: (1, 4)
+            })
+        );
+    }
+}
