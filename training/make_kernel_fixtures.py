@@ -118,6 +118,13 @@ def main() -> None:
                 fused[i] = torch.relu(maps[rows].amax(dim=0))
         put("pool.fusion", dict(pair_target=pair_target, n_targets=n_targets), maps=maps, output=fused)
 
+        # Wide enough for the direct AVX-512 paths (input width >= 16): the stride-2 3x3 conv
+        # with two registers per row (32 outputs) and with a masked tail (19 outputs, two
+        # channel blocks), and the same-size depthwise conv with whole 16-lane blocks and a tail.
+        conv_case("conv.k3s2p1_wide", 1, 8, 16, 40, 64, 3, 2, 1, 1, True)
+        conv_case("conv.k3s2p1_wide_odd", 2, 5, 14, 21, 37, 3, 2, 1, 1, False)
+        conv_case("conv.depthwise_wide", 1, 8, 8, 20, 37, 3, 1, 1, 8, True)
+
     OUT.parent.mkdir(parents=True, exist_ok=True)
     save_file(tensors, str(OUT), metadata=meta)
     print(f"wrote {OUT} ({OUT.stat().st_size} bytes, {len(tensors)} tensors)")

@@ -42,7 +42,7 @@ pub struct Conv2d {
     padding: usize,
     groups: usize,
     path: Path,
-    /// For 3x3 / stride 1 / padding 1 on an AVX-512 CPU: the weights packed for
+    /// For 3x3 / stride 1 or 2 / padding 1 on an AVX-512 CPU: the weights packed for
     /// [`super::direct::conv3x3_rows`].
     direct: Option<Vec<f32>>,
 }
@@ -98,7 +98,7 @@ impl Conv2d {
         let direct = (groups == 1
             && kh == 3
             && kw == 3
-            && stride == 1
+            && (stride == 1 || stride == 2)
             && padding == 1
             && super::has_avx512_direct())
         .then(|| super::direct::pack_conv3x3(&weight, cout, cin));
@@ -201,9 +201,15 @@ impl Conv2d {
         use super::direct::{channel_blocks, conv3x3_rows, dispatch_block, run_bands, Plane};
         let blocks = channel_blocks(self.cout);
         let (cin, cout) = (self.cin, self.cout);
-        let g = Plane { cin, h, w };
+        let g = Plane {
+            cin,
+            h,
+            w,
+            stride: self.stride,
+        };
+        let (ho, wo) = (g.out_h(), g.out_w());
         // SAFETY: each task writes rows `rows` of image `img` for every channel block, so the
-        // tasks together write all `n * cout * h * w` outputs, each exactly once; the CPU has
+        // tasks together write all `n * cout * ho * wo` outputs, each exactly once; the CPU has
         // AVX-512F (checked when `packed` was built); the packed rows, the block's weights
         // and biases are in bounds.
         unsafe {
@@ -213,14 +219,14 @@ impl Conv2d {
                 g,
                 self.bias.as_deref(),
                 cout,
-                n * cout * h * w,
+                n * cout * ho * wo,
                 |img, rows, xs, row0, bias, dst| {
                     for &(start, cb) in &blocks {
                         let wp = packed.as_ptr().add(start * cin * 9);
                         let b = bias.add(start);
-                        let o = dst.add((img * cout + start) * h * w);
+                        let o = dst.add((img * cout + start) * ho * wo);
                         let r = rows.clone();
-                        if w >= 32 {
+                        if wo >= 32 {
                             dispatch_block!(
                                 cb,
                                 conv3x3_rows::<_, 2>(xs, row0, g, wp, b, o, r, relu)

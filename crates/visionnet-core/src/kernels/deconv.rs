@@ -243,7 +243,12 @@ impl ConvTranspose2d {
         use super::direct::{channel_blocks, dispatch_block, run_bands, subpixel_rows, Plane};
         let (cin, cout) = (self.cin, self.cout);
         let blocks = channel_blocks(cout);
-        let g = Plane { cin, h, w };
+        let g = Plane {
+            cin,
+            h,
+            w,
+            stride: 1,
+        };
         let offsets = [
             [SUBPIXEL_TAPS[0][0].0, SUBPIXEL_TAPS[0][1].0],
             [SUBPIXEL_TAPS[1][0].0, SUBPIXEL_TAPS[1][1].0],

@@ -1,5 +1,5 @@
-//! AVX-512 direct kernels for the two shapes that dominate the decoders: the 3x3, stride-1,
-//! padding-1 convolution and the sub-pixel form of ConvTranspose(4, 2, 1) (four 2x2
+//! AVX-512 direct kernels for the two shapes that dominate the decoders: the 3x3, padding-1
+//! convolution (stride 1, and stride 2 for the encoders) and the sub-pixel form of ConvTranspose(4, 2, 1) (four 2x2
 //! convolutions, one per output parity). NCHW in and out, so the layers around them keep
 //! their layout.
 //!
@@ -96,19 +96,49 @@ fn lane_mask(lo: isize, hi: isize) -> u16 {
     }
 }
 
-/// Geometry of one image for [`conv3x3_rows`] and [`subpixel_rows`].
+/// Geometry of one image for [`conv3x3_rows`] and [`subpixel_rows`]: the input's channels and
+/// size, and the stride of the 3x3 convolution (1 for the transposed conv's sub-pixel form).
 #[derive(Clone, Copy)]
 pub(crate) struct Plane {
     pub cin: usize,
     pub h: usize,
     pub w: usize,
+    pub stride: usize,
 }
 
 impl Plane {
-    /// Row pitch of the padded scratch: one zero column each side.
+    /// Output rows of a 3x3, padding-1 convolution at this stride.
+    #[inline(always)]
+    pub(crate) fn out_h(self) -> usize {
+        (self.h - 1) / self.stride + 1
+    }
+
+    /// Output columns of a 3x3, padding-1 convolution at this stride.
+    #[inline(always)]
+    pub(crate) fn out_w(self) -> usize {
+        (self.w - 1) / self.stride + 1
+    }
+
+    /// Row pitch of the packed scratch. Stride 1: one zero column each side, `[0, x, 0]`.
+    /// Stride 2: the row split by column parity, `[0, x1, x3, .. | x0, x2, ..]`, so that the
+    /// three taps of 16 consecutive outputs are three contiguous loads.
     #[inline(always)]
     pub(crate) fn pitch(self) -> usize {
-        self.w + 2
+        if self.stride == 1 {
+            self.w + 2
+        } else {
+            2 * self.out_w() + 1
+        }
+    }
+
+    /// Offsets in a packed row of the input of output column 0 for the taps `kx` = 0, 1, 2.
+    #[inline(always)]
+    pub(crate) fn tap_offsets(self) -> [usize; 3] {
+        if self.stride == 1 {
+            [0, 1, 2]
+        } else {
+            [0, self.out_w() + 1, 1]
+        }
     }
 }
 
@@ -122,9 +152,9 @@ thread_local! {
 const SLACK: usize = 48;
 
 /// Copies input rows `rows` (clipped to the image) of the image `x` `[Cin, H, W]` into
-/// `scratch` as `[row][Cin][W + 2]`, a zero column each side: the rows one output row reads
-/// become contiguous (input planes are a power of two apart, and reading 3 x Cin of them at
-/// once thrashes the caches' sets). Returns the first row copied.
+/// `scratch` as `[row][Cin][pitch]` in the layout of [`Plane::pitch`]: the rows one output row
+/// reads become contiguous (input planes are a power of two apart, and reading 3 x Cin of them
+/// at once thrashes the caches' sets). Returns the first row copied.
 pub(crate) fn pack_rows(
     x: &[f32],
     g: Plane,
@@ -139,12 +169,26 @@ pub(crate) fn pack_rows(
         scratch.resize(need, 0.0);
     }
     let hw = g.h * g.w;
+    let wo = g.out_w();
     for iy in lo..hi {
         for ci in 0..g.cin {
             let dst = &mut scratch[((iy - lo) * g.cin + ci) * pitch..][..pitch];
-            dst[0] = 0.0;
-            dst[1..=g.w].copy_from_slice(&x[ci * hw + iy * g.w..][..g.w]);
-            dst[g.w + 1] = 0.0;
+            let src = &x[ci * hw + iy * g.w..][..g.w];
+            if g.stride == 1 {
+                dst[0] = 0.0;
+                dst[1..=g.w].copy_from_slice(src);
+                dst[g.w + 1] = 0.0;
+            } else {
+                // dst[j] = x[2j - 1] for j in 0..=wo, dst[wo + 1 + j] = x[2j] for j < wo.
+                let (odd, even) = dst.split_at_mut(wo + 1);
+                odd[0] = 0.0;
+                for (j, o) in odd.iter_mut().enumerate().skip(1) {
+                    *o = src.get(2 * j - 1).copied().unwrap_or(0.0);
+                }
+                for (j, e) in even.iter_mut().enumerate() {
+                    *e = src[2 * j];
+                }
+            }
         }
     }
     lo
@@ -154,8 +198,9 @@ pub(crate) fn pack_rows(
 const BAND_ROWS: usize = 16;
 
 /// The task plan both direct kernels share: `len` outputs written in parallel, one task per
-/// (image, band of [`BAND_ROWS`] input rows). Each task gets its image's rows of the band,
-/// with one halo row each side, packed by [`pack_rows`] into the thread's scratch, and calls
+/// (image, band of [`BAND_ROWS`] rows `rows` of [`Plane::out_h`]: output rows of the conv,
+/// input rows of the sub-pixel form). Each task gets the input rows its band reads (a halo
+/// row each side), packed by [`pack_rows`] into the thread's scratch, and calls
 /// `task(img, rows, packed, row0, bias, out)`; `bias` is the layer's (zeros if it has none),
 /// `out` the output buffer's start.
 ///
@@ -181,13 +226,15 @@ where
     let bias = bias.unwrap_or(&zeros);
     let dst = super::SharedMut(out.as_mut_ptr());
     let image_len = g.cin * g.h * g.w;
-    let bands = g.h.div_ceil(BAND_ROWS);
+    let ho = g.out_h();
+    let bands = ho.div_ceil(BAND_ROWS);
     (0..n * bands).into_par_iter().for_each(|t| {
         let (img, band) = (t / bands, t % bands);
-        let rows = band * BAND_ROWS..((band + 1) * BAND_ROWS).min(g.h);
+        let rows = band * BAND_ROWS..((band + 1) * BAND_ROWS).min(ho);
         let image = &x[img * image_len..(img + 1) * image_len];
         SCRATCH.with_borrow_mut(|scratch| {
-            let halo = rows.start as isize - 1..rows.end as isize + 1;
+            let s = g.stride as isize;
+            let halo = rows.start as isize * s - 1..(rows.end as isize - 1) * s + 2;
             let row0 = pack_rows(image, g, halo, scratch);
             task(img, rows, scratch.as_ptr(), row0, bias.as_ptr(), dst.get());
         });
@@ -197,10 +244,10 @@ where
     out
 }
 
-/// Output rows `rows` of one 3x3 / stride 1 / padding 1 convolution, for the channel block
-/// of width `CB`: `x` the packed rows of [`pack_rows`] starting at input row `row0`, `wp` the
-/// block's packed weights, `bias` the block's `CB` biases, `out` the block's first output
-/// plane (planes `H*W` apart).
+/// Output rows `rows` of one 3x3 / padding 1 convolution at stride `g.stride` (1 or 2), for
+/// the channel block of width `CB`: `x` the packed rows of [`pack_rows`] starting at input
+/// row `row0`, `wp` the block's packed weights, `bias` the block's `CB` biases, `out` the
+/// block's first output plane (planes `out_h * out_w` apart).
 ///
 /// # Safety
 /// AVX-512F must be available; `x` must hold every input row `rows` reads (plus the slack),
@@ -219,14 +266,16 @@ pub(crate) unsafe fn conv3x3_rows<const CB: usize, const NV: usize>(
     rows: std::ops::Range<usize>,
     relu: bool,
 ) {
-    let Plane { cin, h, w } = g;
-    let hw = h * w;
+    let Plane { cin, h, .. } = g;
+    let (ho, wo) = (g.out_h(), g.out_w());
+    let hw = ho * wo;
     let pitch = g.pitch();
+    let taps = g.tap_offsets();
     let span = 16 * NV;
     let zero = _mm512_setzero_ps();
     for oy in rows {
         let mut ox0 = 0;
-        while ox0 < w {
+        while ox0 < wo {
             let mut acc = [[zero; NV]; CB];
             for (c, a) in acc.iter_mut().enumerate() {
                 let b = _mm512_set1_ps(*bias.add(c));
@@ -235,11 +284,12 @@ pub(crate) unsafe fn conv3x3_rows<const CB: usize, const NV: usize>(
                 }
             }
             for ky in 0..3usize {
-                let iy = (oy + ky) as isize - 1;
+                let iy = (oy * g.stride + ky) as isize - 1;
                 if iy < 0 || iy >= h as isize {
                     continue;
                 }
-                // Padded column ox0 + 16v + kx is input column ox0 + 16v + kx - 1.
+                // Packed column ox0 + 16v + taps[kx] holds input column
+                // stride * (ox0 + 16v) + kx - 1.
                 let base = x.add((iy as usize - row0) * cin * pitch + ox0);
                 let wk0 = wp.add(ky * 3 * CB);
                 for ci in 0..cin {
@@ -248,7 +298,7 @@ pub(crate) unsafe fn conv3x3_rows<const CB: usize, const NV: usize>(
                     for kx in 0..3 {
                         let mut inp = [zero; NV];
                         for (v, iv) in inp.iter_mut().enumerate() {
-                            *iv = _mm512_loadu_ps(row.add(16 * v + kx));
+                            *iv = _mm512_loadu_ps(row.add(16 * v + taps[kx]));
                         }
                         let wt = wk.add(kx * CB);
                         for (c, a) in acc.iter_mut().enumerate() {
@@ -261,9 +311,9 @@ pub(crate) unsafe fn conv3x3_rows<const CB: usize, const NV: usize>(
                 }
             }
             for (c, a) in acc.iter().enumerate() {
-                let dst = out.add(c * hw + oy * w + ox0);
+                let dst = out.add(c * hw + oy * wo + ox0);
                 for (v, &val) in a.iter().enumerate() {
-                    let m = lane_mask(0, w as isize - (ox0 + 16 * v) as isize);
+                    let m = lane_mask(0, wo as isize - (ox0 + 16 * v) as isize);
                     let val = if relu { _mm512_max_ps(val, zero) } else { val };
                     _mm512_mask_storeu_ps(dst.wrapping_add(16 * v), m, val);
                 }
@@ -297,7 +347,7 @@ pub(crate) unsafe fn subpixel_rows<const CB: usize>(
     offsets: [isize; 2],
     relu: bool,
 ) {
-    let Plane { cin, h, w } = g;
+    let Plane { cin, h, w, .. } = g;
     let hw = h * w;
     let pitch = g.pitch();
     let wo = 2 * w;
