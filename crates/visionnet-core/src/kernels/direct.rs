@@ -295,10 +295,10 @@ pub(crate) unsafe fn conv3x3_rows<const CB: usize, const NV: usize>(
                 for ci in 0..cin {
                     let row = base.add(ci * pitch);
                     let wk = wk0.add(ci * 9 * CB);
-                    for kx in 0..3 {
+                    for (kx, &tap) in taps.iter().enumerate() {
                         let mut inp = [zero; NV];
                         for (v, iv) in inp.iter_mut().enumerate() {
-                            *iv = _mm512_loadu_ps(row.add(16 * v + taps[kx]));
+                            *iv = _mm512_loadu_ps(row.add(16 * v + tap));
                         }
                         let wt = wk.add(kx * CB);
                         for (c, a) in acc.iter_mut().enumerate() {
