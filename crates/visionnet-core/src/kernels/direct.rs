@@ -179,19 +179,59 @@ pub(crate) fn pack_rows(
                 dst[1..=g.w].copy_from_slice(src);
                 dst[g.w + 1] = 0.0;
             } else {
-                // dst[j] = x[2j - 1] for j in 0..=wo, dst[wo + 1 + j] = x[2j] for j < wo.
+                // odd[j] = x[2j - 1] for j in 0..=wo, even[j] = x[2j] for j < wo (0 outside x).
                 let (odd, even) = dst.split_at_mut(wo + 1);
-                odd[0] = 0.0;
-                for (j, o) in odd.iter_mut().enumerate().skip(1) {
-                    *o = src.get(2 * j - 1).copied().unwrap_or(0.0);
+                odd.fill(0.0);
+                #[cfg(target_arch = "x86_64")]
+                if super::has_avx512() {
+                    // SAFETY: the CPU has AVX-512F; the slices are as `deinterleave` needs.
+                    unsafe { deinterleave(src, &mut odd[1..], even) };
+                    continue;
                 }
-                for (j, e) in even.iter_mut().enumerate() {
-                    *e = src[2 * j];
+                for (o, pair) in odd[1..].iter_mut().zip(src.chunks_exact(2)) {
+                    *o = pair[1];
+                }
+                for (e, pair) in even.iter_mut().zip(src.chunks(2)) {
+                    *e = pair[0];
                 }
             }
         }
     }
     lo
+}
+
+/// `even[j] = src[2j]`, `odd[j] = src[2j + 1]` for the pairs inside `src` (`odd` holds at least
+/// `src.len() / 2` values, `even` at least `(src.len() + 1) / 2`), 32 inputs per step.
+///
+/// # Safety
+/// AVX-512F must be available.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn deinterleave(src: &[f32], odd: &mut [f32], even: &mut [f32]) {
+    let idx_even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
+    let idx_odd = _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
+    assert!(odd.len() >= src.len() / 2 && even.len() >= src.len().div_ceil(2));
+    let mut i = 0;
+    while i + 32 <= src.len() {
+        let a = _mm512_loadu_ps(src.as_ptr().add(i));
+        let b = _mm512_loadu_ps(src.as_ptr().add(i + 16));
+        _mm512_storeu_ps(
+            even.as_mut_ptr().add(i / 2),
+            _mm512_permutex2var_ps(a, idx_even, b),
+        );
+        _mm512_storeu_ps(
+            odd.as_mut_ptr().add(i / 2),
+            _mm512_permutex2var_ps(a, idx_odd, b),
+        );
+        i += 32;
+    }
+    for (j, &x) in src.iter().enumerate().skip(i) {
+        if j % 2 == 0 {
+            even[j / 2] = x;
+        } else {
+            odd[j / 2] = x;
+        }
+    }
 }
 
 /// Input rows per task of the direct kernels.
