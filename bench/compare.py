@@ -16,7 +16,10 @@ os.wait4), at each thread count:
 - ort:   the reference exported to ONNX (opset 18), `intra_op_num_threads`, all graph
   optimisations.
 
-Latency is the median over `--iters` runs after one warm-up. GFLOP/s is the engine's
+Latency is the median over `--iters` runs after one warm-up. With `--rounds R` the three
+targets run in turn R times (rust, torch, ort, rust, torch, ort, ...), so that a drift of the
+machine's speed hits all three alike; the table then quotes the median over the rounds of
+each target's latency, and the speed-up is the median of the per-round ratios. GFLOP/s is the engine's
 analytic FLOP count (2 x multiply-adds of every conv / transposed conv / linear layer) over
 its median; the GEMM peak is the best of the engine's sgemm and torch.mm at n = 2048 on the
 same thread count, measured in the same run. The outputs are checked against torch's.
@@ -218,6 +221,8 @@ def main() -> None:
     ap.add_argument("--agents", type=int, nargs="+", default=[10, 50])
     ap.add_argument("--preset", nargs="+", default=["compact", "paper"], choices=["compact", "paper"])
     ap.add_argument("--iters", type=int, default=7, help="timed runs per target (median quoted)")
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="rust/torch/ort turns per row (median quoted; ratios taken round by round)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--no-build", action="store_true", help="use the already built timing program")
     ap.add_argument("--json", help="also write the rows to this file")
@@ -246,6 +251,7 @@ def main() -> None:
     me = [sys.executable, str(Path(__file__).resolve())]
 
     print(f"# {time.strftime('%Y-%m-%d %H:%M')}, {os.cpu_count()} logical CPUs, {cpu_name()}")
+    print(f"# {max(1, args.rounds)} round(s) of rust, torch, ort per row; {args.iters} timed runs each")
     peak = {}
     for th in args.threads:
         r, _ = run_rss([rust, "sgemm", str(th), "2048", "5"])
@@ -272,20 +278,26 @@ def main() -> None:
             for th in args.threads:
                 it = str(args.iters)
                 lr, lt, lo = (str(OUT / f"logits_{w}.bin") for w in ("rust", "torch", "ort"))
-                r, r_rss = run_rss([rust, "time", weights, inputs, str(th), it, lr])
-                t, t_rss = run_rss(me + ["--worker", "torch", "--weights", weights, "--inputs", inputs,
-                                         "--threads", str(th), "--iters", it, "--logits", lt])
-                o, o_rss = run_rss(me + ["--worker", "ort", "--onnx", onnx, "--inputs", inputs,
-                                         "--threads", str(th), "--iters", it, "--logits", lo])
+                runs = []
+                for _ in range(max(1, args.rounds)):
+                    r, r_rss = run_rss([rust, "time", weights, inputs, str(th), it, lr])
+                    t, t_rss = run_rss(me + ["--worker", "torch", "--weights", weights, "--inputs", inputs,
+                                             "--threads", str(th), "--iters", it, "--logits", lt])
+                    o, o_rss = run_rss(me + ["--worker", "ort", "--onnx", onnx, "--inputs", inputs,
+                                             "--threads", str(th), "--iters", it, "--logits", lo])
+                    runs.append((r, r_rss, median(t["times_ms"]), t_rss, median(o["times_ms"]), o_rss))
                 ref = np.fromfile(lt, dtype=np.float32)
                 d_rust = float(np.abs(np.fromfile(lr, dtype=np.float32) - ref).max())
                 d_ort = float(np.abs(np.fromfile(lo, dtype=np.float32) - ref).max())
-                t_ms, o_ms = median(t["times_ms"]), median(o["times_ms"])
-                best = min(t_ms, o_ms)
+                r = dict(median_ms=median([x[0]["median_ms"] for x in runs]),
+                         scene_median_ms=median([x[0]["scene_median_ms"] for x in runs]))
+                t_ms, o_ms = median([x[2] for x in runs]), median([x[4] for x in runs])
+                r_rss, t_rss, o_rss = (max(x[i] for x in runs) for i in (1, 3, 5))
+                speedup = median([min(x[2], x[4]) / x[0]["median_ms"] for x in runs])
                 gflops = flops / (r["median_ms"] * 1e-3) / 1e9
                 row = dict(preset=preset, agents=n, pairs=info["pairs"], threads=th, rust_ms=r["median_ms"],
                            rust_scene_ms=r["scene_median_ms"], torch_ms=t_ms, ort_ms=o_ms,
-                           speedup=best / r["median_ms"], gflop=flops / 1e9, gflops=gflops,
+                           speedup=speedup, rounds=len(runs), gflop=flops / 1e9, gflops=gflops,
                            peak_gflops=peak[th], rss_mib=(r_rss, t_rss, o_rss), diff_rust=d_rust, diff_ort=d_ort)
                 rows.append(row)
                 print(
