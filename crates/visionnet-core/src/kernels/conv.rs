@@ -303,10 +303,7 @@ impl Conv2d {
                     let ch = plane % self.cout;
                     let bias = self.bias.as_ref().map_or(0.0, |b| b[ch]);
                     let wts = &self.weight[ch * k * k..(ch + 1) * k * k];
-                    super::wide(
-                        #[inline(always)]
-                        || depthwise_plane(pad, wp, k, wts, bias, h, w, dst),
-                    );
+                    convolve_plane(pad, wp, k, wts, bias, h, w, dst);
                 },
             );
         }
@@ -337,10 +334,7 @@ impl Conv2d {
                     let ch = plane % self.cout;
                     let bias = self.bias.as_ref().map_or(0.0, |b| b[ch]);
                     let wts = &self.weight[ch * k * k..(ch + 1) * k * k];
-                    super::wide(
-                        #[inline(always)]
-                        || depthwise_plane(pad, wp, k, wts, bias, h, w, dst),
-                    );
+                    convolve_plane(pad, wp, k, wts, bias, h, w, dst);
                 },
             );
             return;
@@ -527,6 +521,70 @@ impl Conv2d {
                     }
                 }
             }
+        }
+    }
+}
+
+/// [`depthwise_plane`], on AVX-512 intrinsics for 3x3 kernels where the CPU has them (the
+/// same products and sums in the same order, so the same bits).
+#[allow(clippy::too_many_arguments)]
+fn convolve_plane(
+    pad: &[f32],
+    wp: usize,
+    k: usize,
+    wts: &[f32],
+    bias: f32,
+    h: usize,
+    w: usize,
+    dst: &mut [f32],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if k == 3 && super::has_avx512() && pad.len() >= (h + 2) * wp && wp == w + 2 {
+        // SAFETY: the CPU has AVX-512F; `pad` holds the h + 2 padded rows read.
+        unsafe { depthwise3_plane_avx512(pad, wp, wts, bias, h, w, dst) };
+        return;
+    }
+    super::wide(
+        #[inline(always)]
+        || depthwise_plane(pad, wp, k, wts, bias, h, w, dst),
+    );
+}
+
+/// [`depthwise_plane`] for `k = 3` on 16-lane registers, masked at the row's end; products
+/// and sums unfused, as in the portable loop.
+///
+/// # Safety
+/// AVX-512F must be available; `pad` must hold `h + 2` rows of `wp = w + 2` floats.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn depthwise3_plane_avx512(
+    pad: &[f32],
+    wp: usize,
+    wts: &[f32],
+    bias: f32,
+    h: usize,
+    w: usize,
+    dst: &mut [f32],
+) {
+    use std::arch::x86_64::*;
+    let taps: [__m512; 9] = std::array::from_fn(|i| _mm512_set1_ps(wts[i]));
+    let b = _mm512_set1_ps(bias);
+    for (y, drow) in dst.chunks_exact_mut(w).enumerate().take(h) {
+        let rows = [0, 1, 2].map(|ky| pad.as_ptr().add((y + ky) * wp));
+        let mut x0 = 0;
+        while x0 < w {
+            let len = (w - x0).min(DW_LANES);
+            let mask: __mmask16 = if len == DW_LANES { u16::MAX } else { (1u16 << len) - 1 };
+            let mut acc = b;
+            for (ky, row) in rows.iter().enumerate() {
+                for kx in 0..3 {
+                    let x = _mm512_maskz_loadu_ps(mask, row.add(x0 + kx));
+                    acc = _mm512_add_ps(acc, _mm512_mul_ps(taps[ky * 3 + kx], x));
+                }
+            }
+            _mm512_mask_storeu_ps(drow.as_mut_ptr().add(x0), mask, acc);
+            x0 += DW_LANES;
         }
     }
 }
