@@ -138,9 +138,15 @@ impl MaskNet {
                 Ok(Some((keep, y)))
             })
             .collect();
-        let mut out = Array4::<f32>::zeros((n, t, h, w));
+        // `f_c(1)` once per image, written once (no zero fill first).
+        let ones = self.ones.as_slice().expect("built in standard layout");
+        let mut flat = Vec::with_capacity(n * ones.len());
+        for _ in 0..n {
+            flat.extend_from_slice(ones);
+        }
+        let mut out = Array4::from_shape_vec((n, t, h, w), flat)
+            .map_err(|e| crate::error::Error::invalid("f_c", e.to_string()))?;
         for (mut o, window) in out.outer_iter_mut().zip(windows) {
-            o.assign(&self.ones);
             if let Some((keep, y)) = window? {
                 o.slice_mut(s![.., keep.rows.0..keep.rows.1, keep.cols.0..keep.cols.1])
                     .assign(&y);
@@ -167,13 +173,18 @@ fn nonzero_box(image: ArrayView3<f32>) -> Option<Window> {
     let (_, h, w) = image.dim();
     let mut rows = (usize::MAX, 0);
     let mut cols = (usize::MAX, 0);
+    let nonzero = |v: &f32| v.to_bits() & 0x7fff_ffff != 0;
     for plane in image.outer_iter() {
         for y in 0..h {
             let row = plane.row(y);
             let row = row.as_slice().expect("standard layout");
-            let first = row.iter().position(|v| v.to_bits() & 0x7fff_ffff != 0);
+            // Most rows are empty: test the whole row branch-free before searching it.
+            if row.iter().fold(0u32, |a, v| a | v.to_bits()) & 0x7fff_ffff == 0 {
+                continue;
+            }
+            let first = row.iter().position(nonzero);
             if let Some(first) = first {
-                let last = row.iter().rposition(|v| v.to_bits() & 0x7fff_ffff != 0);
+                let last = row.iter().rposition(nonzero);
                 let last = last.expect("a first nonzero implies a last");
                 rows = (rows.0.min(y), rows.1.max(y + 1));
                 cols = (cols.0.min(first), cols.1.max(last + 1));
