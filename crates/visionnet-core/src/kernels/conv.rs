@@ -575,7 +575,11 @@ unsafe fn depthwise3_plane_avx512(
         let mut x0 = 0;
         while x0 < w {
             let len = (w - x0).min(DW_LANES);
-            let mask: __mmask16 = if len == DW_LANES { u16::MAX } else { (1u16 << len) - 1 };
+            let mask: __mmask16 = if len == DW_LANES {
+                u16::MAX
+            } else {
+                (1u16 << len) - 1
+            };
             let mut acc = b;
             for (ky, row) in rows.iter().enumerate() {
                 for kx in 0..3 {
