@@ -124,6 +124,11 @@ def main() -> None:
         conv_case("conv.k3s2p1_wide", 1, 8, 16, 40, 64, 3, 2, 1, 1, True)
         conv_case("conv.k3s2p1_wide_odd", 2, 5, 14, 21, 37, 3, 2, 1, 1, False)
         conv_case("conv.depthwise_wide", 1, 8, 8, 20, 37, 3, 1, 1, 8, True)
+        # The Winograd path (3x3, stride 1, >= 32 input channels, even size, width >= 32): a
+        # partial block of 16 tiles, two channel blocks, a channel chunk cut short (40 = 16 +
+        # 16 + 8), and more than one band of output rows.
+        conv_case("conv.winograd", 1, 40, 14, 18, 40, 3, 1, 1, 1, True)
+        conv_case("conv.winograd_64", 1, 32, 12, 8, 64, 3, 1, 1, 1, False)
 
     OUT.parent.mkdir(parents=True, exist_ok=True)
     save_file(tensors, str(OUT), metadata=meta)

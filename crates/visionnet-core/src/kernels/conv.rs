@@ -45,11 +45,24 @@ pub struct Conv2d {
     /// For 3x3 / stride 1 or 2 / padding 1 on an AVX-512 CPU: the weights packed for
     /// [`super::direct::conv3x3_rows`].
     direct: Option<Vec<f32>>,
+    /// For the direct case at stride 1 with at least [`WINOGRAD_MIN_CIN`] input channels:
+    /// the weights in the Winograd domain ([`super::winograd::pack_winograd`]).
+    winograd: Option<Vec<f32>>,
 }
 
 /// Narrowest image the direct 3x3 kernel takes (below, half its lanes would idle and the
 /// GEMM path is faster).
 const DIRECT_MIN_WIDTH: usize = 16;
+
+/// Fewest input channels for the Winograd path: with fewer, its transforms cost more than
+/// the multiply-adds they save.
+const WINOGRAD_MIN_CIN: usize = 32;
+
+/// Narrowest (even) image the Winograd path takes: 16 tiles of 2 columns per register.
+const WINOGRAD_MIN_WIDTH: usize = 32;
+
+/// Output rows per task of the Winograd path (8 tile rows).
+const WINOGRAD_BAND_ROWS: usize = 16;
 
 impl Conv2d {
     /// Builds the layer; `name` (e.g. the PyTorch `state_dict` prefix) appears in every error.
@@ -102,10 +115,13 @@ impl Conv2d {
             && padding == 1
             && super::has_avx512_direct())
         .then(|| super::direct::pack_conv3x3(&weight, cout, cin));
+        let winograd = (direct.is_some() && stride == 1 && cin >= WINOGRAD_MIN_CIN)
+            .then(|| super::winograd::pack_winograd(&weight, cout, cin));
         Ok(Conv2d {
             name: name.to_string(),
             weight,
             direct,
+            winograd,
             bias: bias.map(|b| b.to_vec()),
             cin,
             cout,
@@ -170,6 +186,14 @@ impl Conv2d {
         let x = input
             .as_slice()
             .ok_or_else(|| Error::invalid(&self.name, "input is not contiguous"))?;
+        #[cfg(target_arch = "x86_64")]
+        if let Some(packed) = &self.winograd {
+            if h % 2 == 0 && w % 2 == 0 && w >= WINOGRAD_MIN_WIDTH {
+                let out = self.forward_winograd(packed, x, n, h, w, relu);
+                return Array4::from_shape_vec((n, self.cout, ho, wo), out)
+                    .map_err(|e| Error::invalid(&self.name, e.to_string()));
+            }
+        }
         #[cfg(target_arch = "x86_64")]
         if let Some(packed) = &self.direct {
             if w >= DIRECT_MIN_WIDTH {
@@ -241,6 +265,93 @@ impl Conv2d {
                 },
             )
         }
+    }
+
+    /// The Winograd path: one task per (image, band of [`WINOGRAD_BAND_ROWS`] output rows);
+    /// per 16 tiles of a tile row and chunk of input channels, one input transform shared by
+    /// every channel block.
+    #[cfg(target_arch = "x86_64")]
+    fn forward_winograd(
+        &self,
+        packed: &[f32],
+        x: &[f32],
+        n: usize,
+        h: usize,
+        w: usize,
+        relu: bool,
+    ) -> Vec<f32> {
+        use super::direct::{channel_blocks, dispatch_block};
+        use super::winograd::{
+            accumulate, input_transform, output_transform, CHANNEL_CHUNK, COMPONENTS,
+        };
+        thread_local! {
+            /// `V` of one channel chunk and `M` of every channel block.
+            static TRANSFORMED: std::cell::RefCell<(Vec<f32>, Vec<f32>)> =
+                const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
+        }
+        let (cin, cout) = (self.cin, self.cout);
+        let blocks = channel_blocks(cout);
+        let tiles_w = w / 2;
+        let image_len = cin * h * w;
+        let zeros = vec![0.0f32; cout];
+        let bias = self.bias.as_deref().unwrap_or(&zeros);
+        let bands = h.div_ceil(WINOGRAD_BAND_ROWS);
+        let len = n * cout * h * w;
+        let mut out: Vec<f32> = Vec::with_capacity(len);
+        let dst = SharedMut(out.as_mut_ptr());
+        (0..n * bands).into_par_iter().for_each(|t| {
+            let (img, band) = (t / bands, t % bands);
+            let tile_rows =
+                band * WINOGRAD_BAND_ROWS / 2..((band + 1) * WINOGRAD_BAND_ROWS).min(h) / 2;
+            let image = &x[img * image_len..(img + 1) * image_len];
+            TRANSFORMED.with_borrow_mut(|(v, m)| {
+                v.resize(COMPONENTS * CHANNEL_CHUNK * 16, 0.0);
+                m.resize(COMPONENTS * cout * 16, 0.0);
+                for ty in tile_rows.clone() {
+                    for tx0 in (0..tiles_w).step_by(16) {
+                        let tiles = (tiles_w - tx0).min(16);
+                        // SAFETY: AVX-512F was checked when `packed` was built; `image` is one
+                        // `[cin, h, w]` image; `v` and `m` have the sizes set above; each task
+                        // writes output rows 2 ty, 2 ty + 1 (h is even) of its own image and
+                        // band only, so the tasks together write all `len` outputs once.
+                        unsafe {
+                            for ci0 in (0..cin).step_by(CHANNEL_CHUNK) {
+                                let k = (cin - ci0).min(CHANNEL_CHUNK);
+                                input_transform(
+                                    image.as_ptr(),
+                                    h,
+                                    w,
+                                    ty,
+                                    tx0,
+                                    ci0..ci0 + k,
+                                    v.as_mut_ptr(),
+                                );
+                                for &(start, cb) in &blocks {
+                                    let u = packed.as_ptr().add(start * cin * COMPONENTS);
+                                    let mb = m.as_mut_ptr().add(start * COMPONENTS * 16);
+                                    dispatch_block!(
+                                        cb,
+                                        accumulate::<_>(v.as_ptr(), u, cin, ci0, k, mb, ci0 == 0)
+                                    );
+                                }
+                            }
+                            for &(start, cb) in &blocks {
+                                let mb = m.as_ptr().add(start * COMPONENTS * 16);
+                                let b = bias.as_ptr().add(start);
+                                let o = dst.get().add((img * cout + start) * h * w);
+                                dispatch_block!(
+                                    cb,
+                                    output_transform::<_>(mb, b, o, h, w, ty, tx0, tiles, relu)
+                                );
+                            }
+                        }
+                    }
+                }
+            });
+        });
+        // SAFETY: the tasks wrote every element of the `len` outputs.
+        unsafe { out.set_len(len) };
+        out
     }
 
     #[allow(clippy::too_many_arguments)]

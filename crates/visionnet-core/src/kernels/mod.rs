@@ -14,6 +14,7 @@ pub(crate) mod direct;
 pub mod gemm;
 pub mod linear;
 pub mod pool;
+pub(crate) mod winograd;
 
 pub use activation::{relu, sigmoid, softplus};
 pub use batchnorm::fold_batchnorm;

@@ -1,0 +1,248 @@
+//! Winograd F(2x2, 3x3) for the 3x3, stride-1, padding-1 convolutions with many input
+//! channels: the decoders' last layer (Conv 64 -> T at full resolution), the heaviest
+//! convolution of the network.
+//!
+//! Per 2x2 output tile, the 4x4 input patch `d` and the kernel `g` go to the transform domain,
+//! `V = Bᵀ d B` and `U = G g Gᵀ` (packed once at load), are multiplied there component by
+//! component and summed over input channels (16 small GEMMs, `[Cout x Cin] · [Cin x tiles]`),
+//! and come back as `Y = Aᵀ M A`: 16 multiply-adds per tile and channel pair instead of 36
+//! (Lavin and Gray, "Fast Algorithms for Convolutional Neural Networks", 2016). The
+//! transforms only add and subtract; `U` is computed in f64 and rounded once. The result
+//! differs from the direct sum by rounding alone, checked against PyTorch in the kernel and
+//! network parity tests.
+//!
+//! Vectorised over 16 tiles of a tile row: the four input columns of 16 consecutive tiles are
+//! deinterleaved from the input rows in registers. Input channels go in chunks of
+//! [`CHANNEL_CHUNK`], so that their `V` stays in L1 while it is multiplied.
+
+#[cfg(target_arch = "x86_64")]
+use std::arch::x86_64::*;
+
+use super::direct::channel_blocks;
+
+/// Transform components per tile (`4 x 4`).
+pub(crate) const COMPONENTS: usize = 16;
+
+/// Input channels transformed and multiplied at a time (their `V` is 16 KiB).
+pub(crate) const CHANNEL_CHUNK: usize = 16;
+
+/// Packs `U = G g Gᵀ` of a weight `[Cout, Cin, 3, 3]` as `[block][component][Cin][len]`;
+/// block `(start, len)` of [`channel_blocks`] begins at `start * Cin * 16`.
+pub(crate) fn pack_winograd(weight: &[f32], cout: usize, cin: usize) -> Vec<f32> {
+    const G: [[f64; 3]; 4] = [
+        [1.0, 0.0, 0.0],
+        [0.5, 0.5, 0.5],
+        [0.5, -0.5, 0.5],
+        [0.0, 0.0, 1.0],
+    ];
+    let mut packed = vec![0.0f32; cout * cin * COMPONENTS];
+    for (start, len) in channel_blocks(cout) {
+        let base = start * cin * COMPONENTS;
+        for c in 0..len {
+            for ci in 0..cin {
+                let k = &weight[((start + c) * cin + ci) * 9..][..9];
+                for i in 0..4 {
+                    for j in 0..4 {
+                        let mut u = 0.0f64;
+                        for a in 0..3 {
+                            for b in 0..3 {
+                                u += G[i][a] * f64::from(k[a * 3 + b]) * G[j][b];
+                            }
+                        }
+                        packed[base + ((i * 4 + j) * cin + ci) * len + c] = u as f32;
+                    }
+                }
+            }
+        }
+    }
+    packed
+}
+
+/// 16 lanes of `row` from column `c0` (which may be negative), zero outside `0..w`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn load_cols(row: *const f32, c0: isize, w: usize) -> __m512 {
+    let lo = (-c0).clamp(0, 16) as u32;
+    let hi = (w as isize - c0).clamp(0, 16) as u32;
+    let mask = if hi <= lo {
+        0
+    } else {
+        (((1u32 << (hi - lo)) - 1) << lo) as u16
+    };
+    // Masked-off lanes are not read, so the address may lie before or past the row.
+    _mm512_maskz_loadu_ps(mask, row.wrapping_offset(c0))
+}
+
+/// `V = Bᵀ d B` of the 16 tiles `tx0..tx0 + 16` of tile row `ty`, input channels
+/// `channels`, into `v` as `[component][k][16]` (`k = channels.len()`); `x` is one image
+/// `[Cin, h, w]`.
+///
+/// # Safety
+/// AVX-512F must be available; `x` must hold `cin * h * w` floats and `v` `16 * k * 16`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
+pub(crate) unsafe fn input_transform(
+    x: *const f32,
+    h: usize,
+    w: usize,
+    ty: usize,
+    tx0: usize,
+    channels: std::ops::Range<usize>,
+    v: *mut f32,
+) {
+    let even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
+    let odd = _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
+    let zero = _mm512_setzero_ps();
+    let k = channels.len();
+    let c = 2 * tx0 as isize;
+    for (kc, ci) in channels.enumerate() {
+        // Rows: t[r] = d[r] B, d[r] = input row 2 ty - 1 + r at columns 2 tx - 1 ..= 2 tx + 2.
+        let mut t = [[zero; 4]; 4];
+        for (r, tr) in t.iter_mut().enumerate() {
+            let iy = (2 * ty + r) as isize - 1;
+            if iy < 0 || iy >= h as isize {
+                continue;
+            }
+            let row = x.add((ci * h + iy as usize) * w);
+            // Columns from c - 1, c and c + 2 (32 each), split by parity.
+            let (a0, a1) = (load_cols(row, c - 1, w), load_cols(row, c + 15, w));
+            let (b0, b1) = (load_cols(row, c, w), load_cols(row, c + 16, w));
+            let d0 = _mm512_permutex2var_ps(a0, even, a1); // x[2 tx - 1]
+            let d1 = _mm512_permutex2var_ps(b0, even, b1); // x[2 tx]
+            let d2 = _mm512_permutex2var_ps(b0, odd, b1); // x[2 tx + 1]
+            let (e0, e1) = (load_cols(row, c + 2, w), load_cols(row, c + 18, w));
+            let d3 = _mm512_permutex2var_ps(e0, even, e1); // x[2 tx + 2]
+            *tr = [
+                _mm512_sub_ps(d0, d2),
+                _mm512_add_ps(d1, d2),
+                _mm512_sub_ps(d2, d1),
+                _mm512_sub_ps(d1, d3),
+            ];
+        }
+        // Columns: V = Bᵀ t.
+        for j in 0..4 {
+            let col = [
+                _mm512_sub_ps(t[0][j], t[2][j]),
+                _mm512_add_ps(t[1][j], t[2][j]),
+                _mm512_sub_ps(t[2][j], t[1][j]),
+                _mm512_sub_ps(t[1][j], t[3][j]),
+            ];
+            for (i, &val) in col.iter().enumerate() {
+                _mm512_storeu_ps(v.add(((i * 4 + j) * k + kc) * 16), val);
+            }
+        }
+    }
+}
+
+/// For the channel block of width `CB`: `M += U ⊙ V` per component over the `k` input
+/// channels `ci0..ci0 + k` of `v` ([`input_transform`]); `m` is the block's
+/// `[component][CB][16]`, overwritten instead when `first`.
+///
+/// # Safety
+/// AVX-512F must be available; `u` the block's packed weights for `cin` channels, `m` must
+/// hold `16 * CB * 16` floats.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+pub(crate) unsafe fn accumulate<const CB: usize>(
+    v: *const f32,
+    u: *const f32,
+    cin: usize,
+    ci0: usize,
+    k: usize,
+    m: *mut f32,
+    first: bool,
+) {
+    let zero = _mm512_setzero_ps();
+    for e in 0..COMPONENTS {
+        let ve = v.add(e * k * 16);
+        let ue = u.add((e * cin + ci0) * CB);
+        let me = m.add(e * CB * 16);
+        // Accumulators in registers, loaded and stored once per chunk.
+        let mut acc = [zero; CB];
+        if !first {
+            for (c, a) in acc.iter_mut().enumerate() {
+                *a = _mm512_loadu_ps(me.add(c * 16));
+            }
+        }
+        for kc in 0..k {
+            let x = _mm512_loadu_ps(ve.add(kc * 16));
+            let uc = ue.add(kc * CB);
+            for (c, a) in acc.iter_mut().enumerate() {
+                *a = _mm512_fmadd_ps(x, _mm512_set1_ps(*uc.add(c)), *a);
+            }
+        }
+        for (c, a) in acc.iter().enumerate() {
+            _mm512_storeu_ps(me.add(c * 16), *a);
+        }
+    }
+}
+
+/// `Y = Aᵀ M A + bias` (and a ReLU when `relu`) for the channel block of width `CB`, from
+/// its `m` ([`accumulate`]), stored as output rows `2 ty`, `2 ty + 1`, columns `2 tx0 ..` of
+/// the block's planes (`out`, planes `h * w` apart); `tiles` of the 16 are inside the image.
+///
+/// # Safety
+/// AVX-512F must be available; `bias` holds the block's `CB` biases; the output rows must be
+/// inside the planes and written by no other thread.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
+pub(crate) unsafe fn output_transform<const CB: usize>(
+    m: *const f32,
+    bias: *const f32,
+    out: *mut f32,
+    h: usize,
+    w: usize,
+    ty: usize,
+    tx0: usize,
+    tiles: usize,
+    relu: bool,
+) {
+    let zero = _mm512_setzero_ps();
+    let idx_lo = _mm512_setr_epi32(0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23);
+    let idx_hi = _mm512_setr_epi32(8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31);
+    let valid = (2 * tiles).min(32) as u32;
+    let m_lo = if valid >= 16 {
+        u16::MAX
+    } else {
+        ((1u32 << valid) - 1) as u16
+    };
+    let m_hi = if valid <= 16 {
+        0
+    } else if valid == 32 {
+        u16::MAX
+    } else {
+        ((1u32 << (valid - 16)) - 1) as u16
+    };
+    for c in 0..CB {
+        let at = |i: usize, j: usize| _mm512_loadu_ps(m.add(((i * 4 + j) * CB + c) * 16));
+        // s[q][i] = Σ_j M[i][j] A[j][q]; Y[p][q] = Σ_i Aᵀ[p][i] s[q][i].
+        let mut s = [[zero; 4]; 2];
+        for i in 0..4 {
+            s[0][i] = _mm512_add_ps(_mm512_add_ps(at(i, 0), at(i, 1)), at(i, 2));
+            s[1][i] = _mm512_sub_ps(_mm512_sub_ps(at(i, 1), at(i, 2)), at(i, 3));
+        }
+        let b = _mm512_set1_ps(*bias.add(c));
+        for p in 0..2 {
+            let mut y = [zero; 2];
+            for (q, yq) in y.iter_mut().enumerate() {
+                let sq = s[q];
+                let sum = if p == 0 {
+                    _mm512_add_ps(_mm512_add_ps(sq[0], sq[1]), sq[2])
+                } else {
+                    _mm512_sub_ps(_mm512_sub_ps(sq[1], sq[2]), sq[3])
+                };
+                let val = _mm512_add_ps(sum, b);
+                *yq = if relu { _mm512_max_ps(val, zero) } else { val };
+            }
+            // Columns 2 tx and 2 tx + 1 interleaved: one contiguous row of 2 x 16 outputs.
+            let lo = _mm512_permutex2var_ps(y[0], idx_lo, y[1]);
+            let hi = _mm512_permutex2var_ps(y[0], idx_hi, y[1]);
+            let dst = out.add(c * h * w + (2 * ty + p) * w + 2 * tx0);
+            _mm512_mask_storeu_ps(dst, m_lo, lo);
+            _mm512_mask_storeu_ps(dst.wrapping_add(16), m_hi, hi);
+        }
+    }
+}
