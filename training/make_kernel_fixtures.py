@@ -129,6 +129,10 @@ def main() -> None:
         # 16 + 8), and more than one band of output rows.
         conv_case("conv.winograd", 1, 40, 14, 18, 40, 3, 1, 1, 1, True)
         conv_case("conv.winograd_64", 1, 32, 12, 8, 64, 3, 1, 1, 1, False)
+        # The Winograd sub-pixel path of ConvTranspose(4, 2, 1) (>= 16 inputs, >= 32 outputs,
+        # even input >= 32 wide): a partial tile block, three channel blocks (32 = 11 + 11 + 10),
+        # two channel chunks (40 = 32 + 8), two bands of input rows.
+        deconv_case("deconv.winograd", 1, 40, 32, 18, 34, 4, 2, 1, True)
 
     OUT.parent.mkdir(parents=True, exist_ok=True)
     save_file(tensors, str(OUT), metadata=meta)

@@ -283,6 +283,7 @@ impl Conv2d {
         use super::direct::{channel_blocks, dispatch_block};
         use super::winograd::{
             accumulate, input_transform, output_transform, CHANNEL_CHUNK, COMPONENTS,
+            CONV_COMPONENTS,
         };
         thread_local! {
             /// `V` of one channel chunk and `M` of every channel block.
@@ -331,7 +332,16 @@ impl Conv2d {
                                     let mb = m.as_mut_ptr().add(start * COMPONENTS * 16);
                                     dispatch_block!(
                                         cb,
-                                        accumulate::<_>(v.as_ptr(), u, cin, ci0, k, mb, ci0 == 0)
+                                        accumulate::<_>(
+                                            v.as_ptr(),
+                                            u,
+                                            cin,
+                                            ci0,
+                                            k,
+                                            mb,
+                                            ci0 == 0,
+                                            &CONV_COMPONENTS
+                                        )
                                     );
                                 }
                             }

@@ -1,19 +1,23 @@
-//! Winograd F(2x2, 3x3) for the 3x3, stride-1, padding-1 convolutions with many input
-//! channels: the decoders' last layer (Conv 64 -> T at full resolution), the heaviest
-//! convolution of the network.
+//! Winograd fast convolution for the two dense layers that dominate the decoders.
 //!
-//! Per 2x2 output tile, the 4x4 input patch `d` and the kernel `g` go to the transform domain,
-//! `V = Bᵀ d B` and `U = G g Gᵀ` (packed once at load), are multiplied there component by
-//! component and summed over input channels (16 small GEMMs, `[Cout x Cin] · [Cin x tiles]`),
-//! and come back as `Y = Aᵀ M A`: 16 multiply-adds per tile and channel pair instead of 36
-//! (Lavin and Gray, "Fast Algorithms for Convolutional Neural Networks", 2016). The
-//! transforms only add and subtract; `U` is computed in f64 and rounded once. The result
-//! differs from the direct sum by rounding alone, checked against PyTorch in the kernel and
-//! network parity tests.
+//! - F(2x2, 3x3) for the 3x3, stride-1, padding-1 convolutions with many input channels (the
+//!   decoders' last layer, Conv 64 -> T at full resolution). Per 2x2 output tile, the 4x4
+//!   input patch `d` and the kernel `g` go to the transform domain, `V = Bᵀ d B` and
+//!   `U = G g Gᵀ` (packed once at load), are multiplied there component by component and
+//!   summed over input channels (16 small GEMMs, `[Cout x Cin] · [Cin x tiles]`), and come
+//!   back as `Y = Aᵀ M A`: 16 multiply-adds per tile and channel pair instead of 36.
+//! - F(2x2, 2x2) for each of the four sub-pixel convolutions of ConvTranspose(4, 2, 1) (the
+//!   decoders' ConvT 32 -> 64): 36 multiply-adds per 2x2 input tile and channel pair instead
+//!   of 64, the four parities sharing one input transform (see the section below).
+//!
+//! (Lavin and Gray, "Fast Algorithms for Convolutional Neural Networks", 2016.) The
+//! transforms only add and subtract; `U` is computed in f64 and rounded once. Results differ
+//! from the direct sums by rounding alone, checked against PyTorch in the kernel and network
+//! parity tests.
 //!
 //! Vectorised over 16 tiles of a tile row: the four input columns of 16 consecutive tiles are
-//! deinterleaved from the input rows in registers. Input channels go in chunks of
-//! [`CHANNEL_CHUNK`], so that their `V` stays in L1 while it is multiplied.
+//! deinterleaved from the input rows in registers. Input channels go in chunks, so that their
+//! `V` stays close while it is multiplied.
 
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
@@ -137,14 +141,17 @@ pub(crate) unsafe fn input_transform(
 }
 
 /// For the channel block of width `CB`: `M += U ⊙ V` per component over the `k` input
-/// channels `ci0..ci0 + k` of `v` ([`input_transform`]); `m` is the block's
-/// `[component][CB][16]`, overwritten instead when `first`.
+/// channels `ci0..ci0 + k` of `v` (as written by an input transform), component `e` of `U`
+/// and `M` taking component `vmap[e]` of `V`; `m` is the block's `[component][CB][16]`,
+/// overwritten instead when `first`.
 ///
 /// # Safety
-/// AVX-512F must be available; `u` the block's packed weights for `cin` channels, `m` must
-/// hold `16 * CB * 16` floats.
+/// AVX-512F must be available; `u` the block's packed weights (`vmap.len()` components for
+/// `cin` channels), `v` as many components as `vmap` names for `k` channels, `m` must hold
+/// `vmap.len() * CB * 16` floats.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
 pub(crate) unsafe fn accumulate<const CB: usize>(
     v: *const f32,
     u: *const f32,
@@ -153,10 +160,11 @@ pub(crate) unsafe fn accumulate<const CB: usize>(
     k: usize,
     m: *mut f32,
     first: bool,
+    vmap: &[usize],
 ) {
     let zero = _mm512_setzero_ps();
-    for e in 0..COMPONENTS {
-        let ve = v.add(e * k * 16);
+    for (e, &ve_index) in vmap.iter().enumerate() {
+        let ve = v.add(ve_index * k * 16);
         let ue = u.add((e * cin + ci0) * CB);
         let me = m.add(e * CB * 16);
         // Accumulators in registers, loaded and stored once per chunk.
@@ -178,6 +186,10 @@ pub(crate) unsafe fn accumulate<const CB: usize>(
         }
     }
 }
+
+/// The identity component map of F(2x2, 3x3) for [`accumulate`].
+pub(crate) const CONV_COMPONENTS: [usize; COMPONENTS] =
+    [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15];
 
 /// `Y = Aᵀ M A + bias` (and a ReLU when `relu`) for the channel block of width `CB`, from
 /// its `m` ([`accumulate`]), stored as output rows `2 ty`, `2 ty + 1`, columns `2 tx0 ..` of
@@ -243,6 +255,239 @@ pub(crate) unsafe fn output_transform<const CB: usize>(
             let dst = out.add(c * h * w + (2 * ty + p) * w + 2 * tx0);
             _mm512_mask_storeu_ps(dst, m_lo, lo);
             _mm512_mask_storeu_ps(dst.wrapping_add(16), m_hi, hi);
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// ConvTranspose(4, 2, 1) in sub-pixel form: four 2x2 convolutions, one per output parity
+// `(a, b)`, each done as F(2x2, 2x2) (9 multiply-adds per 2x2 tile instead of 16). The tile is
+// 2x2 input positions; the four parities read 3x3 patches inside one 4x4 input patch (rows
+// and columns `-1 ..= 2` around the tile), whose transforms share five row and five column
+// combinations: `r0 - r1, r1, r2 - r1, r2, r3 - r2` (parity 0 takes the first three, parity 1
+// the last three, its first as `r1 - r2`, the sign folded into `U`). So one input transform
+// of 25 components serves 36 products.
+// ---------------------------------------------------------------------------------------
+
+/// Products per tile of the sub-pixel form: 4 parities x 3 x 3.
+pub(crate) const SUBPIXEL_COMPONENTS: usize = 36;
+
+/// Distinct transformed input components (5 x 5).
+pub(crate) const SUBPIXEL_INPUTS: usize = 25;
+
+/// Input channels per chunk of the sub-pixel form (`V` 50 KiB at 32: measured faster than 8 or
+/// 16, which reload each block's `M` once per chunk).
+pub(crate) const SUBPIXEL_CHANNEL_CHUNK: usize = 32;
+
+/// Row (or column) combination of parity `a`'s F(2, 2) component `i`, and its sign.
+const SUBPIXEL_COMBO: [[(usize, f64); 3]; 2] = [
+    [(0, 1.0), (1, 1.0), (2, 1.0)],
+    [(2, -1.0), (3, 1.0), (4, 1.0)],
+];
+
+/// Component `e = ((a * 2 + b) * 3 + i) * 3 + j` of the sub-pixel form reads input component
+/// `row combo * 5 + column combo`.
+pub(crate) const SUBPIXEL_VMAP: [usize; SUBPIXEL_COMPONENTS] = {
+    let mut map = [0; SUBPIXEL_COMPONENTS];
+    let mut e = 0;
+    while e < SUBPIXEL_COMPONENTS {
+        let (ab, ij) = (e / 9, e % 9);
+        let (a, b, i, j) = (ab / 2, ab % 2, ij / 3, ij % 3);
+        map[e] = SUBPIXEL_COMBO[a][i].0 * 5 + SUBPIXEL_COMBO[b][j].0;
+        e += 1;
+    }
+    map
+};
+
+/// Packs `U_ab = ± G k_ab Gᵀ` (`G = [[1, 0], [1, 1], [0, 1]]`) of the four parities'
+/// 2x2 kernels, `k_ab[p][q] = w(ci, co, ky(a, p), kx(b, q))` for the taps `taps`, as
+/// `[block][component][Cin][len]`; block `(start, len)` begins at `start * Cin * 36`.
+pub(crate) fn pack_subpixel_winograd(
+    w: impl Fn(usize, usize, usize, usize) -> f32,
+    cin: usize,
+    cout: usize,
+    taps: &[[(isize, usize); 2]; 2],
+) -> Vec<f32> {
+    const G: [[f64; 2]; 3] = [[1.0, 0.0], [1.0, 1.0], [0.0, 1.0]];
+    let mut packed = vec![0.0f32; cout * cin * SUBPIXEL_COMPONENTS];
+    for (start, len) in channel_blocks(cout) {
+        let base = start * cin * SUBPIXEL_COMPONENTS;
+        for c in 0..len {
+            for ci in 0..cin {
+                for a in 0..2 {
+                    for b in 0..2 {
+                        for i in 0..3 {
+                            for j in 0..3 {
+                                let mut u = 0.0f64;
+                                for (p, gp) in G[i].iter().enumerate() {
+                                    for (q, gq) in G[j].iter().enumerate() {
+                                        let k = w(ci, start + c, taps[a][p].1, taps[b][q].1);
+                                        u += gp * f64::from(k) * gq;
+                                    }
+                                }
+                                u *= SUBPIXEL_COMBO[a][i].1 * SUBPIXEL_COMBO[b][j].1;
+                                let e = ((a * 2 + b) * 3 + i) * 3 + j;
+                                packed[base + (e * cin + ci) * len + c] = u as f32;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    packed
+}
+
+/// The 25 input components of the sub-pixel form for the 16 tiles `tx0..tx0 + 16` of tile
+/// row `ty` (input rows `2 ty - 1 ..= 2 ty + 2`, columns `2 tx - 1 ..= 2 tx + 2`), input
+/// channels `channels`, into `v` as `[component][k][16]`; `x` is one image `[Cin, h, w]`.
+///
+/// # Safety
+/// AVX-512F must be available; `x` must hold `cin * h * w` floats and `v` `25 * k * 16`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::needless_range_loop)]
+pub(crate) unsafe fn subpixel_input_transform(
+    x: *const f32,
+    h: usize,
+    w: usize,
+    ty: usize,
+    tx0: usize,
+    channels: std::ops::Range<usize>,
+    v: *mut f32,
+) {
+    let even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
+    let odd = _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
+    let zero = _mm512_setzero_ps();
+    let k = channels.len();
+    let c = 2 * tx0 as isize;
+    let combos = |d: [__m512; 4]| {
+        [
+            _mm512_sub_ps(d[0], d[1]),
+            d[1],
+            _mm512_sub_ps(d[2], d[1]),
+            d[2],
+            _mm512_sub_ps(d[3], d[2]),
+        ]
+    };
+    for (kc, ci) in channels.enumerate() {
+        let mut t = [[zero; 5]; 4];
+        for (r, tr) in t.iter_mut().enumerate() {
+            let iy = (2 * ty + r) as isize - 1;
+            if iy < 0 || iy >= h as isize {
+                continue;
+            }
+            let row = x.add((ci * h + iy as usize) * w);
+            let (a0, a1) = (load_cols(row, c - 1, w), load_cols(row, c + 15, w));
+            let (b0, b1) = (load_cols(row, c, w), load_cols(row, c + 16, w));
+            let (e0, e1) = (load_cols(row, c + 2, w), load_cols(row, c + 18, w));
+            *tr = combos([
+                _mm512_permutex2var_ps(a0, even, a1),
+                _mm512_permutex2var_ps(b0, even, b1),
+                _mm512_permutex2var_ps(b0, odd, b1),
+                _mm512_permutex2var_ps(e0, even, e1),
+            ]);
+        }
+        for j in 0..5 {
+            let col = combos([t[0][j], t[1][j], t[2][j], t[3][j]]);
+            for (i, &val) in col.iter().enumerate() {
+                _mm512_storeu_ps(v.add(((i * 5 + j) * k + kc) * 16), val);
+            }
+        }
+    }
+}
+
+/// `Y_ab = Aᵀ M_ab A + bias` (`Aᵀ = [[1, 1, 0], [0, 1, 1]]`, a ReLU when `relu`) for the four
+/// parities of the channel block of width `CB`, from its `m` ([`accumulate`] with
+/// [`SUBPIXEL_VMAP`]), stored as output rows `4 ty ..= 4 ty + 3` of the block's planes
+/// (`out`, `2h x 2w`, planes `4 h w` apart), 4 x `tiles` columns from `4 tx0`.
+///
+/// # Safety
+/// AVX-512F must be available; `bias` holds the block's `CB` biases; the rows must be inside
+/// the planes and written by no other thread.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
+pub(crate) unsafe fn subpixel_output_transform<const CB: usize>(
+    m: *const f32,
+    bias: *const f32,
+    out: *mut f32,
+    h: usize,
+    w: usize,
+    ty: usize,
+    tx0: usize,
+    tiles: usize,
+    relu: bool,
+) {
+    let zero = _mm512_setzero_ps();
+    let idx_lo = _mm512_setr_epi32(0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23);
+    let idx_hi = _mm512_setr_epi32(8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31);
+    let pairs_lo = _mm512_setr_epi64(0, 8, 1, 9, 2, 10, 3, 11);
+    let pairs_hi = _mm512_setr_epi64(4, 12, 5, 13, 6, 14, 7, 15);
+    let wo = 2 * w;
+    let valid = 4 * tiles.min(16);
+    let masks: [u16; 4] = std::array::from_fn(|q| {
+        let n = valid.saturating_sub(16 * q).min(16) as u32;
+        if n == 16 {
+            u16::MAX
+        } else {
+            ((1u32 << n) - 1) as u16
+        }
+    });
+    for c in 0..CB {
+        let b = _mm512_set1_ps(*bias.add(c));
+        // y[a][b][p][q]: parity (a, b) at tile position (p, q).
+        let mut y = [[[[zero; 2]; 2]; 2]; 2];
+        for a in 0..2 {
+            for bb in 0..2 {
+                let base = (a * 2 + bb) * 9;
+                let at =
+                    |i: usize, j: usize| _mm512_loadu_ps(m.add(((base + i * 3 + j) * CB + c) * 16));
+                let mut s = [[zero; 3]; 2];
+                for i in 0..3 {
+                    s[0][i] = _mm512_add_ps(at(i, 0), at(i, 1));
+                    s[1][i] = _mm512_add_ps(at(i, 1), at(i, 2));
+                }
+                for p in 0..2 {
+                    for q in 0..2 {
+                        let sum = _mm512_add_ps(s[q][p], s[q][p + 1]);
+                        let val = _mm512_add_ps(sum, b);
+                        y[a][bb][p][q] = if relu { _mm512_max_ps(val, zero) } else { val };
+                    }
+                }
+            }
+        }
+        for p in 0..2 {
+            for a in 0..2 {
+                // Output row 4 ty + 2 p + a, columns 4 t + 2 q + b: interleave the four
+                // (q, b) vectors lane by lane.
+                let (f0, f1, f2, f3) = (y[a][0][p][0], y[a][1][p][0], y[a][0][p][1], y[a][1][p][1]);
+                let (a_lo, a_hi) = (
+                    _mm512_permutex2var_ps(f0, idx_lo, f1),
+                    _mm512_permutex2var_ps(f0, idx_hi, f1),
+                );
+                let (b_lo, b_hi) = (
+                    _mm512_permutex2var_ps(f2, idx_lo, f3),
+                    _mm512_permutex2var_ps(f2, idx_hi, f3),
+                );
+                let pd = |x: __m512, i: __m512i, z: __m512| {
+                    _mm512_castpd_ps(_mm512_permutex2var_pd(
+                        _mm512_castps_pd(x),
+                        i,
+                        _mm512_castps_pd(z),
+                    ))
+                };
+                let rows = [
+                    pd(a_lo, pairs_lo, b_lo),
+                    pd(a_lo, pairs_hi, b_lo),
+                    pd(a_hi, pairs_lo, b_hi),
+                    pd(a_hi, pairs_hi, b_hi),
+                ];
+                let dst = out.add(c * 4 * h * w + (4 * ty + 2 * p + a) * wo + 4 * tx0);
+                for (q, &val) in rows.iter().enumerate() {
+                    _mm512_mask_storeu_ps(dst.wrapping_add(16 * q), masks[q], val);
+                }
+            }
         }
     }
 }
