@@ -61,9 +61,6 @@ const WINOGRAD_MIN_CIN: usize = 32;
 /// Narrowest (even) image the Winograd path takes: 16 tiles of 2 columns per register.
 const WINOGRAD_MIN_WIDTH: usize = 32;
 
-/// Output rows per task of the Winograd path (8 tile rows).
-const WINOGRAD_BAND_ROWS: usize = 16;
-
 impl Conv2d {
     /// Builds the layer; `name` (e.g. the PyTorch `state_dict` prefix) appears in every error.
     pub fn new(
@@ -189,7 +186,22 @@ impl Conv2d {
         #[cfg(target_arch = "x86_64")]
         if let Some(packed) = &self.winograd {
             if h % 2 == 0 && w % 2 == 0 && w >= WINOGRAD_MIN_WIDTH {
-                let out = self.forward_winograd(packed, x, n, h, w, relu);
+                // SAFETY: AVX-512F was checked when `packed` was built, for this layer's
+                // `cin` and `cout`; `x` is `n` contiguous `[cin, h, w]` images, `h` even.
+                let out = unsafe {
+                    super::winograd::forward(
+                        super::winograd::Form::Conv3x3,
+                        packed,
+                        self.bias.as_deref(),
+                        x,
+                        n,
+                        self.cin,
+                        self.cout,
+                        h,
+                        w,
+                        relu,
+                    )
+                };
                 return Array4::from_shape_vec((n, self.cout, ho, wo), out)
                     .map_err(|e| Error::invalid(&self.name, e.to_string()));
             }
@@ -265,103 +277,6 @@ impl Conv2d {
                 },
             )
         }
-    }
-
-    /// The Winograd path: one task per (image, band of [`WINOGRAD_BAND_ROWS`] output rows);
-    /// per 16 tiles of a tile row and chunk of input channels, one input transform shared by
-    /// every channel block.
-    #[cfg(target_arch = "x86_64")]
-    fn forward_winograd(
-        &self,
-        packed: &[f32],
-        x: &[f32],
-        n: usize,
-        h: usize,
-        w: usize,
-        relu: bool,
-    ) -> Vec<f32> {
-        use super::direct::{channel_blocks, dispatch_block};
-        use super::winograd::{
-            accumulate, input_transform, output_transform, CHANNEL_CHUNK, COMPONENTS,
-            CONV_COMPONENTS,
-        };
-        thread_local! {
-            /// `V` of one channel chunk and `M` of every channel block.
-            static TRANSFORMED: std::cell::RefCell<(Vec<f32>, Vec<f32>)> =
-                const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
-        }
-        let (cin, cout) = (self.cin, self.cout);
-        let blocks = channel_blocks(cout);
-        let tiles_w = w / 2;
-        let image_len = cin * h * w;
-        let zeros = vec![0.0f32; cout];
-        let bias = self.bias.as_deref().unwrap_or(&zeros);
-        let bands = h.div_ceil(WINOGRAD_BAND_ROWS);
-        let len = n * cout * h * w;
-        let mut out: Vec<f32> = Vec::with_capacity(len);
-        let dst = SharedMut(out.as_mut_ptr());
-        (0..n * bands).into_par_iter().for_each(|t| {
-            let (img, band) = (t / bands, t % bands);
-            let tile_rows =
-                band * WINOGRAD_BAND_ROWS / 2..((band + 1) * WINOGRAD_BAND_ROWS).min(h) / 2;
-            let image = &x[img * image_len..(img + 1) * image_len];
-            TRANSFORMED.with_borrow_mut(|(v, m)| {
-                v.resize(COMPONENTS * CHANNEL_CHUNK * 16, 0.0);
-                m.resize(COMPONENTS * cout * 16, 0.0);
-                for ty in tile_rows.clone() {
-                    for tx0 in (0..tiles_w).step_by(16) {
-                        let tiles = (tiles_w - tx0).min(16);
-                        // SAFETY: AVX-512F was checked when `packed` was built; `image` is one
-                        // `[cin, h, w]` image; `v` and `m` have the sizes set above; each task
-                        // writes output rows 2 ty, 2 ty + 1 (h is even) of its own image and
-                        // band only, so the tasks together write all `len` outputs once.
-                        unsafe {
-                            for ci0 in (0..cin).step_by(CHANNEL_CHUNK) {
-                                let k = (cin - ci0).min(CHANNEL_CHUNK);
-                                input_transform(
-                                    image.as_ptr(),
-                                    h,
-                                    w,
-                                    ty,
-                                    tx0,
-                                    ci0..ci0 + k,
-                                    v.as_mut_ptr(),
-                                );
-                                for &(start, cb) in &blocks {
-                                    let u = packed.as_ptr().add(start * cin * COMPONENTS);
-                                    let mb = m.as_mut_ptr().add(start * COMPONENTS * 16);
-                                    dispatch_block!(
-                                        cb,
-                                        accumulate::<_>(
-                                            v.as_ptr(),
-                                            u,
-                                            cin,
-                                            ci0,
-                                            k,
-                                            mb,
-                                            ci0 == 0,
-                                            &CONV_COMPONENTS
-                                        )
-                                    );
-                                }
-                            }
-                            for &(start, cb) in &blocks {
-                                let mb = m.as_ptr().add(start * COMPONENTS * 16);
-                                let b = bias.as_ptr().add(start);
-                                let o = dst.get().add((img * cout + start) * h * w);
-                                dispatch_block!(
-                                    cb,
-                                    output_transform::<_>(mb, b, o, h, w, ty, tx0, tiles, relu)
-                                );
-                            }
-                        }
-                    }
-                }
-            });
-        });
-        // SAFETY: the tasks wrote every element of the `len` outputs.
-        unsafe { out.set_len(len) };
-        out
     }
 
     #[allow(clippy::too_many_arguments)]

@@ -51,9 +51,6 @@ const WINOGRAD_MIN_COUT: usize = 32;
 /// Narrowest (even) input the Winograd sub-pixel path takes: 16 tiles of 2 columns.
 const WINOGRAD_MIN_WIDTH: usize = 32;
 
-/// Input rows per task of the Winograd sub-pixel path (8 tile rows).
-const WINOGRAD_BAND_ROWS: usize = 16;
-
 /// Input taps of ConvTranspose(4, 2, 1) for output parity `a`: `(input offset, kernel index)`.
 /// `out[2m + a] += w[k] * x[m + offset]`, from `2 * iy - 1 + k = 2m + a`.
 const SUBPIXEL_TAPS: [[(isize, usize); 2]; 2] = [[(-1, 3), (0, 1)], [(0, 2), (1, 0)]];
@@ -193,7 +190,22 @@ impl ConvTranspose2d {
         #[cfg(target_arch = "x86_64")]
         if let Some(packed) = &self.subpixel_winograd {
             if h % 2 == 0 && w % 2 == 0 && w >= WINOGRAD_MIN_WIDTH {
-                let out = self.forward_subpixel_winograd(packed, x, n, h, w, relu);
+                // SAFETY: AVX-512F was checked when `packed` was built, for this layer's
+                // `cin` and `cout`; `x` is `n` contiguous `[cin, h, w]` images, `h` even.
+                let out = unsafe {
+                    super::winograd::forward(
+                        super::winograd::Form::Subpixel,
+                        packed,
+                        self.bias.as_deref(),
+                        x,
+                        n,
+                        self.cin,
+                        self.cout,
+                        h,
+                        w,
+                        relu,
+                    )
+                };
                 return Array4::from_shape_vec((n, self.cout, ho, wo), out)
                     .map_err(|e| Error::invalid(&self.name, e.to_string()));
             }
@@ -262,106 +274,6 @@ impl ConvTranspose2d {
         }
         Array4::from_shape_vec((n, self.cout, ho, wo), out)
             .map_err(|e| Error::invalid(&self.name, e.to_string()))
-    }
-
-    /// ConvTranspose(4, 2, 1) as four Winograd F(2x2, 2x2) sub-pixel convolutions: one task
-    /// per (image, band of [`WINOGRAD_BAND_ROWS`] input rows); per 16 tiles of a tile row and
-    /// chunk of input channels, one input transform shared by the four parities and every
-    /// channel block.
-    #[cfg(target_arch = "x86_64")]
-    fn forward_subpixel_winograd(
-        &self,
-        packed: &[f32],
-        x: &[f32],
-        n: usize,
-        h: usize,
-        w: usize,
-        relu: bool,
-    ) -> Vec<f32> {
-        use super::direct::{channel_blocks, dispatch_block};
-        use super::winograd::{
-            accumulate, subpixel_input_transform, subpixel_output_transform,
-            SUBPIXEL_CHANNEL_CHUNK, SUBPIXEL_COMPONENTS, SUBPIXEL_INPUTS, SUBPIXEL_VMAP,
-        };
-        thread_local! {
-            /// `V` of one channel chunk and `M` of every channel block.
-            static TRANSFORMED: std::cell::RefCell<(Vec<f32>, Vec<f32>)> =
-                const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
-        }
-        let (cin, cout) = (self.cin, self.cout);
-        let blocks = channel_blocks(cout);
-        let tiles_w = w / 2;
-        let image_len = cin * h * w;
-        let zeros = vec![0.0f32; cout];
-        let bias = self.bias.as_deref().unwrap_or(&zeros);
-        let bands = h.div_ceil(WINOGRAD_BAND_ROWS);
-        let len = n * cout * 4 * h * w;
-        let mut out: Vec<f32> = Vec::with_capacity(len);
-        let dst = SharedMut(out.as_mut_ptr());
-        (0..n * bands).into_par_iter().for_each(|t| {
-            let (img, band) = (t / bands, t % bands);
-            let tile_rows =
-                band * WINOGRAD_BAND_ROWS / 2..((band + 1) * WINOGRAD_BAND_ROWS).min(h) / 2;
-            let image = &x[img * image_len..(img + 1) * image_len];
-            TRANSFORMED.with_borrow_mut(|(v, m)| {
-                v.resize(SUBPIXEL_INPUTS * SUBPIXEL_CHANNEL_CHUNK * 16, 0.0);
-                m.resize(SUBPIXEL_COMPONENTS * cout * 16, 0.0);
-                for ty in tile_rows.clone() {
-                    for tx0 in (0..tiles_w).step_by(16) {
-                        let tiles = (tiles_w - tx0).min(16);
-                        // SAFETY: AVX-512F was checked when `packed` was built; `image` is one
-                        // `[cin, h, w]` image; `v` and `m` have the sizes set above; each task
-                        // writes output rows 4 ty ..= 4 ty + 3 (h is even) of its own image and
-                        // band only, so the tasks together write all `len` outputs once.
-                        unsafe {
-                            for ci0 in (0..cin).step_by(SUBPIXEL_CHANNEL_CHUNK) {
-                                let k = (cin - ci0).min(SUBPIXEL_CHANNEL_CHUNK);
-                                subpixel_input_transform(
-                                    image.as_ptr(),
-                                    h,
-                                    w,
-                                    ty,
-                                    tx0,
-                                    ci0..ci0 + k,
-                                    v.as_mut_ptr(),
-                                );
-                                for &(start, cb) in &blocks {
-                                    let u = packed.as_ptr().add(start * cin * SUBPIXEL_COMPONENTS);
-                                    let mb = m.as_mut_ptr().add(start * SUBPIXEL_COMPONENTS * 16);
-                                    dispatch_block!(
-                                        cb,
-                                        accumulate::<_>(
-                                            v.as_ptr(),
-                                            u,
-                                            cin,
-                                            ci0,
-                                            k,
-                                            mb,
-                                            ci0 == 0,
-                                            &SUBPIXEL_VMAP
-                                        )
-                                    );
-                                }
-                            }
-                            for &(start, cb) in &blocks {
-                                let mb = m.as_ptr().add(start * SUBPIXEL_COMPONENTS * 16);
-                                let b = bias.as_ptr().add(start);
-                                let o = dst.get().add((img * cout + start) * 4 * h * w);
-                                dispatch_block!(
-                                    cb,
-                                    subpixel_output_transform::<_>(
-                                        mb, b, o, h, w, ty, tx0, tiles, relu
-                                    )
-                                );
-                            }
-                        }
-                    }
-                }
-            });
-        });
-        // SAFETY: the tasks wrote every element of the `len` outputs.
-        unsafe { out.set_len(len) };
-        out
     }
 
     /// ConvTranspose(4, 2, 1) with the direct AVX-512 sub-pixel kernel: one task per (image,

@@ -78,6 +78,25 @@ unsafe fn load_cols(row: *const f32, c0: isize, w: usize) -> __m512 {
     _mm512_maskz_loadu_ps(mask, row.wrapping_offset(c0))
 }
 
+/// The four input columns `2 tx - 1 ..= 2 tx + 2` of the 16 tiles `tx` from `c / 2` (`c`
+/// even) of one input row, zero outside `0..w`: three 32-column loads split by parity.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn tile_columns(row: *const f32, c: isize, w: usize) -> [__m512; 4] {
+    let even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
+    let odd = _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
+    let (a0, a1) = (load_cols(row, c - 1, w), load_cols(row, c + 15, w));
+    let (b0, b1) = (load_cols(row, c, w), load_cols(row, c + 16, w));
+    let (e0, e1) = (load_cols(row, c + 2, w), load_cols(row, c + 18, w));
+    [
+        _mm512_permutex2var_ps(a0, even, a1), // x[2 tx - 1]
+        _mm512_permutex2var_ps(b0, even, b1), // x[2 tx]
+        _mm512_permutex2var_ps(b0, odd, b1),  // x[2 tx + 1]
+        _mm512_permutex2var_ps(e0, even, e1), // x[2 tx + 2]
+    ]
+}
+
 /// `V = Bᵀ d B` of the 16 tiles `tx0..tx0 + 16` of tile row `ty`, input channels
 /// `channels`, into `v` as `[component][k][16]` (`k = channels.len()`); `x` is one image
 /// `[Cin, h, w]`.
@@ -96,8 +115,6 @@ pub(crate) unsafe fn input_transform(
     channels: std::ops::Range<usize>,
     v: *mut f32,
 ) {
-    let even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
-    let odd = _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
     let zero = _mm512_setzero_ps();
     let k = channels.len();
     let c = 2 * tx0 as isize;
@@ -109,15 +126,7 @@ pub(crate) unsafe fn input_transform(
             if iy < 0 || iy >= h as isize {
                 continue;
             }
-            let row = x.add((ci * h + iy as usize) * w);
-            // Columns from c - 1, c and c + 2 (32 each), split by parity.
-            let (a0, a1) = (load_cols(row, c - 1, w), load_cols(row, c + 15, w));
-            let (b0, b1) = (load_cols(row, c, w), load_cols(row, c + 16, w));
-            let d0 = _mm512_permutex2var_ps(a0, even, a1); // x[2 tx - 1]
-            let d1 = _mm512_permutex2var_ps(b0, even, b1); // x[2 tx]
-            let d2 = _mm512_permutex2var_ps(b0, odd, b1); // x[2 tx + 1]
-            let (e0, e1) = (load_cols(row, c + 2, w), load_cols(row, c + 18, w));
-            let d3 = _mm512_permutex2var_ps(e0, even, e1); // x[2 tx + 2]
+            let [d0, d1, d2, d3] = tile_columns(x.add((ci * h + iy as usize) * w), c, w);
             *tr = [
                 _mm512_sub_ps(d0, d2),
                 _mm512_add_ps(d1, d2),
@@ -356,8 +365,6 @@ pub(crate) unsafe fn subpixel_input_transform(
     channels: std::ops::Range<usize>,
     v: *mut f32,
 ) {
-    let even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
-    let odd = _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
     let zero = _mm512_setzero_ps();
     let k = channels.len();
     let c = 2 * tx0 as isize;
@@ -377,16 +384,7 @@ pub(crate) unsafe fn subpixel_input_transform(
             if iy < 0 || iy >= h as isize {
                 continue;
             }
-            let row = x.add((ci * h + iy as usize) * w);
-            let (a0, a1) = (load_cols(row, c - 1, w), load_cols(row, c + 15, w));
-            let (b0, b1) = (load_cols(row, c, w), load_cols(row, c + 16, w));
-            let (e0, e1) = (load_cols(row, c + 2, w), load_cols(row, c + 18, w));
-            *tr = combos([
-                _mm512_permutex2var_ps(a0, even, a1),
-                _mm512_permutex2var_ps(b0, even, b1),
-                _mm512_permutex2var_ps(b0, odd, b1),
-                _mm512_permutex2var_ps(e0, even, e1),
-            ]);
+            *tr = combos(tile_columns(x.add((ci * h + iy as usize) * w), c, w));
         }
         for j in 0..5 {
             let col = combos([t[0][j], t[1][j], t[2][j], t[3][j]]);
@@ -490,4 +488,156 @@ pub(crate) unsafe fn subpixel_output_transform<const CB: usize>(
             }
         }
     }
+}
+
+// ---------------------------------------------------------------------------------------
+// The driver both forms share.
+// ---------------------------------------------------------------------------------------
+
+/// Which Winograd form [`forward`] runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Form {
+    /// F(2x2, 3x3) for Conv(3, 1, 1): output `[Cout, h, w]`.
+    Conv3x3,
+    /// F(2x2, 2x2) for the four sub-pixel convolutions of ConvTranspose(4, 2, 1): output
+    /// `[Cout, 2h, 2w]`.
+    Subpixel,
+}
+
+impl Form {
+    fn components(self) -> &'static [usize] {
+        match self {
+            Form::Conv3x3 => &CONV_COMPONENTS,
+            Form::Subpixel => &SUBPIXEL_VMAP,
+        }
+    }
+
+    fn inputs(self) -> usize {
+        match self {
+            Form::Conv3x3 => COMPONENTS,
+            Form::Subpixel => SUBPIXEL_INPUTS,
+        }
+    }
+
+    fn chunk(self) -> usize {
+        match self {
+            Form::Conv3x3 => CHANNEL_CHUNK,
+            Form::Subpixel => SUBPIXEL_CHANNEL_CHUNK,
+        }
+    }
+
+    /// Output values per input value of a plane.
+    fn upsampling(self) -> usize {
+        match self {
+            Form::Conv3x3 => 1,
+            Form::Subpixel => 4,
+        }
+    }
+}
+
+/// Input rows per task (8 tile rows).
+const BAND_ROWS: usize = 16;
+
+/// Runs `form` on `n` images `x` `[n, cin, h, w]` (`h`, `w` even) with the weights `packed`
+/// by [`pack_winograd`] or [`pack_subpixel_winograd`]: one task per (image, band of
+/// [`BAND_ROWS`] input rows); per 16 tiles of a tile row and chunk of input channels, one
+/// input transform shared by every channel block.
+///
+/// # Safety
+/// AVX-512F must be available; `x` must hold `n * cin * h * w` floats, `packed` the packing
+/// of `form` for `cin` and `cout`, `bias` (if any) `cout` values.
+#[cfg(target_arch = "x86_64")]
+#[allow(clippy::too_many_arguments)]
+pub(crate) unsafe fn forward(
+    form: Form,
+    packed: &[f32],
+    bias: Option<&[f32]>,
+    x: &[f32],
+    n: usize,
+    cin: usize,
+    cout: usize,
+    h: usize,
+    w: usize,
+    relu: bool,
+) -> Vec<f32> {
+    use super::direct::dispatch_block;
+    use super::SharedMut;
+    use rayon::prelude::*;
+    thread_local! {
+        /// `V` of one channel chunk and `M` of every channel block.
+        static TRANSFORMED: std::cell::RefCell<(Vec<f32>, Vec<f32>)> =
+            const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
+    }
+    let blocks = channel_blocks(cout);
+    let vmap = form.components();
+    let (products, chunk) = (vmap.len(), form.chunk());
+    let tiles_w = w / 2;
+    let image_len = cin * h * w;
+    let plane = form.upsampling() * h * w;
+    let zeros = vec![0.0f32; cout];
+    let bias = bias.unwrap_or(&zeros);
+    let bands = h.div_ceil(BAND_ROWS);
+    let len = n * cout * plane;
+    let mut out: Vec<f32> = Vec::with_capacity(len);
+    let dst = SharedMut(out.as_mut_ptr());
+    (0..n * bands).into_par_iter().for_each(|t| {
+        let (img, band) = (t / bands, t % bands);
+        let tile_rows = band * BAND_ROWS / 2..((band + 1) * BAND_ROWS).min(h) / 2;
+        let image = &x[img * image_len..(img + 1) * image_len];
+        TRANSFORMED.with_borrow_mut(|(v, m)| {
+            v.resize(form.inputs() * chunk * 16, 0.0);
+            m.resize(products * cout * 16, 0.0);
+            for ty in tile_rows.clone() {
+                for tx0 in (0..tiles_w).step_by(16) {
+                    let tiles = (tiles_w - tx0).min(16);
+                    // SAFETY: as the caller promised; `v` and `m` have the sizes set above;
+                    // each task writes the output rows of tile row `ty` (h is even) of its own
+                    // image and band only, so the tasks together write all `len` outputs once.
+                    unsafe {
+                        for ci0 in (0..cin).step_by(chunk) {
+                            let k = (cin - ci0).min(chunk);
+                            let (xs, vs) = (image.as_ptr(), v.as_mut_ptr());
+                            match form {
+                                Form::Conv3x3 => {
+                                    input_transform(xs, h, w, ty, tx0, ci0..ci0 + k, vs)
+                                }
+                                Form::Subpixel => {
+                                    subpixel_input_transform(xs, h, w, ty, tx0, ci0..ci0 + k, vs)
+                                }
+                            }
+                            for &(start, cb) in &blocks {
+                                let u = packed.as_ptr().add(start * cin * products);
+                                let mb = m.as_mut_ptr().add(start * products * 16);
+                                let vp = v.as_ptr();
+                                dispatch_block!(
+                                    cb,
+                                    accumulate::<_>(vp, u, cin, ci0, k, mb, ci0 == 0, vmap)
+                                );
+                            }
+                        }
+                        for &(start, cb) in &blocks {
+                            let mb = m.as_ptr().add(start * products * 16);
+                            let b = bias.as_ptr().add(start);
+                            let o = dst.get().add((img * cout + start) * plane);
+                            match form {
+                                Form::Conv3x3 => dispatch_block!(
+                                    cb,
+                                    output_transform::<_>(mb, b, o, h, w, ty, tx0, tiles, relu)
+                                ),
+                                Form::Subpixel => dispatch_block!(
+                                    cb,
+                                    subpixel_output_transform::<_>(
+                                        mb, b, o, h, w, ty, tx0, tiles, relu
+                                    )
+                                ),
+                            }
+                        }
+                    }
+                }
+            }
+        });
+    });
+    // SAFETY: the tasks wrote every element of the `len` outputs.
+    unsafe { out.set_len(len) };
+    out
 }
