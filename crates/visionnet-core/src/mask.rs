@@ -97,9 +97,6 @@ impl MaskNet {
                     return Ok(None);
                 };
                 let reach = REACH * LAYERS;
-                if std::env::var("BOXDBG").is_ok() {
-                    eprintln!("box {:?}", nonzero);
-                }
                 // Input window: the nonzero box grown by the two layers' reach twice over
                 // (once for the output cells it changes, once for the inputs those need).
                 let input = Window {
