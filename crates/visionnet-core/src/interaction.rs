@@ -110,7 +110,7 @@ impl InteractionNetwork {
             noise_exponent: contiguous(noise.as_ref().map(|n| &n.1))?,
             noise_dis: noise_dis.as_slice().unwrap_or(&[]),
         };
-        let (pairs, t, h, w) = basic_dis.dim();
+        let (pairs, _, h, w) = basic_dis.dim();
         // Eq. 14's maps are made row by row inside the depthwise pass of `h`: `Dr` before
         // `h` is never stored.
         let dr = crate::stage!(
@@ -120,7 +120,6 @@ impl InteractionNetwork {
                     terms.eval((plane * h + y) * w, row)
                 })
         )?;
-        debug_assert_eq!(dr.dim().1, t);
         Ok(dr)
     }
 

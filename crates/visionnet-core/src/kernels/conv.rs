@@ -326,25 +326,38 @@ impl Conv2d {
                 "forward_depthwise_planes needs a same-size depthwise convolution",
             ));
         }
-        let (k, p) = (self.kh, self.padding);
-        let (hp, wp) = (h + 2 * p, w + 2 * p);
         let mut out = vec![0.0f32; n * self.cout * h * w];
-        if !out.is_empty() {
-            out.par_chunks_mut(h * w).enumerate().for_each_init(
-                || vec![0.0f32; hp * wp],
-                |pad, (plane, dst)| {
-                    for y in 0..h {
-                        fill(plane, y, &mut pad[(y + p) * wp + p..][..w]);
-                    }
-                    let ch = plane % self.cout;
-                    let bias = self.bias.as_ref().map_or(0.0, |b| b[ch]);
-                    let wts = &self.weight[ch * k * k..(ch + 1) * k * k];
-                    convolve_plane(pad, wp, k, wts, bias, h, w, dst);
-                },
-            );
-        }
+        self.same_size_depthwise_into(h, w, &mut out, fill);
         Array4::from_shape_vec((n, self.cout, h, w), out)
             .map_err(|e| Error::invalid(&self.name, e.to_string()))
+    }
+
+    /// The same-size depthwise pass both entry points share: one task per output plane of
+    /// `out`, its zero-padded input rows written by `fill` into a per-task scratch.
+    fn same_size_depthwise_into(
+        &self,
+        h: usize,
+        w: usize,
+        out: &mut [f32],
+        fill: impl Fn(usize, usize, &mut [f32]) + Sync,
+    ) {
+        if out.is_empty() {
+            return;
+        }
+        let (k, p) = (self.kh, self.padding);
+        let (hp, wp) = (h + 2 * p, w + 2 * p);
+        out.par_chunks_mut(h * w).enumerate().for_each_init(
+            || vec![0.0f32; hp * wp],
+            |pad, (plane, dst)| {
+                for y in 0..h {
+                    fill(plane, y, &mut pad[(y + p) * wp + p..][..w]);
+                }
+                let ch = plane % self.cout;
+                let bias = self.bias.as_ref().map_or(0.0, |b| b[ch]);
+                let wts = &self.weight[ch * k * k..(ch + 1) * k * k];
+                convolve_plane(pad, wp, k, wts, bias, h, w, dst);
+            },
+        );
     }
 
     /// One task per output plane: `out[n, c] = bias[c] + sum w[c, ky, kx] * x[n, c, shifted]`.
@@ -358,21 +371,9 @@ impl Conv2d {
         wo: usize,
     ) {
         if self.is_same_size_depthwise() {
-            let (k, p) = (self.kh, self.padding);
-            let (hp, wp) = (h + 2 * p, w + 2 * p);
-            out.par_chunks_mut(h * w).enumerate().for_each_init(
-                || vec![0.0f32; hp * wp],
-                |pad, (plane, dst)| {
-                    let src = &x[plane * h * w..(plane + 1) * h * w];
-                    for (y, row) in src.chunks_exact(w).enumerate() {
-                        pad[(y + p) * wp + p..][..w].copy_from_slice(row);
-                    }
-                    let ch = plane % self.cout;
-                    let bias = self.bias.as_ref().map_or(0.0, |b| b[ch]);
-                    let wts = &self.weight[ch * k * k..(ch + 1) * k * k];
-                    convolve_plane(pad, wp, k, wts, bias, h, w, dst);
-                },
-            );
+            self.same_size_depthwise_into(h, w, out, |plane, y, row| {
+                row.copy_from_slice(&x[(plane * h + y) * w..][..w]);
+            });
             return;
         }
         let (kh, kw, s) = (self.kh, self.kw, self.stride);
@@ -610,12 +611,7 @@ unsafe fn depthwise3_plane_avx512(
         let rows = [0, 1, 2].map(|ky| pad.as_ptr().add((y + ky) * wp));
         let mut x0 = 0;
         while x0 < w {
-            let len = (w - x0).min(DW_LANES);
-            let mask: __mmask16 = if len == DW_LANES {
-                u16::MAX
-            } else {
-                (1u16 << len) - 1
-            };
+            let mask = super::direct::lane_mask(0, (w - x0) as isize);
             let mut acc = b;
             for (ky, row) in rows.iter().enumerate() {
                 for kx in 0..3 {

@@ -1,6 +1,6 @@
 //! AVX-512 direct kernels for the two shapes that dominate the decoders: the 3x3, padding-1
-//! convolution (stride 1, and stride 2 for the encoders) and the sub-pixel form of ConvTranspose(4, 2, 1) (four 2x2
-//! convolutions, one per output parity). NCHW in and out, so the layers around them keep
+//! convolution (stride 1, and stride 2 for the encoders) and the sub-pixel form of
+//! ConvTranspose(4, 2, 1) (four 2x2 convolutions, one per output parity). NCHW in and out, so the layers around them keep
 //! their layout.
 //!
 //! Register tile: up to [`MAX_BLOCK`] output channels x 32 pixels of one output row (conv), or
@@ -81,7 +81,7 @@ pub(crate) fn pack_subpixel(
 
 /// Lanes `lo..hi` (clamped to `0..16`) set.
 #[inline(always)]
-fn lane_mask(lo: isize, hi: isize) -> u16 {
+pub(crate) fn lane_mask(lo: isize, hi: isize) -> u16 {
     let lo = lo.clamp(0, 16) as u32;
     let hi = hi.clamp(0, 16) as u32;
     if hi <= lo {

@@ -22,7 +22,7 @@
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
 
-use super::direct::channel_blocks;
+use super::direct::{channel_blocks, lane_mask};
 
 /// Transform components per tile (`4 x 4`).
 pub(crate) const COMPONENTS: usize = 16;
@@ -67,13 +67,7 @@ pub(crate) fn pack_winograd(weight: &[f32], cout: usize, cin: usize) -> Vec<f32>
 #[target_feature(enable = "avx512f")]
 #[inline]
 unsafe fn load_cols(row: *const f32, c0: isize, w: usize) -> __m512 {
-    let lo = (-c0).clamp(0, 16) as u32;
-    let hi = (w as isize - c0).clamp(0, 16) as u32;
-    let mask = if hi <= lo {
-        0
-    } else {
-        (((1u32 << (hi - lo)) - 1) << lo) as u16
-    };
+    let mask = lane_mask(-c0, w as isize - c0);
     // Masked-off lanes are not read, so the address may lie before or past the row.
     _mm512_maskz_loadu_ps(mask, row.wrapping_offset(c0))
 }
@@ -224,19 +218,8 @@ pub(crate) unsafe fn output_transform<const CB: usize>(
     let zero = _mm512_setzero_ps();
     let idx_lo = _mm512_setr_epi32(0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23);
     let idx_hi = _mm512_setr_epi32(8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31);
-    let valid = (2 * tiles).min(32) as u32;
-    let m_lo = if valid >= 16 {
-        u16::MAX
-    } else {
-        ((1u32 << valid) - 1) as u16
-    };
-    let m_hi = if valid <= 16 {
-        0
-    } else if valid == 32 {
-        u16::MAX
-    } else {
-        ((1u32 << (valid - 16)) - 1) as u16
-    };
+    let valid = 2 * tiles as isize;
+    let (m_lo, m_hi) = (lane_mask(0, valid), lane_mask(0, valid - 16));
     for c in 0..CB {
         let at = |i: usize, j: usize| _mm512_loadu_ps(m.add(((i * 4 + j) * CB + c) * 16));
         // s[q][i] = Σ_j M[i][j] A[j][q]; Y[p][q] = Σ_i Aᵀ[p][i] s[q][i].
@@ -423,15 +406,8 @@ pub(crate) unsafe fn subpixel_output_transform<const CB: usize>(
     let pairs_lo = _mm512_setr_epi64(0, 8, 1, 9, 2, 10, 3, 11);
     let pairs_hi = _mm512_setr_epi64(4, 12, 5, 13, 6, 14, 7, 15);
     let wo = 2 * w;
-    let valid = 4 * tiles.min(16);
-    let masks: [u16; 4] = std::array::from_fn(|q| {
-        let n = valid.saturating_sub(16 * q).min(16) as u32;
-        if n == 16 {
-            u16::MAX
-        } else {
-            ((1u32 << n) - 1) as u16
-        }
-    });
+    let valid = 4 * tiles as isize;
+    let masks: [u16; 4] = std::array::from_fn(|q| lane_mask(0, valid - 16 * q as isize));
     for c in 0..CB {
         let b = _mm512_set1_ps(*bias.add(c));
         // y[a][b][p][q]: parity (a, b) at tile position (p, q).
