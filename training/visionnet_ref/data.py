@@ -62,8 +62,10 @@ class Batches:
     """Batches of `batch` targets drawn from shuffled windows; each epoch has its own order,
     fixed by (seed, epoch), so training can resume at any batch."""
 
-    def __init__(self, windows: list[dict], config: dict, batch: int, seed: int, flip: bool = False):
-        self.windows, self.config, self.batch, self.seed, self.flip = windows, config, batch, seed, flip
+    def __init__(self, windows: list[dict], config: dict, batch: int, seed: int, flip: bool = False,
+                 reverse: bool = False):
+        self.windows, self.config, self.batch, self.seed = windows, config, batch, seed
+        self.flip, self.reverse = flip, reverse
         self.t_obs = config["t_obs"]
 
     def epoch(self, epoch: int, start: int = 0):
@@ -87,16 +89,23 @@ class Batches:
         if current:
             plan.append(current)
         flips = [rng.random() < 0.5 for _ in range(len(plan))]
+        # Drawn after the flips so that a run without --reverse keeps its data order and flips.
+        reverses = [rng.random() < 0.5 for _ in range(len(plan))]
         for k in range(start, len(plan)):
-            yield k, len(plan), self._make(plan[k], flips[k] and self.flip)
+            yield k, len(plan), self._make(plan[k], flips[k] and self.flip, reverses[k] and self.reverse)
 
-    def _make(self, items, flip: bool) -> dict[str, torch.Tensor]:
+    def _make(self, items, flip: bool, reverse: bool = False) -> dict[str, torch.Tensor]:
+        """Rasterises one batch. `flip` mirrors the scene (y -> -y); `reverse` plays each window
+        backwards in time (every agent is present in all of a window's frames, so the reversed
+        window is a window too: its last frames become the observed ones)."""
         parts = []
         for w, keep in items:
             win = self.windows[w]
             pos = win["positions"]
             if flip:
                 pos = pos * np.array([1.0, -1.0])
+            if reverse:
+                pos = pos[:, ::-1]
             r = vp.rasterize(np.ascontiguousarray(pos[:, : self.t_obs]),
                              future=np.ascontiguousarray(pos[:, self.t_obs:]),
                              widths=win["widths"], config=self.config)

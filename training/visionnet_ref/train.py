@@ -55,6 +55,7 @@ def parse_args(argv=None):
     ap.add_argument("--no-basic-dis", action="store_true")
     ap.add_argument("--no-noise-dis", action="store_true")
     ap.add_argument("--flip", action="store_true", help="mirror half the batches (y -> -y)")
+    ap.add_argument("--reverse", action="store_true", help="play half the batches backwards in time")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--val-every", type=int, default=0, help="also validate every N batches")
     ap.add_argument("--checkpoint-minutes", type=float, default=5.0)
@@ -120,7 +121,7 @@ def main(argv=None) -> int:
     val_files = fold_files(args.data, args.fold, "val")
     windows = load_windows(train_files, cfg.t_obs, cfg.t_pred, args.stride, cfg.width)
     val_dir = val_data_dir(run_dir, val_files)
-    batches = Batches(windows, config, args.batch, args.seed, flip=args.flip)
+    batches = Batches(windows, config, args.batch, args.seed, flip=args.flip, reverse=args.reverse)
     n_targets = sum(len(w["agent_ids"]) for w in windows)
     per_epoch = (n_targets + args.batch - 1) // args.batch
     total_batches = int(round(args.epochs * per_epoch))
@@ -143,7 +144,7 @@ def main(argv=None) -> int:
             "trained": True, "dataset": "eth_ucy", "fold": args.fold, "preset": args.preset,
             "epochs": round(state["step"] / per_epoch, 3), "batches": state["step"], "batch": args.batch,
             "window_stride": args.stride, "lr": args.lr, "lr_final": args.lr_final, "seed": args.seed,
-            "flip": args.flip, "objective": f"{cfg.alpha} L_r + {cfg.beta} L_d + {cfg.lambda_ce} L_ce"
+            "flip": args.flip, "reverse": args.reverse, "objective": f"{cfg.alpha} L_r + {cfg.beta} L_d + {cfg.lambda_ce} L_ce"
                          + (f" + {args.lambda_sa} L_sa" if args.lambda_sa > 0 else ""),
             "train_files": [f.name for f in train_files], "val_files": [f.name for f in val_files],
             "final_losses": state["history"][-1]["losses"] if state["history"] else None,
