@@ -376,6 +376,35 @@ fn sgemm_matches_naive_and_accumulates() {
     }
 }
 
+/// `output_at`, the one-cell form the interaction network uses for `K_b`, gives every cell
+/// of PyTorch's output (to the same tolerance as the whole-map forward).
+#[test]
+fn conv_transpose2d_output_at_matches_pytorch_at_every_cell() -> Result<()> {
+    let fx = Fixture::load()?;
+    for case in fx.cases("deconv") {
+        let deconv = ConvTranspose2d::new(
+            &case,
+            fx.t4(&case, "weight")?,
+            fx.bias(&case)?,
+            fx.param(&case, "stride")?,
+            fx.param(&case, "padding")?,
+        )?;
+        let input = fx.t4(&case, "input")?;
+        let want = fx.t4(&case, "output")?;
+        let (n, cin, h, w) = input.dim();
+        let (_, cout, ho, wo) = want.dim();
+        let x = input.as_slice().unwrap();
+        let mut err = 0.0f32;
+        for ((img, co, y, xo), &v) in want.indexed_iter() {
+            let image = &x[img * cin * h * w..(img + 1) * cin * h * w];
+            err = err.max((deconv.output_at(image, h, w, co, y, xo) - v).abs());
+        }
+        assert!(n * cout * ho * wo > 0, "{case}: empty case");
+        assert_close(&case, want.shape(), want.shape(), err, TOL);
+    }
+    Ok(())
+}
+
 fn lcg(seed: u64, len: usize) -> Vec<f32> {
     let mut s = seed;
     (0..len)

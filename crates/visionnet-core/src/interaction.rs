@@ -5,8 +5,10 @@
 //! then per target `M = max_p ReLU(C_p(Dr_p))` over its pairs (Eq. 16), and the global drivable
 //! spaces `D = σ(Decode_k(Encode_k(M)))` (Eq. 17-18), `[N, T, H, W]`.
 //!
-//! Pairs are processed in chunks of whole targets, so the per-pair maps (three K-net outputs
-//! per pair) never exist for the whole scene at once.
+//! Pairs are processed in chunks of whole targets, so the per-pair maps (the K-net outputs)
+//! never exist for the whole scene at once. `K_b` is needed only where the B-DIS is nonzero:
+//! its last layer runs cell by cell inside Eq. 14's pass (docs/DESIGN.md, *Skipping the
+//! zeros*).
 
 use ndarray::{s, Array4, ArrayView3, ArrayView4, Axis};
 
@@ -15,6 +17,7 @@ use crate::error::{Error, Result};
 use crate::inputs::NetworkInputs;
 use crate::kernels::activation::{exp, ln, sigmoid, sigmoid1, softplus1};
 use crate::kernels::conv::Conv2d;
+use crate::kernels::deconv::ConvTranspose2d;
 use crate::kernels::pool::max_over_agents;
 use crate::layers::{conv, in_place, ConvSpec, Decoder, Encoder, KNet};
 use crate::weights::Vars;
@@ -89,10 +92,12 @@ impl InteractionNetwork {
         basic_dis: ArrayView4<f32>,
         noise_dis: ArrayView4<f32>,
     ) -> Result<Array4<f32>> {
-        let basic_weight = self
+        // K_b is needed only where the B-DIS is nonzero (`σ(K_b) · 0 = 0`): its last layer
+        // runs per such cell inside Eq. 14's pass, on the K-net's hidden maps.
+        let basic_hidden = self
             .basic_weight
             .as_ref()
-            .map(|k| crate::stage!("interaction.k_b", k.forward(features)))
+            .map(|k| crate::stage!("interaction.k_b", k.hidden(features)))
             .transpose()?;
         let noise = match (&self.noise_weight, &self.noise_exponent) {
             (Some(k_n), Some(c_n)) => Some((
@@ -103,14 +108,30 @@ impl InteractionNetwork {
         };
         let basic_dis = basic_dis.as_standard_layout();
         let noise_dis = noise_dis.as_standard_layout();
+        let (pairs, t_obs, h, w) = basic_dis.dim();
+        let basic_weight = match (&self.basic_weight, &basic_hidden) {
+            (Some(k_b), Some(hidden)) => {
+                let (_, c, hh, hw) = hidden.dim();
+                Some(BasicWeight {
+                    last: k_b.last_layer(),
+                    hidden: contiguous(Some(hidden))?.unwrap_or(&[]),
+                    image: c * hh * hw,
+                    hh,
+                    hw,
+                    t_obs,
+                    h,
+                    w,
+                })
+            }
+            _ => None,
+        };
         let terms = DrivingSpaceTerms {
-            basic_weight: contiguous(basic_weight.as_ref())?,
+            basic_weight,
             basic_dis: basic_dis.as_slice().unwrap_or(&[]),
             noise_weight: contiguous(noise.as_ref().map(|n| &n.0))?,
             noise_exponent: contiguous(noise.as_ref().map(|n| &n.1))?,
             noise_dis: noise_dis.as_slice().unwrap_or(&[]),
         };
-        let (pairs, _, h, w) = basic_dis.dim();
         // Eq. 14's maps are made row by row inside the depthwise pass of `h`: `Dr` before
         // `h` is never stored.
         let dr = crate::stage!(
@@ -180,9 +201,35 @@ fn contiguous(a: Option<&Array4<f32>>) -> Result<Option<&[f32]>> {
     .transpose()
 }
 
+/// `K_b` (before its sigmoid) of one block of pairs, evaluated cell by cell: its last layer
+/// on the K-net's hidden maps `[P, C, hh, hw]`.
+struct BasicWeight<'a> {
+    last: &'a ConvTranspose2d,
+    hidden: &'a [f32],
+    /// Floats per pair of `hidden`.
+    image: usize,
+    hh: usize,
+    hw: usize,
+    t_obs: usize,
+    h: usize,
+    w: usize,
+}
+
+impl BasicWeight<'_> {
+    /// `K_b` at flat offset `at` of the `[P, T_obs, H, W]` maps.
+    #[inline(always)]
+    fn at(&self, at: usize) -> f32 {
+        let (plane, cell) = (at / (self.h * self.w), at % (self.h * self.w));
+        let (pair, step) = (plane / self.t_obs, plane % self.t_obs);
+        let image = &self.hidden[pair * self.image..(pair + 1) * self.image];
+        self.last
+            .output_at(image, self.hh, self.hw, step, cell / self.w, cell % self.w)
+    }
+}
+
 /// The maps of Eq. 14 for one block of pairs, flat and row-aligned.
 struct DrivingSpaceTerms<'a> {
-    basic_weight: Option<&'a [f32]>,
+    basic_weight: Option<BasicWeight<'a>>,
     basic_dis: &'a [f32],
     noise_weight: Option<&'a [f32]>,
     noise_exponent: Option<&'a [f32]>,
@@ -205,14 +252,18 @@ impl DrivingSpaceTerms<'_> {
             let ln_floor = ln(DN_FLOOR);
             for (i, d) in dst.chunks_mut(LANES).enumerate() {
                 let range = start + i * LANES..start + i * LANES + d.len();
-                match t.basic_weight {
+                match &t.basic_weight {
                     Some(kb) if !all_zero(&t.basic_dis[range.clone()]) => {
-                        for ((d, &k), &b) in d
+                        for ((d, &b), at) in d
                             .iter_mut()
-                            .zip(&kb[range.clone()])
                             .zip(&t.basic_dis[range.clone()])
+                            .zip(range.clone())
                         {
-                            *d = sigmoid1(k) * b;
+                            *d = if b == 0.0 {
+                                0.0
+                            } else {
+                                sigmoid1(kb.at(at)) * b
+                            };
                         }
                     }
                     _ => d.fill(0.0),

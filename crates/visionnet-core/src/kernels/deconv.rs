@@ -167,6 +167,46 @@ impl ConvTranspose2d {
         2 * (self.cin * self.cout * self.kh * self.kw * h * w) as u64
     }
 
+    /// One output value, channel `co` at `(y, x)`, of the transposed convolution of one image
+    /// `image` (`[Cin, h, w]`, contiguous): for a caller that needs a few outputs, not the
+    /// map. The bias plus every tap that lands on `(y, x)`, in the order (ky, kx, ci); the same
+    /// products as [`Self::forward`], summed in another order (so equal to it to rounding).
+    ///
+    /// # Panics
+    /// When `image` is shorter than `Cin * h * w` or `co` is not an output channel (a
+    /// programming error: callers pass the layer's own input).
+    #[inline]
+    pub fn output_at(
+        &self,
+        image: &[f32],
+        h: usize,
+        w: usize,
+        co: usize,
+        y: usize,
+        x: usize,
+    ) -> f32 {
+        assert!(image.len() >= self.cin * h * w && co < self.cout);
+        let (s, p) = (self.stride as isize, self.padding as isize);
+        // Input index along one axis feeding output `o` through kernel index `k`, if any.
+        let source = |o: usize, k: usize, n: usize| {
+            let t = o as isize + p - k as isize;
+            (t >= 0 && t % s == 0 && ((t / s) as usize) < n).then(|| (t / s) as usize)
+        };
+        let mut acc = self.bias.as_ref().map_or(0.0, |b| b[co]);
+        for ky in 0..self.kh {
+            let Some(iy) = source(y, ky, h) else { continue };
+            for kx in 0..self.kw {
+                let Some(ix) = source(x, kx, w) else { continue };
+                let taps =
+                    &self.weight_t[((co * self.kh + ky) * self.kw + kx) * self.cin..][..self.cin];
+                for (ci, &wt) in taps.iter().enumerate() {
+                    acc += wt * image[(ci * h + iy) * w + ix];
+                }
+            }
+        }
+        acc
+    }
+
     /// Applies the transposed convolution to `[N, Cin, H, W]`, giving `[N, Cout, Ho, Wo]`.
     pub fn forward(&self, input: ArrayView4<f32>) -> Result<Array4<f32>> {
         self.forward_with(input, false)

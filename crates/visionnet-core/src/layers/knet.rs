@@ -44,6 +44,14 @@ impl KNet {
 
     /// Pre-activation output `[P, T_obs, H, W]` for the features `[P, T_obs, 6]`.
     pub fn forward(&self, features: ArrayView3<f32>) -> Result<Array4<f32>> {
+        let x = self.hidden(features)?;
+        self.deconv2.forward(x.view())
+    }
+
+    /// The input of the last layer, `ReLU(ConvT(ReLU(Linear(X))))`, `[P, T_obs/2, H/2, W/2]`:
+    /// with [`Self::last_layer`]'s [`ConvTranspose2d::output_at`], the K-net at a few cells
+    /// only (Eq. 14's `K_b`, needed where the B-DIS is nonzero).
+    pub fn hidden(&self, features: ArrayView3<f32>) -> Result<Array4<f32>> {
         let p = features.shape()[0];
         let flat = features
             .as_standard_layout()
@@ -55,7 +63,11 @@ impl KNet {
         let hidden = hidden
             .into_shape_with_order((p, 2 * self.t_obs, self.quarter, self.quarter))
             .map_err(|e| Error::invalid("k-net hidden", e.to_string()))?;
-        let x = self.deconv1.forward_with(hidden.view(), true)?;
-        self.deconv2.forward(x.view())
+        self.deconv1.forward_with(hidden.view(), true)
+    }
+
+    /// The last layer, ConvT(4, 2, `T_obs`).
+    pub fn last_layer(&self) -> &ConvTranspose2d {
+        &self.deconv2
     }
 }
