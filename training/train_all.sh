@@ -13,19 +13,20 @@ extra=()
 [ -n "$MAX_MINUTES" ] && extra+=(--max-minutes "$MAX_MINUTES")
 export PYTHONPATH="crates/visionnet-py/python:training${PYTHONPATH:+:$PYTHONPATH}"
 
-# model   epochs   learning-rate schedule
+# model   epochs   learning-rate schedule   augmentation (reverse: --reverse, time reversal)
 recipes="
-general   2        cosine
-eth       2        cosine
-hotel     1        cosine
-univ      8        cosine
-zara1     2        cosine
-zara2     2        cosine
+general   2        cosine                   none
+eth       2        cosine                   none
+hotel     1        cosine                   none
+univ      8        cosine                   reverse
+zara1     2        cosine                   reverse
+zara2     2        cosine                   none
 "
-while read -r fold epochs schedule; do
+while read -r fold epochs schedule augmentation; do
     [ -z "$fold" ] && continue
     sched=()
     [ "$schedule" = cosine ] && sched=(--lr-final 1e-4)
+    [ "$augmentation" = reverse ] && sched+=(--reverse)
     out=weights/visionnet-compact-$fold.safetensors
     [ "$fold" = general ] && out=weights/visionnet-compact.safetensors
     python3 -m visionnet_ref.train --fold "$fold" --epochs "$epochs" --stride 4 --val-stride 10 \
