@@ -16,7 +16,7 @@ export PYTHONPATH="crates/visionnet-py/python:training${PYTHONPATH:+:$PYTHONPATH
 # model   epochs   learning-rate schedule   augmentation (reverse: --reverse, time reversal)
 recipes="
 general   2        cosine                   none
-eth       2        cosine                   none
+eth       2        cosine                   reverse
 hotel     1        cosine                   none
 univ      8        cosine                   reverse
 zara1     2        cosine                   reverse
