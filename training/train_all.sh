@@ -17,7 +17,7 @@ export PYTHONPATH="crates/visionnet-py/python:training${PYTHONPATH:+:$PYTHONPATH
 recipes="
 general   2        cosine                   none
 eth       2        cosine                   reverse
-hotel     1        cosine                   none
+hotel     1        cosine                   reverse
 univ      8        cosine                   reverse
 zara1     2        cosine                   reverse
 zara2     2        cosine                   none
