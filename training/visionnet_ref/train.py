@@ -144,7 +144,8 @@ def main(argv=None) -> int:
             "trained": True, "dataset": "eth_ucy", "fold": args.fold, "preset": args.preset,
             "epochs": round(state["step"] / per_epoch, 3), "batches": state["step"], "batch": args.batch,
             "window_stride": args.stride, "lr": args.lr, "lr_final": args.lr_final, "seed": args.seed,
-            "flip": args.flip, "reverse": args.reverse, "objective": f"{cfg.alpha} L_r + {cfg.beta} L_d + {cfg.lambda_ce} L_ce"
+            "flip": args.flip, "reverse": args.reverse,
+            "objective": f"{cfg.alpha} L_r + {cfg.beta} L_d + {cfg.lambda_ce} L_ce"
                          + (f" + {args.lambda_sa} L_sa" if args.lambda_sa > 0 else ""),
             "train_files": [f.name for f in train_files], "val_files": [f.name for f in val_files],
             "final_losses": state["history"][-1]["losses"] if state["history"] else None,
