@@ -15,7 +15,7 @@ export PYTHONPATH="crates/visionnet-py/python:training${PYTHONPATH:+:$PYTHONPATH
 
 # model   epochs   learning-rate schedule   augmentation (reverse: --reverse, time reversal)
 recipes="
-general   2        cosine                   none
+general   2        cosine                   reverse
 eth       2        cosine                   reverse
 hotel     1        cosine                   reverse
 univ      8        cosine                   reverse
