@@ -58,9 +58,6 @@ const DIRECT_MIN_WIDTH: usize = 16;
 /// the multiply-adds they save.
 const WINOGRAD_MIN_CIN: usize = 32;
 
-/// Narrowest (even) image the Winograd path takes: 16 tiles of 2 columns per register.
-const WINOGRAD_MIN_WIDTH: usize = 32;
-
 impl Conv2d {
     /// Builds the layer; `name` (e.g. the PyTorch `state_dict` prefix) appears in every error.
     pub fn new(
@@ -185,23 +182,24 @@ impl Conv2d {
             .ok_or_else(|| Error::invalid(&self.name, "input is not contiguous"))?;
         #[cfg(target_arch = "x86_64")]
         if let Some(packed) = &self.winograd {
-            if h % 2 == 0 && w % 2 == 0 && w >= WINOGRAD_MIN_WIDTH {
-                // SAFETY: AVX-512F was checked when `packed` was built, for this layer's
-                // `cin` and `cout`; `x` is `n` contiguous `[cin, h, w]` images, `h` even.
-                let out = unsafe {
-                    super::winograd::forward(
-                        super::winograd::Form::Conv3x3,
-                        packed,
-                        self.bias.as_deref(),
-                        x,
-                        n,
-                        self.cin,
-                        self.cout,
-                        h,
-                        w,
-                        relu,
-                    )
-                };
+            // SAFETY: AVX-512F was checked when `packed` was built, for this layer's `cin`
+            // and `cout`; `x` is `n` contiguous `[cin, h, w]` images. `None`: a shape the
+            // Winograd path does not take.
+            let out = unsafe {
+                super::winograd::forward(
+                    super::winograd::Form::Conv3x3,
+                    packed,
+                    self.bias.as_deref(),
+                    x,
+                    n,
+                    self.cin,
+                    self.cout,
+                    h,
+                    w,
+                    relu,
+                )
+            };
+            if let Some(out) = out {
                 return Array4::from_shape_vec((n, self.cout, ho, wo), out)
                     .map_err(|e| Error::invalid(&self.name, e.to_string()));
             }

@@ -48,9 +48,6 @@ const WINOGRAD_MIN_CIN: usize = 16;
 /// is a large share of the work).
 const WINOGRAD_MIN_COUT: usize = 32;
 
-/// Narrowest (even) input the Winograd sub-pixel path takes: 16 tiles of 2 columns.
-const WINOGRAD_MIN_WIDTH: usize = 32;
-
 /// Input taps of ConvTranspose(4, 2, 1) for output parity `a`: `(input offset, kernel index)`.
 /// `out[2m + a] += w[k] * x[m + offset]`, from `2 * iy - 1 + k = 2m + a`.
 const SUBPIXEL_TAPS: [[(isize, usize); 2]; 2] = [[(-1, 3), (0, 1)], [(0, 2), (1, 0)]];
@@ -229,23 +226,24 @@ impl ConvTranspose2d {
             .ok_or_else(|| Error::invalid(&self.name, "input is not contiguous"))?;
         #[cfg(target_arch = "x86_64")]
         if let Some(packed) = &self.subpixel_winograd {
-            if h % 2 == 0 && w % 2 == 0 && w >= WINOGRAD_MIN_WIDTH {
-                // SAFETY: AVX-512F was checked when `packed` was built, for this layer's
-                // `cin` and `cout`; `x` is `n` contiguous `[cin, h, w]` images, `h` even.
-                let out = unsafe {
-                    super::winograd::forward(
-                        super::winograd::Form::Subpixel,
-                        packed,
-                        self.bias.as_deref(),
-                        x,
-                        n,
-                        self.cin,
-                        self.cout,
-                        h,
-                        w,
-                        relu,
-                    )
-                };
+            // SAFETY: AVX-512F was checked when `packed` was built, for this layer's `cin`
+            // and `cout`; `x` is `n` contiguous `[cin, h, w]` images. `None`: a shape the
+            // Winograd path does not take.
+            let out = unsafe {
+                super::winograd::forward(
+                    super::winograd::Form::Subpixel,
+                    packed,
+                    self.bias.as_deref(),
+                    x,
+                    n,
+                    self.cin,
+                    self.cout,
+                    h,
+                    w,
+                    relu,
+                )
+            };
+            if let Some(out) = out {
                 return Array4::from_shape_vec((n, self.cout, ho, wo), out)
                     .map_err(|e| Error::invalid(&self.name, e.to_string()));
             }

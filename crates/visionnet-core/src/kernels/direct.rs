@@ -79,6 +79,38 @@ pub(crate) fn pack_subpixel(
     packed
 }
 
+/// The lanes of `a` and `b` interleaved: `(a0 b0 a1 b1 … a7 b7, a8 b8 … a15 b15)`.
+///
+/// # Safety
+/// AVX-512F must be available.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+pub(crate) unsafe fn interleave(a: __m512, b: __m512) -> (__m512, __m512) {
+    let lo = _mm512_setr_epi32(0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23);
+    let hi = _mm512_setr_epi32(8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31);
+    (
+        _mm512_permutex2var_ps(a, lo, b),
+        _mm512_permutex2var_ps(a, hi, b),
+    )
+}
+
+/// The even and odd lanes of the 32 values `a ‖ b`: `(x0 x2 … x30, x1 x3 … x31)`.
+///
+/// # Safety
+/// AVX-512F must be available.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+pub(crate) unsafe fn split_parity(a: __m512, b: __m512) -> (__m512, __m512) {
+    let even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
+    let odd = _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
+    (
+        _mm512_permutex2var_ps(a, even, b),
+        _mm512_permutex2var_ps(a, odd, b),
+    )
+}
+
 /// Lanes `lo..hi` (clamped to `0..16`) set.
 #[inline(always)]
 pub(crate) fn lane_mask(lo: isize, hi: isize) -> u16 {
@@ -208,21 +240,14 @@ pub(crate) fn pack_rows(
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn deinterleave(src: &[f32], odd: &mut [f32], even: &mut [f32]) {
-    let idx_even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
-    let idx_odd = _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
     assert!(odd.len() >= src.len() / 2 && even.len() >= src.len().div_ceil(2));
     let mut i = 0;
     while i + 32 <= src.len() {
         let a = _mm512_loadu_ps(src.as_ptr().add(i));
         let b = _mm512_loadu_ps(src.as_ptr().add(i + 16));
-        _mm512_storeu_ps(
-            even.as_mut_ptr().add(i / 2),
-            _mm512_permutex2var_ps(a, idx_even, b),
-        );
-        _mm512_storeu_ps(
-            odd.as_mut_ptr().add(i / 2),
-            _mm512_permutex2var_ps(a, idx_odd, b),
-        );
+        let (e, o) = split_parity(a, b);
+        _mm512_storeu_ps(even.as_mut_ptr().add(i / 2), e);
+        _mm512_storeu_ps(odd.as_mut_ptr().add(i / 2), o);
         i += 32;
     }
     for (j, &x) in src.iter().enumerate().skip(i) {
@@ -392,8 +417,6 @@ pub(crate) unsafe fn subpixel_rows<const CB: usize>(
     let pitch = g.pitch();
     let wo = 2 * w;
     let out_plane = 4 * hw;
-    let idx_lo = _mm512_setr_epi32(0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23);
-    let idx_hi = _mm512_setr_epi32(8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31);
     let zero = _mm512_setzero_ps();
     for m in rows {
         let mut j0 = 0;
@@ -432,8 +455,7 @@ pub(crate) unsafe fn subpixel_rows<const CB: usize>(
             let m_lo = lane_mask(0, valid);
             let m_hi = lane_mask(0, valid - 16);
             for c in 0..CB {
-                let mut lo = _mm512_permutex2var_ps(even[c], idx_lo, odd[c]);
-                let mut hi = _mm512_permutex2var_ps(even[c], idx_hi, odd[c]);
+                let (mut lo, mut hi) = interleave(even[c], odd[c]);
                 if relu {
                     lo = _mm512_max_ps(lo, zero);
                     hi = _mm512_max_ps(hi, zero);

@@ -22,7 +22,7 @@
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
 
-use super::direct::{channel_blocks, lane_mask};
+use super::direct::{channel_blocks, interleave, lane_mask, split_parity};
 
 /// Transform components per tile (`4 x 4`).
 pub(crate) const COMPONENTS: usize = 16;
@@ -78,17 +78,11 @@ unsafe fn load_cols(row: *const f32, c0: isize, w: usize) -> __m512 {
 #[target_feature(enable = "avx512f")]
 #[inline]
 unsafe fn tile_columns(row: *const f32, c: isize, w: usize) -> [__m512; 4] {
-    let even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
-    let odd = _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
-    let (a0, a1) = (load_cols(row, c - 1, w), load_cols(row, c + 15, w));
-    let (b0, b1) = (load_cols(row, c, w), load_cols(row, c + 16, w));
-    let (e0, e1) = (load_cols(row, c + 2, w), load_cols(row, c + 18, w));
-    [
-        _mm512_permutex2var_ps(a0, even, a1), // x[2 tx - 1]
-        _mm512_permutex2var_ps(b0, even, b1), // x[2 tx]
-        _mm512_permutex2var_ps(b0, odd, b1),  // x[2 tx + 1]
-        _mm512_permutex2var_ps(e0, even, e1), // x[2 tx + 2]
-    ]
+    let (left, _) = split_parity(load_cols(row, c - 1, w), load_cols(row, c + 15, w));
+    let (mid_even, mid_odd) = split_parity(load_cols(row, c, w), load_cols(row, c + 16, w));
+    let (right, _) = split_parity(load_cols(row, c + 2, w), load_cols(row, c + 18, w));
+    // x[2 tx - 1], x[2 tx], x[2 tx + 1], x[2 tx + 2]
+    [left, mid_even, mid_odd, right]
 }
 
 /// `V = Bᵀ d B` of the 16 tiles `tx0..tx0 + 16` of tile row `ty`, input channels
@@ -216,8 +210,6 @@ pub(crate) unsafe fn output_transform<const CB: usize>(
     relu: bool,
 ) {
     let zero = _mm512_setzero_ps();
-    let idx_lo = _mm512_setr_epi32(0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23);
-    let idx_hi = _mm512_setr_epi32(8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31);
     let valid = 2 * tiles as isize;
     let (m_lo, m_hi) = (lane_mask(0, valid), lane_mask(0, valid - 16));
     for c in 0..CB {
@@ -242,8 +234,7 @@ pub(crate) unsafe fn output_transform<const CB: usize>(
                 *yq = if relu { _mm512_max_ps(val, zero) } else { val };
             }
             // Columns 2 tx and 2 tx + 1 interleaved: one contiguous row of 2 x 16 outputs.
-            let lo = _mm512_permutex2var_ps(y[0], idx_lo, y[1]);
-            let hi = _mm512_permutex2var_ps(y[0], idx_hi, y[1]);
+            let (lo, hi) = interleave(y[0], y[1]);
             let dst = out.add(c * h * w + (2 * ty + p) * w + 2 * tx0);
             _mm512_mask_storeu_ps(dst, m_lo, lo);
             _mm512_mask_storeu_ps(dst.wrapping_add(16), m_hi, hi);
@@ -401,8 +392,6 @@ pub(crate) unsafe fn subpixel_output_transform<const CB: usize>(
     relu: bool,
 ) {
     let zero = _mm512_setzero_ps();
-    let idx_lo = _mm512_setr_epi32(0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23);
-    let idx_hi = _mm512_setr_epi32(8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31);
     let pairs_lo = _mm512_setr_epi64(0, 8, 1, 9, 2, 10, 3, 11);
     let pairs_hi = _mm512_setr_epi64(4, 12, 5, 13, 6, 14, 7, 15);
     let wo = 2 * w;
@@ -436,14 +425,8 @@ pub(crate) unsafe fn subpixel_output_transform<const CB: usize>(
                 // Output row 4 ty + 2 p + a, columns 4 t + 2 q + b: interleave the four
                 // (q, b) vectors lane by lane.
                 let (f0, f1, f2, f3) = (y[a][0][p][0], y[a][1][p][0], y[a][0][p][1], y[a][1][p][1]);
-                let (a_lo, a_hi) = (
-                    _mm512_permutex2var_ps(f0, idx_lo, f1),
-                    _mm512_permutex2var_ps(f0, idx_hi, f1),
-                );
-                let (b_lo, b_hi) = (
-                    _mm512_permutex2var_ps(f2, idx_lo, f3),
-                    _mm512_permutex2var_ps(f2, idx_hi, f3),
-                );
+                let (a_lo, a_hi) = interleave(f0, f1);
+                let (b_lo, b_hi) = interleave(f2, f3);
                 let pd = |x: __m512, i: __m512i, z: __m512| {
                     _mm512_castpd_ps(_mm512_permutex2var_pd(
                         _mm512_castps_pd(x),
@@ -514,10 +497,14 @@ impl Form {
 /// Input rows per task (8 tile rows).
 const BAND_ROWS: usize = 16;
 
-/// Runs `form` on `n` images `x` `[n, cin, h, w]` (`h`, `w` even) with the weights `packed`
-/// by [`pack_winograd`] or [`pack_subpixel_winograd`]: one task per (image, band of
+/// Narrowest (even) image [`forward`] takes: 16 tiles of 2 columns per register.
+const MIN_WIDTH: usize = 32;
+
+/// Runs `form` on `n` images `x` `[n, cin, h, w]` with the weights `packed` by
+/// [`pack_winograd`] or [`pack_subpixel_winograd`]: one task per (image, band of
 /// [`BAND_ROWS`] input rows); per 16 tiles of a tile row and chunk of input channels, one
-/// input transform shared by every channel block.
+/// input transform shared by every channel block. `None` (nothing done) unless `h` and `w`
+/// are even and `w >= MIN_WIDTH`: the caller then takes another path.
 ///
 /// # Safety
 /// AVX-512F must be available; `x` must hold `n * cin * h * w` floats, `packed` the packing
@@ -535,7 +522,10 @@ pub(crate) unsafe fn forward(
     h: usize,
     w: usize,
     relu: bool,
-) -> Vec<f32> {
+) -> Option<Vec<f32>> {
+    if !h.is_multiple_of(2) || !w.is_multiple_of(2) || w < MIN_WIDTH {
+        return None;
+    }
     use super::direct::dispatch_block;
     use super::SharedMut;
     use rayon::prelude::*;
@@ -615,5 +605,5 @@ pub(crate) unsafe fn forward(
     });
     // SAFETY: the tasks wrote every element of the `len` outputs.
     unsafe { out.set_len(len) };
-    out
+    Some(out)
 }
