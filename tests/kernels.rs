@@ -192,13 +192,31 @@ fn conv_transpose2d_matches_pytorch() -> Result<()> {
             fx.param(&case, "stride")?,
             fx.param(&case, "padding")?,
         )?;
+        let input = fx.t4(&case, "input")?;
         let want = fx.t4(&case, "output")?;
-        let got = deconv.forward(fx.t4(&case, "input")?.view())?;
+        let got = deconv.forward(input.view())?;
         assert_close(
             &case,
             got.shape(),
             want.shape(),
             max_abs_diff(&got, &want),
+            TOL,
+        );
+        // `output_at`, the one-cell form the interaction network uses for `K_b`, at every
+        // cell, to the same tolerance.
+        let (_, cin, h, w) = input.dim();
+        let x = input.as_slice().unwrap();
+        let mut err = 0.0f32;
+        for ((img, co, y, xo), &v) in want.indexed_iter() {
+            let image = &x[img * cin * h * w..(img + 1) * cin * h * w];
+            err = err.max((deconv.output_at(image, h, w, co, y, xo) - v).abs());
+        }
+        assert!(!want.is_empty(), "{case}: empty case");
+        assert_close(
+            &format!("{case} output_at"),
+            want.shape(),
+            want.shape(),
+            err,
             TOL,
         );
     }
@@ -374,35 +392,6 @@ fn sgemm_matches_naive_and_accumulates() {
             assert!((c2[i * ldc + j] + 1.0 - c[i * ldc + j]).abs() < 1e-5);
         }
     }
-}
-
-/// `output_at`, the one-cell form the interaction network uses for `K_b`, gives every cell
-/// of PyTorch's output (to the same tolerance as the whole-map forward).
-#[test]
-fn conv_transpose2d_output_at_matches_pytorch_at_every_cell() -> Result<()> {
-    let fx = Fixture::load()?;
-    for case in fx.cases("deconv") {
-        let deconv = ConvTranspose2d::new(
-            &case,
-            fx.t4(&case, "weight")?,
-            fx.bias(&case)?,
-            fx.param(&case, "stride")?,
-            fx.param(&case, "padding")?,
-        )?;
-        let input = fx.t4(&case, "input")?;
-        let want = fx.t4(&case, "output")?;
-        let (n, cin, h, w) = input.dim();
-        let (_, cout, ho, wo) = want.dim();
-        let x = input.as_slice().unwrap();
-        let mut err = 0.0f32;
-        for ((img, co, y, xo), &v) in want.indexed_iter() {
-            let image = &x[img * cin * h * w..(img + 1) * cin * h * w];
-            err = err.max((deconv.output_at(image, h, w, co, y, xo) - v).abs());
-        }
-        assert!(n * cout * ho * wo > 0, "{case}: empty case");
-        assert_close(&case, want.shape(), want.shape(), err, TOL);
-    }
-    Ok(())
 }
 
 fn lcg(seed: u64, len: usize) -> Vec<f32> {
