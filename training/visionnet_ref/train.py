@@ -8,6 +8,9 @@ the model is evaluated on the fold's `val/` split by the Rust engine (`visionnet
 and the best by ADE is exported to `--out`. A checkpoint is written every
 `--checkpoint-minutes` to `--run-dir`; `--resume` goes on from it; `--max-minutes` pauses a run
 cleanly (checkpoint written) so that long trainings spread over several sessions.
+`--resume` with a larger `--epochs` takes a run on past its end: the cosine schedule is then
+recomputed over the new length (a warm restart), recorded as `extended` in the metadata, and
+the file is exported again only when val beats the run's best so far.
 """
 
 from __future__ import annotations
@@ -137,6 +140,12 @@ def main(argv=None) -> int:
         opt.load_state_dict(ck["optim"])
         state = ck["state"]
         torch.set_rng_state(ck["rng"])
+        before = ck.get("args", {}).get("epochs")
+        if before is not None and before != args.epochs:
+            # A finished (or paused) run taken on to a new length: the cosine schedule is
+            # recomputed over the new total from here on (a warm restart when it had ended).
+            state.setdefault("extended", []).append(
+                {"from_epochs": before, "to_epochs": args.epochs, "at_batch": state["step"]})
         print(f"resumed at batch {state['step']} of {total_batches}", file=sys.stderr)
 
     def training_meta(extra=None):
@@ -149,7 +158,8 @@ def main(argv=None) -> int:
                          + (f" + {args.lambda_sa} L_sa" if args.lambda_sa > 0 else ""),
             "train_files": [f.name for f in train_files], "val_files": [f.name for f in val_files],
             "final_losses": state["history"][-1]["losses"] if state["history"] else None,
-            "elapsed_s": round(state["elapsed_s"], 1), **(extra or {}),
+            "elapsed_s": round(state["elapsed_s"], 1),
+            **({"extended": state["extended"]} if state.get("extended") else {}), **(extra or {}),
         }
 
     def save_checkpoint():
