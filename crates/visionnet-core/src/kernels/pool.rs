@@ -47,16 +47,50 @@ pub fn max_over_agents(
         out.par_chunks_mut(plane)
             .zip(rows_of.par_iter())
             .for_each(|(dst, rows)| {
-                for &row in rows {
-                    for (d, &v) in dst.iter_mut().zip(&src[row * plane..(row + 1) * plane]) {
-                        // NaN propagates, as in torch.
-                        if v > *d || v.is_nan() {
-                            *d = v;
+                // In an AVX-512 frame the select below is 16 lanes of compare and blend.
+                super::wide(|| {
+                    for &row in rows {
+                        for (d, &v) in dst.iter_mut().zip(&src[row * plane..(row + 1) * plane]) {
+                            // NaN propagates, as in torch.
+                            *d = if v > *d || v.is_nan() { v } else { *d };
                         }
                     }
-                }
+                })
             });
     }
     Array4::from_shape_vec((n_targets, c, h, w), out)
         .map_err(|e| Error::invalid("max_over_agents", e.to_string()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::max_over_agents;
+    use ndarray::Array4;
+
+    #[test]
+    fn max_is_over_each_targets_rows_from_zero_and_propagates_nan() {
+        // 3 pairs of 1 x 2 x 17 maps (17 = one full 16-lane block and a tail), 3 targets:
+        // target 0 has rows 0 and 2, target 1 none, target 2 row 1.
+        let mut maps = Array4::<f32>::from_shape_fn((3, 1, 2, 17), |(p, _, y, x)| {
+            (p as f32 - 0.5) * (1.0 + (y * 17 + x) as f32) * if x % 2 == 0 { 1.0 } else { -1.0 }
+        });
+        maps[[2, 0, 1, 16]] = f32::NAN;
+        maps[[0, 0, 0, 3]] = f32::NAN;
+        let out = max_over_agents(maps.view(), &[0, 2, 0], 3).unwrap();
+        for y in 0..2 {
+            for x in 0..17 {
+                let nan = (y, x) == (1, 16) || (y, x) == (0, 3);
+                let want = maps[[0, 0, y, x]].max(maps[[2, 0, y, x]]).max(0.0);
+                let got = out[[0, 0, y, x]];
+                assert!(
+                    if nan { got.is_nan() } else { got == want },
+                    "target 0 at ({y}, {x}): {got}"
+                );
+                assert_eq!(out[[1, 0, y, x]], 0.0);
+                assert_eq!(out[[2, 0, y, x]], maps[[1, 0, y, x]].max(0.0));
+            }
+        }
+        assert!(max_over_agents(maps.view(), &[0, 3, 0], 3).is_err());
+        assert!(max_over_agents(maps.view(), &[0, 0], 3).is_err());
+    }
 }
