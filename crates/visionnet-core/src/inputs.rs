@@ -88,19 +88,33 @@ impl NetworkInputs {
     }
 }
 
-/// An error naming `name` if any value of `a` is NaN or infinite. Contiguous arrays are
-/// scanned in branch-free chunks (the scan vectorises); others element by element.
-fn finite<D: ndarray::Dimension>(name: &str, a: ndarray::ArrayView<f32, D>) -> Result<()> {
+/// An error naming `name` and the index of the first NaN or infinite value of `a`, if any.
+/// Contiguous arrays are scanned in branch-free chunks (the scan vectorises, 16 lanes in an
+/// AVX-512 frame); others element by element.
+fn finite<D: ndarray::Dimension>(name: &str, a: ndarray::ArrayView<f32, D>) -> Result<()>
+where
+    D::Pattern: std::fmt::Debug,
+{
     const EXP: u32 = 0x7f80_0000;
     let bad = match a.as_slice_memory_order() {
-        Some(values) => values.chunks(256).any(|c| {
-            c.iter()
-                .fold(false, |acc, v| acc | (v.to_bits() & EXP == EXP))
+        Some(values) => crate::kernels::wide(|| {
+            values.chunks(256).any(|c| {
+                c.iter()
+                    .fold(false, |acc, v| acc | (v.to_bits() & EXP == EXP))
+            })
         }),
         None => a.iter().any(|v| !v.is_finite()),
     };
     if bad {
-        Err(Error::invalid(name, "contains NaN or infinity"))
+        let at = a
+            .indexed_iter()
+            .find(|(_, v)| !v.is_finite())
+            .map(|(i, _)| format!(" (at index {i:?})"))
+            .unwrap_or_default();
+        Err(Error::invalid(
+            name,
+            format!("contains NaN or infinity{at}"),
+        ))
     } else {
         Ok(())
     }
@@ -119,8 +133,11 @@ mod tests {
                 v[at] = bad;
                 let a = Array2::from_shape_vec((10, 100), v.clone()).unwrap();
                 let err = finite("basic_dis", a.view()).unwrap_err().to_string();
+                let index = format!("(at index ({}, {}))", at / 100, at % 100);
                 assert!(
-                    err.contains("basic_dis") && err.contains("NaN or infinity"),
+                    err.contains("basic_dis")
+                        && err.contains("NaN or infinity")
+                        && err.contains(&index),
                     "{err}"
                 );
                 let f = Array2::from_shape_vec((10, 100).f(), v).unwrap();
