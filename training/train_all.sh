@@ -13,22 +13,32 @@ extra=()
 [ -n "$MAX_MINUTES" ] && extra+=(--max-minutes "$MAX_MINUTES")
 export PYTHONPATH="crates/visionnet-py/python:training${PYTHONPATH:+:$PYTHONPATH}"
 
-# model   epochs   learning-rate schedule   augmentation (reverse: --reverse, time reversal)
+# model   epochs   learning-rate schedule   augmentation (reverse: --reverse, time reversal)   then
+# "then": a later run taking the finished one on to that many epochs (--epochs N --resume: the
+# cosine is recomputed over the new length, a warm restart); the file is exported again only
+# where val beats the run's best so far. "-": none.
 recipes="
-general   2        cosine                   reverse
-eth       2        cosine                   reverse
-hotel     1        cosine                   reverse
-univ      8        cosine                   reverse
-zara1     2        cosine                   reverse
-zara2     2        cosine                   none
+general   2        cosine                   reverse                                            -
+eth       2        cosine                   reverse                                            4
+hotel     1        cosine                   reverse                                            -
+univ      8        cosine                   reverse                                            -
+zara1     2        cosine                   reverse                                            -
+zara2     2        cosine                   none                                               -
 "
-while read -r fold epochs schedule augmentation; do
+while read -r fold epochs schedule augmentation then; do
     [ -z "$fold" ] && continue
     sched=()
     [ "$schedule" = cosine ] && sched=(--lr-final 1e-4)
     [ "$augmentation" = reverse ] && sched+=(--reverse)
     out=weights/visionnet-compact-$fold.safetensors
     [ "$fold" = general ] && out=weights/visionnet-compact.safetensors
-    python3 -m visionnet_ref.train --fold "$fold" --epochs "$epochs" --stride 4 --val-stride 10 \
-        --threads "$THREADS" --checkpoint-minutes 4 --out "$out" --resume "${sched[@]}" "${extra[@]}" < /dev/null
+    for total in "$epochs" ${then/-/}; do
+        rc=0
+        python3 -m visionnet_ref.train --fold "$fold" --epochs "$total" --stride 4 --val-stride 10 \
+            --threads "$THREADS" --checkpoint-minutes 4 --out "$out" --resume "${sched[@]}" "${extra[@]}" \
+            < /dev/null || rc=$?
+        # 75: paused by MAX_MINUTES; the next call of this script goes on from here.
+        [ "$rc" = 75 ] && { echo "$fold paused at $total epochs; run this script again to go on"; exit 0; }
+        [ "$rc" = 0 ] || exit "$rc"
+    done
 done <<< "$recipes"

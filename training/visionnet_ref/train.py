@@ -7,7 +7,7 @@ Adam on `L + lambda_ce L_ce` (SPEC §6). After every epoch (and every `--val-eve
 the model is evaluated on the fold's `val/` split by the Rust engine (`visionnet_py.evaluate`),
 and the best by ADE is exported to `--out`. A checkpoint is written every
 `--checkpoint-minutes` to `--run-dir`; `--resume` goes on from it; `--max-minutes` pauses a run
-cleanly (checkpoint written) so that long trainings spread over several sessions.
+cleanly (checkpoint written; exit status 75) so that long trainings spread over several sessions.
 `--resume` with a larger `--epochs` takes a run on past its end: the cosine schedule is then
 recomputed over the new length (a warm restart), recorded as `extended` in the metadata, and
 the file is exported again only when val beats the run's best so far.
@@ -36,6 +36,9 @@ from .model import VisionNet
 from .splits import fold_files
 
 REPO = Path(__file__).resolve().parents[2]
+
+
+PAUSED = 75  # exit status of a run paused by --max-minutes (EX_TEMPFAIL: run again to go on)
 
 
 def parse_args(argv=None):
@@ -141,7 +144,7 @@ def main(argv=None) -> int:
         state = ck["state"]
         torch.set_rng_state(ck["rng"])
         before = ck.get("args", {}).get("epochs")
-        if before is not None and before != args.epochs:
+        if before is not None and args.epochs > before:
             # A finished (or paused) run taken on to a new length: the cosine schedule is
             # recomputed over the new total from here on (a warm restart when it had ended).
             state.setdefault("extended", []).append(
@@ -231,7 +234,7 @@ def main(argv=None) -> int:
             if args.max_minutes is not None and time.time() - t_start > args.max_minutes * 60:
                 save_checkpoint()
                 print(f"\npaused at batch {state['step']} of {total_batches}; go on with --resume", file=sys.stderr)
-                return 0
+                return PAUSED
     save_checkpoint()
     best = state["best"]
     print(f"\ndone: best val ADE {best['val_ade']:.3f} FDE {best['val_fde']:.3f} at {best['epoch']} epochs -> "
