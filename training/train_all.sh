@@ -18,11 +18,11 @@ export PYTHONPATH="crates/visionnet-py/python:training${PYTHONPATH:+:$PYTHONPATH
 # cosine is recomputed over the new length, a warm restart); the file is exported again only
 # where val beats the run's best so far. "-": none.
 recipes="
-general   2        cosine                   reverse                                            -
+general   2        cosine                   reverse                                            4
 eth       2        cosine                   reverse                                            4
-hotel     1        cosine                   reverse                                            -
+hotel     1        cosine                   reverse                                            2
 univ      8        cosine                   reverse                                            -
-zara1     2        cosine                   reverse                                            -
+zara1     2        cosine                   reverse                                            4
 zara2     2        cosine                   none                                               -
 "
 while read -r fold epochs schedule augmentation then; do
