@@ -6,6 +6,7 @@ A split is a list of tracks files (`splits.fold_files`).
 
 from __future__ import annotations
 
+import math
 import random
 from pathlib import Path
 
@@ -63,9 +64,9 @@ class Batches:
     fixed by (seed, epoch), so training can resume at any batch."""
 
     def __init__(self, windows: list[dict], config: dict, batch: int, seed: int, flip: bool = False,
-                 reverse: bool = False):
+                 reverse: bool = False, scale: float = 1.0):
         self.windows, self.config, self.batch, self.seed = windows, config, batch, seed
-        self.flip, self.reverse = flip, reverse
+        self.flip, self.reverse, self.scale = flip, reverse, scale
         self.t_obs = config["t_obs"]
 
     def epoch(self, epoch: int, start: int = 0):
@@ -91,13 +92,18 @@ class Batches:
         flips = [rng.random() < 0.5 for _ in range(len(plan))]
         # Drawn after the flips so that a run without --reverse keeps its data order and flips.
         reverses = [rng.random() < 0.5 for _ in range(len(plan))]
+        # Drawn last, for the same reason: log-uniform in [1 / scale, scale].
+        log_s = math.log(self.scale)
+        scales = [math.exp(rng.uniform(-log_s, log_s)) for _ in range(len(plan))]
         for k in range(start, len(plan)):
-            yield k, len(plan), self._make(plan[k], flips[k] and self.flip, reverses[k] and self.reverse)
+            yield k, len(plan), self._make(plan[k], flips[k] and self.flip, reverses[k] and self.reverse,
+                                           scales[k] if self.scale != 1.0 else 1.0)
 
-    def _make(self, items, flip: bool, reverse: bool = False) -> dict[str, torch.Tensor]:
+    def _make(self, items, flip: bool, reverse: bool = False, scale: float = 1.0) -> dict[str, torch.Tensor]:
         """Rasterises one batch. `flip` mirrors the scene (y -> -y); `reverse` plays each window
         backwards in time (every agent is present in all of a window's frames, so the reversed
-        window is a window too: its last frames become the observed ones)."""
+        window is a window too: its last frames become the observed ones); `scale` multiplies
+        every position (so every speed and spacing) by that factor, widths unchanged."""
         parts = []
         for w, keep in items:
             win = self.windows[w]
@@ -106,6 +112,8 @@ class Batches:
                 pos = pos * np.array([1.0, -1.0])
             if reverse:
                 pos = pos[:, ::-1]
+            if scale != 1.0:
+                pos = pos * scale
             r = vp.rasterize(np.ascontiguousarray(pos[:, : self.t_obs]),
                              future=np.ascontiguousarray(pos[:, self.t_obs:]),
                              widths=win["widths"], config=self.config)

@@ -16,6 +16,7 @@ the file is exported again only when val beats the run's best so far.
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import json
 import os
@@ -62,6 +63,12 @@ def parse_args(argv=None):
     ap.add_argument("--no-noise-dis", action="store_true")
     ap.add_argument("--flip", action="store_true", help="mirror half the batches (y -> -y)")
     ap.add_argument("--reverse", action="store_true", help="play half the batches backwards in time")
+    ap.add_argument("--scale", type=float, default=1.0,
+                    help="multiply each batch's positions (so its speeds) by a factor drawn log-uniformly "
+                         "in [1/S, S] (1: off)")
+    ap.add_argument("--ema", type=float, default=0.0,
+                    help="validate and export an exponential moving average of the weights with this "
+                         "decay per batch, e.g. 0.995 (0: off)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--val-every", type=int, default=0, help="also validate every N batches")
     ap.add_argument("--checkpoint-minutes", type=float, default=5.0)
@@ -86,6 +93,7 @@ def val_data_dir(run_dir: Path, files: list[Path]) -> tuple[Path, str]:
 
 
 def validate(model: VisionNet, run_dir: Path, val_dir: tuple[Path, str], stride: int, threads: int, training: dict):
+    was_training = model.training
     model.eval()
     with tempfile.NamedTemporaryFile(suffix=".safetensors", dir=run_dir, delete=False) as tmp:
         path = Path(tmp.name)
@@ -95,7 +103,7 @@ def validate(model: VisionNet, run_dir: Path, val_dir: tuple[Path, str], stride:
                              threads=threads)
     finally:
         path.unlink(missing_ok=True)
-        model.train()
+        model.train(was_training)
     return report["overall"]
 
 
@@ -127,7 +135,12 @@ def main(argv=None) -> int:
     val_files = fold_files(args.data, args.fold, "val")
     windows = load_windows(train_files, cfg.t_obs, cfg.t_pred, args.stride, cfg.width)
     val_dir = val_data_dir(run_dir, val_files)
-    batches = Batches(windows, config, args.batch, args.seed, flip=args.flip, reverse=args.reverse)
+    if args.scale < 1.0:
+        raise SystemExit(f"--scale {args.scale}: must be at least 1")
+    if not 0.0 <= args.ema < 1.0:
+        raise SystemExit(f"--ema {args.ema}: must be in [0, 1)")
+    batches = Batches(windows, config, args.batch, args.seed, flip=args.flip, reverse=args.reverse,
+                      scale=args.scale)
     n_targets = sum(len(w["agent_ids"]) for w in windows)
     per_epoch = (n_targets + args.batch - 1) // args.batch
     total_batches = int(round(args.epochs * per_epoch))
@@ -137,6 +150,7 @@ def main(argv=None) -> int:
     model = VisionNet(cfg)
     opt = torch.optim.Adam(model.parameters(), lr=args.lr)
     state = {"step": 0, "best": None, "history": [], "elapsed_s": 0.0}
+    ck = None
     if args.resume and ckpt_path.exists():
         ck = torch.load(ckpt_path, weights_only=False)
         model.load_state_dict(ck["model"])
@@ -150,6 +164,15 @@ def main(argv=None) -> int:
             state.setdefault("extended", []).append(
                 {"from_epochs": before, "to_epochs": args.epochs, "at_batch": state["step"]})
         print(f"resumed at batch {state['step']} of {total_batches}", file=sys.stderr)
+    # The averaged model (--ema) is what validation scores and export writes. A run taken on
+    # with --ema from a checkpoint without one starts the average at the checkpoint's weights.
+    ema = copy.deepcopy(model).eval() if args.ema > 0 else None
+    if ema is not None:
+        if ck is not None and "ema" in ck:
+            ema.load_state_dict(ck["ema"])
+        else:
+            state.setdefault("ema_from_batch", state["step"])
+    scored = ema if ema is not None else model
 
     def training_meta(extra=None):
         return {
@@ -157,6 +180,8 @@ def main(argv=None) -> int:
             "epochs": round(state["step"] / per_epoch, 3), "batches": state["step"], "batch": args.batch,
             "window_stride": args.stride, "lr": args.lr, "lr_final": args.lr_final, "seed": args.seed,
             "flip": args.flip, "reverse": args.reverse,
+            **({"scale": args.scale} if args.scale != 1.0 else {}),
+            **({"ema": args.ema, "ema_from_batch": state.get("ema_from_batch", 0)} if args.ema else {}),
             "objective": f"{cfg.alpha} L_r + {cfg.beta} L_d + {cfg.lambda_ce} L_ce"
                          + (f" + {args.lambda_sa} L_sa" if args.lambda_sa > 0 else ""),
             "train_files": [f.name for f in train_files], "val_files": [f.name for f in val_files],
@@ -168,13 +193,14 @@ def main(argv=None) -> int:
     def save_checkpoint():
         tmp = ckpt_path.with_suffix(".tmp")
         torch.save({"model": model.state_dict(), "optim": opt.state_dict(), "state": state,
+                    **({"ema": ema.state_dict()} if ema is not None else {}),
                     "rng": torch.get_rng_state(), "args": vars(args) | {"data": str(args.data),
                                                                        "out": str(args.out),
                                                                        "run_dir": str(run_dir)}}, tmp)
         os.replace(tmp, ckpt_path)
 
     def run_validation():
-        overall = validate(model, run_dir, val_dir, args.val_stride, args.threads, training_meta())
+        overall = validate(scored, run_dir, val_dir, args.val_stride, args.threads, training_meta())
         entry = {"step": state["step"], "epoch": round(state["step"] / per_epoch, 3), "val_ade": overall["ade"],
                  "val_fde": overall["fde"], "val_targets": overall["targets"], "losses": running()}
         state["history"].append(entry)
@@ -182,10 +208,11 @@ def main(argv=None) -> int:
         improved = best is None or overall["ade"] < best["val_ade"]
         if improved:
             state["best"] = entry
-            model.eval()
-            export(model, args.out, training_meta({"val_ade": overall["ade"], "val_fde": overall["fde"],
-                                                   "val_stride": args.val_stride}))
-            model.train()
+            was_training = scored.training
+            scored.eval()
+            export(scored, args.out, training_meta({"val_ade": overall["ade"], "val_fde": overall["fde"],
+                                                    "val_stride": args.val_stride}))
+            scored.train(was_training)
         sys.stderr.write(f"\nval @ {entry['epoch']} epochs: ADE {overall['ade']:.3f} FDE {overall['fde']:.3f}"
                          f"{' (best, exported)' if improved else ''}\n")
         (run_dir / "history.json").write_text(json.dumps(state["history"], indent=1))
@@ -217,6 +244,18 @@ def main(argv=None) -> int:
             opt.zero_grad(set_to_none=True)
             loss["total"].backward()
             opt.step()
+            if ema is not None:
+                # Parameters averaged, with the decay warmed up from 0 (so the initial weights
+                # fade out within the first few hundred batches); BatchNorm's running statistics
+                # are already averages and are copied (averaging them again would keep the
+                # initial variance of 1 in, far above the trained 1e-4-scale values).
+                t = state["step"] - state.get("ema_from_batch", 0)
+                d = min(args.ema, (1 + t) / (10 + t))
+                with torch.no_grad():
+                    for e, p in zip(ema.parameters(), model.parameters()):
+                        e.mul_(d).add_(p.detach(), alpha=1.0 - d)
+                    for e, b in zip(ema.buffers(), model.buffers()):
+                        e.copy_(b)
             for name, v in loss.items():
                 sums[name] = sums.get(name, 0.0) + float(v.detach())
             count[0] += 1

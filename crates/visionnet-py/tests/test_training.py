@@ -1,0 +1,62 @@
+"""The training data pipeline of the PyTorch reference (`training/visionnet_ref/data.py`):
+the speed-scale augmentation leaves the data order alone and scales what the rasters see.
+Needs torch (the reference's batches are torch tensors); skipped without it."""
+
+from __future__ import annotations
+
+import math
+import sys
+
+import numpy as np
+import pytest
+from conftest import REPO, straight_scene
+
+torch = pytest.importorskip("torch", reason="PyTorch not installed: training reference skipped")
+sys.path.insert(0, str(REPO / "training"))
+from visionnet_ref.config import preset  # noqa: E402
+from visionnet_ref.data import Batches  # noqa: E402
+
+
+def windows(count: int) -> list[dict]:
+    out = []
+    for k in range(count):
+        pos = straight_scene(3, seed=k, t_future=12)
+        out.append({"positions": pos, "widths": np.full(3, 0.5), "agent_ids": np.arange(3)})
+    return out
+
+
+def config() -> dict:
+    import json
+
+    return json.loads(preset("compact").to_json())
+
+
+def test_scale_one_is_the_default_batches() -> None:
+    wins, cfg = windows(6), config()
+    plain = list(Batches(wins, cfg, batch=4, seed=3, reverse=True).epoch(0))
+    scaled = list(Batches(wins, cfg, batch=4, seed=3, reverse=True, scale=1.0).epoch(0))
+    assert len(plain) == len(scaled)
+    for (_, _, a), (_, _, b) in zip(plain, scaled):
+        for key in a:
+            assert torch.equal(a[key], b[key]), key
+
+
+def test_scale_multiplies_speeds_within_its_range() -> None:
+    wins, cfg = windows(6), config()
+    plain = list(Batches(wins, cfg, batch=4, seed=3).epoch(0))
+    scaled = list(Batches(wins, cfg, batch=4, seed=3, scale=1.5).epoch(0))
+    seen = []
+    for (_, _, a), (_, _, b) in zip(plain, scaled):
+        # Same targets in the same order (the factors are drawn after everything else); the
+        # neighbour pairs may differ, as scaled neighbours leave or enter the grid.
+        assert a["ogm"].shape == b["ogm"].shape
+        # Each target's own pair; feature 2 is the speed v (SPEC §2), positive on these walks.
+        own_a, own_b = a["features"][a["self_pair"]], b["features"][b["self_pair"]]
+        ratio = (own_b[..., 2] / own_a[..., 2]).flatten()
+        factor = float(ratio.median())
+        assert torch.allclose(ratio, torch.full_like(ratio, factor), rtol=1e-4)
+        assert 1 / 1.5 - 1e-6 <= factor <= 1.5 + 1e-6
+        seen.append(factor)
+    # Log-uniform draws: not all the same, some on each side of 1.
+    assert len({round(f, 6) for f in seen}) > 1
+    assert all(abs(math.log(f)) > 0 for f in seen)
