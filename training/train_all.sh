@@ -14,15 +14,17 @@ extra=()
 export PYTHONPATH="crates/visionnet-py/python:training${PYTHONPATH:+:$PYTHONPATH}"
 
 # model   epochs   learning-rate schedule   augmentation (reverse: --reverse, time reversal)   then
-# "then": a later run taking the finished one on to that many epochs (--epochs N --resume: the
-# cosine is recomputed over the new length, a warm restart); the file is exported again only
-# where val beats the run's best so far. "-": none.
+# "then": the lengths a later run took the finished one on to, comma-separated (--epochs N
+# --resume: the cosine is recomputed over the new length, a warm restart); the file is exported
+# again only where val beats the run's best so far. "-": none. A length written `N+ema` (in
+# the epochs column too) runs with --ema 0.995 (validate and export an average of the weights,
+# started at that point when the run had none).
 recipes="
 general   2        cosine                   reverse                                            4
 eth       2        cosine                   reverse                                            4
 hotel     1        cosine                   reverse                                            2
-univ      8        cosine                   reverse                                            -
-zara1     2        cosine                   reverse                                            4
+univ      8+ema    cosine                   reverse                                            -
+zara1     2        cosine                   reverse                                            4,5+ema
 zara2     2        cosine                   none                                               -
 "
 while read -r fold epochs schedule augmentation then; do
@@ -32,11 +34,15 @@ while read -r fold epochs schedule augmentation then; do
     [ "$augmentation" = reverse ] && sched+=(--reverse)
     out=weights/visionnet-compact-$fold.safetensors
     [ "$fold" = general ] && out=weights/visionnet-compact.safetensors
-    for total in "$epochs" ${then/-/}; do
+    ema=()
+    for stage in "$epochs" ${then//,/ }; do
+        [ "$stage" = - ] && continue
+        total=${stage%+ema}
+        [ "$total" != "$stage" ] && ema=(--ema 0.995)
         rc=0
         python3 -m visionnet_ref.train --fold "$fold" --epochs "$total" --stride 4 --val-stride 10 \
-            --threads "$THREADS" --checkpoint-minutes 4 --out "$out" --resume "${sched[@]}" "${extra[@]}" \
-            < /dev/null || rc=$?
+            --threads "$THREADS" --checkpoint-minutes 4 --out "$out" --resume "${sched[@]}" "${ema[@]}" \
+            "${extra[@]}" < /dev/null || rc=$?
         # 75: paused by MAX_MINUTES; the next call of this script goes on from here.
         [ "$rc" = 75 ] && { echo "$fold paused at $total epochs; run this script again to go on"; exit 0; }
         [ "$rc" = 0 ] || exit "$rc"
