@@ -22,7 +22,7 @@ export PYTHONPATH="crates/visionnet-py/python:training${PYTHONPATH:+:$PYTHONPATH
 recipes="
 general   2        cosine                   reverse                                            4
 eth       2        cosine                   reverse                                            4,5+ema
-hotel     1        cosine                   reverse                                            2
+hotel     1        cosine                   reverse                                            2,3+ema
 univ      8+ema    cosine                   reverse                                            -
 zara1     2        cosine                   reverse                                            4,5+ema
 zara2     2        cosine                   none                                               -
