@@ -20,7 +20,7 @@ export PYTHONPATH="crates/visionnet-py/python:training${PYTHONPATH:+:$PYTHONPATH
 # the epochs column too) runs with --ema 0.995 (validate and export an average of the weights,
 # started at that point when the run had none).
 recipes="
-general   2        cosine                   reverse                                            4
+general   2        cosine                   reverse                                            4,5+ema
 eth       2        cosine                   reverse                                            4,5+ema
 hotel     1        cosine                   reverse                                            2,3+ema
 univ      8+ema    cosine                   reverse                                            -

@@ -34,14 +34,19 @@ def model() -> vn.Model:
 
 @pytest.fixture(scope="session")
 def cli() -> Path:
-    """The `visionnet` binary: $VISIONNET_CLI, else {$CARGO_TARGET_DIR,target}/{release,debug}/,
-    else on PATH."""
-    candidates = [os.environ.get("VISIONNET_CLI")]
+    """The `visionnet` binary: $VISIONNET_CLI, else the newest of
+    {$CARGO_TARGET_DIR,target}/{release,debug}/visionnet (so that a release binary left from an
+    older build, with older weights compiled in, does not stand in for the one `cargo test`
+    just built), else on PATH."""
     target = os.environ.get("CARGO_TARGET_DIR")
-    for root in [target, REPO / "target"]:
-        if root:
-            candidates += [Path(root) / "release" / "visionnet", Path(root) / "debug" / "visionnet"]
-    candidates.append(shutil.which("visionnet"))
+    built = [
+        Path(root) / profile / "visionnet"
+        for root in [target, REPO / "target"]
+        if root
+        for profile in ("release", "debug")
+    ]
+    built = sorted((b for b in built if b.is_file()), key=lambda b: b.stat().st_mtime, reverse=True)
+    candidates = [os.environ.get("VISIONNET_CLI"), *built, shutil.which("visionnet")]
     for c in candidates:
         if c and Path(c).is_file() and os.access(c, os.X_OK):
             probe = subprocess.run([str(c), "--help"], capture_output=True, text=True)
