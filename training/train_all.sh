@@ -24,7 +24,7 @@ general   2        cosine                   reverse                             
 eth       2        cosine                   reverse                                            4,5+ema
 hotel     1        cosine                   reverse                                            2,3+ema
 univ      8+ema    cosine                   reverse                                            -
-zara1     2        cosine                   reverse                                            4,5+ema
+zara1     2        cosine                   reverse                                            4,5+ema,6+ema
 zara2     2        cosine                   none                                               -
 "
 while read -r fold epochs schedule augmentation then; do
