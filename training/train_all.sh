@@ -21,7 +21,7 @@ export PYTHONPATH="crates/visionnet-py/python:training${PYTHONPATH:+:$PYTHONPATH
 # started at that point when the run had none).
 recipes="
 general   2        cosine                   reverse                                            4,5+ema
-eth       2        cosine                   reverse                                            4,5+ema
+eth       2        cosine                   reverse                                            4,5+ema,6+ema
 hotel     1        cosine                   reverse                                            2,3+ema
 univ      8+ema    cosine                   reverse                                            -
 zara1     2        cosine                   reverse                                            4,5+ema,6+ema
