@@ -92,12 +92,11 @@ class Batches:
         flips = [rng.random() < 0.5 for _ in range(len(plan))]
         # Drawn after the flips so that a run without --reverse keeps its data order and flips.
         reverses = [rng.random() < 0.5 for _ in range(len(plan))]
-        # Drawn last, for the same reason: log-uniform in [1 / scale, scale].
+        # Drawn last, for the same reason: log-uniform in [1 / scale, scale] (exactly 1 at scale 1).
         log_s = math.log(self.scale)
         scales = [math.exp(rng.uniform(-log_s, log_s)) for _ in range(len(plan))]
         for k in range(start, len(plan)):
-            yield k, len(plan), self._make(plan[k], flips[k] and self.flip, reverses[k] and self.reverse,
-                                           scales[k] if self.scale != 1.0 else 1.0)
+            yield k, len(plan), self._make(plan[k], flips[k] and self.flip, reverses[k] and self.reverse, scales[k])
 
     def _make(self, items, flip: bool, reverse: bool = False, scale: float = 1.0) -> dict[str, torch.Tensor]:
         """Rasterises one batch. `flip` mirrors the scene (y -> -y); `reverse` plays each window

@@ -122,6 +122,10 @@ class Progress:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    if args.scale < 1.0:
+        raise SystemExit(f"--scale {args.scale}: must be at least 1")
+    if not 0.0 <= args.ema < 1.0:
+        raise SystemExit(f"--ema {args.ema}: must be in [0, 1)")
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     cfg = preset(args.preset, alpha=args.alpha, beta=args.beta, lambda_ce=args.lambda_ce,
@@ -135,10 +139,6 @@ def main(argv=None) -> int:
     val_files = fold_files(args.data, args.fold, "val")
     windows = load_windows(train_files, cfg.t_obs, cfg.t_pred, args.stride, cfg.width)
     val_dir = val_data_dir(run_dir, val_files)
-    if args.scale < 1.0:
-        raise SystemExit(f"--scale {args.scale}: must be at least 1")
-    if not 0.0 <= args.ema < 1.0:
-        raise SystemExit(f"--ema {args.ema}: must be in [0, 1)")
     batches = Batches(windows, config, args.batch, args.seed, flip=args.flip, reverse=args.reverse,
                       scale=args.scale)
     n_targets = sum(len(w["agent_ids"]) for w in windows)
@@ -245,7 +245,7 @@ def main(argv=None) -> int:
             loss["total"].backward()
             opt.step()
             if ema is not None:
-                # Parameters averaged, with the decay warmed up from 0 (so the initial weights
+                # Parameters averaged, with the decay warmed up from 0.1 (so the initial weights
                 # fade out within the first few hundred batches); BatchNorm's running statistics
                 # are already averages and are copied (averaging them again would keep the
                 # initial variance of 1 in, far above the trained 1e-4-scale values).

@@ -4,6 +4,7 @@ Needs torch (the reference's batches are torch tensors); skipped without it."""
 
 from __future__ import annotations
 
+import json
 import math
 import sys
 
@@ -26,8 +27,6 @@ def windows(count: int) -> list[dict]:
 
 
 def config() -> dict:
-    import json
-
     return json.loads(preset("compact").to_json())
 
 
@@ -57,6 +56,6 @@ def test_scale_multiplies_speeds_within_its_range() -> None:
         assert torch.allclose(ratio, torch.full_like(ratio, factor), rtol=1e-4)
         assert 1 / 1.5 - 1e-6 <= factor <= 1.5 + 1e-6
         seen.append(factor)
-    # Log-uniform draws: not all the same, some on each side of 1.
+    # Log-uniform draws: not all the same, none exactly 1.
     assert len({round(f, 6) for f in seen}) > 1
     assert all(abs(math.log(f)) > 0 for f in seen)
