@@ -248,7 +248,7 @@ def main(argv=None) -> int:
                 # Parameters averaged, with the decay warmed up from 0.1 (so the initial weights
                 # fade out within the first few hundred batches); BatchNorm's running statistics
                 # are already averages and are copied (averaging them again would keep the
-                # initial variance of 1 in, far above the trained 1e-4-scale values).
+                # initial variance of 1 in, far above the trained 3e-4 of the first stem).
                 t = state["step"] - state.get("ema_from_batch", 0)
                 d = min(args.ema, (1 + t) / (10 + t))
                 with torch.no_grad():
