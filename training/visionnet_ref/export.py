@@ -64,16 +64,52 @@ def load(path: str | Path) -> tuple[VisionNet, dict]:
     return model.eval(), json.loads(meta.get("training", "{}"))
 
 
+def export_checkpoint(checkpoint: str | Path, like: str | Path, out: str | Path) -> dict:
+    """Writes the weights a training checkpoint (`last.pt`) holds, its averaged weights where it
+    has them (`--ema`), with the config and training metadata of `like` (a file the same run
+    exported), `epochs`, `batches` and the val scores of the checkpoint's last validation.
+    Returns that validation's record."""
+    model, training = load(like)
+    ck = torch.load(checkpoint, map_location="cpu", weights_only=False)
+    key = "ema" if "ema" in ck else "model"
+    missing, unexpected = model.load_state_dict(ck[key], strict=False)
+    missing = [k for k in missing if not k.endswith("num_batches_tracked")]
+    if missing or unexpected:
+        raise ValueError(f"{checkpoint}: its {key} weights do not fit {like}'s config: "
+                         f"missing {missing}, unexpected {unexpected}")
+    history = ck["state"]["history"]
+    if not history:
+        raise ValueError(f"{checkpoint}: no validation recorded yet")
+    last = history[-1]
+    training = {k: v for k, v in training.items() if k != "code_revision"}
+    snapshot = f"{key} weights of {Path(checkpoint).name} at {last['epoch']} epochs"
+    training.update(epochs=last["epoch"], batches=ck["state"]["step"], val_ade=last["val_ade"],
+                    val_fde=last["val_fde"], snapshot=snapshot)
+    export(model.eval(), out, training)
+    return last
+
+
 def main() -> None:
     import argparse
 
     from .config import preset
 
-    ap = argparse.ArgumentParser(description="Export a randomly initialised VisionNet (untrained).")
+    ap = argparse.ArgumentParser(
+        description="Export a randomly initialised VisionNet (untrained), or with --checkpoint the weights a "
+                    "training checkpoint holds (its averaged weights where the run used --ema).")
     ap.add_argument("--preset", default="compact", choices=["compact", "paper"])
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--checkpoint", type=Path, help="a run's last.pt to export")
+    ap.add_argument("--like", type=Path, help="with --checkpoint: a weights file the same run exported "
+                                              "(config and training metadata are taken from it)")
     ap.add_argument("out")
     args = ap.parse_args()
+    if args.checkpoint is not None:
+        if args.like is None:
+            ap.error("--checkpoint needs --like (a weights file the same run exported)")
+        last = export_checkpoint(args.checkpoint, args.like, args.out)
+        print(f"wrote {args.out}: {last['epoch']} epochs, val ADE {last['val_ade']:.5f} FDE {last['val_fde']:.5f}")
+        return
     torch.manual_seed(args.seed)
     model = VisionNet(preset(args.preset)).eval()
     export(model, args.out, {"trained": False, "dataset": None, "fold": None, "epochs": 0, "seed": args.seed})

@@ -59,3 +59,38 @@ def test_scale_multiplies_speeds_within_its_range() -> None:
     # Log-uniform draws: not all the same, none exactly 1.
     assert len({round(f, 6) for f in seen}) > 1
     assert all(abs(math.log(f)) > 0 for f in seen)
+
+
+def test_checkpoint_export_takes_the_average(tmp_path) -> None:
+    from visionnet_ref.export import export, export_checkpoint
+    from visionnet_ref.model import VisionNet
+    from visionnet_ref.soup import read_weights
+
+    torch.manual_seed(0)
+    raw, averaged = VisionNet(preset("compact")), VisionNet(preset("compact"))
+    like = tmp_path / "like.safetensors"
+    export(raw.eval(), like, {"fold": "hotel", "epochs": 1.0, "seed": 0})
+    ckpt = tmp_path / "last.pt"
+    history = [{"epoch": 2.0, "val_ade": 0.5, "val_fde": 1.0}]
+    state = {"step": 7, "history": history}
+    torch.save({"model": raw.state_dict(), "ema": averaged.state_dict(), "state": state}, ckpt)
+    out = tmp_path / "out.safetensors"
+    assert export_checkpoint(ckpt, like, out) == history[-1]
+    tensors, meta = read_weights(out)
+    for name, value in averaged.state_dict().items():
+        if not name.endswith("num_batches_tracked"):
+            np.testing.assert_array_equal(tensors[name], value.numpy())
+    training = json.loads(meta["training"])
+    got = (training["epochs"], training["batches"], training["val_ade"], training["fold"])
+    assert got == (2.0, 7, 0.5, "hotel")
+    assert training["snapshot"].startswith("ema weights")
+    # Without an average the raw weights are exported.
+    torch.save({"model": raw.state_dict(), "state": state}, ckpt)
+    export_checkpoint(ckpt, like, out)
+    tensors, _ = read_weights(out)
+    other = averaged.state_dict()
+    differ = [k for k, v in raw.state_dict().items()
+              if v.is_floating_point() and not torch.equal(v, other[k])]
+    assert differ
+    for name in differ:
+        np.testing.assert_array_equal(tensors[name], raw.state_dict()[name].numpy())
