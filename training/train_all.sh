@@ -13,21 +13,25 @@ extra=()
 [ -n "$MAX_MINUTES" ] && extra+=(--max-minutes "$MAX_MINUTES")
 export PYTHONPATH="crates/visionnet-py/python:training${PYTHONPATH:+:$PYTHONPATH}"
 
-# model   epochs   learning-rate schedule   augmentation (reverse: --reverse, time reversal)   then
+# model   epochs   learning-rate schedule   augmentation (reverse: --reverse, time reversal)   then   soup
 # "then": the lengths a later run took the finished one on to, comma-separated (--epochs N
 # --resume: the cosine is recomputed over the new length, a warm restart); the file is exported
 # again only where val beats the run's best so far. "-": none. A length written `N+ema` (in
 # the epochs column too) runs with --ema 0.995 (validate and export an average of the weights,
 # started at that point when the run had none).
+# "soup": the stages whose snapshots (every run here writes them, --snapshots) are averaged
+# into the shipped file by visionnet_ref.soup, written only where the average wins on val;
+# `N` is the scored weights at N epochs (the average where the run had --ema by then),
+# `N-raw` the raw weights beside an average. "-": none.
 recipes="
-general   2        cosine                   reverse                                            4,5+ema
-eth       2        cosine                   reverse                                            4,5+ema,6+ema
-hotel     1        cosine                   reverse                                            2,3+ema
-univ      8+ema    cosine                   reverse                                            -
-zara1     2        cosine                   reverse                                            4,5+ema,6+ema
-zara2     2        cosine                   none                                               -
+general   2        cosine                   reverse                                            4,5+ema              -
+eth       2        cosine                   reverse                                            4,5+ema,6+ema        5,6
+hotel     1        cosine                   reverse                                            2,3+ema,4+ema        2,3,4
+univ      8+ema    cosine                   reverse                                            -                    -
+zara1     2        cosine                   reverse                                            4,5+ema,6+ema,7+ema  5,6,7
+zara2     2+ema    cosine                   none                                               3+ema                2-raw,2,3
 "
-while read -r fold epochs schedule augmentation then; do
+while read -r fold epochs schedule augmentation then soup; do
     [ -z "$fold" ] && continue
     sched=()
     [ "$schedule" = cosine ] && sched=(--lr-final 1e-4)
@@ -41,10 +45,15 @@ while read -r fold epochs schedule augmentation then; do
         [ "$total" != "$stage" ] && ema=(--ema 0.995)
         rc=0
         python3 -m visionnet_ref.train --fold "$fold" --epochs "$total" --stride 4 --val-stride 10 \
-            --threads "$THREADS" --checkpoint-minutes 4 --out "$out" --resume "${sched[@]}" "${ema[@]}" \
+            --threads "$THREADS" --checkpoint-minutes 4 --out "$out" --resume --snapshots "${sched[@]}" "${ema[@]}" \
             "${extra[@]}" < /dev/null || rc=$?
         # 75: paused by MAX_MINUTES; the next call of this script goes on from here.
         [ "$rc" = 75 ] && { echo "$fold paused at $total epochs; run this script again to go on"; exit 0; }
         [ "$rc" = 0 ] || exit "$rc"
     done
+    if [ "$soup" != - ]; then
+        snaps=()
+        for s in ${soup//,/ }; do snaps+=("training/runs/compact-$fold/snapshots/epoch-$s.safetensors"); done
+        python3 -m visionnet_ref.soup "${snaps[@]}" --fold "$fold" --out "$out" --threads "$THREADS"
+    fi
 done <<< "$recipes"

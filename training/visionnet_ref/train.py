@@ -69,6 +69,10 @@ def parse_args(argv=None):
     ap.add_argument("--ema", type=float, default=0.0,
                     help="validate and export an exponential moving average of the weights with this "
                          "decay per batch, e.g. 0.995 (0: off)")
+    ap.add_argument("--snapshots", action="store_true",
+                    help="also export the scored weights at every validation to RUN_DIR/snapshots/"
+                         "epoch-N.safetensors (with --ema also the raw weights, epoch-N-raw); the inputs "
+                         "of visionnet_ref.soup")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--val-every", type=int, default=0, help="also validate every N batches")
     ap.add_argument("--checkpoint-minutes", type=float, default=5.0)
@@ -204,6 +208,18 @@ def main(argv=None) -> int:
         entry = {"step": state["step"], "epoch": round(state["step"] / per_epoch, 3), "val_ade": overall["ade"],
                  "val_fde": overall["fde"], "val_targets": overall["targets"], "losses": running()}
         state["history"].append(entry)
+        if args.snapshots:
+            # The scored weights (the average with --ema, then also the raw weights beside them).
+            snaps = [(scored, "")] + ([(model, "-raw")] if scored is not model else [])
+            for net, suffix in snaps:
+                was_training = net.training
+                net.eval()
+                meta = {"val_ade": overall["ade"], "val_fde": overall["fde"], "val_stride": args.val_stride}
+                if suffix:
+                    meta = {"snapshot": "raw weights (val scores are the average's)", **meta}
+                export(net, run_dir / "snapshots" / f"epoch-{entry['epoch']:g}{suffix}.safetensors",
+                       training_meta(meta))
+                net.train(was_training)
         best = state["best"]
         improved = best is None or overall["ade"] < best["val_ade"]
         if improved:

@@ -94,3 +94,34 @@ def test_checkpoint_export_takes_the_average(tmp_path) -> None:
     assert differ
     for name in differ:
         np.testing.assert_array_equal(tensors[name], raw.state_dict()[name].numpy())
+
+
+def test_snapshots_of_a_short_run(tmp_path) -> None:
+    """A two-batch run with --ema --snapshots leaves the average and the raw weights of its
+    validation in the run's snapshots/ folder, and both load in the engine."""
+    import visionnet_py as vn
+    from conftest import FIXTURES
+    from visionnet_ref import train
+
+    data = tmp_path / "data"
+    for split in ("train", "val"):
+        d = data / "hotel" / split
+        d.mkdir(parents=True)
+        for f in sorted((FIXTURES / "hotel_slice" / "hotel" / "test").iterdir()):
+            (d / f.name).symlink_to(f)
+    run = tmp_path / "run"
+    out = tmp_path / "best.safetensors"
+    rc = train.main(["--data", str(data), "--fold", "hotel", "--stride", "40", "--val-stride", "40",
+                     "--batch", "16", "--epochs", "1", "--threads", "1", "--ema", "0.9", "--snapshots",
+                     "--run-dir", str(run), "--out", str(out)])
+    assert rc in (0, None)
+    snaps = sorted(p.name for p in (run / "snapshots").iterdir())
+    assert snaps == ["epoch-1-raw.safetensors", "epoch-1.safetensors"]
+    averaged = vn.Model(run / "snapshots" / "epoch-1.safetensors", threads=1)
+    raw = vn.Model(run / "snapshots" / "epoch-1-raw.safetensors", threads=1)
+    assert averaged.training["ema"] == 0.9 and "snapshot" in raw.training
+    scene = straight_scene(3, seed=4)
+    assert not np.array_equal(averaged.forward(scene)["logits"], raw.forward(scene)["logits"])
+    # The best file is the average (the only validation so far).
+    np.testing.assert_array_equal(vn.Model(out, threads=1).forward(scene)["logits"],
+                                  averaged.forward(scene)["logits"])
