@@ -45,11 +45,16 @@ def read_weights(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, str
         raise ValueError(f"{path}: not a VisionNet weights file (metadata format = {meta.get('format')!r})")
     tensors = {}
     for name, info in header.items():
+        if not isinstance(info, dict):
+            raise ValueError(f"{path}: tensor {name}: malformed entry {info!r}")
         if info.get("dtype") != "F32":
             raise ValueError(f"{path}: tensor {name}: dtype {info.get('dtype')}, expected F32")
-        start, end = info["data_offsets"]
-        shape = tuple(info["shape"])
-        if end > len(body) or end - start != 4 * int(np.prod(shape, dtype=np.int64)):
+        try:
+            start, end = (int(v) for v in info["data_offsets"])
+            shape = tuple(int(v) for v in info["shape"])
+        except (KeyError, TypeError, ValueError):
+            raise ValueError(f"{path}: tensor {name}: malformed entry {info!r}") from None
+        if not 0 <= start <= end <= len(body) or end - start != 4 * int(np.prod(shape, dtype=np.int64)):
             raise ValueError(f"{path}: tensor {name}: data offsets {start}..{end} do not hold shape {shape}")
         tensors[name] = np.frombuffer(body, dtype="<f4", count=(end - start) // 4, offset=start).reshape(shape)
     return tensors, meta
