@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: `decode_centre` (files of version 1 decode at the argmax)
 
 
 @dataclasses.dataclass
@@ -26,6 +26,9 @@ class Config:
     beta: float = 0.1
     lambda_ce: float = 1.0
     decode_window: int = 7
+    # Where the decoder's window is centred: "argmax" (SPEC §7 as written, and what version 1
+    # files without the key get) or "mean" (on its own expectation; docs/DESIGN.md).
+    decode_centre: str = "mean"
 
     @property
     def t_future(self) -> int:
@@ -44,6 +47,7 @@ class Config:
     def from_json(cls, text: str) -> Config:
         d = json.loads(text)
         d["dec_widths"] = tuple(d["dec_widths"])
+        d.setdefault("decode_centre", "argmax")
         return cls(**d)
 
 

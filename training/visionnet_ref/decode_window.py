@@ -1,14 +1,17 @@
-"""Chooses a trained model's decoder window (SPEC §7, config `decode_window`) on its val files.
+"""Chooses a trained model's decoder window (SPEC §7, config `decode_window` and
+`decode_centre`) on its val files.
 
 The decoder takes the argmax cell of each future step's logits, then the expectation of the
-softmax over the `decode_window x decode_window` cells around it (SPEC default 7). The window
-is a decoding setting, not a weight: this tool runs the engine once per val window
-(`visionnet_py.Model.forward`), decodes the logits with every candidate window
+softmax over the `decode_window x decode_window` cells around it (SPEC default 7), the window
+centred on the argmax cell (`decode_centre` `argmax`) or moved onto its own expectation
+(`mean`; docs/DESIGN.md). Both are decoding settings, not weights: this tool runs the engine
+once per val window (`visionnet_py.Model.forward`), decodes the logits with every candidate
 (`visionnet_py.decode`), and writes the one with the lowest val ADE into the file's `config`,
 with the scores under `training.decode_window`. The weights are untouched. Torch-free.
 
     python3 -m visionnet_ref.decode_window weights/visionnet-compact-zara1.safetensors --fold zara1
-    python3 -m visionnet_ref.decode_window weights/visionnet-compact.safetensors --fold general
+    python3 -m visionnet_ref.decode_window weights/visionnet-compact.safetensors --fold general \
+        --candidates 7 --centres argmax,mean
 """
 
 from __future__ import annotations
@@ -28,25 +31,31 @@ from .splits import fold_files
 
 REPO = Path(__file__).resolve().parents[2]
 CANDIDATES = (5, 7, 9, 11, 13, 15, 19, 25)
+CENTRES = ("argmax", "mean")
+# The config key `decode_centre` came with format_version 2.
+CENTRE_FORMAT_VERSION = 2
 
 
 def score_windows(
-    weights: str | Path, files: list[Path], candidates: tuple[int, ...], stride: int, threads: int | None
-) -> dict[int, tuple[float, float, int]]:
-    """`{window: (ADE, FDE, targets)}` of the model on the windows of `files` at `stride`."""
+    weights: str | Path, files: list[Path], candidates: tuple[int, ...], stride: int, threads: int | None,
+    centres: tuple[str, ...] = ("argmax",),
+) -> dict[tuple[int, str], tuple[float, float, int]]:
+    """`{(window, centre): (ADE, FDE, targets)}` of the model on the windows of `files` at `stride`."""
     model = vp.Model(str(weights), threads=threads)
     cfg = dict(model.config)
     t_obs, t_pred = cfg["t_obs"], cfg["t_pred"]
-    errors: dict[int, list[np.ndarray]] = {k: [] for k in candidates}
+    keys = [(k, c) for k in candidates for c in centres]
+    errors: dict[tuple[int, str], list[np.ndarray]] = {key: [] for key in keys}
     for f in files:
         tracks = vp.read_tracks(str(f))
         for win in vp.windows(tracks, t_obs=t_obs, t_pred=t_pred, stride=stride, default_width=cfg["width"]):
             pos = win["positions"]
             history = np.ascontiguousarray(pos[:, :t_obs])
             out = model.forward(history, win["widths"])
-            for k in candidates:
-                pred = vp.decode(out["logits"], out["origin"], out["heading"], config={**cfg, "decode_window": k})
-                errors[k].append(np.linalg.norm(pred - pos[:, t_obs:], axis=-1))
+            for k, c in keys:
+                pred = vp.decode(out["logits"], out["origin"], out["heading"],
+                                 config={**cfg, "decode_window": k, "decode_centre": c})
+                errors[(k, c)].append(np.linalg.norm(pred - pos[:, t_obs:], axis=-1))
     scores = {}
     for k, parts in errors.items():
         if not parts:
@@ -67,17 +76,24 @@ def read_header(path: str | Path) -> tuple[dict, bytes]:
     return json.loads(data[8 : 8 + n]), data[8 + n :]
 
 
-def set_decode_window(path: str | Path, window: int, record: dict) -> None:
-    """Writes `window` into the file's config and `record` under `training.decode_window`
-    (atomically: a temporary file renamed over the original)."""
+def set_decode_window(path: str | Path, window: int, record: dict, centre: str | None = None) -> None:
+    """Writes `window` (and `centre`, unless None) into the file's config and `record` under
+    `training.decode_window` (atomically: a temporary file renamed over the original). Writing
+    the centre key lifts the file to format_version 2, the version that has it."""
     if window < 1 or window % 2 == 0:
         raise ValueError(f"decode_window = {window} must be odd and positive")
+    if centre is not None and centre not in CENTRES:
+        raise ValueError(f"decode_centre = {centre!r} must be one of {CENTRES}")
     header, body = read_header(path)
     meta = header.get("__metadata__") or {}
     if meta.get("format") != "visionnet":
         raise ValueError(f"{path}: not a VisionNet weights file")
     config = json.loads(meta["config"])
     config["decode_window"] = window
+    # A version 1 file that keeps the argmax centring stays version 1.
+    if centre is not None and (centre != "argmax" or "decode_centre" in config):
+        config["decode_centre"] = centre
+        meta["format_version"] = str(max(int(meta.get("format_version", "1")), CENTRE_FORMAT_VERSION))
     training = json.loads(meta["training"])
     training["decode_window"] = record
     meta["config"] = json.dumps(config)
@@ -104,6 +120,8 @@ def main(argv=None) -> int:
     ap.add_argument("--split", default="val", help="split that decides (default val; never test)")
     ap.add_argument("--stride", type=int, default=1, help="frames between window starts (default 1)")
     ap.add_argument("--candidates", default=",".join(map(str, CANDIDATES)), help="odd windows to try")
+    ap.add_argument("--centres", default=None,
+                    help="window centrings to try, comma-separated: argmax, mean (default: the file's own)")
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--dry-run", action="store_true", help="print the scores, change nothing")
     args = ap.parse_args(argv)
@@ -115,23 +133,32 @@ def main(argv=None) -> int:
         ap.error(f"--candidates: expected comma-separated integers, got {args.candidates!r}")
     if any(c < 1 or c % 2 == 0 for c in candidates):
         ap.error(f"--candidates: every window must be odd and positive, got {candidates}")
+    if args.centres is None:
+        own = json.loads(read_header(args.weights)[0].get("__metadata__", {}).get("config", "{}"))
+        centres = (own.get("decode_centre", "argmax"),)
+    else:
+        centres = tuple(c.strip() for c in args.centres.split(","))
+    if any(c not in CENTRES for c in centres):
+        ap.error(f"--centres: each must be one of {CENTRES}, got {centres}")
     files = fold_files(args.data, args.fold, args.split)
-    scores = score_windows(args.weights, files, candidates, args.stride, args.threads)
-    for k, (ade, fde, n) in scores.items():
-        print(f"decode_window {k:>2}: {args.split} ADE {ade:.4f} FDE {fde:.4f} ({n} targets)")
-    best = min(candidates, key=lambda k: (scores[k][0], k))
-    print(f"chosen: {best}")
+    scores = score_windows(args.weights, files, candidates, args.stride, args.threads, centres)
+    for (k, c), (ade, fde, n) in scores.items():
+        print(f"decode_window {k:>2} {c:>6}: {args.split} ADE {ade:.4f} FDE {fde:.4f} ({n} targets)")
+    # Ties go to the smaller window and then to the earlier centre of --centres.
+    best = min(scores, key=lambda key: (scores[key][0], key[0], centres.index(key[1])))
+    print(f"chosen: {best[0]} {best[1]}")
     if not args.dry_run:
         record = {
-            "chosen": best,
+            "chosen": best[0],
+            "centre": best[1],
             "selected_on": args.split,
             "stride": args.stride,
             "files": [f.name for f in files],
-            "ade": {str(k): round(v[0], 5) for k, v in scores.items()},
-            "fde": {str(k): round(v[1], 5) for k, v in scores.items()},
+            "ade": {f"{k} {c}": round(v[0], 5) for (k, c), v in scores.items()},
+            "fde": {f"{k} {c}": round(v[1], 5) for (k, c), v in scores.items()},
         }
-        set_decode_window(args.weights, best, record)
-        print(f"wrote decode_window = {best} to {args.weights}")
+        set_decode_window(args.weights, best[0], record, best[1])
+        print(f"wrote decode_window = {best[0]}, decode_centre = {best[1]} to {args.weights}")
     return 0
 
 

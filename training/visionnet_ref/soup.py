@@ -3,13 +3,14 @@ average where it wins on val. Torch-free.
 
 Every tensor is the equal-weight mean of the inputs' (float32, summed in float64), BatchNorm's
 running statistics included: the snapshots are close (stages of one run, taken on from one
-another), so their statistics are too. The inputs must share the config and every tensor name
-and shape. Each input and the average are scored on the fold's `val/` split with the engine's
-evaluator at `--val-stride` (10, as training validates), and the average is written to `--out`
-only where its val ADE is lower than every input's (`--force` writes it anyway). The written
-file keeps the last input's training metadata (list the stages in order: the last is the
-run's latest), with `val_ade`/`val_fde` of the average and
-a `soup` record (each source's file name, epochs and val scores).
+another), so their statistics are too. The inputs must share the config (the decoding
+settings aside: the last input's are kept) and every tensor name and shape. Each input and
+the average are scored on the fold's `val/` split with the engine's evaluator at
+`--val-stride` (10, as training validates), and the average is written to `--out` only where
+its val ADE is lower than every input's (`--force` writes it anyway). The written file keeps
+the last input's training metadata (list the stages in order: the last is the run's latest),
+with `val_ade`/`val_fde` of the average and a `soup` record (each source's file name, epochs
+and val scores).
 
     python3 -m visionnet_ref.soup run/stage5.safetensors run/stage6.safetensors \\
         --fold eth --out weights/visionnet-compact-eth.safetensors
@@ -35,6 +36,7 @@ from .decode_window import read_header
 from .splits import fold_files
 
 REPO = Path(__file__).resolve().parents[2]
+DECODING_KEYS = ("decode_window", "decode_centre")
 
 
 def read_weights(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, str]]:
@@ -92,8 +94,10 @@ def average(paths: list[str | Path]) -> tuple[dict[str, np.ndarray], list[dict[s
     config0 = json.loads(meta0["config"])
     for p, (tensors, meta) in zip(paths[1:], loaded[1:]):
         config = json.loads(meta["config"])
-        if config != config0:
-            diff = sorted(k for k in set(config) | set(config0) if config.get(k) != config0.get(k))
+        # The decoding settings are not weights; the written file takes the last input's.
+        diff = sorted(k for k in set(config) | set(config0)
+                      if config.get(k) != config0.get(k) and k not in DECODING_KEYS)
+        if diff:
             raise ValueError(f"{p}: config differs from {paths[0]} in {diff}")
         if set(tensors) != set(first):
             raise ValueError(f"{p}: tensors differ from {paths[0]}: only here {sorted(set(tensors) - set(first))}, "

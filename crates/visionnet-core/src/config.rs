@@ -5,8 +5,26 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 
-/// Version of the weights-file contract this engine reads (`format_version` metadata).
-pub const FORMAT_VERSION: u32 = 1;
+/// Version of the weights-file contract this engine writes and reads (`format_version`
+/// metadata). Version 2 added `decode_centre`; version 1 files (without it) are read too and
+/// decode with the window centred on the argmax cell, as SPEC §7 has it.
+pub const FORMAT_VERSION: u32 = 2;
+
+/// The oldest `format_version` this engine reads.
+pub const OLDEST_FORMAT_VERSION: u32 = 1;
+
+/// Where the decoder centres its soft-argmax window (SPEC §7; config `decode_centre`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DecodeCentre {
+    /// On the argmax cell (SPEC §7 as written; what files without the key get).
+    #[default]
+    Argmax,
+    /// On the window's own expectation: starting at the argmax cell's centre, the window is
+    /// moved to the expectation it gives until it stops moving (cells cut by the window's
+    /// edge count by the fraction inside). Unbiased for a blob centred anywhere in a cell.
+    Mean,
+}
 
 /// Hyper-parameters of one VisionNet model.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -44,6 +62,9 @@ pub struct Config {
     pub lambda_ce: f64,
     /// Side of the window the decoder takes the soft-argmax over (SPEC §7).
     pub decode_window: usize,
+    /// Where that window is centred (absent in version 1 files: `argmax`).
+    #[serde(default)]
+    pub decode_centre: DecodeCentre,
 }
 
 impl Config {
@@ -77,6 +98,7 @@ impl Config {
             beta: 0.1,
             lambda_ce: 1.0,
             decode_window: 7,
+            decode_centre: DecodeCentre::Mean,
         }
     }
 
@@ -184,6 +206,18 @@ mod tests {
             c.validate().unwrap();
             assert_eq!(Config::from_json(&c.to_json()).unwrap(), c);
         }
+    }
+
+    #[test]
+    fn a_config_without_decode_centre_decodes_at_the_argmax() {
+        let mut v: serde_json::Value = serde_json::from_str(&Config::compact().to_json()).unwrap();
+        assert_eq!(v["decode_centre"], "mean");
+        v.as_object_mut().unwrap().remove("decode_centre");
+        let c = Config::from_json(&v.to_string()).unwrap();
+        assert_eq!(c.decode_centre, DecodeCentre::Argmax);
+        v["decode_centre"] = "middle".into();
+        let err = Config::from_json(&v.to_string()).unwrap_err().to_string();
+        assert!(err.contains("middle"), "{err}");
     }
 
     #[test]

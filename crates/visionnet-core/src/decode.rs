@@ -3,16 +3,29 @@
 //! Per target and future step: the argmax cell of the logits (pre-sigmoid, `[N, T, H, W]`),
 //! then the expectation of the softmax of the logits over the `decode_window x decode_window`
 //! cells centred there (cells cut by the border are left out), with cell centres from Eq. 2.
-//! The result is in each target's frame; [`decode_world`] maps it back to the world.
+//! With `decode_centre = "mean"` the window is then moved to the expectation it gives, until it
+//! stops moving ([`DecodeCentre::Mean`]). The result is in each target's frame; [`decode_world`]
+//! maps it back to the world.
 
 use ndarray::{Array3, ArrayView2, ArrayView4};
 
-use crate::config::Config;
+use crate::config::{Config, DecodeCentre};
 use crate::error::{Error, Result};
 use crate::frame::{Grid, TargetFrame};
 
+/// Most moves of the window in [`DecodeCentre::Mean`] (it settles within a few dozen).
+pub const MEAN_ITERATIONS: usize = 32;
+
+/// A move of the window below this many cells ends [`DecodeCentre::Mean`]'s iteration.
+pub const MEAN_TOLERANCE_CELLS: f64 = 1e-4;
+
 /// Soft-argmax of one `H x W` logit map around its argmax; local metres.
-pub fn decode_map(grid: &Grid, window: usize, logits: ArrayView2<f32>) -> [f64; 2] {
+pub fn decode_map(
+    grid: &Grid,
+    window: usize,
+    centre: DecodeCentre,
+    logits: ArrayView2<f32>,
+) -> [f64; 2] {
     let (rows, cols) = logits.dim();
     let mut best = (0, 0);
     let mut best_v = f32::NEG_INFINITY;
@@ -43,7 +56,62 @@ pub fn decode_map(grid: &Grid, window: usize, logits: ArrayView2<f32>) -> [f64; 
             sy += e * grid.col_centre(w);
         }
     }
-    [sx / sum, sy / sum]
+    match centre {
+        DecodeCentre::Argmax => [sx / sum, sy / sum],
+        DecodeCentre::Mean => {
+            // In cell units (row h spans [h, h + 1)); the window above is the one centred on
+            // the argmax cell's centre, so its expectation is the first move.
+            let start = [grid.row_f(sx / sum), grid.col_f(sy / sum)];
+            let m = recentre(logits, best_v, window as f64, start);
+            [grid.x_min + m[0] * grid.cell, grid.y_min + m[1] * grid.cell]
+        }
+    }
+}
+
+/// The fixed point of "centre the window on its expectation", from `m` (cell units).
+fn recentre(logits: ArrayView2<f32>, best_v: f32, window: f64, mut m: [f64; 2]) -> [f64; 2] {
+    let (rows, cols) = logits.dim();
+    // Fraction of cell `i` inside `[lo, hi)`.
+    let overlap =
+        |i: usize, lo: f64, hi: f64| ((i as f64 + 1.0).min(hi) - (i as f64).max(lo)).max(0.0);
+    let span = |c: f64, n: usize| {
+        let (lo, hi) = (c - window / 2.0, c + window / 2.0);
+        let first = lo.floor().max(0.0) as usize;
+        let last = (hi.ceil().max(0.0) as usize).min(n);
+        (lo, hi, first..last)
+    };
+    for _ in 0..MEAN_ITERATIONS {
+        let (h_lo, h_hi, h_range) = span(m[0], rows);
+        let (w_lo, w_hi, w_range) = span(m[1], cols);
+        let (mut sum, mut su, mut sv) = (0.0f64, 0.0f64, 0.0f64);
+        for h in h_range {
+            let fh = overlap(h, h_lo, h_hi);
+            if fh == 0.0 {
+                continue;
+            }
+            for w in w_range.clone() {
+                let v = logits[[h, w]];
+                if v.is_nan() {
+                    continue;
+                }
+                let e = fh * overlap(w, w_lo, w_hi) * ((v - best_v) as f64).exp();
+                sum += e;
+                su += e * (h as f64 + 0.5);
+                sv += e * (w as f64 + 0.5);
+            }
+        }
+        // Never NaN (NaN cells are skipped, the rest are at most the finite maximum).
+        if sum <= 0.0 {
+            break;
+        }
+        let next = [su / sum, sv / sum];
+        let moved = (next[0] - m[0]).abs().max((next[1] - m[1]).abs());
+        m = next;
+        if moved < MEAN_TOLERANCE_CELLS {
+            break;
+        }
+    }
+    m
 }
 
 /// Decodes logits `[N, T, H, W]` into target-frame positions `[N, T, 2]`.
@@ -56,6 +124,7 @@ pub fn decode_positions(config: &Config, logits: ArrayView4<f32>) -> Array3<f64>
             let q = decode_map(
                 &grid,
                 config.decode_window,
+                config.decode_centre,
                 logits.slice(ndarray::s![i, s, .., ..]),
             );
             out[[i, s, 0]] = q[0];
@@ -111,8 +180,12 @@ mod tests {
     proptest! {
         #[test]
         fn decoding_a_rendered_ogm_returns_the_track(x0 in -3.0..3.0f64, y0 in -3.0..3.0f64,
-                                                     vx in -0.6..0.6f64, vy in -0.6..0.6f64) {
-            let config = Config::compact();
+                                                     vx in -0.6..0.6f64, vy in -0.6..0.6f64,
+                                                     mean in proptest::bool::ANY) {
+            let config = Config {
+                decode_centre: if mean { DecodeCentre::Mean } else { DecodeCentre::Argmax },
+                ..Config::compact()
+            };
             let points: Vec<[f64; 2]> =
                 (1..=12).map(|t| [x0 + vx * t as f64, y0 + vy * t as f64]).collect();
             let logits = render(&config, &points).mapv(|v| v.max(1e-6).ln());
@@ -132,6 +205,69 @@ mod tests {
             let back = frames[0].to_local(world[0][3]);
             prop_assert!((back[0] - local[[0, 3, 0]]).abs() < 1e-9);
         }
+    }
+
+    /// Largest error (cells) of each centring over blobs rendered on a 0.05-cell lattice, the
+    /// logits tempered (`0.3 ln`, a blob of about 1.8 cells: as broad as a trained model's
+    /// later steps) so that the window cuts its tails.
+    fn worst_error(centre: DecodeCentre) -> f64 {
+        let config = Config {
+            decode_centre: centre,
+            ..Config::compact()
+        };
+        let c = config.cell_m();
+        let mut worst = 0.0f64;
+        for i in 0..=20 {
+            for j in 0..=20 {
+                let q = [c * (i as f64 * 0.05), c * (j as f64 * 0.05)];
+                let logits = render(&config, &[q]).mapv(|v| 0.3 * v.max(1e-6).ln());
+                let got = decode_positions(&config, logits.view());
+                worst = worst
+                    .max((got[[0, 0, 0]] - q[0]).abs() / c)
+                    .max((got[[0, 0, 1]] - q[1]).abs() / c);
+            }
+        }
+        worst
+    }
+
+    #[test]
+    fn the_mean_centred_window_is_unbiased_within_a_cell() {
+        // The argmax-centred window holds 3 cells on one side of an off-centre blob and 3 and
+        // a fraction on the other; centred on its own mean it is symmetric about the blob (what
+        // is left comes from sampling the blob at cell centres and its cut-off at 1e-3).
+        // Measured: 0.096 cells argmax-centred, 0.038 mean-centred.
+        let argmax = worst_error(DecodeCentre::Argmax);
+        let mean = worst_error(DecodeCentre::Mean);
+        eprintln!("worst error: argmax-centred {argmax:.4} cells, mean-centred {mean:.4}");
+        assert!(argmax > 0.05, "argmax-centred worst error {argmax} cells");
+        assert!(
+            mean < 0.5 * argmax,
+            "mean-centred worst error {mean} cells (argmax-centred {argmax})"
+        );
+    }
+
+    #[test]
+    fn the_mean_centred_window_stays_finite_on_hard_maps() {
+        let config = Config::compact();
+        let grid = Grid::new(&config);
+        // Two equal peaks far apart, a NaN, a flat map: finite answers inside the grid.
+        let mut logits = Array4::<f32>::from_elem((1, 3, 64, 64), -10.0);
+        logits[[0, 0, 10, 10]] = 5.0;
+        logits[[0, 0, 50, 50]] = 5.0;
+        logits[[0, 1, 20, 20]] = 3.0;
+        logits[[0, 1, 21, 20]] = f32::NAN;
+        logits.slice_mut(ndarray::s![0, 2, .., ..]).fill(0.0);
+        let q = decode_positions(&config, logits.view());
+        for s in 0..3 {
+            let p = [q[[0, s, 0]], q[[0, s, 1]]];
+            assert!(
+                p[0].is_finite() && p[1].is_finite() && grid.contains(p),
+                "{s}: {p:?}"
+            );
+        }
+        // The first peak wins the argmax (row-major ties) and keeps the window.
+        assert!((q[[0, 0, 0]] - grid.row_centre(10)).abs() < 0.01);
+        assert!((q[[0, 1, 0]] - grid.row_centre(20)).abs() < 0.01);
     }
 
     #[test]

@@ -14,7 +14,7 @@ use std::path::Path;
 use ndarray::{Array1, Array2, Array4, ArrayD, IxDyn};
 use safetensors::{Dtype, SafeTensors};
 
-use crate::config::{Config, FORMAT_VERSION};
+use crate::config::{Config, FORMAT_VERSION, OLDEST_FORMAT_VERSION};
 use crate::error::{Error, Result};
 
 /// A tensor of a weights file, decoded to `f32`.
@@ -80,10 +80,10 @@ impl WeightStore {
                 format!("not an integer: `{version_text}`"),
             )
         })?;
-        if format_version != FORMAT_VERSION {
+        if !(OLDEST_FORMAT_VERSION..=FORMAT_VERSION).contains(&format_version) {
             return Err(meta_err(
                 "format_version",
-                format!("this engine reads version {FORMAT_VERSION}, the file is version {format_version}"),
+                format!("this engine reads versions {OLDEST_FORMAT_VERSION} to {FORMAT_VERSION}, the file is version {format_version}"),
             ));
         }
         let config =

@@ -4,7 +4,9 @@ decoding and nothing else. Torch-free."""
 
 from __future__ import annotations
 
+import json
 import shutil
+import struct
 import sys
 
 import numpy as np
@@ -28,17 +30,50 @@ def hotel_copy(tmp_path):
 
 def test_scores_match_the_engine_evaluator(hotel_copy) -> None:
     files = sorted((HOTEL_SLICE / "hotel" / "test").iterdir())
-    scores = dw.score_windows(hotel_copy, files, (7, 11), stride=20, threads=1)
-    for k in (7, 11):
-        dw.set_decode_window(hotel_copy, k, {"chosen": k})
+    scores = dw.score_windows(hotel_copy, files, (7, 11), stride=20, threads=1,
+                              centres=("argmax", "mean"))
+    for key in scores:
+        dw.set_decode_window(hotel_copy, key[0], {"chosen": key[0]}, key[1])
         r = vn.evaluate(
             HOTEL_SLICE, "hotel", weights=hotel_copy, split="test", stride=20, threads=1
         )
-        ade, fde, n = scores[k]
+        ade, fde, n = scores[key]
         assert n == r["overall"]["targets"] > 0
         assert ade == pytest.approx(r["overall"]["ade"], rel=1e-9)
         assert fde == pytest.approx(r["overall"]["fde"], rel=1e-9)
-    assert scores[7] != scores[11]
+    assert len({v[0] for v in scores.values()}) == 4
+
+
+def test_centre_key_and_format_version(tmp_path) -> None:
+    """A version 1 file that keeps the argmax centring stays version 1; writing `mean` lifts
+    it to version 2, and the engine decodes it that way."""
+    v1 = tmp_path / "v1.safetensors"
+    shutil.copyfile(HOTEL_WEIGHTS, v1)
+    header, body = dw.read_header(v1)
+    meta = header["__metadata__"]
+    config = json.loads(meta["config"])
+    config.pop("decode_centre", None)
+    meta.update(config=json.dumps(config), format_version="1")
+    raw = json.dumps(header, separators=(",", ":")).encode()
+    raw += b" " * (-len(raw) % 8)
+    v1.write_bytes(struct.pack("<Q", len(raw)) + raw + body)
+    assert vn.Model(v1, threads=1).config["decode_centre"] == "argmax"
+    dw.set_decode_window(v1, 7, {"chosen": 7}, "argmax")
+    meta = dw.read_header(v1)[0]["__metadata__"]
+    assert meta["format_version"] == "1" and "decode_centre" not in json.loads(meta["config"])
+    before = vn.Model(v1, threads=1)
+    dw.set_decode_window(v1, 7, {"chosen": 7}, "mean")
+    meta = dw.read_header(v1)[0]["__metadata__"]
+    assert meta["format_version"] == "2" and json.loads(meta["config"])["decode_centre"] == "mean"
+    after = vn.Model(v1, threads=1)
+    scene = straight_scene(4, seed=3)
+    out = before.forward(scene)
+    np.testing.assert_array_equal(out["logits"], after.forward(scene)["logits"])
+    mean = vn.decode(out["logits"], out["origin"], out["heading"], config=after.config)
+    np.testing.assert_array_equal(after.predict(scene), mean)
+    assert not np.array_equal(before.predict(scene), mean)
+    with pytest.raises(ValueError, match="decode_centre"):
+        dw.set_decode_window(v1, 7, {}, "middle")
 
 
 def test_rewrite_changes_only_the_window(hotel_copy) -> None:

@@ -111,9 +111,9 @@ def test_snapshots_of_a_short_run(tmp_path) -> None:
             (d / f.name).symlink_to(f)
     run = tmp_path / "run"
     out = tmp_path / "best.safetensors"
-    rc = train.main(["--data", str(data), "--fold", "hotel", "--stride", "40", "--val-stride", "40",
-                     "--batch", "16", "--epochs", "1", "--threads", "1", "--ema", "0.9", "--snapshots",
-                     "--run-dir", str(run), "--out", str(out)])
+    rc = train.main(["--data", str(data), "--fold", "hotel", "--stride", "40",
+                     "--val-stride", "40", "--batch", "16", "--epochs", "1", "--threads", "1",
+                     "--ema", "0.9", "--snapshots", "--run-dir", str(run), "--out", str(out)])
     assert rc in (0, None)
     snaps = sorted(p.name for p in (run / "snapshots").iterdir())
     assert snaps == ["epoch-1-raw.safetensors", "epoch-1.safetensors"]
