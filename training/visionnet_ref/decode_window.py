@@ -76,10 +76,13 @@ def read_header(path: str | Path) -> tuple[dict, bytes]:
     return json.loads(data[8 : 8 + n]), data[8 + n :]
 
 
-def set_decode_window(path: str | Path, window: int, record: dict, centre: str | None = None) -> None:
+def set_decode_window(path: str | Path, window: int, record: dict, centre: str | None = None,
+                      val: tuple[float, float] | None = None) -> None:
     """Writes `window` (and `centre`, unless None) into the file's config and `record` under
     `training.decode_window` (atomically: a temporary file renamed over the original). Writing
-    the centre key lifts the file to format_version 2, the version that has it."""
+    the centre key lifts the file to format_version 2, the version that has it. `val`, the
+    (ADE, FDE) of the chosen decoding on the windows training validated on, replaces the
+    training metadata's `val_ade`/`val_fde`."""
     if window < 1 or window % 2 == 0:
         raise ValueError(f"decode_window = {window} must be odd and positive")
     if centre is not None and centre not in CENTRES:
@@ -96,6 +99,8 @@ def set_decode_window(path: str | Path, window: int, record: dict, centre: str |
         meta["format_version"] = str(max(int(meta.get("format_version", "1")), CENTRE_FORMAT_VERSION))
     training = json.loads(meta["training"])
     training["decode_window"] = record
+    if val is not None:
+        training["val_ade"], training["val_fde"] = val
     meta["config"] = json.dumps(config)
     meta["training"] = json.dumps(training)
     header["__metadata__"] = meta
@@ -157,7 +162,10 @@ def main(argv=None) -> int:
             "ade": {f"{k} {c}": round(v[0], 5) for (k, c), v in scores.items()},
             "fde": {f"{k} {c}": round(v[1], 5) for (k, c), v in scores.items()},
         }
-        set_decode_window(args.weights, best[0], record, best[1])
+        training = json.loads(read_header(args.weights)[0]["__metadata__"].get("training", "{}"))
+        # The file's val scores follow its decoding where they were taken on the same windows.
+        same = args.split == "val" and training.get("val_stride") == args.stride and "val_ade" in training
+        set_decode_window(args.weights, best[0], record, best[1], scores[best][:2] if same else None)
         print(f"wrote decode_window = {best[0]}, decode_centre = {best[1]} to {args.weights}")
     return 0
 

@@ -74,6 +74,9 @@ def test_centre_key_and_format_version(tmp_path) -> None:
     assert not np.array_equal(before.predict(scene), mean)
     with pytest.raises(ValueError, match="decode_centre"):
         dw.set_decode_window(v1, 7, {}, "middle")
+    dw.set_decode_window(v1, 7, {"chosen": 7}, "mean", val=(0.25, 0.5))
+    training = vn.Model(v1, threads=1).training
+    assert (training["val_ade"], training["val_fde"]) == (0.25, 0.5)
 
 
 def test_rewrite_changes_only_the_window(hotel_copy) -> None:
