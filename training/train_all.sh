@@ -22,10 +22,11 @@ export PYTHONPATH="crates/visionnet-py/python:training${PYTHONPATH:+:$PYTHONPATH
 # "soup": the stages whose snapshots (every run here writes them, --snapshots) are averaged
 # into the shipped file by visionnet_ref.soup, written only where the average wins on val;
 # `N` is the scored weights at N epochs (the average where the run had --ema by then),
-# `N-raw` the raw weights beside an average. "-": none.
+# `N-raw` the raw weights beside an average. "-": none. Last, each file's decoder centring
+# (argmax or mean) is chosen on val (visionnet_ref.decode_window).
 recipes="
 general   2        cosine                   reverse                                            4,5+ema              -
-eth       2        cosine                   reverse                                            4,5+ema,6+ema        5,6
+eth       2        cosine                   reverse                                            4,5+ema,6+ema,7+ema  5,6,7
 hotel     1        cosine                   reverse                                            2,3+ema,4+ema        2,3,4
 univ      8+ema    cosine                   reverse                                            -                    -
 zara1     2        cosine                   reverse                                            4,5+ema,6+ema,7+ema  5,6,7
@@ -56,4 +57,7 @@ while read -r fold epochs schedule augmentation then soup; do
         for s in ${soup//,/ }; do snaps+=("training/runs/compact-$fold/snapshots/epoch-$s.safetensors"); done
         python3 -m visionnet_ref.soup "${snaps[@]}" --fold "$fold" --out "$out" --threads "$THREADS"
     fi
+    # The decoder's window centring, chosen on the val windows training validated on.
+    python3 -m visionnet_ref.decode_window "$out" --fold "$fold" --stride 10 --candidates 7 \
+        --centres argmax,mean --threads "$THREADS"
 done <<< "$recipes"
