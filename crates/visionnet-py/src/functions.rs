@@ -95,7 +95,8 @@ pub fn rasterize<'py>(
     Ok(dict)
 }
 
-/// Decodes logits `[N, T, H, W]` into world positions `[N, T, 2]` (SPEC §7).
+/// Decodes logits `[N, T, H, W]` into world positions `[N, T, 2]` (SPEC §7, with the config's
+/// `decode_window` and `decode_centre`).
 #[pyfunction]
 #[pyo3(signature = (logits, origin, heading, config=None))]
 pub fn decode<'py>(

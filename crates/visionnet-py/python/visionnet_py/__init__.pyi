@@ -234,7 +234,9 @@ def decode(
     heading: FloatArray,
     config: ConfigLike = None,
 ) -> npt.NDArray[np.float64]:
-    """Decodes logits into world positions (SPEC §7: argmax, then a soft-argmax window).
+    """Decodes logits into world positions (SPEC §7: argmax, then a soft-argmax window of
+    ``decode_window`` cells, centred on the argmax cell or, with ``decode_centre = "mean"``,
+    moved onto its own expectation).
 
     Args:
         logits: ``Decode_p`` logits ``[N, T, H, W]`` (before the sigmoid).
