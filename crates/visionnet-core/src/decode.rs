@@ -62,15 +62,46 @@ pub fn decode_map(
             // In cell units (row h spans [h, h + 1)); the window above is the one centred on
             // the argmax cell's centre, so its expectation is the first move.
             let start = [grid.row_f(sx / sum), grid.col_f(sy / sum)];
-            let m = recentre(logits, best_v, window as f64, start);
+            let m = recentre(logits, best, best_v, window, start);
             [grid.x_min + m[0] * grid.cell, grid.y_min + m[1] * grid.cell]
         }
     }
 }
 
 /// The fixed point of "centre the window on its expectation", from `m` (cell units).
-fn recentre(logits: ArrayView2<f32>, best_v: f32, window: f64, mut m: [f64; 2]) -> [f64; 2] {
+fn recentre(
+    logits: ArrayView2<f32>,
+    best: (usize, usize),
+    best_v: f32,
+    window: usize,
+    mut m: [f64; 2],
+) -> [f64; 2] {
     let (rows, cols) = logits.dim();
+    // The softmax weights of the cells around the argmax, computed once each (the window
+    // moves over them many times); cells beyond this box are computed where reached.
+    let reach = window / 2 + 4;
+    let side = 2 * reach + 1;
+    let mut cached = vec![f64::NAN; side * side];
+    let mut weight = |h: usize, w: usize| -> f64 {
+        let (bh, bw) = (h + reach, w + reach);
+        let inside = bh >= best.0 && bh - best.0 < side && bw >= best.1 && bw - best.1 < side;
+        let slot = (bh.wrapping_sub(best.0)) * side + bw.wrapping_sub(best.1);
+        if inside && !cached[slot].is_nan() {
+            return cached[slot];
+        }
+        let v = logits[[h, w]];
+        // NaN cells weigh nothing (as in the argmax-centred window).
+        let e = if v.is_nan() {
+            0.0
+        } else {
+            ((v - best_v) as f64).exp()
+        };
+        if inside {
+            cached[slot] = e;
+        }
+        e
+    };
+    let window = window as f64;
     // Fraction of cell `i` inside `[lo, hi)`.
     let overlap =
         |i: usize, lo: f64, hi: f64| ((i as f64 + 1.0).min(hi) - (i as f64).max(lo)).max(0.0);
@@ -90,17 +121,13 @@ fn recentre(logits: ArrayView2<f32>, best_v: f32, window: f64, mut m: [f64; 2]) 
                 continue;
             }
             for w in w_range.clone() {
-                let v = logits[[h, w]];
-                if v.is_nan() {
-                    continue;
-                }
-                let e = fh * overlap(w, w_lo, w_hi) * ((v - best_v) as f64).exp();
+                let e = fh * overlap(w, w_lo, w_hi) * weight(h, w);
                 sum += e;
                 su += e * (h as f64 + 0.5);
                 sv += e * (w as f64 + 0.5);
             }
         }
-        // Never NaN (NaN cells are skipped, the rest are at most the finite maximum).
+        // Never NaN (NaN cells weigh nothing, the rest are at most the finite maximum).
         if sum <= 0.0 {
             break;
         }
