@@ -4,13 +4,13 @@ average where it wins on val. Torch-free.
 Every tensor is the equal-weight mean of the inputs' (float32, summed in float64), BatchNorm's
 running statistics included: the snapshots are close (stages of one run, taken on from one
 another), so their statistics are too. The inputs must share the config (the decoding
-settings aside: the last input's are kept) and every tensor name and shape. Each input and
-the average are scored on the fold's `val/` split with the engine's evaluator at
-`--val-stride` (10, as training validates), and the average is written to `--out` only where
-its val ADE is lower than every input's (`--force` writes it anyway). The written file keeps
-the last input's training metadata (list the stages in order: the last is the run's latest),
-with `val_ade`/`val_fde` of the average and a `soup` record (each source's file name, epochs
-and val scores).
+settings aside: the last input's are kept, and every input is scored decoded that way) and
+every tensor name and shape. Each input and the average are scored on the fold's `val/`
+split with the engine's evaluator at `--val-stride` (10, as training validates), and the
+average is written to `--out` only where its val ADE is lower than every input's (`--force`
+writes it anyway). The written file keeps the last input's training metadata (list the
+stages in order: the last is the run's latest), with `val_ade`/`val_fde` of the average and
+a `soup` record (each source's file name, epochs and val scores).
 
     python3 -m visionnet_ref.soup run/stage5.safetensors run/stage6.safetensors \\
         --fold eth --out weights/visionnet-compact-eth.safetensors
@@ -137,16 +137,27 @@ def main(argv=None) -> int:
         mean, metas = average(args.weights)
     except (OSError, ValueError) as e:
         raise SystemExit(f"error: {e}") from None
-    scores = []
-    for p in args.weights:
-        s = score_val(p, args.data, args.fold, args.val_stride, args.threads)
-        scores.append(s)
-        print(f"{p}: val ADE {s['ade']:.5f} FDE {s['fde']:.5f} ({s['targets']} targets)")
+    last_config = json.loads(metas[-1]["config"])
+    decoding = {k: last_config[k] for k in DECODING_KEYS if k in last_config}
     training = json.loads(metas[-1].get("training", "{}"))
-    sources = [{"file": p.name, "epochs": json.loads(m.get("training", "{}")).get("epochs"),
-                "val_ade": round(s["ade"], 5), "val_fde": round(s["fde"], 5)}
-               for p, m, s in zip(args.weights, metas, scores)]
     with tempfile.TemporaryDirectory() as tmp:
+        # Every input is scored decoded as the average will be (the last input's settings).
+        scores = []
+        for k, (p, meta) in enumerate(zip(args.weights, metas)):
+            config = json.loads(meta["config"])
+            scored = p
+            if any(config.get(key) != value for key, value in decoding.items()):
+                scored = Path(tmp) / f"input-{k}.safetensors"
+                tensors, _ = read_weights(p)
+                write_weights(scored, tensors, {**meta, "config": json.dumps({**config, **decoding}),
+                                                "format_version": metas[-1]["format_version"]})
+            s = score_val(scored, args.data, args.fold, args.val_stride, args.threads)
+            scores.append(s)
+            note = " (decoded as the last input)" if scored != p else ""
+            print(f"{p}: val ADE {s['ade']:.5f} FDE {s['fde']:.5f} ({s['targets']} targets){note}")
+        sources = [{"file": p.name, "epochs": json.loads(m.get("training", "{}")).get("epochs"),
+                    "val_ade": round(s["ade"], 5), "val_fde": round(s["fde"], 5)}
+                   for p, m, s in zip(args.weights, metas, scores)]
         trial = Path(tmp) / "average.safetensors"
         write_weights(trial, mean, metas[-1])
         s = score_val(trial, args.data, args.fold, args.val_stride, args.threads)

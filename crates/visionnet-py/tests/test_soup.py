@@ -96,3 +96,20 @@ def test_written_only_where_it_wins_on_val(tmp_path, val_data, capsys) -> None:
     r = vn.evaluate(val_data, "hotel", weights=HOTEL, split="val", stride=20, threads=1)
     assert model.training["val_ade"] == pytest.approx(r["overall"]["ade"], rel=1e-9)
     assert record["sources"][0]["val_ade"] == pytest.approx(r["overall"]["ade"], abs=1e-5)
+
+
+def test_inputs_are_scored_decoded_as_the_average(tmp_path, val_data, capsys) -> None:
+    """An input that decodes differently from the last one is scored decoded the last one's
+    way, so the comparison is between weights, not decoders."""
+    tensors, meta = soup.read_weights(HOTEL)
+    config = json.loads(meta["config"])
+    other = "argmax" if config["decode_centre"] == "mean" else "mean"
+    first = tmp_path / "first.safetensors"
+    soup.write_weights(first, tensors,
+                       {**meta, "config": json.dumps({**config, "decode_centre": other})})
+    out = tmp_path / "out.safetensors"
+    assert soup.main([str(first), str(HOTEL), "--fold", "hotel", "--data", str(val_data),
+                      "--val-stride", "20", "--threads", "1", "--out", str(out), "--force"]) == 0
+    assert "(decoded as the last input)" in capsys.readouterr().out
+    record = vn.Model(out, threads=1).training["soup"]["sources"]
+    assert record[0]["val_ade"] == record[1]["val_ade"]
