@@ -97,8 +97,8 @@ def val_data_dir(run_dir: Path, files: list[Path]) -> tuple[Path, str]:
 
 
 def validate(model: VisionNet, run_dir: Path, val_dir: tuple[Path, str], stride: int, threads: int, training: dict):
-    was_training = model.training
-    model.eval()
+    # The engine scores the exported file; export reads the state_dict, which does not depend
+    # on the module's train/eval mode, so the model is left in its mode.
     with tempfile.NamedTemporaryFile(suffix=".safetensors", dir=run_dir, delete=False) as tmp:
         path = Path(tmp.name)
     try:
@@ -107,7 +107,6 @@ def validate(model: VisionNet, run_dir: Path, val_dir: tuple[Path, str], stride:
                              threads=threads)
     finally:
         path.unlink(missing_ok=True)
-        model.train(was_training)
     return report["overall"]
 
 
@@ -212,23 +211,17 @@ def main(argv=None) -> int:
             # The scored weights (the average with --ema, then also the raw weights beside them).
             snaps = [(scored, "")] + ([(model, "-raw")] if scored is not model else [])
             for net, suffix in snaps:
-                was_training = net.training
-                net.eval()
                 meta = {"val_ade": overall["ade"], "val_fde": overall["fde"], "val_stride": args.val_stride}
                 if suffix:
                     meta = {"snapshot": "raw weights (val scores are the average's)", **meta}
                 export(net, run_dir / "snapshots" / f"epoch-{entry['epoch']:g}{suffix}.safetensors",
                        training_meta(meta))
-                net.train(was_training)
         best = state["best"]
         improved = best is None or overall["ade"] < best["val_ade"]
         if improved:
             state["best"] = entry
-            was_training = scored.training
-            scored.eval()
             export(scored, args.out, training_meta({"val_ade": overall["ade"], "val_fde": overall["fde"],
                                                     "val_stride": args.val_stride}))
-            scored.train(was_training)
         sys.stderr.write(f"\nval @ {entry['epoch']} epochs: ADE {overall['ade']:.3f} FDE {overall['fde']:.3f}"
                          f"{' (best, exported)' if improved else ''}\n")
         (run_dir / "history.json").write_text(json.dumps(state["history"], indent=1))
