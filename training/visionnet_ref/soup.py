@@ -33,7 +33,7 @@ import numpy as np
 import visionnet_py as vp
 
 from .decode_window import read_header
-from .splits import fold_files
+from .splits import fold_files, val_data_dir
 
 REPO = Path(__file__).resolve().parents[2]
 DECODING_KEYS = ("decode_window", "decode_centre")
@@ -110,14 +110,10 @@ def average(paths: list[str | Path]) -> tuple[dict[str, np.ndarray], list[dict[s
     return mean, [m for _, m in loaded]
 
 
-def score_val(weights: str | Path, data: Path, fold: str, stride: int, threads: int | None) -> dict:
-    """The engine's ADE/FDE of `weights` on the fold's val files (as training validates)."""
-    with tempfile.TemporaryDirectory() as root:
-        test = Path(root) / "val" / "test"
-        test.mkdir(parents=True)
-        for f in fold_files(data, fold, "val"):
-            (test / f.name).symlink_to(f.resolve())
-        report = vp.evaluate(root, "val", model="visionnet", weights=str(weights), stride=stride, threads=threads)
+def score_val(weights: str | Path, val_dir: tuple[Path, str], stride: int, threads: int | None) -> dict:
+    """The engine's ADE/FDE of `weights` on the val folder of `splits.val_data_dir`."""
+    report = vp.evaluate(str(val_dir[0]), val_dir[1], model="visionnet", weights=str(weights), stride=stride,
+                         threads=threads)
     return report["overall"]
 
 
@@ -141,6 +137,7 @@ def main(argv=None) -> int:
     decoding = {k: last_config[k] for k in DECODING_KEYS if k in last_config}
     training = json.loads(metas[-1].get("training", "{}"))
     with tempfile.TemporaryDirectory() as tmp:
+        val_dir = val_data_dir(Path(tmp), fold_files(args.data, args.fold, "val"))
         # Every input is scored decoded as the average will be (the last input's settings).
         scores = []
         for k, (p, meta) in enumerate(zip(args.weights, metas)):
@@ -151,7 +148,7 @@ def main(argv=None) -> int:
                 tensors, _ = read_weights(p)
                 write_weights(scored, tensors, {**meta, "config": json.dumps({**config, **decoding}),
                                                 "format_version": metas[-1]["format_version"]})
-            s = score_val(scored, args.data, args.fold, args.val_stride, args.threads)
+            s = score_val(scored, val_dir, args.val_stride, args.threads)
             scores.append(s)
             note = " (decoded as the last input)" if scored != p else ""
             print(f"{p}: val ADE {s['ade']:.5f} FDE {s['fde']:.5f} ({s['targets']} targets){note}")
@@ -160,7 +157,7 @@ def main(argv=None) -> int:
                    for p, m, s in zip(args.weights, metas, scores)]
         trial = Path(tmp) / "average.safetensors"
         write_weights(trial, mean, metas[-1])
-        s = score_val(trial, args.data, args.fold, args.val_stride, args.threads)
+        s = score_val(trial, val_dir, args.val_stride, args.threads)
         print(f"average of {len(args.weights)}: val ADE {s['ade']:.5f} FDE {s['fde']:.5f} ({s['targets']} targets)")
         best_input = min(x["ade"] for x in scores)
         if s["ade"] >= best_input and not args.force:

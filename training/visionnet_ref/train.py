@@ -20,7 +20,6 @@ import copy
 import dataclasses
 import json
 import os
-import shutil
 import sys
 import tempfile
 import time
@@ -34,7 +33,7 @@ from .data import Batches, load_windows
 from .export import export
 from .losses import losses
 from .model import VisionNet
-from .splits import fold_files
+from .splits import fold_files, val_data_dir
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -81,19 +80,6 @@ def parse_args(argv=None):
     ap.add_argument("--out", type=Path, required=True, help="weights file of the best model on val")
     ap.add_argument("--resume", action="store_true")
     return ap.parse_args(argv)
-
-
-def val_data_dir(run_dir: Path, files: list[Path]) -> tuple[Path, str]:
-    """A data folder whose one fold `val` has the validation files as its `test/` split, so
-    the engine's evaluator scores them."""
-    root = run_dir / "valdata"
-    test = root / "val" / "test"
-    if test.exists():
-        shutil.rmtree(test)
-    test.mkdir(parents=True)
-    for f in files:
-        (test / f.name).symlink_to(f.resolve())
-    return root, "val"
 
 
 def validate(model: VisionNet, run_dir: Path, val_dir: tuple[Path, str], stride: int, threads: int, training: dict):
