@@ -104,9 +104,16 @@ def set_decode_window(path: str | Path, window: int, record: dict, centre: str |
     meta["config"] = json.dumps(config)
     meta["training"] = json.dumps(training)
     header["__metadata__"] = meta
+    write_header(path, header, body)
+
+
+def write_header(path: str | Path, header: dict, body: bytes) -> None:
+    """Writes a safetensors file from its header (padded to 8 bytes) and tensor bytes,
+    atomically: a temporary file beside `path` renamed over it."""
     raw = json.dumps(header, separators=(",", ":")).encode()
     raw += b" " * (-len(raw) % 8)
     path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
@@ -138,9 +145,9 @@ def main(argv=None) -> int:
         ap.error(f"--candidates: expected comma-separated integers, got {args.candidates!r}")
     if any(c < 1 or c % 2 == 0 for c in candidates):
         ap.error(f"--candidates: every window must be odd and positive, got {candidates}")
+    meta = read_header(args.weights)[0].get("__metadata__") or {}
     if args.centres is None:
-        own = json.loads(read_header(args.weights)[0].get("__metadata__", {}).get("config", "{}"))
-        centres = (own.get("decode_centre", "argmax"),)
+        centres = (json.loads(meta.get("config", "{}")).get("decode_centre", "argmax"),)
     else:
         centres = tuple(c.strip() for c in args.centres.split(","))
     if any(c not in CENTRES for c in centres):
@@ -162,7 +169,7 @@ def main(argv=None) -> int:
             "ade": {f"{k} {c}": round(v[0], 5) for (k, c), v in scores.items()},
             "fde": {f"{k} {c}": round(v[1], 5) for (k, c), v in scores.items()},
         }
-        training = json.loads(read_header(args.weights)[0]["__metadata__"].get("training", "{}"))
+        training = json.loads(meta.get("training", "{}"))
         # The file's val scores follow its decoding where they were taken on the same windows.
         same = args.split == "val" and training.get("val_stride") == args.stride and "val_ade" in training
         set_decode_window(args.weights, best[0], record, best[1], scores[best][:2] if same else None)

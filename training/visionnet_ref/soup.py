@@ -23,8 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import struct
+import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -32,11 +31,16 @@ from pathlib import Path
 import numpy as np
 import visionnet_py as vp
 
-from .decode_window import read_header
+from .decode_window import read_header, set_decode_window, write_header
 from .splits import fold_files, val_data_dir
 
 REPO = Path(__file__).resolve().parents[2]
 DECODING_KEYS = ("decode_window", "decode_centre")
+
+
+def decoding_of(config: dict) -> dict:
+    """The decoding settings of a config (`decode_centre` absent, format_version 1: argmax)."""
+    return {"decode_window": config["decode_window"], "decode_centre": config.get("decode_centre", "argmax")}
 
 
 def read_weights(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, str]]:
@@ -71,18 +75,7 @@ def write_weights(path: str | Path, tensors: dict[str, np.ndarray], meta: dict[s
         header[name] = {"dtype": "F32", "shape": list(tensors[name].shape), "data_offsets": [offset, offset + len(raw)]}
         parts.append(raw)
         offset += len(raw)
-    head = json.dumps(header, separators=(",", ":")).encode()
-    head += b" " * (-len(head) % 8)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(struct.pack("<Q", len(head)) + head + b"".join(parts))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_header(path, header, b"".join(parts))
 
 
 def average(paths: list[str | Path]) -> tuple[dict[str, np.ndarray], list[dict[str, str]]]:
@@ -134,7 +127,7 @@ def main(argv=None) -> int:
     except (OSError, ValueError) as e:
         raise SystemExit(f"error: {e}") from None
     last_config = json.loads(metas[-1]["config"])
-    decoding = {k: last_config[k] for k in DECODING_KEYS if k in last_config}
+    decoding = decoding_of(last_config)
     training = json.loads(metas[-1].get("training", "{}"))
     with tempfile.TemporaryDirectory() as tmp:
         val_dir = val_data_dir(Path(tmp), fold_files(args.data, args.fold, "val"))
@@ -143,11 +136,11 @@ def main(argv=None) -> int:
         for k, (p, meta) in enumerate(zip(args.weights, metas)):
             config = json.loads(meta["config"])
             scored = p
-            if any(config.get(key) != value for key, value in decoding.items()):
+            if decoding_of(config) != decoding:
                 scored = Path(tmp) / f"input-{k}.safetensors"
-                tensors, _ = read_weights(p)
-                write_weights(scored, tensors, {**meta, "config": json.dumps({**config, **decoding}),
-                                                "format_version": metas[-1]["format_version"]})
+                shutil.copyfile(p, scored)
+                set_decode_window(scored, decoding["decode_window"], {"note": "scored as the last input"},
+                                  decoding["decode_centre"])
             s = score_val(scored, val_dir, args.val_stride, args.threads)
             scores.append(s)
             note = " (decoded as the last input)" if scored != p else ""
