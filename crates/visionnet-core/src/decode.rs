@@ -83,24 +83,29 @@ fn recentre(
     let reach = window / 2 + 4;
     let side = 2 * reach + 1;
     let mut cached = vec![f64::NAN; side * side];
-    let mut weight = |h: usize, w: usize| -> f64 {
-        let (bh, bw) = (h + reach, w + reach);
-        let inside = bh >= best.0 && bh - best.0 < side && bw >= best.1 && bw - best.1 < side;
-        let slot = (bh.wrapping_sub(best.0)) * side + bw.wrapping_sub(best.1);
-        if inside && !cached[slot].is_nan() {
-            return cached[slot];
-        }
+    let compute = |h: usize, w: usize| -> f64 {
         let v = logits[[h, w]];
         // NaN cells weigh nothing (as in the argmax-centred window).
-        let e = if v.is_nan() {
+        if v.is_nan() {
             0.0
         } else {
             ((v - best_v) as f64).exp()
-        };
-        if inside {
-            cached[slot] = e;
         }
-        e
+    };
+    let mut weight = |h: usize, w: usize| -> f64 {
+        // Offsets into the box, which starts `reach` cells before the argmax.
+        let (dh, dw) = (
+            (h + reach).wrapping_sub(best.0),
+            (w + reach).wrapping_sub(best.1),
+        );
+        if dh >= side || dw >= side {
+            return compute(h, w);
+        }
+        let slot = &mut cached[dh * side + dw];
+        if slot.is_nan() {
+            *slot = compute(h, w);
+        }
+        *slot
     };
     let window = window as f64;
     // Fraction of cell `i` inside `[lo, hi)`.
