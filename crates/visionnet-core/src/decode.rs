@@ -13,8 +13,9 @@ use crate::config::{Config, DecodeCentre};
 use crate::error::{Error, Result};
 use crate::frame::{Grid, TargetFrame};
 
-/// Most moves of the window in [`DecodeCentre::Mean`] (on the zara2 model's maps of 20 walkers
-/// it settled after 8 moves at the median, 18 at the 90th percentile, 30 at most).
+/// Most moves of the window in [`DecodeCentre::Mean`] (a numpy copy of this loop on the zara2
+/// model's maps of 20 synthetic walkers, `conftest.straight_scene(20, seed=1)`, settled after 8
+/// moves at the median, 18 at the 90th percentile, 30 at most).
 pub const MEAN_ITERATIONS: usize = 32;
 
 /// A move of the window below this many cells ends [`DecodeCentre::Mean`]'s iteration.
