@@ -2,11 +2,10 @@
 //! (`kernels`) and end-to-end `VisionNet::predict_scene` on scenes of 1, 10 and 50 agents
 //! (`predict`). Short by default (10 samples, 2 s measurement) for a 2-core machine;
 //! `cargo bench -- conv2d` selects by name.
-/// The engine allocates each layer's activations per call; mimalloc keeps the freed pages for
-/// the next forward pass, where the system allocator unmaps them and page-faults them in
-/// again (docs/DESIGN.md, *Batching and memory*).
+/// mimalloc, keeping freed pages for the next forward pass (`visionnet_alloc`; docs/DESIGN.md,
+/// *Batching and memory*).
 #[global_allocator]
-static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+static GLOBAL: visionnet_alloc::Allocator = visionnet_alloc::Allocator;
 
 use std::time::Duration;
 

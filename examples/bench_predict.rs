@@ -15,7 +15,7 @@
 
 /// Same allocator as the `visionnet` binary and `visionnet_py`, so the harness times what users run.
 #[global_allocator]
-static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+static GLOBAL: visionnet_alloc::Allocator = visionnet_alloc::Allocator;
 
 use std::collections::HashMap;
 use std::time::Instant;

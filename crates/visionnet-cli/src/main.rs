@@ -1,11 +1,10 @@
 //! `visionnet`: command-line front of the VisionNet engine. It parses, calls
 //! `visionnet-core`, and prints; every idea of the model lives in the core crate.
 
-/// The engine allocates each layer's activations per call; mimalloc keeps the freed pages for
-/// the next forward pass, where the system allocator unmaps them and page-faults them in
-/// again (docs/DESIGN.md, *Batching and memory*).
+/// mimalloc, keeping freed pages for the next forward pass (`visionnet_alloc`; docs/DESIGN.md,
+/// *Batching and memory*).
 #[global_allocator]
-static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+static GLOBAL: visionnet_alloc::Allocator = visionnet_alloc::Allocator;
 
 mod common;
 mod eval;
@@ -50,7 +49,7 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
-    /// Evaluate a predictor on a fold's test split (ADE/FDE/MSE, Social-GAN windows).
+    /// Evaluate a predictor on a fold (test split by default; ADE/FDE/MSE, Social-GAN windows).
     #[command(after_help = AFTER_HELP)]
     Eval(EvalArgs),
     /// Predict the next positions of every agent seen in the last observed frames.
@@ -87,12 +86,39 @@ pub struct EvalArgs {
     /// Weights file for --model visionnet (default: the built-in weights).
     #[arg(long, value_name = "W")]
     pub weights: Option<PathBuf>,
+    /// Split of the fold to score: test (the protocol of the paper's Table I), val or train.
+    #[arg(long, value_enum, default_value = "test")]
+    pub split: Split,
+    /// Window stride in frames (the protocol: 1; larger strides score a subset, faster).
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    pub stride: usize,
+    /// Also predict the scene mirrored (y -> -y) and average the two predictions, the
+    /// mirrored one mirrored back: a test-time ensemble of the same weights, twice the work.
+    #[arg(long)]
+    pub mirror: bool,
     /// Print the report as JSON on stdout.
     #[arg(long)]
     pub json: bool,
     /// Worker threads (default: $RAYON_NUM_THREADS, else all CPUs).
     #[arg(long, value_name = "N")]
     pub threads: Option<usize>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Split {
+    Test,
+    Val,
+    Train,
+}
+
+impl Split {
+    pub fn folder(self) -> &'static str {
+        match self {
+            Split::Test => "test",
+            Split::Val => "val",
+            Split::Train => "train",
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -127,6 +153,11 @@ pub struct PredictArgs {
     /// for ETH/UCY at 2.5 Hz). Used for speeds and accelerations.
     #[arg(long, value_name = "S")]
     pub dt: Option<f64>,
+    /// Also predict the scene mirrored (y -> -y) and average the two predictions, the
+    /// mirrored one mirrored back (as `eval --mirror`; twice the work). --render draws the
+    /// averaged positions over the maps of the direct pass.
+    #[arg(long)]
+    pub mirror: bool,
     /// Write one PNG per target into DIR: observed track and predictions (top), predicted
     /// OGMs every other step, filtered GDAS M_c*D, and the ground truth when the file holds
     /// the future frames.

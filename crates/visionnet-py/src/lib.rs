@@ -8,11 +8,10 @@
 
 use pyo3::prelude::*;
 
-/// The engine allocates each layer's activations per call; mimalloc keeps the freed pages for
-/// the next forward pass, where the system allocator unmaps them and page-faults them in
-/// again (docs/DESIGN.md, *Batching and memory*).
+/// mimalloc, keeping freed pages for the next forward pass (`visionnet_alloc`; docs/DESIGN.md,
+/// *Batching and memory*).
 #[global_allocator]
-static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+static GLOBAL: visionnet_alloc::Allocator = visionnet_alloc::Allocator;
 
 pub mod convert;
 pub mod data;
