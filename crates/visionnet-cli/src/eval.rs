@@ -3,7 +3,8 @@
 use anyhow::anyhow;
 use indicatif::{ProgressBar, ProgressStyle};
 use visionnet_core::baselines::{ConstantVelocity, Linear};
-use visionnet_core::evaluate::{evaluate_fold, list_folds, EvalOptions, FoldReport, Predictor};
+use visionnet_core::evaluate::{evaluate_split, list_folds, EvalOptions, FoldReport, Predictor};
+use visionnet_core::mirror::MirrorAverage;
 use visionnet_core::Config;
 
 use crate::common::{default_data_dir, load_model, Failure, InputContext};
@@ -19,10 +20,11 @@ pub fn run(args: &EvalArgs) -> Result<(), Failure> {
             ))
         })?,
     };
-    if !data.join(&args.fold).join("test").is_dir() {
+    let split = args.split.folder();
+    if !data.join(&args.fold).join(split).is_dir() {
         let folds = list_folds(&data).bad_input()?;
         return Err(Failure::input(anyhow!(
-            "{}: no fold `{}` with a test/ folder (folds: {})",
+            "{}: no fold `{}` with a {split}/ folder (folds: {})",
             data.display(),
             args.fold,
             if folds.is_empty() {
@@ -52,6 +54,16 @@ pub fn run(args: &EvalArgs) -> Result<(), Failure> {
         ModelKind::Linear => (&Linear, EvalOptions::from_config(&Config::compact())),
     };
 
+    if args.stride == 0 {
+        return Err(Failure::input(anyhow!("--stride must be at least 1")));
+    }
+    let options = EvalOptions {
+        stride: args.stride,
+        ..options
+    };
+    let mirrored = MirrorAverage { inner: predictor };
+    let predictor: &dyn Predictor = if args.mirror { &mirrored } else { predictor };
+
     let bar = ProgressBar::new(0);
     bar.set_style(
         ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} windows ({eta})")
@@ -63,7 +75,8 @@ pub fn run(args: &EvalArgs) -> Result<(), Failure> {
         bar.set_length(total as u64);
         bar.set_position(done as u64);
     };
-    let report = pool.install(|| evaluate_fold(predictor, &data, &args.fold, &options, &progress));
+    let report =
+        pool.install(|| evaluate_split(predictor, &data, &args.fold, split, &options, &progress));
     bar.finish_and_clear();
     let report = report.bad_input()?;
     if args.json {

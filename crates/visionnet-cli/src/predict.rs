@@ -12,6 +12,7 @@ use visionnet_core::scene::build_inputs;
 use crate::common::{load_model, write_atomic, Failure, InputContext};
 use crate::render::{render_target, RenderTarget};
 use crate::{Format, PredictArgs};
+use visionnet_core::mirror::{average_with_mirror, mirror_agents};
 
 pub fn run(args: &PredictArgs) -> Result<(), Failure> {
     let model = load_model(args.weights.as_deref())?;
@@ -64,7 +65,11 @@ pub fn run(args: &PredictArgs) -> Result<(), Failure> {
         .install(|| -> visionnet_core::Result<_> {
             let scene = build_inputs(&config, &obs.agents)?;
             let outputs = model.forward(&scene.inputs)?;
-            let positions = decode_world(&config, outputs.logits.view(), &scene.frames)?;
+            let mut positions = decode_world(&config, outputs.logits.view(), &scene.frames)?;
+            if args.mirror {
+                let mirrored = model.predict_scene(&mirror_agents(&obs.agents))?;
+                average_with_mirror(&mut positions, &mirrored.positions)?;
+            }
             Ok((scene, outputs, positions))
         })
         .map_err(|e| Failure::from(anyhow::Error::new(e).context("prediction failed")))?;

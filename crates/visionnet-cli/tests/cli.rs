@@ -178,6 +178,56 @@ fn eval_baseline_table_and_json() {
 }
 
 #[test]
+fn eval_split_stride_and_mirror() {
+    let Some(data) = eth_ucy() else { return };
+    let report = |extra: &[&str]| {
+        let (code, out, err) = run(bin()
+            .args(["eval", "--fold", "hotel", "--json", "--data"])
+            .arg(&data)
+            .args(extra));
+        assert_eq!(code, 0, "{err}");
+        serde_json::from_str::<serde_json::Value>(&out).unwrap()
+    };
+    // Constant velocity commutes with the mirror: the average is the prediction itself.
+    let cv = report(&["--model", "cv", "--split", "val", "--stride", "10"]);
+    let cv_mirror = report(&[
+        "--model", "cv", "--split", "val", "--stride", "10", "--mirror",
+    ]);
+    assert_eq!(cv["split"], "val");
+    assert_eq!(cv_mirror["predictor"], "constant velocity+mirror");
+    assert_eq!(cv["overall"]["windows"], 61);
+    assert_eq!(cv["overall"]["targets"], cv_mirror["overall"]["targets"]);
+    for k in ["ade", "fde"] {
+        let (a, b) = (
+            cv["overall"][k].as_f64().unwrap(),
+            cv_mirror["overall"][k].as_f64().unwrap(),
+        );
+        assert!((a - b).abs() < 1e-9, "{k}: {a} vs {b}");
+    }
+    // The network is not mirror-symmetric: its average is another prediction.
+    let weights = repo().join("weights/visionnet-compact-hotel.safetensors");
+    let w = weights.to_str().unwrap();
+    let net = report(&["--weights", w, "--split", "val", "--stride", "20"]);
+    let net_mirror = report(&[
+        "--weights",
+        w,
+        "--split",
+        "val",
+        "--stride",
+        "20",
+        "--mirror",
+    ]);
+    assert_ne!(net["overall"]["ade"], net_mirror["overall"]["ade"]);
+    let (code, _, err) = run(bin()
+        .args([
+            "eval", "--fold", "hotel", "--model", "cv", "--stride", "0", "--data",
+        ])
+        .arg(&data));
+    assert_eq!(code, 2);
+    assert!(err.contains("--stride"), "{err}");
+}
+
+#[test]
 fn eval_network_on_a_small_fold_gives_mse() {
     let dir = tempfile::tempdir().unwrap();
     let test = dir.path().join("tiny/test");

@@ -40,6 +40,7 @@ pub mod layers;
 pub mod loss;
 pub mod mask;
 pub mod metrics;
+pub mod mirror;
 pub mod model;
 pub mod prediction;
 pub mod profile;

@@ -12,6 +12,7 @@ use visionnet_core::evaluate::{evaluate_split, EvalOptions, Predictor};
 use visionnet_core::frame::TargetFrame;
 use visionnet_core::inputs::NetworkInputs;
 use visionnet_core::metrics::ErrorSums;
+use visionnet_core::mirror::MirrorAverage;
 use visionnet_core::model::VisionNet;
 use visionnet_core::scene::{build_ground_truth, build_inputs};
 use visionnet_core::threads::build_pool;
@@ -149,6 +150,7 @@ pub fn evaluate_with(
     fold: &str,
     split: &str,
     stride: usize,
+    mirror: bool,
 ) -> visionnet_core::Result<String> {
     if stride == 0 {
         return Err(Error::invalid("stride", "must be at least 1"));
@@ -159,13 +161,16 @@ pub fn evaluate_with(
         Scorer::Linear => (&Linear, EvalOptions::default()),
     };
     options.stride = stride;
+    let mirrored = MirrorAverage { inner: predictor };
+    let predictor: &dyn Predictor = if mirror { &mirrored } else { predictor };
     let report = evaluate_split(predictor, data_dir, fold, split, &options, &|_, _| {})?;
     Ok(serde_json::to_string(&report).expect("a FoldReport always serialises"))
 }
 
-/// ADE/FDE/MSE of a predictor on a fold's split (the numbers of `visionnet eval --json`).
+/// ADE/FDE/MSE of a predictor on a fold's split (the numbers of `visionnet eval --json`);
+/// `mirror=True` averages each prediction with the one for the mirrored scene (`eval --mirror`).
 #[pyfunction]
-#[pyo3(signature = (data_dir, fold, model="visionnet", weights=None, split="test", stride=1, threads=None))]
+#[pyo3(signature = (data_dir, fold, model="visionnet", weights=None, split="test", stride=1, threads=None, mirror=false))]
 #[allow(clippy::too_many_arguments)]
 pub fn evaluate<'py>(
     py: Python<'py>,
@@ -176,6 +181,7 @@ pub fn evaluate<'py>(
     split: &str,
     stride: usize,
     threads: Option<usize>,
+    mirror: bool,
 ) -> PyResult<Bound<'py, PyAny>> {
     if !matches!(model, "visionnet" | "cv" | "linear") {
         return Err(value_error(format!(
@@ -191,11 +197,25 @@ pub fn evaluate<'py>(
     let report = py
         .detach(|| {
             pool.install(|| match model {
-                "cv" => evaluate_with(&Scorer::ConstantVelocity, &data_dir, fold, split, stride),
-                "linear" => evaluate_with(&Scorer::Linear, &data_dir, fold, split, stride),
+                "cv" => evaluate_with(
+                    &Scorer::ConstantVelocity,
+                    &data_dir,
+                    fold,
+                    split,
+                    stride,
+                    mirror,
+                ),
+                "linear" => evaluate_with(&Scorer::Linear, &data_dir, fold, split, stride, mirror),
                 _ => {
                     let net = load_network(weights.as_ref())?;
-                    evaluate_with(&Scorer::Network(&net), &data_dir, fold, split, stride)
+                    evaluate_with(
+                        &Scorer::Network(&net),
+                        &data_dir,
+                        fold,
+                        split,
+                        stride,
+                        mirror,
+                    )
                 }
             })
         })

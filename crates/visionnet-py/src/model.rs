@@ -272,8 +272,9 @@ impl Model {
         Ok(dict)
     }
 
-    /// ADE/FDE/MSE of this model on a fold's split, as `visionnet eval --json` reports them.
-    #[pyo3(signature = (data_dir, fold, split="test", stride=1))]
+    /// ADE/FDE/MSE of this model on a fold's split, as `visionnet eval --json` reports them;
+    /// `mirror=True` averages each prediction with the mirrored scene's (`eval --mirror`).
+    #[pyo3(signature = (data_dir, fold, split="test", stride=1, mirror=false))]
     fn evaluate<'py>(
         &self,
         py: Python<'py>,
@@ -281,11 +282,12 @@ impl Model {
         fold: &str,
         split: &str,
         stride: usize,
+        mirror: bool,
     ) -> PyResult<Bound<'py, PyAny>> {
         let scorer = Scorer::Network(&self.network);
         let report = self
             .run(py, |_| {
-                evaluate_with(&scorer, &data_dir, fold, split, stride)
+                evaluate_with(&scorer, &data_dir, fold, split, stride, mirror)
             })
             .py_err()?;
         json_to_py(py, &report)

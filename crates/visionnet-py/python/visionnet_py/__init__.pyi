@@ -119,7 +119,12 @@ class Model:
             ``= l + lambda_ce * l_ce``.
         """
     def evaluate(
-        self, data_dir: PathLike, fold: str, split: str = "test", stride: int = 1
+        self,
+        data_dir: PathLike,
+        fold: str,
+        split: str = "test",
+        stride: int = 1,
+        mirror: bool = False,
     ) -> dict[str, Any]:
         """ADE/FDE/MSE of this model on ``data_dir/fold/split/``; see :func:`evaluate`."""
 
@@ -256,6 +261,7 @@ def evaluate(
     split: str = "test",
     stride: int = 1,
     threads: int | None = None,
+    mirror: bool = False,
 ) -> dict[str, Any]:
     """ADE/FDE/MSE of a predictor on ``data_dir/fold/split/`` (as ``visionnet eval --json``).
 
@@ -267,6 +273,9 @@ def evaluate(
         split: ``"test"``, ``"val"`` or ``"train"``.
         stride: Frames between window starts (the protocol: 1).
         threads: Worker threads (default: ``RAYON_NUM_THREADS``, else every CPU).
+        mirror: Average each prediction with the prediction for the mirrored scene
+            (``y -> -y``), mirrored back: a test-time ensemble of the same weights at twice
+            the work (``visionnet eval --mirror``).
 
     Returns:
         ``{"predictor", "fold", "split", "files": [...], "overall": {...}}``, each file and
