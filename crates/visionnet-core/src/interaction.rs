@@ -269,36 +269,17 @@ impl DrivingSpaceTerms<'_> {
                     _ => d.fill(0.0),
                 }
                 if let (Some(kn), Some(cn)) = (t.noise_weight, t.noise_exponent) {
-                    let (kn, cn, dn) =
-                        (&kn[range.clone()], &cn[range.clone()], &t.noise_dis[range]);
-                    // Full blocks as arrays: a loop of a known 16 iterations becomes one
-                    // vector of each operation (a slice of unknown length would run these
-                    // 16 in the scalar remainder of a loop vectorised for longer slices).
-                    if let (Ok(d16), Ok(k16), Ok(c16), Ok(n16)) = (
-                        <&mut [f32; LANES]>::try_from(&mut *d),
-                        <&[f32; LANES]>::try_from(kn),
-                        <&[f32; LANES]>::try_from(cn),
-                        <&[f32; LANES]>::try_from(dn),
-                    ) {
-                        noise_term(d16, k16, c16, n16, ln_floor);
+                    let noise_dis = &t.noise_dis[range.clone()];
+                    let (kn, cn) = (&kn[range.clone()], &cn[range]);
+                    if all_zero(noise_dis) {
+                        for ((d, &k), &c) in d.iter_mut().zip(kn).zip(cn) {
+                            *d += sigmoid1(k) * exp(softplus1(c) * ln_floor);
+                        }
                     } else {
-                        // Only the last block of a row that is not a multiple of 16 long.
-                        noise_term(d, kn, cn, dn, ln_floor);
+                        for (((d, &k), &c), &n) in d.iter_mut().zip(kn).zip(cn).zip(noise_dis) {
+                            *d += sigmoid1(k) * exp(softplus1(c) * ln(n.max(DN_FLOOR)));
+                        }
                     }
-                }
-            }
-        }
-        /// `d += σ(k) max(DN, 1e-6)^softplus(c)`; where the N-DIS block is all zero
-        /// `max(0, 1e-6)^e = exp(e ln 1e-6)` with `ln` of the floor computed once.
-        #[inline(always)]
-        fn noise_term(d: &mut [f32], kn: &[f32], cn: &[f32], dn: &[f32], ln_floor: f32) {
-            if all_zero(dn) {
-                for ((d, &k), &c) in d.iter_mut().zip(kn).zip(cn) {
-                    *d += sigmoid1(k) * exp(softplus1(c) * ln_floor);
-                }
-            } else {
-                for (((d, &k), &c), &n) in d.iter_mut().zip(kn).zip(cn).zip(dn) {
-                    *d += sigmoid1(k) * exp(softplus1(c) * ln(n.max(DN_FLOOR)));
                 }
             }
         }
