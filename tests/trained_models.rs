@@ -33,3 +33,78 @@ fn hotel_model_beats_constant_velocity_on_a_slice_of_its_test_scene() {
     assert!(ours.overall.ade < cv.overall.ade, "{ours:?} vs {cv:?}");
     assert!(ours.overall.fde < cv.overall.fde, "{ours:?} vs {cv:?}");
 }
+
+/// `predict_targets` gives a subset of targets the positions `predict` gives them among all
+/// (the network sees each target's own inputs, whoever else is a target), and the views'
+/// average of a standing target uses it: checked on the built-in model and a scene cut from
+/// the zara1 test file (its first window with someone standing still). Within 1e-6 m: which
+/// other targets share a batch moves the kernels' blocking and so the f32 rounding (measured
+/// 3e-9 m).
+#[test]
+fn predicting_some_targets_matches_predicting_all() {
+    use visionnet_suite::data::{read_tracks_path, windows};
+    use visionnet_suite::evaluate::Predictor;
+    use visionnet_suite::views::ViewAverage;
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let model = VisionNet::from_file(&root.join("weights/visionnet-compact.safetensors")).unwrap();
+    let file = root.join("../shared/data/eth_ucy/zara1/test/crowds_zara01.txt");
+    if !file.is_file() {
+        eprintln!("skipped: {} is absent", file.display());
+        return;
+    }
+    let config = model.config().clone();
+    let views = ViewAverage {
+        inner: &model,
+        mirror: true,
+        turn_below: Some(0.1),
+        dt: config.dt,
+    };
+    let tracks = read_tracks_path(&file).unwrap();
+    let scene = windows(&tracks, config.t_pred, 1, config.width)
+        .into_iter()
+        .map(|w| w.histories(config.t_obs))
+        .find(|agents| agents.len() >= 4 && views.standing(agents).iter().any(|&s| s))
+        .expect("zara1's test file has a window with someone standing still");
+    let all = model.predict(&scene, config.t_future()).unwrap().positions;
+    let picked: Vec<usize> = (0..scene.len()).rev().step_by(2).collect();
+    let some = model
+        .predict_targets(&scene, &picked, config.t_future())
+        .unwrap();
+    for (track, &i) in some.iter().zip(&picked) {
+        for (p, q) in track.iter().zip(&all[i]) {
+            assert!(
+                (p[0] - q[0]).abs() < 1e-9 && (p[1] - q[1]).abs() < 1e-9,
+                "{p:?} {q:?}"
+            );
+        }
+    }
+    // The default of the trait (predict all, keep some) agrees with the model's own.
+    struct Plain<'a>(&'a VisionNet);
+    impl Predictor for Plain<'_> {
+        fn name(&self) -> String {
+            "plain".into()
+        }
+        fn predict(
+            &self,
+            agents: &[visionnet_suite::scene::AgentHistory],
+            t: usize,
+        ) -> visionnet_suite::Result<visionnet_suite::evaluate::Prediction> {
+            self.0.predict(agents, t)
+        }
+    }
+    let through_default = ViewAverage {
+        inner: &Plain(&model),
+        ..views
+    };
+    let a = views.predict(&scene, config.t_future()).unwrap().positions;
+    let b = through_default
+        .predict(&scene, config.t_future())
+        .unwrap()
+        .positions;
+    for (s, t) in a.iter().flatten().zip(b.iter().flatten()) {
+        assert!(
+            (s[0] - t[0]).abs() < 1e-6 && (s[1] - t[1]).abs() < 1e-6,
+            "{s:?} {t:?}"
+        );
+    }
+}

@@ -4,7 +4,7 @@ use anyhow::anyhow;
 use indicatif::{ProgressBar, ProgressStyle};
 use visionnet_core::baselines::{ConstantVelocity, Linear};
 use visionnet_core::evaluate::{evaluate_split, list_folds, EvalOptions, FoldReport, Predictor};
-use visionnet_core::mirror::MirrorAverage;
+use visionnet_core::views::ViewAverage;
 use visionnet_core::Config;
 
 use crate::common::{default_data_dir, load_model, Failure, InputContext};
@@ -41,17 +41,22 @@ pub fn run(args: &EvalArgs) -> Result<(), Failure> {
     }
     let pool = visionnet_core::threads::build_pool(args.threads).bad_input()?;
     let network;
-    let (predictor, options): (&dyn Predictor, EvalOptions) = match args.model {
+    let (predictor, options, dt): (&dyn Predictor, EvalOptions, f64) = match args.model {
         ModelKind::Visionnet => {
             network = load_model(args.weights.as_deref())?;
             let options = EvalOptions::from_config(network.config());
-            (&network, options)
+            (&network, options, network.config().dt)
         }
         ModelKind::Cv => (
             &ConstantVelocity,
             EvalOptions::from_config(&Config::compact()),
+            Config::compact().dt,
         ),
-        ModelKind::Linear => (&Linear, EvalOptions::from_config(&Config::compact())),
+        ModelKind::Linear => (
+            &Linear,
+            EvalOptions::from_config(&Config::compact()),
+            Config::compact().dt,
+        ),
     };
 
     if args.stride == 0 {
@@ -61,8 +66,17 @@ pub fn run(args: &EvalArgs) -> Result<(), Failure> {
         stride: args.stride,
         ..options
     };
-    let mirrored = MirrorAverage { inner: predictor };
-    let predictor: &dyn Predictor = if args.mirror { &mirrored } else { predictor };
+    let views = ViewAverage {
+        inner: predictor,
+        mirror: args.mirror,
+        turn_below: check_turn_standing(args.turn_standing)?,
+        dt,
+    };
+    let predictor: &dyn Predictor = if args.mirror || args.turn_standing.is_some() {
+        &views
+    } else {
+        predictor
+    };
 
     let bar = ProgressBar::new(0);
     bar.set_style(
@@ -107,4 +121,14 @@ fn print_table(report: &FoldReport) {
         row(r);
     }
     row(&report.overall);
+}
+
+/// `--turn-standing`: a positive finite speed, when given.
+pub fn check_turn_standing(speed: Option<f64>) -> Result<Option<f64>, Failure> {
+    match speed {
+        Some(v) if !(v.is_finite() && v > 0.0) => Err(Failure::input(anyhow!(
+            "--turn-standing {v}: the speed must be a positive number of m/s"
+        ))),
+        _ => Ok(speed),
+    }
 }

@@ -96,6 +96,11 @@ pub struct EvalArgs {
     /// mirrored one mirrored back: a test-time ensemble of the same weights, twice the work.
     #[arg(long)]
     pub mirror: bool,
+    /// Targets whose last observed speed is below SPEED m/s (standing still: their frame's
+    /// heading is jitter) are also predicted with their frame turned by 90, 180 and 270
+    /// degrees, and the four predictions averaged (with --mirror, eight). E.g. 0.1.
+    #[arg(long, value_name = "SPEED")]
+    pub turn_standing: Option<f64>,
     /// Print the report as JSON on stdout.
     #[arg(long)]
     pub json: bool,
@@ -158,6 +163,10 @@ pub struct PredictArgs {
     /// averaged positions over the maps of the direct pass.
     #[arg(long)]
     pub mirror: bool,
+    /// Average standing targets (last observed speed below SPEED m/s) over four turns of
+    /// their frame, as `eval --turn-standing`.
+    #[arg(long, value_name = "SPEED")]
+    pub turn_standing: Option<f64>,
     /// Write one PNG per target into DIR: observed track and predictions (top), predicted
     /// OGMs every other step, filtered GDAS M_c*D, and the ground truth when the file holds
     /// the future frames.

@@ -12,7 +12,8 @@ use visionnet_core::scene::build_inputs;
 use crate::common::{load_model, write_atomic, Failure, InputContext};
 use crate::render::{render_target, RenderTarget};
 use crate::{Format, PredictArgs};
-use visionnet_core::mirror::{average_with_mirror, mirror_agents};
+use visionnet_core::evaluate::Predictor;
+use visionnet_core::views::ViewAverage;
 
 pub fn run(args: &PredictArgs) -> Result<(), Failure> {
     let model = load_model(args.weights.as_deref())?;
@@ -26,6 +27,7 @@ pub fn run(args: &PredictArgs) -> Result<(), Failure> {
         config.dt = dt;
     }
     let pool = visionnet_core::threads::build_pool(args.threads).bad_input()?;
+    let turn_below = crate::eval::check_turn_standing(args.turn_standing)?;
     let t_future = config.t_future();
     // Streamed: only the observed frames (and, for --render's ground truth, the frames after
     // them) are kept, so memory does not grow with the file.
@@ -66,9 +68,14 @@ pub fn run(args: &PredictArgs) -> Result<(), Failure> {
             let scene = build_inputs(&config, &obs.agents)?;
             let outputs = model.forward(&scene.inputs)?;
             let mut positions = decode_world(&config, outputs.logits.view(), &scene.frames)?;
-            if args.mirror {
-                let mirrored = model.predict_scene(&mirror_agents(&obs.agents))?;
-                average_with_mirror(&mut positions, &mirrored.positions)?;
+            if args.mirror || turn_below.is_some() {
+                let views = ViewAverage {
+                    inner: &model,
+                    mirror: args.mirror,
+                    turn_below,
+                    dt: config.dt,
+                };
+                positions = views.predict(&obs.agents, t_future)?.positions;
             }
             Ok((scene, outputs, positions))
         })

@@ -178,7 +178,7 @@ fn eval_baseline_table_and_json() {
 }
 
 #[test]
-fn eval_split_stride_and_mirror() {
+fn eval_split_stride_and_views() {
     let Some(data) = eth_ucy() else { return };
     let report = |extra: &[&str]| {
         let (code, out, err) = run(bin()
@@ -188,13 +188,25 @@ fn eval_split_stride_and_mirror() {
         assert_eq!(code, 0, "{err}");
         serde_json::from_str::<serde_json::Value>(&out).unwrap()
     };
-    // Constant velocity commutes with the mirror: the average is the prediction itself.
+    // Constant velocity commutes with the mirror and the turns: the average is the
+    // prediction itself.
     let cv = report(&["--model", "cv", "--split", "val", "--stride", "10"]);
     let cv_mirror = report(&[
-        "--model", "cv", "--split", "val", "--stride", "10", "--mirror",
+        "--model",
+        "cv",
+        "--split",
+        "val",
+        "--stride",
+        "10",
+        "--mirror",
+        "--turn-standing",
+        "0.1",
     ]);
     assert_eq!(cv["split"], "val");
-    assert_eq!(cv_mirror["predictor"], "constant velocity+mirror");
+    assert_eq!(
+        cv_mirror["predictor"],
+        "constant velocity+mirror+turns<0.1m/s"
+    );
     assert_eq!(cv["overall"]["windows"], 61);
     assert_eq!(cv["overall"]["targets"], cv_mirror["overall"]["targets"]);
     for k in ["ade", "fde"] {
@@ -225,6 +237,20 @@ fn eval_split_stride_and_mirror() {
         .arg(&data));
     assert_eq!(code, 2);
     assert!(err.contains("--stride"), "{err}");
+    let (code, _, err) = run(bin()
+        .args([
+            "eval",
+            "--fold",
+            "hotel",
+            "--model",
+            "cv",
+            "--turn-standing",
+            "-1",
+            "--data",
+        ])
+        .arg(&data));
+    assert_eq!(code, 2);
+    assert!(err.contains("--turn-standing"), "{err}");
 }
 
 #[test]

@@ -53,6 +53,26 @@ pub trait Predictor: Sync {
     /// Predicts `t_future` world positions for every agent of `agents` (each a target),
     /// in input order.
     fn predict(&self, agents: &[AgentHistory], t_future: usize) -> Result<Prediction>;
+
+    /// The positions [`Self::predict`] gives the agents `targets` (indices into `agents`, in
+    /// that order), every agent still seen. The default predicts all and keeps those; a
+    /// predictor whose cost grows with the number of targets does less.
+    fn predict_targets(
+        &self,
+        agents: &[AgentHistory],
+        targets: &[usize],
+        t_future: usize,
+    ) -> Result<Vec<Vec<[f64; 2]>>> {
+        let all = self.predict(agents, t_future)?;
+        targets
+            .iter()
+            .map(|&i| {
+                all.positions.get(i).cloned().ok_or_else(|| {
+                    Error::invalid("targets", format!("index {i} is past the agents"))
+                })
+            })
+            .collect()
+    }
 }
 
 /// Protocol settings of an evaluation.

@@ -40,13 +40,13 @@ pub mod layers;
 pub mod loss;
 pub mod mask;
 pub mod metrics;
-pub mod mirror;
 pub mod model;
 pub mod prediction;
 pub mod profile;
 pub mod raster;
 pub mod scene;
 pub mod threads;
+pub mod views;
 pub mod weights;
 
 pub use config::Config;

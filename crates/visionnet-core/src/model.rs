@@ -210,4 +210,24 @@ impl crate::evaluate::Predictor for VisionNet {
             }),
         })
     }
+
+    fn predict_targets(
+        &self,
+        agents: &[crate::scene::AgentHistory],
+        targets: &[usize],
+        t_future: usize,
+    ) -> Result<Vec<Vec<[f64; 2]>>> {
+        if t_future != self.config.t_future() {
+            return Err(crate::Error::Config(format!(
+                "the model predicts {} steps, {t_future} were asked for",
+                self.config.t_future()
+            )));
+        }
+        if targets.is_empty() {
+            return Ok(Vec::new());
+        }
+        let scene = crate::scene::build_inputs_for(&self.config, agents, Some(targets))?;
+        let outputs = self.forward(&scene.inputs)?;
+        crate::decode::decode_world(&self.config, outputs.logits.view(), &scene.frames)
+    }
 }

@@ -70,8 +70,33 @@ fn check_agents(config: &Config, agents: &[AgentHistory]) -> Result<()> {
 
 /// Builds the network inputs of every agent as a target.
 pub fn build_inputs(config: &Config, agents: &[AgentHistory]) -> Result<SceneInputs> {
+    build_inputs_for(config, agents, None)
+}
+
+/// Builds the network inputs of the agents `targets` (indices into `agents`, in that order;
+/// `None`: every agent), every agent of `agents` still a neighbour. Target `k` of the result
+/// is `agents[targets[k]]`, with the same inputs it has in [`build_inputs`].
+pub fn build_inputs_for(
+    config: &Config,
+    agents: &[AgentHistory],
+    targets: Option<&[usize]>,
+) -> Result<SceneInputs> {
     config.validate()?;
     check_agents(config, agents)?;
+    if let Some(&bad) = targets.and_then(|t| t.iter().find(|&&i| i >= agents.len())) {
+        return Err(Error::invalid(
+            "targets",
+            format!("index {bad} is past the {} agents", agents.len()),
+        ));
+    }
+    let all: Vec<usize>;
+    let targets = match targets {
+        Some(t) => t,
+        None => {
+            all = (0..agents.len()).collect();
+            &all
+        }
+    };
     let t_obs = config.t_obs;
     let grid = Grid::new(config);
     let n_cells = grid.size * grid.size;
@@ -81,18 +106,17 @@ pub fn build_inputs(config: &Config, agents: &[AgentHistory]) -> Result<SceneInp
         .iter()
         .map(|a| motion_states(&a.positions, config.dt))
         .collect();
-    let frames: Vec<TargetFrame> = agents
+    let frames: Vec<TargetFrame> = targets
         .iter()
-        .zip(&states)
-        .map(|(a, s)| TargetFrame::new(a.positions[t_obs - 1], s[t_obs - 1].theta))
+        .map(|&i| TargetFrame::new(agents[i].positions[t_obs - 1], states[i][t_obs - 1].theta))
         .collect();
 
-    // Pairs (target, agent) after the range filter.
+    // Pairs (target, agent) after the range filter; `i` counts targets, `j` agents.
     let mut pairs: Vec<(usize, usize)> = Vec::new();
-    let mut self_pair = Vec::with_capacity(agents.len());
-    for (i, frame) in frames.iter().enumerate() {
+    let mut self_pair = Vec::with_capacity(targets.len());
+    for (i, (frame, &own)) in frames.iter().zip(targets).enumerate() {
         for (j, a) in agents.iter().enumerate() {
-            if j == i {
+            if j == own {
                 self_pair.push(pairs.len());
                 pairs.push((i, j));
             } else if a
@@ -104,7 +128,7 @@ pub fn build_inputs(config: &Config, agents: &[AgentHistory]) -> Result<SceneInp
             }
         }
     }
-    let n = agents.len();
+    let n = targets.len();
     let p = pairs.len();
 
     let mut ogm = Array4::<f32>::zeros((n, t_obs, grid.size, grid.size));
@@ -114,9 +138,9 @@ pub fn build_inputs(config: &Config, agents: &[AgentHistory]) -> Result<SceneInp
     ogm.as_slice_mut()
         .expect("fresh array is contiguous")
         .par_chunks_mut(step_len)
-        .zip(agents.par_iter().zip(frames.par_iter()))
-        .for_each(|(out, (agent, frame))| {
-            for (t, &pos) in agent.positions.iter().enumerate() {
+        .zip(targets.par_iter().zip(frames.par_iter()))
+        .for_each(|(out, (&own, frame))| {
+            for (t, &pos) in agents[own].positions.iter().enumerate() {
                 draw_ogm(
                     &grid,
                     &mut out[t * n_cells..(t + 1) * n_cells],
@@ -226,6 +250,56 @@ mod tests {
                 .collect(),
             width: 0.5,
         }
+    }
+
+    #[test]
+    fn a_subset_of_targets_has_the_inputs_it_has_among_all() {
+        use ndarray::{s, Axis};
+        let config = Config::compact();
+        let agents = vec![
+            line(1, [0.0, 0.0], [0.4, 0.0]),
+            line(2, [0.0, 2.0], [0.4, 0.1]),
+            line(3, [1.0, -1.0], [0.0, 0.0]),
+            line(4, [100.0, 0.0], [0.0, 0.4]),
+        ];
+        let all = build_inputs(&config, &agents).unwrap();
+        let some = build_inputs_for(&config, &agents, Some(&[2, 0])).unwrap();
+        some.inputs.validate(8, 64).unwrap();
+        for (k, &i) in [2usize, 0].iter().enumerate() {
+            assert_eq!(some.frames[k], all.frames[i]);
+            assert_eq!(
+                some.inputs.ogm.index_axis(Axis(0), k),
+                all.inputs.ogm.index_axis(Axis(0), i)
+            );
+            // The target's pairs, in the same order, with the same rasters and features.
+            let rows = |x: &SceneInputs, t: usize| -> Vec<usize> {
+                (0..x.inputs.num_pairs())
+                    .filter(|&p| x.inputs.pair_target[p] == t)
+                    .collect()
+            };
+            let (mine, theirs) = (rows(&some, k), rows(&all, i));
+            assert_eq!(mine.len(), theirs.len());
+            for (&p, &q) in mine.iter().zip(&theirs) {
+                assert_eq!(
+                    some.inputs.basic_dis.slice(s![p, .., .., ..]),
+                    all.inputs.basic_dis.slice(s![q, .., .., ..])
+                );
+                assert_eq!(
+                    some.inputs.noise_dis.slice(s![p, .., .., ..]),
+                    all.inputs.noise_dis.slice(s![q, .., .., ..])
+                );
+                assert_eq!(
+                    some.inputs.features.slice(s![p, .., ..]),
+                    all.inputs.features.slice(s![q, .., ..])
+                );
+            }
+            assert_eq!(
+                some.inputs.self_pair[k] - mine[0],
+                all.inputs.self_pair[i] - theirs[0]
+            );
+        }
+        let err = build_inputs_for(&config, &agents, Some(&[4])).unwrap_err();
+        assert!(err.to_string().contains("index 4"), "{err}");
     }
 
     #[test]

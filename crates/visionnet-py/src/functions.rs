@@ -12,10 +12,10 @@ use visionnet_core::evaluate::{evaluate_split, EvalOptions, Predictor};
 use visionnet_core::frame::TargetFrame;
 use visionnet_core::inputs::NetworkInputs;
 use visionnet_core::metrics::ErrorSums;
-use visionnet_core::mirror::MirrorAverage;
 use visionnet_core::model::VisionNet;
 use visionnet_core::scene::{build_ground_truth, build_inputs};
 use visionnet_core::threads::build_pool;
+use visionnet_core::views::ViewAverage;
 use visionnet_core::Error;
 
 use crate::convert::{
@@ -136,6 +136,13 @@ pub fn decode<'py>(
     Ok(positions_array(&positions, t).into_pyarray(py).into_any())
 }
 
+/// The test-time views an evaluation averages over (`visionnet_core::views`).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Views {
+    pub mirror: bool,
+    pub turn_standing: Option<f64>,
+}
+
 /// What an evaluation scores: the network or a baseline.
 pub enum Scorer<'a> {
     Network(&'a VisionNet),
@@ -150,10 +157,18 @@ pub fn evaluate_with(
     fold: &str,
     split: &str,
     stride: usize,
-    mirror: bool,
+    views: Views,
 ) -> visionnet_core::Result<String> {
     if stride == 0 {
         return Err(Error::invalid("stride", "must be at least 1"));
+    }
+    if let Some(v) = views.turn_standing {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(Error::invalid(
+                "turn_standing",
+                format!("{v}: must be a positive speed in m/s"),
+            ));
+        }
     }
     let (predictor, mut options): (&dyn Predictor, EvalOptions) = match scorer {
         Scorer::Network(net) => (*net, EvalOptions::from_config(net.config())),
@@ -161,16 +176,29 @@ pub fn evaluate_with(
         Scorer::Linear => (&Linear, EvalOptions::default()),
     };
     options.stride = stride;
-    let mirrored = MirrorAverage { inner: predictor };
-    let predictor: &dyn Predictor = if mirror { &mirrored } else { predictor };
+    let averaged = ViewAverage {
+        inner: predictor,
+        mirror: views.mirror,
+        turn_below: views.turn_standing,
+        dt: match scorer {
+            Scorer::Network(net) => net.config().dt,
+            _ => visionnet_core::Config::compact().dt,
+        },
+    };
+    let predictor: &dyn Predictor = if views.mirror || views.turn_standing.is_some() {
+        &averaged
+    } else {
+        predictor
+    };
     let report = evaluate_split(predictor, data_dir, fold, split, &options, &|_, _| {})?;
     Ok(serde_json::to_string(&report).expect("a FoldReport always serialises"))
 }
 
 /// ADE/FDE/MSE of a predictor on a fold's split (the numbers of `visionnet eval --json`);
-/// `mirror=True` averages each prediction with the one for the mirrored scene (`eval --mirror`).
+/// `mirror` and `turn_standing` average over test-time views (`eval --mirror`,
+/// `--turn-standing`).
 #[pyfunction]
-#[pyo3(signature = (data_dir, fold, model="visionnet", weights=None, split="test", stride=1, threads=None, mirror=false))]
+#[pyo3(signature = (data_dir, fold, model="visionnet", weights=None, split="test", stride=1, threads=None, mirror=false, turn_standing=None))]
 #[allow(clippy::too_many_arguments)]
 pub fn evaluate<'py>(
     py: Python<'py>,
@@ -182,7 +210,12 @@ pub fn evaluate<'py>(
     stride: usize,
     threads: Option<usize>,
     mirror: bool,
+    turn_standing: Option<f64>,
 ) -> PyResult<Bound<'py, PyAny>> {
+    let views = Views {
+        mirror,
+        turn_standing,
+    };
     if !matches!(model, "visionnet" | "cv" | "linear") {
         return Err(value_error(format!(
             "model: expected \"visionnet\", \"cv\" or \"linear\", got {model:?}"
@@ -203,9 +236,9 @@ pub fn evaluate<'py>(
                     fold,
                     split,
                     stride,
-                    mirror,
+                    views,
                 ),
-                "linear" => evaluate_with(&Scorer::Linear, &data_dir, fold, split, stride, mirror),
+                "linear" => evaluate_with(&Scorer::Linear, &data_dir, fold, split, stride, views),
                 _ => {
                     let net = load_network(weights.as_ref())?;
                     evaluate_with(
@@ -214,7 +247,7 @@ pub fn evaluate<'py>(
                         fold,
                         split,
                         stride,
-                        mirror,
+                        views,
                     )
                 }
             })

@@ -19,7 +19,7 @@ use crate::convert::{
     config_to_py, futures, histories, index_array, json_to_py, positions_array, Dim, FloatArray,
 };
 use crate::errors::{value_error, IntoPyResult};
-use crate::functions::{evaluate_with, frames_to_py, inputs_to_dict, Scorer};
+use crate::functions::{evaluate_with, frames_to_py, inputs_to_dict, Scorer, Views};
 
 /// The `visionnet-compact` weights compiled into the module (`weights/` at the repo root).
 pub static BUILTIN_WEIGHTS: &[u8] = include_bytes!(concat!(
@@ -273,8 +273,9 @@ impl Model {
     }
 
     /// ADE/FDE/MSE of this model on a fold's split, as `visionnet eval --json` reports them;
-    /// `mirror=True` averages each prediction with the mirrored scene's (`eval --mirror`).
-    #[pyo3(signature = (data_dir, fold, split="test", stride=1, mirror=false))]
+    /// `mirror` and `turn_standing` average over test-time views (`eval --mirror`,
+    /// `--turn-standing`).
+    #[pyo3(signature = (data_dir, fold, split="test", stride=1, mirror=false, turn_standing=None))]
     fn evaluate<'py>(
         &self,
         py: Python<'py>,
@@ -283,11 +284,16 @@ impl Model {
         split: &str,
         stride: usize,
         mirror: bool,
+        turn_standing: Option<f64>,
     ) -> PyResult<Bound<'py, PyAny>> {
+        let views = Views {
+            mirror,
+            turn_standing,
+        };
         let scorer = Scorer::Network(&self.network);
         let report = self
             .run(py, |_| {
-                evaluate_with(&scorer, &data_dir, fold, split, stride, mirror)
+                evaluate_with(&scorer, &data_dir, fold, split, stride, views)
             })
             .py_err()?;
         json_to_py(py, &report)

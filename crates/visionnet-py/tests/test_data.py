@@ -75,6 +75,24 @@ def test_evaluate_baselines(data_dir: Path) -> None:
     assert linear["overall"]["windows"] < overall["windows"]
 
 
+def test_evaluate_views(data_dir: Path, model: vn.Model) -> None:
+    # Constant velocity is symmetric under the mirror and the turns: its view average is itself.
+    cv = vn.evaluate(data_dir, "zara1", model="cv", split="val", stride=10)
+    views = vn.evaluate(data_dir, "zara1", model="cv", split="val", stride=10, mirror=True, turn_standing=0.1)
+    assert views["predictor"] == "constant velocity+mirror+turns<0.1m/s"
+    assert abs(views["overall"]["ade"] - cv["overall"]["ade"]) < 1e-9
+    assert abs(views["overall"]["fde"] - cv["overall"]["fde"]) < 1e-9
+    # The network is not: each view changes its prediction.
+    plain = model.evaluate(data_dir, "zara1", split="val", stride=40)
+    mirrored = model.evaluate(data_dir, "zara1", split="val", stride=40, mirror=True)
+    turned = model.evaluate(data_dir, "zara1", split="val", stride=40, turn_standing=0.1)
+    assert plain["overall"]["targets"] == mirrored["overall"]["targets"] == turned["overall"]["targets"]
+    assert len({plain["overall"]["ade"], mirrored["overall"]["ade"], turned["overall"]["ade"]}) == 3
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="turn_standing"):
+            vn.evaluate(data_dir, "zara1", model="cv", stride=50, turn_standing=bad)
+
+
 def test_evaluate_network_smoke(data_dir: Path, model: vn.Model) -> None:
     report = model.evaluate(data_dir, "zara1", stride=200)
     overall = report["overall"]

@@ -125,6 +125,7 @@ class Model:
         split: str = "test",
         stride: int = 1,
         mirror: bool = False,
+        turn_standing: float | None = None,
     ) -> dict[str, Any]:
         """ADE/FDE/MSE of this model on ``data_dir/fold/split/``; see :func:`evaluate`."""
 
@@ -262,6 +263,7 @@ def evaluate(
     stride: int = 1,
     threads: int | None = None,
     mirror: bool = False,
+    turn_standing: float | None = None,
 ) -> dict[str, Any]:
     """ADE/FDE/MSE of a predictor on ``data_dir/fold/split/`` (as ``visionnet eval --json``).
 
@@ -276,6 +278,10 @@ def evaluate(
         mirror: Average each prediction with the prediction for the mirrored scene
             (``y -> -y``), mirrored back: a test-time ensemble of the same weights at twice
             the work (``visionnet eval --mirror``).
+        turn_standing: A speed in m/s: targets whose last observed speed is below it
+            (standing still, their frame's heading is jitter) are also predicted with their
+            frame turned by 90, 180 and 270 degrees and the predictions averaged
+            (``visionnet eval --turn-standing``).
 
     Returns:
         ``{"predictor", "fold", "split", "files": [...], "overall": {...}}``, each file and

@@ -1,0 +1,310 @@
+//! Test-time view averaging: a predictor run on other views of the same scene, each
+//! prediction mapped back to the world, and the views averaged target by target. The weights
+//! and the network are unchanged; only the work grows (one forward pass per view).
+//!
+//! Two kinds of view, both exact symmetries of the target frame's geometry (SPEC §3):
+//! - **Mirror** (`y -> -y`): every target frame is heading-aligned, so the mirrored scene is,
+//!   in each target's frame, the original reflected across the heading axis (left and right
+//!   swapped). Its prediction is mirrored back.
+//! - **Turns of standing targets**: a target whose last observed step is shorter than
+//!   `turn_below * dt` metres has, as its frame's heading, the direction of its last movement
+//!   above 1 mm (SPEC §2), which for someone standing still is jitter. Its observed positions
+//!   are turned about its last position by 90, 180 and 270 degrees, which turns its frame by
+//!   the same angle (its own history looks the same in it; its neighbours are seen from the
+//!   three other sides), and each prediction is turned back. Moving targets keep their one
+//!   frame. The turns are exact (coordinates swapped and negated, no rounding).
+//!
+//! With both, a standing target averages eight predictions and a moving one two.
+//! Maps (for MSE) come from the unturned views: the mirrored prediction's maps, reflected
+//! across the grid's `y` axis (column `w` ↔ `W - 1 - w`, exact because the grid is symmetric
+//! in `y`), averaged with the direct ones cell by cell.
+
+use ndarray::{Axis, Zip};
+
+use crate::error::{Error, Result};
+use crate::evaluate::{Prediction, Predictor};
+use crate::scene::AgentHistory;
+
+/// `inner` averaged over the views chosen (with neither, `inner` itself).
+pub struct ViewAverage<'a> {
+    pub inner: &'a dyn Predictor,
+    /// Average each prediction with the mirrored scene's.
+    pub mirror: bool,
+    /// Turn the targets whose last observed speed is below this (m/s).
+    pub turn_below: Option<f64>,
+    /// Seconds per observed step (the model's `dt`), for the speed.
+    pub dt: f64,
+}
+
+/// The agents reflected across the world's `x` axis (`y -> -y`).
+pub fn mirror_agents(agents: &[AgentHistory]) -> Vec<AgentHistory> {
+    agents
+        .iter()
+        .map(|a| AgentHistory {
+            positions: a.positions.iter().map(|p| [p[0], -p[1]]).collect(),
+            ..a.clone()
+        })
+        .collect()
+}
+
+/// `d` turned by `quarter * 90` degrees counter-clockwise (exact).
+fn turn(d: [f64; 2], quarter: usize) -> [f64; 2] {
+    match quarter % 4 {
+        0 => d,
+        1 => [-d[1], d[0]],
+        2 => [-d[0], -d[1]],
+        _ => [d[1], -d[0]],
+    }
+}
+
+/// `p` turned about `centre` by `quarter * 90` degrees.
+fn turn_about(p: [f64; 2], centre: [f64; 2], quarter: usize) -> [f64; 2] {
+    let d = turn([p[0] - centre[0], p[1] - centre[1]], quarter);
+    [centre[0] + d[0], centre[1] + d[1]]
+}
+
+/// `direct[i][t] = (direct[i][t] + mirror(mirrored[i][t])) / 2`: world positions predicted
+/// for the agents and for [`mirror_agents`] of them, in the same order.
+pub fn average_with_mirror(direct: &mut [Vec<[f64; 2]>], mirrored: &[Vec<[f64; 2]>]) -> Result<()> {
+    check_shapes(direct, mirrored, "its mirror")?;
+    for (d, m) in direct.iter_mut().zip(mirrored) {
+        for (p, q) in d.iter_mut().zip(m) {
+            *p = [0.5 * (p[0] + q[0]), 0.5 * (p[1] - q[1])];
+        }
+    }
+    Ok(())
+}
+
+fn check_shapes(a: &[Vec<[f64; 2]>], b: &[Vec<[f64; 2]>], what: &str) -> Result<()> {
+    if a.len() != b.len() {
+        return Err(Error::invalid(
+            "view average",
+            format!(
+                "{} predictions for the scene, {} for {what}",
+                a.len(),
+                b.len()
+            ),
+        ));
+    }
+    for (i, (x, y)) in a.iter().zip(b).enumerate() {
+        if x.len() != y.len() {
+            return Err(Error::invalid(
+                "view average",
+                format!("agent {i}: {} steps, {} for {what}", x.len(), y.len()),
+            ));
+        }
+    }
+    Ok(())
+}
+
+impl ViewAverage<'_> {
+    /// Which agents are standing (last observed speed below `turn_below`).
+    pub fn standing(&self, agents: &[AgentHistory]) -> Vec<bool> {
+        agents
+            .iter()
+            .map(|a| match (self.turn_below, a.positions.as_slice()) {
+                (Some(v), [.., p, q]) => (q[0] - p[0]).hypot(q[1] - p[1]) < v * self.dt,
+                _ => false,
+            })
+            .collect()
+    }
+
+    /// `inner`'s prediction, averaged with the mirror's when `mirror`.
+    fn unturned(&self, agents: &[AgentHistory], t_future: usize) -> Result<Prediction> {
+        let mut direct = self.inner.predict(agents, t_future)?;
+        if !self.mirror {
+            return Ok(direct);
+        }
+        let mirrored = self.inner.predict(&mirror_agents(agents), t_future)?;
+        average_with_mirror(&mut direct.positions, &mirrored.positions)?;
+        if let (Some(maps), Some(mirror_maps)) = (direct.maps.as_mut(), mirrored.maps.as_ref()) {
+            if maps.maps.shape() != mirror_maps.maps.shape() {
+                return Err(Error::invalid(
+                    "view average",
+                    "the mirrored scene's maps have another shape",
+                ));
+            }
+            let mut reflected = mirror_maps.maps.view();
+            reflected.invert_axis(Axis(3));
+            Zip::from(&mut maps.maps)
+                .and(&reflected)
+                .for_each(|a, &b| *a = 0.5 * (*a + b));
+        }
+        Ok(direct)
+    }
+}
+
+impl Predictor for ViewAverage<'_> {
+    fn name(&self) -> String {
+        let mut name = self.inner.name();
+        if self.mirror {
+            name += "+mirror";
+        }
+        if let Some(v) = self.turn_below {
+            name += &format!("+turns<{v}m/s");
+        }
+        name
+    }
+
+    fn predict(&self, agents: &[AgentHistory], t_future: usize) -> Result<Prediction> {
+        let mut out = self.unturned(agents, t_future)?;
+        let standing: Vec<usize> = self
+            .standing(agents)
+            .iter()
+            .enumerate()
+            .filter_map(|(i, &s)| s.then_some(i))
+            .collect();
+        if standing.is_empty() {
+            return Ok(out);
+        }
+        let mut sums: Vec<Vec<[f64; 2]>> =
+            standing.iter().map(|&i| out.positions[i].clone()).collect();
+        for quarter in 1..4 {
+            let mut turned = agents.to_vec();
+            for &i in &standing {
+                let last = *agents[i]
+                    .positions
+                    .last()
+                    .expect("a standing agent has positions");
+                for p in &mut turned[i].positions {
+                    *p = turn_about(*p, last, quarter);
+                }
+            }
+            // Only the standing targets are predicted in the turned views.
+            let p = self.turned_targets(&turned, &standing, t_future)?;
+            check_shapes(&sums, &p, "a turned view")?;
+            for ((sum, q), &i) in sums.iter_mut().zip(&p).zip(&standing) {
+                let last = *agents[i]
+                    .positions
+                    .last()
+                    .expect("a standing agent has positions");
+                for (s, q) in sum.iter_mut().zip(q) {
+                    let back = turn_about(*q, last, 4 - quarter);
+                    *s = [s[0] + back[0], s[1] + back[1]];
+                }
+            }
+        }
+        for (sum, &i) in sums.into_iter().zip(&standing) {
+            out.positions[i] = sum.into_iter().map(|s| [s[0] / 4.0, s[1] / 4.0]).collect();
+        }
+        Ok(out)
+    }
+}
+
+impl ViewAverage<'_> {
+    /// The positions of `targets` in one turned view (with its mirror when `mirror`).
+    fn turned_targets(
+        &self,
+        agents: &[AgentHistory],
+        targets: &[usize],
+        t_future: usize,
+    ) -> Result<Vec<Vec<[f64; 2]>>> {
+        let mut direct = self.inner.predict_targets(agents, targets, t_future)?;
+        if self.mirror {
+            let mirrored = self
+                .inner
+                .predict_targets(&mirror_agents(agents), targets, t_future)?;
+            average_with_mirror(&mut direct, &mirrored)?;
+        }
+        Ok(direct)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::baselines::ConstantVelocity;
+
+    fn agent(id: i64, start: [f64; 2], step: [f64; 2]) -> AgentHistory {
+        AgentHistory {
+            id,
+            positions: (0..8)
+                .map(|k| [start[0] + step[0] * k as f64, start[1] + step[1] * k as f64])
+                .collect(),
+            width: 0.5,
+        }
+    }
+
+    /// A predictor that is neither mirror- nor turn-symmetric: it drifts every agent by one
+    /// metre a step towards world `+y`.
+    struct Drift;
+    impl Predictor for Drift {
+        fn name(&self) -> String {
+            "drift".into()
+        }
+        fn predict(&self, agents: &[AgentHistory], t: usize) -> Result<Prediction> {
+            Ok(Prediction::positions(
+                agents
+                    .iter()
+                    .map(|a| {
+                        let last = *a.positions.last().unwrap();
+                        (1..=t).map(|k| [last[0], last[1] + k as f64]).collect()
+                    })
+                    .collect(),
+            ))
+        }
+    }
+
+    fn views(inner: &dyn Predictor, mirror: bool, turn_below: Option<f64>) -> ViewAverage<'_> {
+        ViewAverage {
+            inner,
+            mirror,
+            turn_below,
+            dt: 0.4,
+        }
+    }
+
+    #[test]
+    fn constant_velocity_is_its_own_view_average() {
+        // One walker, one standing agent with a little jitter.
+        let mut still = agent(2, [2.0, -1.0], [0.0, 0.0]);
+        still.positions[6] = [2.01, -1.0];
+        still.positions[7] = [2.0, -0.99];
+        let agents = [agent(1, [0.0, 1.0], [0.3, 0.1]), still];
+        let direct = ConstantVelocity.predict(&agents, 12).unwrap();
+        for (mirror, turns) in [(true, None), (false, Some(0.1)), (true, Some(0.1))] {
+            let v = views(&ConstantVelocity, mirror, turns);
+            assert_eq!(v.standing(&agents), [false, turns.is_some()]);
+            let averaged = v.predict(&agents, 12).unwrap();
+            for (d, a) in direct.positions.iter().zip(&averaged.positions) {
+                for (p, q) in d.iter().zip(a) {
+                    assert!((p[0] - q[0]).abs() < 1e-12 && (p[1] - q[1]).abs() < 1e-12);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_sideways_drift_cancels_in_the_mirror_and_turns_cancel_any_drift() {
+        let agents = [
+            agent(7, [1.0, 2.0], [0.5, 0.0]),
+            agent(8, [0.0, 0.0], [0.0, 0.0]),
+        ];
+        let mirrored = views(&Drift, true, None).predict(&agents, 3).unwrap();
+        // Drift moves +1 per step; on the mirror it moves +1 in mirrored y, -1 once mirrored
+        // back: the average stands still at the last observed position.
+        for p in &mirrored.positions[0] {
+            assert_eq!(*p, [4.5, 2.0]);
+        }
+        // Turns alone: the walker keeps its drift, the standing agent's four views point
+        // four ways and cancel.
+        let turned = views(&Drift, false, Some(0.1)).predict(&agents, 3).unwrap();
+        assert_eq!(turned.positions[0], [[4.5, 3.0], [4.5, 4.0], [4.5, 5.0]]);
+        for p in &turned.positions[1] {
+            assert!(p[0].abs() < 1e-12 && p[1].abs() < 1e-12, "{p:?}");
+        }
+        assert_eq!(
+            views(&Drift, true, Some(0.1)).name(),
+            "drift+mirror+turns<0.1m/s"
+        );
+    }
+
+    #[test]
+    fn turns_are_exact() {
+        let (p, c) = ([1.25, -3.5], [0.75, 2.0]);
+        for q in 0..4 {
+            assert_eq!(turn_about(turn_about(p, c, q), c, 4 - q), p);
+        }
+        assert_eq!(turn([1.0, 2.0], 1), [-2.0, 1.0]);
+    }
+}
