@@ -245,12 +245,15 @@ fn eval_split_stride_and_views() {
             "--model",
             "cv",
             "--turn-standing",
-            "-1",
+            "0",
             "--data",
         ])
         .arg(&data));
     assert_eq!(code, 2);
-    assert!(err.contains("--turn-standing"), "{err}");
+    assert!(
+        err.contains("--turn-standing 0: the speed must be"),
+        "{err}"
+    );
 }
 
 #[test]

@@ -276,6 +276,7 @@ impl Model {
     /// `mirror` and `turn_standing` average over test-time views (`eval --mirror`,
     /// `--turn-standing`).
     #[pyo3(signature = (data_dir, fold, split="test", stride=1, mirror=false, turn_standing=None))]
+    #[allow(clippy::too_many_arguments)] // the Python signature, keyword by keyword
     fn evaluate<'py>(
         &self,
         py: Python<'py>,

@@ -78,7 +78,9 @@ def test_evaluate_baselines(data_dir: Path) -> None:
 def test_evaluate_views(data_dir: Path, model: vn.Model) -> None:
     # Constant velocity is symmetric under the mirror and the turns: its view average is itself.
     cv = vn.evaluate(data_dir, "zara1", model="cv", split="val", stride=10)
-    views = vn.evaluate(data_dir, "zara1", model="cv", split="val", stride=10, mirror=True, turn_standing=0.1)
+    views = vn.evaluate(
+        data_dir, "zara1", model="cv", split="val", stride=10, mirror=True, turn_standing=0.1
+    )
     assert views["predictor"] == "constant velocity+mirror+turns<0.1m/s"
     assert abs(views["overall"]["ade"] - cv["overall"]["ade"]) < 1e-9
     assert abs(views["overall"]["fde"] - cv["overall"]["fde"]) < 1e-9
@@ -86,8 +88,9 @@ def test_evaluate_views(data_dir: Path, model: vn.Model) -> None:
     plain = model.evaluate(data_dir, "zara1", split="val", stride=40)
     mirrored = model.evaluate(data_dir, "zara1", split="val", stride=40, mirror=True)
     turned = model.evaluate(data_dir, "zara1", split="val", stride=40, turn_standing=0.1)
-    assert plain["overall"]["targets"] == mirrored["overall"]["targets"] == turned["overall"]["targets"]
-    assert len({plain["overall"]["ade"], mirrored["overall"]["ade"], turned["overall"]["ade"]}) == 3
+    reports = [r["overall"] for r in (plain, mirrored, turned)]
+    assert len({r["targets"] for r in reports}) == 1
+    assert len({r["ade"] for r in reports}) == 3
     for bad in (0.0, -1.0, float("nan")):
         with pytest.raises(ValueError, match="turn_standing"):
             vn.evaluate(data_dir, "zara1", model="cv", stride=50, turn_standing=bad)
