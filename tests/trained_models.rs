@@ -108,3 +108,39 @@ fn predicting_some_targets_matches_predicting_all() {
         );
     }
 }
+
+/// `set_dt` is the model's dt everywhere it predicts (so `predict --dt` reaches the views):
+/// the scene rasterised with the new dt by hand gives the positions `predict` gives.
+#[test]
+fn set_dt_is_the_dt_predict_uses() {
+    use visionnet_suite::evaluate::Predictor;
+    use visionnet_suite::scene::{build_inputs, AgentHistory};
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut model =
+        VisionNet::from_file(&root.join("weights/visionnet-compact.safetensors")).unwrap();
+    let agents: Vec<AgentHistory> = (0..3)
+        .map(|a| AgentHistory {
+            id: a,
+            positions: (0..8)
+                .map(|t| {
+                    [
+                        0.3 * t as f64 + a as f64,
+                        0.1 * (t * t) as f64 / 8.0 - a as f64,
+                    ]
+                })
+                .collect(),
+            width: 0.5,
+        })
+        .collect();
+    let before = model.predict(&agents, 12).unwrap().positions;
+    assert!(model.set_dt(0.0).is_err() && model.set_dt(f64::NAN).is_err());
+    model.set_dt(0.8).unwrap();
+    let after = model.predict(&agents, 12).unwrap().positions;
+    let scene = build_inputs(model.config(), &agents).unwrap();
+    let outputs = model.forward(&scene.inputs).unwrap();
+    let by_hand =
+        visionnet_suite::decode::decode_world(model.config(), outputs.logits.view(), &scene.frames)
+            .unwrap();
+    assert_eq!(after, by_hand);
+    assert_ne!(after, before);
+}

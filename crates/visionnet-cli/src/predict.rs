@@ -16,16 +16,17 @@ use visionnet_core::evaluate::Predictor;
 use visionnet_core::views::ViewAverage;
 
 pub fn run(args: &PredictArgs) -> Result<(), Failure> {
-    let model = load_model(args.weights.as_deref())?;
-    let mut config = model.config().clone();
+    let mut model = load_model(args.weights.as_deref())?;
     if let Some(dt) = args.dt {
         if !(dt.is_finite() && dt > 0.0) {
             return Err(Failure::input(anyhow!(
                 "--dt {dt}: must be a positive number of seconds"
             )));
         }
-        config.dt = dt;
+        // The views below predict through the model, so it carries the run's dt.
+        model.set_dt(dt).bad_input()?;
     }
+    let config = model.config().clone();
     let pool = visionnet_core::threads::build_pool(args.threads).bad_input()?;
     let turn_below = crate::eval::check_turn_standing(args.turn_standing)?;
     let t_future = config.t_future();

@@ -165,6 +165,19 @@ pub struct ScenePrediction {
 }
 
 impl VisionNet {
+    /// Uses `dt` seconds per observed step (SPEC §2) in place of the file's, for tracks
+    /// recorded at another rate: speeds and accelerations are computed with it; the weights
+    /// are unchanged.
+    pub fn set_dt(&mut self, dt: f64) -> Result<()> {
+        if !(dt.is_finite() && dt > 0.0) {
+            return Err(crate::Error::Config(format!(
+                "dt {dt}: must be a positive number of seconds"
+            )));
+        }
+        self.config.dt = dt;
+        Ok(())
+    }
+
     /// Rasterises the observed histories (every agent a target, SPEC §1), runs the network
     /// and decodes the predicted OGMs to world positions (SPEC §7).
     pub fn predict_scene(&self, agents: &[crate::scene::AgentHistory]) -> Result<ScenePrediction> {
