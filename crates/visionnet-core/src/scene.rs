@@ -239,10 +239,11 @@ pub fn build_ground_truth(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    fn line(id: i64, start: [f64; 2], step: [f64; 2]) -> AgentHistory {
+    /// An agent walking a straight line: 8 positions from `start`, `step` apart.
+    pub(crate) fn line(id: i64, start: [f64; 2], step: [f64; 2]) -> AgentHistory {
         AgentHistory {
             id,
             positions: (0..8)

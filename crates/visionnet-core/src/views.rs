@@ -214,16 +214,7 @@ impl ViewAverage<'_> {
 mod tests {
     use super::*;
     use crate::baselines::ConstantVelocity;
-
-    fn agent(id: i64, start: [f64; 2], step: [f64; 2]) -> AgentHistory {
-        AgentHistory {
-            id,
-            positions: (0..8)
-                .map(|k| [start[0] + step[0] * k as f64, start[1] + step[1] * k as f64])
-                .collect(),
-            width: 0.5,
-        }
-    }
+    use crate::scene::tests::line as agent;
 
     /// A predictor that is neither mirror- nor turn-symmetric: it drifts every agent by one
     /// metre a step towards world `+y`.
