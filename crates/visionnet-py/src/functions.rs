@@ -143,6 +143,29 @@ pub struct Views {
     pub turn_standing: Option<f64>,
 }
 
+impl Views {
+    /// `turn_standing` must be a positive speed when given.
+    pub fn check(&self) -> visionnet_core::Result<()> {
+        match self.turn_standing {
+            Some(v) if !(v.is_finite() && v > 0.0) => Err(Error::invalid(
+                "turn_standing",
+                format!("{v}: must be a positive speed in m/s"),
+            )),
+            _ => Ok(()),
+        }
+    }
+
+    /// `inner` averaged over these views.
+    pub fn over<'a>(&self, inner: &'a dyn Predictor, dt: f64) -> ViewAverage<'a> {
+        ViewAverage {
+            inner,
+            mirror: self.mirror,
+            turn_below: self.turn_standing,
+            dt,
+        }
+    }
+}
+
 /// What an evaluation scores: the network or a baseline.
 pub enum Scorer<'a> {
     Network(&'a VisionNet),
@@ -162,29 +185,20 @@ pub fn evaluate_with(
     if stride == 0 {
         return Err(Error::invalid("stride", "must be at least 1"));
     }
-    if let Some(v) = views.turn_standing {
-        if !(v.is_finite() && v > 0.0) {
-            return Err(Error::invalid(
-                "turn_standing",
-                format!("{v}: must be a positive speed in m/s"),
-            ));
-        }
-    }
+    views.check()?;
     let (predictor, mut options): (&dyn Predictor, EvalOptions) = match scorer {
         Scorer::Network(net) => (*net, EvalOptions::from_config(net.config())),
         Scorer::ConstantVelocity => (&ConstantVelocity, EvalOptions::default()),
         Scorer::Linear => (&Linear, EvalOptions::default()),
     };
     options.stride = stride;
-    let averaged = ViewAverage {
-        inner: predictor,
-        mirror: views.mirror,
-        turn_below: views.turn_standing,
-        dt: match scorer {
+    let averaged = views.over(
+        predictor,
+        match scorer {
             Scorer::Network(net) => net.config().dt,
             _ => visionnet_core::Config::compact().dt,
         },
-    };
+    );
     let predictor: &dyn Predictor = if views.mirror || views.turn_standing.is_some() {
         &averaged
     } else {

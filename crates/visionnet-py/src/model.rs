@@ -7,6 +7,7 @@ use std::sync::OnceLock;
 use numpy::IntoPyArray;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
+use visionnet_core::evaluate::Predictor;
 use visionnet_core::inputs::NetworkInputs;
 use visionnet_core::loss::losses;
 use visionnet_core::model::{Outputs, VisionNet};
@@ -152,20 +153,38 @@ impl Model {
         self.pool.current_num_threads()
     }
 
-    /// Predicted world positions `[N, T, 2]` of every agent of one scene.
-    #[pyo3(signature = (history, widths=None))]
+    /// Predicted world positions `[N, T, 2]` of every agent of one scene; `mirror` and
+    /// `turn_standing` average over test-time views (`visionnet predict --mirror
+    /// --turn-standing`).
+    #[pyo3(signature = (history, widths=None, mirror=false, turn_standing=None))]
     fn predict<'py>(
         &self,
         py: Python<'py>,
         history: &Bound<'py, PyAny>,
         widths: Option<&Bound<'py, PyAny>>,
+        mirror: bool,
+        turn_standing: Option<f64>,
     ) -> PyResult<Bound<'py, PyAny>> {
         let agents = histories(history, widths, self.config())?;
         let t = self.config().t_future();
-        let prediction = self.run(py, |net| net.predict_scene(&agents)).py_err()?;
-        Ok(positions_array(&prediction.positions, t)
-            .into_pyarray(py)
-            .into_any())
+        let views = Views {
+            mirror,
+            turn_standing,
+        };
+        views.check().py_err()?;
+        let positions = self
+            .run(py, |net| {
+                if mirror || turn_standing.is_some() {
+                    views
+                        .over(net, net.config().dt)
+                        .predict(&agents, t)
+                        .map(|p| p.positions)
+                } else {
+                    net.predict_scene(&agents).map(|p| p.positions)
+                }
+            })
+            .py_err()?;
+        Ok(positions_array(&positions, t).into_pyarray(py).into_any())
     }
 
     /// Maps, network inputs and target frames of one scene.

@@ -96,6 +96,27 @@ def test_evaluate_views(data_dir: Path, model: vn.Model) -> None:
             vn.evaluate(data_dir, "zara1", model="cv", stride=50, turn_standing=bad)
 
 
+def test_predict_views(model: vn.Model) -> None:
+    # A walker and someone standing still (jitter of a centimetre).
+    history = np.zeros((2, 8, 2))
+    history[0, :, 0] = 0.4 * np.arange(8)
+    history[1] = [3.0, 1.0]
+    history[1, -1] += [0.01, 0.0]
+    plain = model.predict(history)
+    mirrored = model.predict(history, mirror=True)
+    turned = model.predict(history, turn_standing=0.1)
+    # The mirror changes both; the turns only the one standing still.
+    assert not np.allclose(plain, mirrored, atol=1e-6)
+    np.testing.assert_array_equal(turned[0], plain[0])
+    assert not np.allclose(turned[1], plain[1], atol=1e-6)
+    # By hand: the mirror's average is the mean of the scene's and the mirrored scene's.
+    flip = np.array([1.0, -1.0])
+    by_hand = 0.5 * (plain + model.predict(history * flip) * flip)
+    np.testing.assert_allclose(mirrored, by_hand, atol=1e-9)
+    with pytest.raises(ValueError, match="turn_standing"):
+        model.predict(history, turn_standing=-0.1)
+
+
 def test_evaluate_network_smoke(data_dir: Path, model: vn.Model) -> None:
     report = model.evaluate(data_dir, "zara1", stride=200)
     overall = report["overall"]

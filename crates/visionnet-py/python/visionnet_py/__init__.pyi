@@ -54,7 +54,13 @@ class Model:
     @property
     def threads(self) -> int:
         """Worker threads of the model's pool."""
-    def predict(self, history: FloatArray, widths: Widths = None) -> npt.NDArray[np.float64]:
+    def predict(
+        self,
+        history: FloatArray,
+        widths: Widths = None,
+        mirror: bool = False,
+        turn_standing: float | None = None,
+    ) -> npt.NDArray[np.float64]:
         """Predicts the future positions of every agent of one scene.
 
         Args:
@@ -62,6 +68,10 @@ class Model:
                 ``T_obs`` observed steps of each agent, oldest first, ``dt`` apart.
             widths: Agent widths in metres: ``None`` (``config["width"]``), one number for
                 all, or an array ``[N]``.
+            mirror: Average with the prediction for the mirrored scene, as
+                :func:`evaluate` (``visionnet predict --mirror``).
+            turn_standing: A speed in m/s: agents slower than it are also predicted with
+                their frame turned by 90, 180 and 270 degrees, as :func:`evaluate`.
 
         Returns:
             World positions ``[N, T, 2]``, float64.
