@@ -132,6 +132,23 @@ impl ViewAverage<'_> {
         }
         Ok(direct)
     }
+
+    /// The positions of `targets` in one turned view (with its mirror when `mirror`).
+    fn turned_targets(
+        &self,
+        agents: &[AgentHistory],
+        targets: &[usize],
+        t_future: usize,
+    ) -> Result<Vec<Vec<[f64; 2]>>> {
+        let mut direct = self.inner.predict_targets(agents, targets, t_future)?;
+        if self.mirror {
+            let mirrored = self
+                .inner
+                .predict_targets(&mirror_agents(agents), targets, t_future)?;
+            average_with_mirror(&mut direct, &mirrored)?;
+        }
+        Ok(direct)
+    }
 }
 
 impl Predictor for ViewAverage<'_> {
@@ -188,25 +205,6 @@ impl Predictor for ViewAverage<'_> {
             out.positions[i] = sum.into_iter().map(|s| [s[0] / 4.0, s[1] / 4.0]).collect();
         }
         Ok(out)
-    }
-}
-
-impl ViewAverage<'_> {
-    /// The positions of `targets` in one turned view (with its mirror when `mirror`).
-    fn turned_targets(
-        &self,
-        agents: &[AgentHistory],
-        targets: &[usize],
-        t_future: usize,
-    ) -> Result<Vec<Vec<[f64; 2]>>> {
-        let mut direct = self.inner.predict_targets(agents, targets, t_future)?;
-        if self.mirror {
-            let mirrored = self
-                .inner
-                .predict_targets(&mirror_agents(agents), targets, t_future)?;
-            average_with_mirror(&mut direct, &mirrored)?;
-        }
-        Ok(direct)
     }
 }
 
