@@ -53,12 +53,7 @@ fn predicting_some_targets_matches_predicting_all() {
         return;
     }
     let config = model.config().clone();
-    let views = ViewAverage {
-        inner: &model,
-        mirror: true,
-        turn_below: Some(0.1),
-        dt: config.dt,
-    };
+    let views = ViewAverage::new(&model, true, Some(0.1), config.dt).unwrap();
     let tracks = read_tracks_path(&file).unwrap();
     let scene = windows(&tracks, config.t_pred, 1, config.width)
         .into_iter()
@@ -92,10 +87,8 @@ fn predicting_some_targets_matches_predicting_all() {
             self.0.predict(agents, t)
         }
     }
-    let through_default = ViewAverage {
-        inner: &Plain(&model),
-        ..views
-    };
+    let plain = Plain(&model);
+    let through_default = ViewAverage::new(&plain, true, Some(0.1), config.dt).unwrap();
     let a = views.predict(&scene, config.t_future()).unwrap().positions;
     let b = through_default
         .predict(&scene, config.t_future())

@@ -66,17 +66,10 @@ pub fn run(args: &EvalArgs) -> Result<(), Failure> {
         stride: args.stride,
         ..options
     };
-    let views = ViewAverage {
-        inner: predictor,
-        mirror: args.mirror,
-        turn_below: check_turn_standing(args.turn_standing)?,
-        dt,
-    };
-    let predictor: &dyn Predictor = if args.mirror || args.turn_standing.is_some() {
-        &views
-    } else {
-        predictor
-    };
+    // With neither view asked for, this is the predictor itself.
+    let views = ViewAverage::new(predictor, args.mirror, args.turn_standing, dt)
+        .map_err(|_| turn_standing_error(args.turn_standing))?;
+    let predictor: &dyn Predictor = &views;
 
     let bar = ProgressBar::new(0);
     bar.set_style(
@@ -123,12 +116,11 @@ fn print_table(report: &FoldReport) {
     row(&report.overall);
 }
 
-/// `--turn-standing`: a positive finite speed, when given.
-pub fn check_turn_standing(speed: Option<f64>) -> Result<Option<f64>, Failure> {
-    match speed {
-        Some(v) if !(v.is_finite() && v > 0.0) => Err(Failure::input(anyhow!(
-            "--turn-standing {v}: the speed must be a positive number of m/s"
-        ))),
-        _ => Ok(speed),
-    }
+/// The error for a `--turn-standing` that is not a positive speed (the only setting of the
+/// views that can be wrong).
+pub fn turn_standing_error(speed: Option<f64>) -> Failure {
+    Failure::input(anyhow!(
+        "--turn-standing {}: the speed must be a positive number of m/s",
+        speed.unwrap_or(f64::NAN)
+    ))
 }

@@ -12,23 +12,22 @@ use visionnet_core::scene::build_inputs;
 use crate::common::{load_model, write_atomic, Failure, InputContext};
 use crate::render::{render_target, RenderTarget};
 use crate::{Format, PredictArgs};
-use visionnet_core::evaluate::Predictor;
+use visionnet_core::evaluate::Prediction;
 use visionnet_core::views::ViewAverage;
 
 pub fn run(args: &PredictArgs) -> Result<(), Failure> {
     let mut model = load_model(args.weights.as_deref())?;
     if let Some(dt) = args.dt {
-        if !(dt.is_finite() && dt > 0.0) {
-            return Err(Failure::input(anyhow!(
-                "--dt {dt}: must be a positive number of seconds"
-            )));
-        }
         // The views below predict through the model, so it carries the run's dt.
-        model.set_dt(dt).bad_input()?;
+        model.set_dt(dt).map_err(|_| {
+            Failure::input(anyhow!("--dt {dt}: must be a positive number of seconds"))
+        })?;
     }
     let config = model.config().clone();
     let pool = visionnet_core::threads::build_pool(args.threads).bad_input()?;
-    let turn_below = crate::eval::check_turn_standing(args.turn_standing)?;
+    // With neither view asked for, `average` returns the direct prediction as it is.
+    let views = ViewAverage::new(&model, args.mirror, args.turn_standing, config.dt)
+        .map_err(|_| crate::eval::turn_standing_error(args.turn_standing))?;
     let t_future = config.t_future();
     // Streamed: only the observed frames (and, for --render's ground truth, the frames after
     // them) are kept, so memory does not grow with the file.
@@ -68,16 +67,10 @@ pub fn run(args: &PredictArgs) -> Result<(), Failure> {
         .install(|| -> visionnet_core::Result<_> {
             let scene = build_inputs(&config, &obs.agents)?;
             let outputs = model.forward(&scene.inputs)?;
-            let mut positions = decode_world(&config, outputs.logits.view(), &scene.frames)?;
-            if args.mirror || turn_below.is_some() {
-                let views = ViewAverage {
-                    inner: &model,
-                    mirror: args.mirror,
-                    turn_below,
-                    dt: config.dt,
-                };
-                positions = views.predict(&obs.agents, t_future)?.positions;
-            }
+            let direct = decode_world(&config, outputs.logits.view(), &scene.frames)?;
+            let positions = views
+                .average(&obs.agents, Prediction::positions(direct), t_future)?
+                .positions;
             Ok((scene, outputs, positions))
         })
         .map_err(|e| Failure::from(anyhow::Error::new(e).context("prediction failed")))?;

@@ -178,10 +178,31 @@ impl VisionNet {
         Ok(())
     }
 
+    /// An error unless the model predicts `t_future` steps.
+    fn check_horizon(&self, t_future: usize) -> Result<()> {
+        if t_future != self.config.t_future() {
+            return Err(crate::Error::Config(format!(
+                "the model predicts {} steps, {t_future} were asked for",
+                self.config.t_future()
+            )));
+        }
+        Ok(())
+    }
+
     /// Rasterises the observed histories (every agent a target, SPEC §1), runs the network
     /// and decodes the predicted OGMs to world positions (SPEC §7).
     pub fn predict_scene(&self, agents: &[crate::scene::AgentHistory]) -> Result<ScenePrediction> {
-        let scene = crate::scene::build_inputs(&self.config, agents)?;
+        self.predict_scene_for(agents, None)
+    }
+
+    /// [`Self::predict_scene`] for the agents `targets` only (`None`: every agent), every
+    /// agent still a neighbour ([`crate::scene::build_inputs_for`]).
+    pub fn predict_scene_for(
+        &self,
+        agents: &[crate::scene::AgentHistory],
+        targets: Option<&[usize]>,
+    ) -> Result<ScenePrediction> {
+        let scene = crate::scene::build_inputs_for(&self.config, agents, targets)?;
         let outputs = self.forward(&scene.inputs)?;
         let positions =
             crate::decode::decode_world(&self.config, outputs.logits.view(), &scene.frames)?;
@@ -204,12 +225,7 @@ impl crate::evaluate::Predictor for VisionNet {
         agents: &[crate::scene::AgentHistory],
         t_future: usize,
     ) -> Result<crate::evaluate::Prediction> {
-        if t_future != self.config.t_future() {
-            return Err(crate::Error::Config(format!(
-                "the model predicts {} steps, {t_future} were asked for",
-                self.config.t_future()
-            )));
-        }
+        self.check_horizon(t_future)?;
         if agents.is_empty() {
             return Ok(crate::evaluate::Prediction::positions(Vec::new()));
         }
@@ -230,17 +246,10 @@ impl crate::evaluate::Predictor for VisionNet {
         targets: &[usize],
         t_future: usize,
     ) -> Result<Vec<Vec<[f64; 2]>>> {
-        if t_future != self.config.t_future() {
-            return Err(crate::Error::Config(format!(
-                "the model predicts {} steps, {t_future} were asked for",
-                self.config.t_future()
-            )));
-        }
+        self.check_horizon(t_future)?;
         if targets.is_empty() {
             return Ok(Vec::new());
         }
-        let scene = crate::scene::build_inputs_for(&self.config, agents, Some(targets))?;
-        let outputs = self.forward(&scene.inputs)?;
-        crate::decode::decode_world(&self.config, outputs.logits.view(), &scene.frames)
+        Ok(self.predict_scene_for(agents, Some(targets))?.positions)
     }
 }

@@ -7,7 +7,7 @@
 //!   in each target's frame, the original reflected across the heading axis (left and right
 //!   swapped). Its prediction is mirrored back.
 //! - **Turns of standing targets**: a target whose last observed step is shorter than
-//!   `turn_below * dt` metres has, as its frame's heading, the direction of its last movement
+//!   `turn_standing * dt` metres has, as its frame's heading, the direction of its last movement
 //!   above 1 mm (SPEC §2), which for someone standing still is jitter. Its observed positions
 //!   are turned about its last position by 90, 180 and 270 degrees, which turns its frame by
 //!   the same angle (its own history looks the same in it; its neighbours are seen from the
@@ -25,15 +25,15 @@ use crate::error::{Error, Result};
 use crate::evaluate::{Prediction, Predictor};
 use crate::scene::AgentHistory;
 
-/// `inner` averaged over the views chosen (with neither, `inner` itself).
+/// `inner` averaged over the views chosen (with neither, `inner` itself, at no extra cost).
 pub struct ViewAverage<'a> {
-    pub inner: &'a dyn Predictor,
+    inner: &'a dyn Predictor,
     /// Average each prediction with the mirrored scene's.
-    pub mirror: bool,
+    mirror: bool,
     /// Turn the targets whose last observed speed is below this (m/s).
-    pub turn_below: Option<f64>,
+    turn_standing: Option<f64>,
     /// Seconds per observed step (the model's `dt`), for the speed.
-    pub dt: f64,
+    dt: f64,
 }
 
 /// The agents reflected across the world's `x` axis (`y -> -y`).
@@ -97,21 +97,113 @@ fn check_shapes(a: &[Vec<[f64; 2]>], b: &[Vec<[f64; 2]>], what: &str) -> Result<
     Ok(())
 }
 
-impl ViewAverage<'_> {
-    /// Which agents are standing (last observed speed below `turn_below`).
+impl<'a> ViewAverage<'a> {
+    /// `inner` averaged over the mirror (when `mirror`) and the turns of the targets slower
+    /// than `turn_standing` m/s (when given; a positive speed), `dt` seconds per step.
+    pub fn new(
+        inner: &'a dyn Predictor,
+        mirror: bool,
+        turn_standing: Option<f64>,
+        dt: f64,
+    ) -> Result<Self> {
+        if let Some(v) = turn_standing {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(Error::invalid(
+                    "turn_standing",
+                    format!("{v}: must be a positive speed in m/s"),
+                ));
+            }
+        }
+        if !(dt.is_finite() && dt > 0.0) {
+            return Err(Error::invalid("dt", format!("{dt}: must be positive")));
+        }
+        Ok(Self {
+            inner,
+            mirror,
+            turn_standing,
+            dt,
+        })
+    }
+
+    /// Which agents are standing (last observed speed below `turn_standing`).
     pub fn standing(&self, agents: &[AgentHistory]) -> Vec<bool> {
         agents
             .iter()
-            .map(|a| match (self.turn_below, a.positions.as_slice()) {
+            .map(|a| match (self.turn_standing, a.positions.as_slice()) {
                 (Some(v), [.., p, q]) => (q[0] - p[0]).hypot(q[1] - p[1]) < v * self.dt,
                 _ => false,
             })
             .collect()
     }
 
-    /// `inner`'s prediction, averaged with the mirror's when `mirror`.
-    fn unturned(&self, agents: &[AgentHistory], t_future: usize) -> Result<Prediction> {
-        let mut direct = self.inner.predict(agents, t_future)?;
+    /// The average over the views, given `direct`, `inner`'s own prediction for `agents`
+    /// (for a caller that has it already; [`Predictor::predict`] makes it first).
+    pub fn average(
+        &self,
+        agents: &[AgentHistory],
+        direct: Prediction,
+        t_future: usize,
+    ) -> Result<Prediction> {
+        let mut out = self.with_mirror(agents, direct, t_future)?;
+        let standing: Vec<usize> = self
+            .standing(agents)
+            .iter()
+            .enumerate()
+            .filter_map(|(i, &s)| s.then_some(i))
+            .collect();
+        if standing.is_empty() {
+            return Ok(out);
+        }
+        if out.positions.len() != agents.len() {
+            return Err(Error::invalid(
+                "view average",
+                format!(
+                    "{} predictions for {} agents",
+                    out.positions.len(),
+                    agents.len()
+                ),
+            ));
+        }
+        let mut sums: Vec<Vec<[f64; 2]>> =
+            standing.iter().map(|&i| out.positions[i].clone()).collect();
+        for quarter in 1..4 {
+            let mut turned = agents.to_vec();
+            for &i in &standing {
+                let last = *agents[i]
+                    .positions
+                    .last()
+                    .expect("a standing agent has positions");
+                for p in &mut turned[i].positions {
+                    *p = turn_about(*p, last, quarter);
+                }
+            }
+            // Only the standing targets are predicted in the turned views.
+            let p = self.turned_targets(&turned, &standing, t_future)?;
+            check_shapes(&sums, &p, "a turned view")?;
+            for ((sum, q), &i) in sums.iter_mut().zip(&p).zip(&standing) {
+                let last = *agents[i]
+                    .positions
+                    .last()
+                    .expect("a standing agent has positions");
+                for (s, q) in sum.iter_mut().zip(q) {
+                    let back = turn_about(*q, last, 4 - quarter);
+                    *s = [s[0] + back[0], s[1] + back[1]];
+                }
+            }
+        }
+        for (sum, &i) in sums.into_iter().zip(&standing) {
+            out.positions[i] = sum.into_iter().map(|s| [s[0] / 4.0, s[1] / 4.0]).collect();
+        }
+        Ok(out)
+    }
+
+    /// `direct`, averaged with the mirrored scene's prediction when `mirror`.
+    fn with_mirror(
+        &self,
+        agents: &[AgentHistory],
+        mut direct: Prediction,
+        t_future: usize,
+    ) -> Result<Prediction> {
         if !self.mirror {
             return Ok(direct);
         }
@@ -157,54 +249,15 @@ impl Predictor for ViewAverage<'_> {
         if self.mirror {
             name += "+mirror";
         }
-        if let Some(v) = self.turn_below {
+        if let Some(v) = self.turn_standing {
             name += &format!("+turns<{v}m/s");
         }
         name
     }
 
     fn predict(&self, agents: &[AgentHistory], t_future: usize) -> Result<Prediction> {
-        let mut out = self.unturned(agents, t_future)?;
-        let standing: Vec<usize> = self
-            .standing(agents)
-            .iter()
-            .enumerate()
-            .filter_map(|(i, &s)| s.then_some(i))
-            .collect();
-        if standing.is_empty() {
-            return Ok(out);
-        }
-        let mut sums: Vec<Vec<[f64; 2]>> =
-            standing.iter().map(|&i| out.positions[i].clone()).collect();
-        for quarter in 1..4 {
-            let mut turned = agents.to_vec();
-            for &i in &standing {
-                let last = *agents[i]
-                    .positions
-                    .last()
-                    .expect("a standing agent has positions");
-                for p in &mut turned[i].positions {
-                    *p = turn_about(*p, last, quarter);
-                }
-            }
-            // Only the standing targets are predicted in the turned views.
-            let p = self.turned_targets(&turned, &standing, t_future)?;
-            check_shapes(&sums, &p, "a turned view")?;
-            for ((sum, q), &i) in sums.iter_mut().zip(&p).zip(&standing) {
-                let last = *agents[i]
-                    .positions
-                    .last()
-                    .expect("a standing agent has positions");
-                for (s, q) in sum.iter_mut().zip(q) {
-                    let back = turn_about(*q, last, 4 - quarter);
-                    *s = [s[0] + back[0], s[1] + back[1]];
-                }
-            }
-        }
-        for (sum, &i) in sums.into_iter().zip(&standing) {
-            out.positions[i] = sum.into_iter().map(|s| [s[0] / 4.0, s[1] / 4.0]).collect();
-        }
-        Ok(out)
+        let direct = self.inner.predict(agents, t_future)?;
+        self.average(agents, direct, t_future)
     }
 }
 
@@ -234,13 +287,45 @@ mod tests {
         }
     }
 
-    fn views(inner: &dyn Predictor, mirror: bool, turn_below: Option<f64>) -> ViewAverage<'_> {
-        ViewAverage {
-            inner,
-            mirror,
-            turn_below,
-            dt: 0.4,
+    fn views(inner: &dyn Predictor, mirror: bool, turn_standing: Option<f64>) -> ViewAverage<'_> {
+        ViewAverage::new(inner, mirror, turn_standing, 0.4).unwrap()
+    }
+
+    #[test]
+    fn bad_settings_and_a_short_direct_prediction_are_errors() {
+        for v in [0.0, -0.1, f64::NAN, f64::INFINITY] {
+            let err = ViewAverage::new(&ConstantVelocity, false, Some(v), 0.4)
+                .err()
+                .expect("refused");
+            assert!(err.to_string().contains("turn_standing"), "{err}");
         }
+        assert!(ViewAverage::new(&ConstantVelocity, true, None, 0.0).is_err());
+        let agents = [
+            agent(1, [0.0, 0.0], [0.0, 0.0]),
+            agent(2, [1.0, 0.0], [0.0, 0.0]),
+        ];
+        let one = Prediction::positions(vec![vec![[0.0, 0.0]; 3]]);
+        let err = views(&ConstantVelocity, false, Some(0.1))
+            .average(&agents, one, 3)
+            .unwrap_err();
+        assert!(
+            err.to_string().contains("1 predictions for 2 agents"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn no_views_is_the_inner_prediction() {
+        let agents = [
+            agent(1, [0.0, 0.0], [0.0, 0.0]),
+            agent(2, [1.0, 0.0], [0.3, 0.0]),
+        ];
+        let v = views(&Drift, false, None);
+        assert_eq!(v.name(), "drift");
+        assert_eq!(
+            v.predict(&agents, 3).unwrap().positions,
+            Drift.predict(&agents, 3).unwrap().positions
+        );
     }
 
     #[test]

@@ -144,25 +144,14 @@ pub struct Views {
 }
 
 impl Views {
-    /// `turn_standing` must be a positive speed when given.
-    pub fn check(&self) -> visionnet_core::Result<()> {
-        match self.turn_standing {
-            Some(v) if !(v.is_finite() && v > 0.0) => Err(Error::invalid(
-                "turn_standing",
-                format!("{v}: must be a positive speed in m/s"),
-            )),
-            _ => Ok(()),
-        }
-    }
-
-    /// `inner` averaged over these views.
-    pub fn over<'a>(&self, inner: &'a dyn Predictor, dt: f64) -> ViewAverage<'a> {
-        ViewAverage {
-            inner,
-            mirror: self.mirror,
-            turn_below: self.turn_standing,
-            dt,
-        }
+    /// `inner` averaged over these views (with neither, `inner` itself); an error naming
+    /// `turn_standing` unless it is a positive speed.
+    pub fn over<'a>(
+        &self,
+        inner: &'a dyn Predictor,
+        dt: f64,
+    ) -> visionnet_core::Result<ViewAverage<'a>> {
+        ViewAverage::new(inner, self.mirror, self.turn_standing, dt)
     }
 }
 
@@ -185,7 +174,6 @@ pub fn evaluate_with(
     if stride == 0 {
         return Err(Error::invalid("stride", "must be at least 1"));
     }
-    views.check()?;
     let (predictor, mut options): (&dyn Predictor, EvalOptions) = match scorer {
         Scorer::Network(net) => (*net, EvalOptions::from_config(net.config())),
         Scorer::ConstantVelocity => (&ConstantVelocity, EvalOptions::default()),
@@ -198,13 +186,8 @@ pub fn evaluate_with(
             Scorer::Network(net) => net.config().dt,
             _ => visionnet_core::Config::compact().dt,
         },
-    );
-    let predictor: &dyn Predictor = if views.mirror || views.turn_standing.is_some() {
-        &averaged
-    } else {
-        predictor
-    };
-    let report = evaluate_split(predictor, data_dir, fold, split, &options, &|_, _| {})?;
+    )?;
+    let report = evaluate_split(&averaged, data_dir, fold, split, &options, &|_, _| {})?;
     Ok(serde_json::to_string(&report).expect("a FoldReport always serialises"))
 }
 

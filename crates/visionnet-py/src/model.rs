@@ -7,7 +7,7 @@ use std::sync::OnceLock;
 use numpy::IntoPyArray;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
-use visionnet_core::evaluate::Predictor;
+use visionnet_core::evaluate::Prediction;
 use visionnet_core::inputs::NetworkInputs;
 use visionnet_core::loss::losses;
 use visionnet_core::model::{Outputs, VisionNet};
@@ -171,17 +171,11 @@ impl Model {
             mirror,
             turn_standing,
         };
-        views.check().py_err()?;
         let positions = self
             .run(py, |net| {
-                if mirror || turn_standing.is_some() {
-                    views
-                        .over(net, net.config().dt)
-                        .predict(&agents, t)
-                        .map(|p| p.positions)
-                } else {
-                    net.predict_scene(&agents).map(|p| p.positions)
-                }
+                let averaged = views.over(net, net.config().dt)?;
+                let direct = Prediction::positions(net.predict_scene(&agents)?.positions);
+                Ok(averaged.average(&agents, direct, t)?.positions)
             })
             .py_err()?;
         Ok(positions_array(&positions, t).into_pyarray(py).into_any())
