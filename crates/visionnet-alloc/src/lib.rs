@@ -7,9 +7,11 @@
 //! forward pass of 40 ms outlasts: measured on the 10-agent `compact` scene,
 //! `perf stat -e page-faults target/release/examples/bench_predict time
 //! weights/visionnet-compact.safetensors bench/out/inputs_compact_10.safetensors 1 40`
-//! counts 447 107 faults with the default and 224 with purging off, and the kernel's page
-//! zeroing was a fifth of the profile (docs/DESIGN.md, *Batching and memory*). The cost: a
-//! process keeps its peak footprint until it exits (the peak itself does not change).
+//! counted 4 200-4 300 faults with the default in quiet runs (447 107 in one run under
+//! `perf record`, where the kernel's page zeroing was a fifth of the profile) and 224-236 with
+//! purging off (docs/DESIGN.md, *Batching and memory*, also for what it does to the times).
+//! The cost: a process keeps its peak footprint until it exits (the peak itself does not
+//! change).
 //!
 //! ```ignore
 //! #[global_allocator]
