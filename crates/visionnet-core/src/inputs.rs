@@ -7,6 +7,7 @@
 //! whose B-DIS and N-DIS feed the mask of Eq. 19.
 
 use ndarray::{Array2, Array3, Array4};
+use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 
@@ -96,13 +97,20 @@ where
     D::Pattern: std::fmt::Debug,
 {
     const EXP: u32 = 0x7f80_0000;
-    let bad = match a.as_slice_memory_order() {
-        Some(values) => crate::kernels::wide(|| {
+    /// Floats per rayon task of the scan (256 KiB).
+    const TASK: usize = 1 << 16;
+    let scan = |values: &[f32]| {
+        crate::kernels::wide(|| {
             values.chunks(256).any(|c| {
                 c.iter()
                     .fold(false, |acc, v| acc | (v.to_bits() & EXP == EXP))
             })
-        }),
+        })
+    };
+    let bad = match a.as_slice_memory_order() {
+        // The rasters of a large scene are hundreds of MiB: scanned on every thread.
+        Some(values) if values.len() > TASK => values.par_chunks(TASK).any(scan),
+        Some(values) => scan(values),
         None => a.iter().any(|v| !v.is_finite()),
     };
     if bad {
@@ -147,6 +155,12 @@ mod tests {
                 assert_eq!(finite("x", strided).is_err(), (at % 100) % 3 == 0);
             }
         }
+        // Long enough to be scanned in parallel tasks: a NaN in the last task is found.
+        let mut long = Array2::from_elem((5, 40_000), 0.25f32);
+        assert!(finite("ogm", long.view()).is_ok());
+        long[[4, 39_999]] = f32::NAN;
+        let err = finite("ogm", long.view()).unwrap_err().to_string();
+        assert!(err.contains("(at index (4, 39999))"), "{err}");
         let ok = Array2::from_elem((7, 300), f32::MAX);
         assert!(finite("x", ok.view()).is_ok());
         assert!(finite("x", ok.slice(ndarray::s![.., ..;2])).is_ok());

@@ -244,43 +244,54 @@ impl DrivingSpaceTerms<'_> {
         fn all_zero(v: &[f32]) -> bool {
             v.iter().fold(0u32, |a, &x| a | x.to_bits()) & 0x7fff_ffff == 0
         }
+        /// The `N` cells from flat offset `at`. Where a raster block is all zero the term is
+        /// known without reading it: `σ(K_b) · 0 = 0`, and `max(0, 1e-6)^e = exp(e ln 1e-6)`
+        /// (the same arithmetic as the general case, with `ln` of the floor computed once).
+        /// `N` is a constant, so each loop is one register wide, without a remainder.
+        #[inline(always)]
+        fn block<const N: usize>(t: &DrivingSpaceTerms, at: usize, d: &mut [f32; N]) {
+            let cells = at..at + N;
+            let take = |a: &'_ [f32]| -> [f32; N] {
+                a[cells.clone()].try_into().expect("a block of N cells")
+            };
+            match &t.basic_weight {
+                Some(kb) if !all_zero(&t.basic_dis[cells.clone()]) => {
+                    let b = take(t.basic_dis);
+                    for i in 0..N {
+                        d[i] = if b[i] == 0.0 {
+                            0.0
+                        } else {
+                            sigmoid1(kb.at(at + i)) * b[i]
+                        };
+                    }
+                }
+                _ => *d = [0.0; N],
+            }
+            if let (Some(kn), Some(cn)) = (t.noise_weight, t.noise_exponent) {
+                let (kn, cn, noise_dis) = (take(kn), take(cn), take(t.noise_dis));
+                if all_zero(&noise_dis) {
+                    let ln_floor = ln(DN_FLOOR);
+                    for i in 0..N {
+                        d[i] += sigmoid1(kn[i]) * exp(softplus1(cn[i]) * ln_floor);
+                    }
+                } else {
+                    for i in 0..N {
+                        d[i] += sigmoid1(kn[i])
+                            * exp(softplus1(cn[i]) * ln(noise_dis[i].max(DN_FLOOR)));
+                    }
+                }
+            }
+        }
         #[inline(always)]
         fn body(t: &DrivingSpaceTerms, start: usize, dst: &mut [f32]) {
-            // Blocks of 16 lanes; where a raster block is all zero the term is known without
-            // reading it: `σ(K_b) · 0 = 0`, and `max(0, 1e-6)^e = exp(e ln 1e-6)` (the same
-            // arithmetic as the general case, with `ln` of the floor computed once).
-            let ln_floor = ln(DN_FLOOR);
-            for (i, d) in dst.chunks_mut(LANES).enumerate() {
-                let range = start + i * LANES..start + i * LANES + d.len();
-                match &t.basic_weight {
-                    Some(kb) if !all_zero(&t.basic_dis[range.clone()]) => {
-                        for ((d, &b), at) in d
-                            .iter_mut()
-                            .zip(&t.basic_dis[range.clone()])
-                            .zip(range.clone())
-                        {
-                            *d = if b == 0.0 {
-                                0.0
-                            } else {
-                                sigmoid1(kb.at(at)) * b
-                            };
-                        }
-                    }
-                    _ => d.fill(0.0),
-                }
-                if let (Some(kn), Some(cn)) = (t.noise_weight, t.noise_exponent) {
-                    let noise_dis = &t.noise_dis[range.clone()];
-                    let (kn, cn) = (&kn[range.clone()], &cn[range]);
-                    if all_zero(noise_dis) {
-                        for ((d, &k), &c) in d.iter_mut().zip(kn).zip(cn) {
-                            *d += sigmoid1(k) * exp(softplus1(c) * ln_floor);
-                        }
-                    } else {
-                        for (((d, &k), &c), &n) in d.iter_mut().zip(kn).zip(cn).zip(noise_dis) {
-                            *d += sigmoid1(k) * exp(softplus1(c) * ln(n.max(DN_FLOOR)));
-                        }
-                    }
-                }
+            // Blocks of 16 lanes, then the cells past the last whole block one by one.
+            let (blocks, rest) = dst.as_chunks_mut::<LANES>();
+            let tail = start + blocks.len() * LANES;
+            for (i, d) in blocks.iter_mut().enumerate() {
+                block(t, start + i * LANES, d);
+            }
+            for (j, d) in rest.iter_mut().enumerate() {
+                block::<1>(t, tail + j, std::array::from_mut(d));
             }
         }
         #[cfg(target_arch = "x86_64")]
@@ -301,4 +312,46 @@ impl DrivingSpaceTerms<'_> {
 /// Rows `idx` of a `[P, C, H, W]` array, as `[idx.len(), C, H, W]`.
 pub(crate) fn gather_rows(a: ArrayView4<f32>, idx: &[usize]) -> Array4<f32> {
     a.select(Axis(0), idx)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Eq. 14's pass on rows whose width is not a multiple of the block (the cells past the
+    /// last whole block take the one-cell path), against the formula cell by cell: the same
+    /// arithmetic, so the same bits.
+    #[test]
+    fn eq14_rows_of_any_width_match_the_formula() {
+        for w in [1, 15, 16, 17, 37, 64] {
+            let cells = 3 * w;
+            let kn: Vec<f32> = (0..cells).map(|i| (i as f32 * 0.37).sin() * 6.0).collect();
+            let cn: Vec<f32> = (0..cells).map(|i| (i as f32 * 0.11).cos() * 4.0).collect();
+            // Zero blocks, mixed blocks and a value below the floor.
+            let dn: Vec<f32> = (0..cells)
+                .map(|i| match i % 40 {
+                    0..=19 => 0.0,
+                    20 => 1e-9,
+                    k => k as f32 / 40.0,
+                })
+                .collect();
+            let basic = vec![0.0f32; cells];
+            let terms = DrivingSpaceTerms {
+                basic_weight: None,
+                basic_dis: &basic,
+                noise_weight: Some(&kn),
+                noise_exponent: Some(&cn),
+                noise_dis: &dn,
+            };
+            for row in 0..3 {
+                let mut dst = vec![f32::NAN; w];
+                terms.eval(row * w, &mut dst);
+                for (x, &got) in dst.iter().enumerate() {
+                    let i = row * w + x;
+                    let want = sigmoid1(kn[i]) * exp(softplus1(cn[i]) * ln(dn[i].max(DN_FLOOR)));
+                    assert_eq!(got.to_bits(), want.to_bits(), "w {w} row {row} cell {x}");
+                }
+            }
+        }
+    }
 }
