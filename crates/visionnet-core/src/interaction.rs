@@ -11,6 +11,7 @@
 //! zeros*).
 
 use ndarray::{s, Array4, ArrayView3, ArrayView4, Axis};
+use rayon::prelude::*;
 
 use crate::config::Config;
 use crate::error::{Error, Result};
@@ -145,42 +146,51 @@ impl InteractionNetwork {
     }
 
     /// The fusion maps `M` `[N, T_obs, H, W]` of Eq. 16.
+    ///
+    /// The chunks of pairs are independent (each holds whole targets), so they run side by
+    /// side on the pool as well as inside their layers: a chunk's short layers no longer wait
+    /// for one another across threads.
     pub fn fusion(&self, inputs: &NetworkInputs) -> Result<Array4<f32>> {
         let n = inputs.num_targets();
         let shape = inputs.basic_dis.shape();
+        let parts: Vec<Result<(usize, Array4<f32>)>> = pair_chunks(&inputs.pair_target)
+            .into_par_iter()
+            .map(|pairs| self.fuse_chunk(inputs, pairs))
+            .collect();
         let mut fused_all = Array4::<f32>::zeros((n, shape[1], shape[2], shape[3]));
-        let mut start = 0;
-        while start < inputs.num_pairs() {
-            // Whole targets only, at least one target per chunk.
-            let first_target = inputs.pair_target[start];
-            let mut end = start;
-            while end < inputs.num_pairs()
-                && (end - start < PAIR_CHUNK
-                    || inputs.pair_target[end] == inputs.pair_target[end - 1])
-            {
-                end += 1;
-            }
-            let last_target = inputs.pair_target[end - 1];
-            let dr = self.driving_spaces(
-                inputs.features.slice(s![start..end, .., ..]),
-                inputs.basic_dis.slice(s![start..end, .., .., ..]),
-                inputs.noise_dis.slice(s![start..end, .., .., ..]),
-            )?;
-            let fused = crate::stage!("interaction.c_p", self.c_p.forward_with(dr.view(), true))?;
-            let local: Vec<usize> = inputs.pair_target[start..end]
-                .iter()
-                .map(|t| t - first_target)
-                .collect();
-            let m = crate::stage!(
-                "interaction.max_over_agents",
-                max_over_agents(fused.view(), &local, last_target - first_target + 1)
-            )?;
-            fused_all
-                .slice_mut(s![first_target..=last_target, .., .., ..])
-                .assign(&m);
-            start = end;
+        for part in parts {
+            let (first_target, m) = part?;
+            let targets = first_target..first_target + m.shape()[0];
+            fused_all.slice_mut(s![targets, .., .., ..]).assign(&m);
         }
         Ok(fused_all)
+    }
+
+    /// Eq. 14-16 for the pairs `pairs` (whole targets): the first target's index and the
+    /// fusion maps of its targets.
+    fn fuse_chunk(
+        &self,
+        inputs: &NetworkInputs,
+        pairs: std::ops::Range<usize>,
+    ) -> Result<(usize, Array4<f32>)> {
+        let (start, end) = (pairs.start, pairs.end);
+        let first_target = inputs.pair_target[start];
+        let last_target = inputs.pair_target[end - 1];
+        let dr = self.driving_spaces(
+            inputs.features.slice(s![start..end, .., ..]),
+            inputs.basic_dis.slice(s![start..end, .., .., ..]),
+            inputs.noise_dis.slice(s![start..end, .., .., ..]),
+        )?;
+        let fused = crate::stage!("interaction.c_p", self.c_p.forward_with(dr.view(), true))?;
+        let local: Vec<usize> = inputs.pair_target[start..end]
+            .iter()
+            .map(|t| t - first_target)
+            .collect();
+        let m = crate::stage!(
+            "interaction.max_over_agents",
+            max_over_agents(fused.view(), &local, last_target - first_target + 1)
+        )?;
+        Ok((first_target, m))
     }
 
     /// The global drivable spaces `D` `[N, T, H, W]` (Eq. 17-18).
@@ -191,6 +201,24 @@ impl InteractionNetwork {
         in_place(&mut d, sigmoid);
         Ok(d)
     }
+}
+
+/// The pairs cut into chunks of at least [`PAIR_CHUNK`] pairs (the last may be shorter),
+/// each of whole targets (`pair_target` is non-decreasing).
+fn pair_chunks(pair_target: &[usize]) -> Vec<std::ops::Range<usize>> {
+    let mut chunks = Vec::new();
+    let mut start = 0;
+    while start < pair_target.len() {
+        let mut end = start;
+        while end < pair_target.len()
+            && (end - start < PAIR_CHUNK || pair_target[end] == pair_target[end - 1])
+        {
+            end += 1;
+        }
+        chunks.push(start..end);
+        start = end;
+    }
+    chunks
 }
 
 fn contiguous(a: Option<&Array4<f32>>) -> Result<Option<&[f32]>> {
