@@ -133,6 +133,9 @@ def main() -> None:
         # even input >= 32 wide): a partial tile block, three channel blocks (32 = 11 + 11 + 10),
         # two channel chunks (40 = 32 + 8), two bands of input rows.
         deconv_case("deconv.winograd", 1, 40, 32, 18, 34, 4, 2, 1, True)
+        # The Winograd path at its fewest input channels (8, C_p of Eq. 16): one channel chunk
+        # cut short, one channel block, two bands of output rows.
+        conv_case("conv.winograd_c8", 1, 8, 8, 20, 64, 3, 1, 1, 1, True)
 
     OUT.parent.mkdir(parents=True, exist_ok=True)
     save_file(tensors, str(OUT), metadata=meta)

@@ -59,8 +59,10 @@ impl MaskNet {
         Self::from_convs(conv1, conv2, config.grid)
     }
 
-    /// `f_c` from its two layers, for rasters of `grid x grid` cells.
+    /// `f_c` from its two layers, for rasters of `grid x grid` cells. The layers run on the
+    /// direct kernel at every size, so that a window computes the same bits as the dense map.
     pub fn from_convs(conv1: Conv2d, conv2: Conv2d, grid: usize) -> Result<Self> {
+        let (conv1, conv2) = (conv1.without_winograd(), conv2.without_winograd());
         let ones = Array4::<f32>::ones((1, conv1.in_channels(), grid, grid));
         let ones = Self::dense(&conv1, &conv2, ones.view())?.index_axis_move(Axis(0), 0);
         Ok(Self { conv1, conv2, ones })

@@ -55,8 +55,10 @@ pub struct Conv2d {
 const DIRECT_MIN_WIDTH: usize = 16;
 
 /// Fewest input channels for the Winograd path: with fewer, its transforms cost more than
-/// the multiply-adds they save.
-const WINOGRAD_MIN_CIN: usize = 32;
+/// the multiply-adds they save. At 8 (`C_p` of Eq. 16, 8 -> 8 at full resolution over every
+/// pair) it is already faster than the direct kernel: stage profiler, `compact`, 50 agents,
+/// one thread, `C_p` 13.5-14.4 ms against 16.8.
+const WINOGRAD_MIN_CIN: usize = 8;
 
 impl Conv2d {
     /// Builds the layer; `name` (e.g. the PyTorch `state_dict` prefix) appears in every error.
@@ -126,6 +128,13 @@ impl Conv2d {
             groups,
             path,
         })
+    }
+
+    /// The same layer without its Winograd path, for callers that need the same arithmetic
+    /// at every image size (the Winograd path takes only images 32 or more wide).
+    pub fn without_winograd(mut self) -> Self {
+        self.winograd = None;
+        self
     }
 
     /// Input channels `Cin`.

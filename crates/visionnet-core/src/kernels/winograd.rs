@@ -1,7 +1,8 @@
-//! Winograd fast convolution for the two dense layers that dominate the decoders.
+//! Winograd fast convolution for the dense layers at full resolution.
 //!
-//! - F(2x2, 3x3) for the 3x3, stride-1, padding-1 convolutions with many input channels (the
-//!   decoders' last layer, Conv 64 -> T at full resolution). Per 2x2 output tile, the 4x4
+//! - F(2x2, 3x3) for the 3x3, stride-1, padding-1 convolutions with 8 or more input channels
+//!   (the decoders' last layer, Conv 64 -> T, and `C_p` of Eq. 16, Conv 8 -> 8 on every
+//!   pair). Per 2x2 output tile, the 4x4
 //!   input patch `d` and the kernel `g` go to the transform domain, `V = Bᵀ d B` and
 //!   `U = G g Gᵀ` (packed once at load), are multiplied there component by component and
 //!   summed over input channels (16 small GEMMs, `[Cout x Cin] · [Cin x tiles]`), and come
