@@ -193,6 +193,34 @@ fn misshapen_inputs_are_errors() {
     let err = model.forward(&inputs).unwrap_err().to_string();
     assert!(err.contains("ogm") && err.contains("NaN"), "{err}");
 
+    // The rasters are checked inside Eq. 14's pass where it reads them, and upfront where a
+    // model does not: the same error either way, naming the raster and the first index.
+    for tag in [
+        "compact",
+        "compact_use_noise_dis-False",
+        "compact_use_basic_dis-False_use_noise_dis-False",
+    ] {
+        let model =
+            VisionNet::from_file(&fixture(&format!("network_{tag}.weights.safetensors"))).unwrap();
+        let mut inputs = Case::load(tag).inputs();
+        let p = inputs.num_pairs() - 1;
+        inputs.basic_dis[[p, 7, 63, 63]] = f32::NAN;
+        inputs.basic_dis[[p, 7, 63, 62]] = f32::INFINITY;
+        let err = model.forward(&inputs).unwrap_err().to_string();
+        let at = format!("(at index ({p}, 7, 63, 62))");
+        assert!(
+            err.contains("basic_dis") && err.contains(&at),
+            "{tag}: {err}"
+        );
+        let mut inputs = Case::load(tag).inputs();
+        inputs.noise_dis[[1, 0, 5, 3]] = f32::NEG_INFINITY;
+        let err = model.forward(&inputs).unwrap_err().to_string();
+        assert!(
+            err.contains("noise_dis") && err.contains("(at index (1, 0, 5, 3))"),
+            "{tag}: {err}"
+        );
+    }
+
     let mut inputs = Case::load("compact").inputs();
     inputs.self_pair[1] = 0;
     let err = model.forward(&inputs).unwrap_err().to_string();

@@ -49,8 +49,20 @@ impl NetworkInputs {
     }
 
     /// Checks the shapes against `N = self_pair.len()`, `P = pair_target.len()` and
-    /// `(t_obs, grid)`, that indices are in range and values finite, so that a forward pass never indexes out of bounds.
+    /// `(t_obs, grid)`, that indices are in range and values finite, so that a forward pass
+    /// never indexes out of bounds.
     pub fn validate(&self, t_obs: usize, grid: usize) -> Result<()> {
+        self.validate_except(t_obs, grid, Rasters::default())?;
+        self.rasters_finite(Rasters {
+            basic_dis: true,
+            noise_dis: true,
+        })
+    }
+
+    /// [`Self::validate`] without the NaN and infinity scan of the rasters named in `skip`,
+    /// for a caller that reads every value of those and checks them as it goes (Eq. 14's
+    /// pass), then calls [`Self::rasters_finite`] for the error if it saw one.
+    pub(crate) fn validate_except(&self, t_obs: usize, grid: usize, skip: Rasters) -> Result<()> {
         let n = self.self_pair.len();
         let p = self.pair_target.len();
         let check = |name: &str, got: &[usize], expected: &[usize]| {
@@ -83,10 +95,30 @@ impl NetworkInputs {
         }
         finite("ogm", self.ogm.view())?;
         finite("features", self.features.view())?;
-        finite("basic_dis", self.basic_dis.view())?;
-        finite("noise_dis", self.noise_dis.view())?;
+        self.rasters_finite(Rasters {
+            basic_dis: !skip.basic_dis,
+            noise_dis: !skip.noise_dis,
+        })
+    }
+
+    /// The NaN and infinity scan of the rasters named in `which`: an error naming the first
+    /// raster and index with one.
+    pub(crate) fn rasters_finite(&self, which: Rasters) -> Result<()> {
+        if which.basic_dis {
+            finite("basic_dis", self.basic_dis.view())?;
+        }
+        if which.noise_dis {
+            finite("noise_dis", self.noise_dis.view())?;
+        }
         Ok(())
     }
+}
+
+/// A choice among the two per-pair rasters.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub(crate) struct Rasters {
+    pub(crate) basic_dis: bool,
+    pub(crate) noise_dis: bool,
 }
 
 /// An error naming `name` and the index of the first NaN or infinite value of `a`, if any.

@@ -12,10 +12,11 @@
 
 use ndarray::{s, Array4, ArrayView3, ArrayView4, Axis};
 use rayon::prelude::*;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use crate::config::Config;
 use crate::error::{Error, Result};
-use crate::inputs::NetworkInputs;
+use crate::inputs::{NetworkInputs, Rasters};
 use crate::kernels::activation::{exp, ln, sigmoid, sigmoid1, softplus1};
 use crate::kernels::conv::Conv2d;
 use crate::kernels::deconv::ConvTranspose2d;
@@ -86,12 +87,23 @@ impl InteractionNetwork {
         })
     }
 
-    /// Eq. 14 for a block of pairs: `Dr` `[P, T_obs, H, W]`.
+    /// The rasters Eq. 14's pass reads in full (and checks for NaN and infinity as it goes,
+    /// see [`Self::fusion`]): the B-DIS with `K_b`, the N-DIS with `K'_n` and `C_n`.
+    pub(crate) fn rasters_read(&self) -> Rasters {
+        Rasters {
+            basic_dis: self.basic_weight.is_some(),
+            noise_dis: self.noise_weight.is_some() && self.noise_exponent.is_some(),
+        }
+    }
+
+    /// Eq. 14 for a block of pairs: `Dr` `[P, T_obs, H, W]`; `nonfinite` is set if a raster
+    /// it reads ([`Self::rasters_read`]) holds a NaN or an infinity.
     pub fn driving_spaces(
         &self,
         features: ArrayView3<f32>,
         basic_dis: ArrayView4<f32>,
         noise_dis: ArrayView4<f32>,
+        nonfinite: &AtomicBool,
     ) -> Result<Array4<f32>> {
         // K_b is needed only where the B-DIS is nonzero (`σ(K_b) · 0 = 0`): its last layer
         // runs per such cell inside Eq. 14's pass, on the K-net's hidden maps.
@@ -132,6 +144,7 @@ impl InteractionNetwork {
             noise_weight: contiguous(noise.as_ref().map(|n| &n.0))?,
             noise_exponent: contiguous(noise.as_ref().map(|n| &n.1))?,
             noise_dis: noise_dis.as_slice().unwrap_or(&[]),
+            nonfinite,
         };
         // Eq. 14's maps are made row by row inside the depthwise pass of `h`: `Dr` before
         // `h` is never stored.
@@ -150,13 +163,22 @@ impl InteractionNetwork {
     /// The chunks of pairs are independent (each holds whole targets), so they run side by
     /// side on the pool as well as inside their layers: a chunk's short layers no longer wait
     /// for one another across threads.
+    ///
+    /// Eq. 14's pass reads every value of the rasters of [`Self::rasters_read`] and notes any
+    /// NaN or infinity; if it saw one, the result is the error of the inputs' own scan of
+    /// those rasters (which [`crate::model::VisionNet::forward`] therefore leaves out of its
+    /// upfront validation: one pass over them instead of two).
     pub fn fusion(&self, inputs: &NetworkInputs) -> Result<Array4<f32>> {
         let n = inputs.num_targets();
         let shape = inputs.basic_dis.shape();
+        let nonfinite = AtomicBool::new(false);
         let parts: Vec<Result<(usize, Array4<f32>)>> = pair_chunks(&inputs.pair_target)
             .into_par_iter()
-            .map(|pairs| self.fuse_chunk(inputs, pairs))
+            .map(|pairs| self.fuse_chunk(inputs, pairs, &nonfinite))
             .collect();
+        if nonfinite.load(Ordering::Relaxed) {
+            inputs.rasters_finite(self.rasters_read())?;
+        }
         let mut fused_all = Array4::<f32>::zeros((n, shape[1], shape[2], shape[3]));
         for part in parts {
             let (first_target, m) = part?;
@@ -172,6 +194,7 @@ impl InteractionNetwork {
         &self,
         inputs: &NetworkInputs,
         pairs: std::ops::Range<usize>,
+        nonfinite: &AtomicBool,
     ) -> Result<(usize, Array4<f32>)> {
         let (start, end) = (pairs.start, pairs.end);
         let first_target = inputs.pair_target[start];
@@ -180,6 +203,7 @@ impl InteractionNetwork {
             inputs.features.slice(s![start..end, .., ..]),
             inputs.basic_dis.slice(s![start..end, .., .., ..]),
             inputs.noise_dis.slice(s![start..end, .., .., ..]),
+            nonfinite,
         )?;
         let fused = crate::stage!("interaction.c_p", self.c_p.forward_with(dr.view(), true))?;
         let local: Vec<usize> = inputs.pair_target[start..end]
@@ -262,6 +286,8 @@ struct DrivingSpaceTerms<'a> {
     noise_weight: Option<&'a [f32]>,
     noise_exponent: Option<&'a [f32]>,
     noise_dis: &'a [f32],
+    /// Set when a raster value read is NaN or infinite.
+    nonfinite: &'a AtomicBool,
 }
 
 impl DrivingSpaceTerms<'_> {
@@ -282,21 +308,29 @@ impl DrivingSpaceTerms<'_> {
             let take = |a: &'_ [f32]| -> [f32; N] {
                 a[cells.clone()].try_into().expect("a block of N cells")
             };
-            match &t.basic_weight {
-                Some(kb) if !all_zero(&t.basic_dis[cells.clone()]) => {
-                    let b = take(t.basic_dis);
+            let note_nonfinite = |v: &[f32; N]| {
+                const EXP: u32 = 0x7f80_0000;
+                if v.iter()
+                    .fold(false, |acc, x| acc | (x.to_bits() & EXP == EXP))
+                {
+                    t.nonfinite.store(true, Ordering::Relaxed);
+                }
+            };
+            *d = [0.0; N];
+            if let Some(kb) = &t.basic_weight {
+                let b = take(t.basic_dis);
+                note_nonfinite(&b);
+                if !all_zero(&b) {
                     for i in 0..N {
-                        d[i] = if b[i] == 0.0 {
-                            0.0
-                        } else {
-                            sigmoid1(kb.at(at + i)) * b[i]
-                        };
+                        if b[i] != 0.0 {
+                            d[i] = sigmoid1(kb.at(at + i)) * b[i];
+                        }
                     }
                 }
-                _ => *d = [0.0; N],
             }
             if let (Some(kn), Some(cn)) = (t.noise_weight, t.noise_exponent) {
                 let (kn, cn, noise_dis) = (take(kn), take(cn), take(t.noise_dis));
+                note_nonfinite(&noise_dis);
                 if all_zero(&noise_dis) {
                     let ln_floor = ln(DN_FLOOR);
                     for i in 0..N {
@@ -370,6 +404,7 @@ mod tests {
                 noise_weight: Some(&kn),
                 noise_exponent: Some(&cn),
                 noise_dis: &dn,
+                nonfinite: &AtomicBool::new(false),
             };
             for row in 0..3 {
                 let mut dst = vec![f32::NAN; w];

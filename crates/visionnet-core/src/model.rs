@@ -108,9 +108,15 @@ impl VisionNet {
     /// One forward pass over a batch of targets. Runs on the current rayon pool; wrap it in
     /// `pool.install` (see [`crate::threads::build_pool`]) to choose the thread count.
     pub fn forward(&self, inputs: &NetworkInputs) -> Result<Outputs> {
+        // The rasters Eq. 14's pass reads in full are checked for NaN and infinity there.
+        let checked_later = self
+            .interaction
+            .as_ref()
+            .map(|i| i.rasters_read())
+            .unwrap_or_default();
         crate::stage!(
             "validate",
-            inputs.validate(self.config.t_obs, self.config.grid)
+            inputs.validate_except(self.config.t_obs, self.config.grid, checked_later)
         )?;
         // The interaction network (GDAS) and the target-only work (the mask, Encode_p) are
         // independent: run them side by side, so small scenes keep every thread busy.
