@@ -179,13 +179,32 @@ impl InteractionNetwork {
         if nonfinite.load(Ordering::Relaxed) {
             inputs.rasters_finite(self.rasters_read())?;
         }
-        let mut fused_all = Array4::<f32>::zeros((n, shape[1], shape[2], shape[3]));
+        // The chunks hold every target (each has its own pair), in order: their maps stacked
+        // are the scene's.
+        let mut maps = Vec::with_capacity(parts.len());
+        let mut next_target = 0;
         for part in parts {
             let (first_target, m) = part?;
-            let targets = first_target..first_target + m.shape()[0];
-            fused_all.slice_mut(s![targets, .., .., ..]).assign(&m);
+            if first_target != next_target {
+                return Err(Error::invalid(
+                    "pair_target",
+                    format!("target {next_target} has no pair"),
+                ));
+            }
+            next_target = first_target + m.shape()[0];
+            maps.push(m);
         }
-        Ok(fused_all)
+        if next_target != n {
+            return Err(Error::invalid(
+                "pair_target",
+                format!("the pairs name {next_target} targets, the inputs have {n}"),
+            ));
+        }
+        if maps.is_empty() {
+            return Ok(Array4::zeros((0, shape[1], shape[2], shape[3])));
+        }
+        let views: Vec<_> = maps.iter().map(|m| m.view()).collect();
+        ndarray::concatenate(Axis(0), &views).map_err(|e| Error::invalid("fusion", e.to_string()))
     }
 
     /// Eq. 14-16 for the pairs `pairs` (whole targets): the first target's index and the

@@ -98,10 +98,7 @@ impl PredictionNetwork {
     ) -> Result<Array4<f32>> {
         let z = match (&self.encode_c, gdas_and_mask) {
             (Some(encode_c), Some((gdas, mask))) => {
-                let mut filtered = mask.to_owned();
-                Zip::from(&mut filtered)
-                    .and(&gdas)
-                    .for_each(|m, &d| *m *= d);
+                let filtered = Zip::from(&mask).and(&gdas).map_collect(|&m, &d| m * d);
                 let z_c = crate::stage!("prediction.encode_c", encode_c.forward(filtered.view()))?;
                 concatenate(Axis(1), &[z_p.view(), z_c.view()])
                     .map_err(|e| Error::invalid("z", e.to_string()))?

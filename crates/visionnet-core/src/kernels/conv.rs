@@ -10,6 +10,8 @@
 //! Tiles have a fixed width derived from the layer's shape alone, so the result does not
 //! depend on the number of threads.
 
+use std::mem::MaybeUninit;
+
 use ndarray::{Array1, Array4, ArrayView4};
 use rayon::prelude::*;
 
@@ -333,8 +335,12 @@ impl Conv2d {
                 "forward_depthwise_planes needs a same-size depthwise convolution",
             ));
         }
-        let mut out = vec![0.0f32; n * self.cout * h * w];
-        self.same_size_depthwise_into(h, w, &mut out, fill);
+        let len = n * self.cout * h * w;
+        let mut out: Vec<f32> = Vec::with_capacity(len);
+        self.same_size_depthwise_into(h, w, &mut out.spare_capacity_mut()[..len], fill);
+        // SAFETY: the pass wrote every one of the `len` outputs (one task per plane, each
+        // plane written in full by `convolve_plane`).
+        unsafe { out.set_len(len) };
         Array4::from_shape_vec((n, self.cout, h, w), out)
             .map_err(|e| Error::invalid(&self.name, e.to_string()))
     }
@@ -345,7 +351,7 @@ impl Conv2d {
         &self,
         h: usize,
         w: usize,
-        out: &mut [f32],
+        out: &mut [MaybeUninit<f32>],
         fill: impl Fn(usize, usize, &mut [f32]) + Sync,
     ) {
         if out.is_empty() {
@@ -378,6 +384,9 @@ impl Conv2d {
         wo: usize,
     ) {
         if self.is_same_size_depthwise() {
+            // SAFETY: `[f32]` and `[MaybeUninit<f32>]` have the same layout, and the pass
+            // writes only initialised values.
+            let out = unsafe { &mut *(out as *mut [f32] as *mut [MaybeUninit<f32>]) };
             self.same_size_depthwise_into(h, w, out, |plane, y, row| {
                 row.copy_from_slice(&x[(plane * h + y) * w..][..w]);
             });
@@ -580,7 +589,7 @@ fn convolve_plane(
     bias: f32,
     h: usize,
     w: usize,
-    dst: &mut [f32],
+    dst: &mut [MaybeUninit<f32>],
 ) {
     #[cfg(target_arch = "x86_64")]
     if k == 3 && super::has_avx512() && pad.len() >= (h + 2) * wp && wp == w + 2 {
@@ -609,7 +618,7 @@ unsafe fn depthwise3_plane_avx512(
     bias: f32,
     h: usize,
     w: usize,
-    dst: &mut [f32],
+    dst: &mut [MaybeUninit<f32>],
 ) {
     use std::arch::x86_64::*;
     let taps: [__m512; 9] = std::array::from_fn(|i| _mm512_set1_ps(wts[i]));
@@ -626,7 +635,7 @@ unsafe fn depthwise3_plane_avx512(
                     acc = _mm512_add_ps(acc, _mm512_mul_ps(taps[ky * 3 + kx], x));
                 }
             }
-            _mm512_mask_storeu_ps(drow.as_mut_ptr().add(x0), mask, acc);
+            _mm512_mask_storeu_ps(drow.as_mut_ptr().add(x0).cast::<f32>(), mask, acc);
             x0 += DW_LANES;
         }
     }
@@ -647,7 +656,7 @@ fn depthwise_plane(
     bias: f32,
     h: usize,
     w: usize,
-    dst: &mut [f32],
+    dst: &mut [MaybeUninit<f32>],
 ) {
     for (y, drow) in dst.chunks_exact_mut(w).enumerate().take(h) {
         let mut x0 = 0;
@@ -663,7 +672,9 @@ fn depthwise_plane(
                     }
                 }
             }
-            drow[x0..x0 + DW_LANES].copy_from_slice(&acc);
+            for (d, a) in drow[x0..x0 + DW_LANES].iter_mut().zip(acc) {
+                d.write(a);
+            }
             x0 += DW_LANES;
         }
         for (x, d) in drow.iter_mut().enumerate().skip(x0) {
@@ -673,7 +684,7 @@ fn depthwise_plane(
                     acc += wts[ky * k + kx] * pad[(y + ky) * wp + x + kx];
                 }
             }
-            *d = acc;
+            d.write(acc);
         }
     }
 }

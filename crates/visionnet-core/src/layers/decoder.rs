@@ -38,18 +38,23 @@ impl Decoder {
             return self.forward_block(z);
         }
         // A few images at a time: the 8x upsampled intermediates of a block stay in cache
-        // instead of going through memory (and fresh pages) for the whole batch.
-        let mut out: Option<Array4<f32>> = None;
+        // instead of going through memory (and fresh pages) for the whole batch. The blocks'
+        // logits are appended in order (no zero fill first).
+        let mut out: Vec<f32> = Vec::new();
+        let mut image_shape = (0, 0, 0);
         for start in (0..n).step_by(IMAGES_PER_PASS) {
             let end = (start + IMAGES_PER_PASS).min(n);
             let y = self.forward_block(z.slice(s![start..end, .., .., ..]))?;
-            let out = out.get_or_insert_with(|| {
-                let (_, c, h, w) = y.dim();
-                Array4::zeros((n, c, h, w))
-            });
-            out.slice_mut(s![start..end, .., .., ..]).assign(&y);
+            let (_, c, h, w) = y.dim();
+            image_shape = (c, h, w);
+            if out.capacity() == 0 {
+                out.reserve_exact(n * c * h * w);
+            }
+            out.extend_from_slice(y.as_standard_layout().as_slice().expect("standard layout"));
         }
-        Ok(out.expect("n > IMAGES_PER_PASS images give at least one block"))
+        let (c, h, w) = image_shape;
+        Array4::from_shape_vec((n, c, h, w), out)
+            .map_err(|e| crate::error::Error::invalid("decoder", e.to_string()))
     }
 
     fn forward_block(&self, z: ArrayView4<f32>) -> Result<Array4<f32>> {
