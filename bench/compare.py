@@ -16,7 +16,10 @@ os.wait4), at each thread count:
 - ort:   the reference exported to ONNX (opset 18), `intra_op_num_threads`, all graph
   optimisations.
 
-Latency is the median over `--iters` runs after one warm-up. With `--rounds R` the three
+Latency is the median over `--iters` runs after `--warmup` untimed ones (3 by default, the
+same for all three). One warm-up was not enough to reach the steady state: at two threads,
+compact, 10 agents, the engine's first timed pass after one warm-up took 41-49 ms and the
+later ones 20-27 ms (`bench_predict time` lists every timed pass). With `--rounds R` the three
 targets run in turn R times (rust, torch, ort, rust, torch, ort, ...), so that a drift of the
 machine's speed hits all three alike; the table then quotes the median over the rounds of
 each target's latency, and the speed-up is the median of the per-round ratios. GFLOP/s is the engine's
@@ -55,7 +58,8 @@ def worker_torch(args) -> None:
     inputs = load_file(args.inputs)
     inputs.pop("positions")
     with torch.inference_mode():
-        out = model(**inputs)
+        for _ in range(args.warmup):
+            out = model(**inputs)
         times = []
         for _ in range(args.iters):
             t0 = time.perf_counter()
@@ -129,7 +133,8 @@ def worker_ort(args) -> None:
     sess = ort.InferenceSession(args.onnx, opts, providers=["CPUExecutionProvider"])
     inputs = load_file(args.inputs)
     feed = {i.name: inputs[i.name] for i in sess.get_inputs()}
-    out = sess.run(None, feed)
+    for _ in range(args.warmup):
+        out = sess.run(None, feed)
     times = []
     for _ in range(args.iters):
         t0 = time.perf_counter()
@@ -221,6 +226,8 @@ def main() -> None:
     ap.add_argument("--agents", type=int, nargs="+", default=[10, 50])
     ap.add_argument("--preset", nargs="+", default=["compact", "paper"], choices=["compact", "paper"])
     ap.add_argument("--iters", type=int, default=7, help="timed runs per target (median quoted)")
+    ap.add_argument("--warmup", type=int, default=3,
+                    help="untimed passes before the timed ones, the same for all three (default 3)")
     ap.add_argument("--rounds", type=int, default=3,
                     help="rust/torch/ort turns per row (median quoted; ratios taken round by round)")
     ap.add_argument("--seed", type=int, default=1)
@@ -251,7 +258,8 @@ def main() -> None:
     me = [sys.executable, str(Path(__file__).resolve())]
 
     print(f"# {time.strftime('%Y-%m-%d %H:%M')}, {os.cpu_count()} logical CPUs, {cpu_name()}")
-    print(f"# {max(1, args.rounds)} round(s) of rust, torch, ort per row; {args.iters} timed runs each")
+    print(f"# {max(1, args.rounds)} round(s) of rust, torch, ort per row; {max(1, args.warmup)} untimed and "
+          f"{args.iters} timed runs each")
     peak = {}
     for th in args.threads:
         r, _ = run_rss([rust, "sgemm", str(th), "2048", "5"])
@@ -280,11 +288,12 @@ def main() -> None:
                 lr, lt, lo = (str(OUT / f"logits_{w}.bin") for w in ("rust", "torch", "ort"))
                 runs = []
                 for _ in range(max(1, args.rounds)):
-                    r, r_rss = run_rss([rust, "time", weights, inputs, str(th), it, lr])
+                    wu = str(max(1, args.warmup))
+                    r, r_rss = run_rss([rust, "time", weights, inputs, str(th), it, lr, wu])
                     t, t_rss = run_rss(me + ["--worker", "torch", "--weights", weights, "--inputs", inputs,
-                                             "--threads", str(th), "--iters", it, "--logits", lt])
+                                             "--threads", str(th), "--iters", it, "--logits", lt, "--warmup", wu])
                     o, o_rss = run_rss(me + ["--worker", "ort", "--onnx", onnx, "--inputs", inputs,
-                                             "--threads", str(th), "--iters", it, "--logits", lo])
+                                             "--threads", str(th), "--iters", it, "--logits", lo, "--warmup", wu])
                     runs.append((r, r_rss, median(t["times_ms"]), t_rss, median(o["times_ms"]), o_rss))
                 ref = np.fromfile(lt, dtype=np.float32)
                 d_rust = float(np.abs(np.fromfile(lr, dtype=np.float32) - ref).max())

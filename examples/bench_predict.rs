@@ -3,8 +3,9 @@
 //! ```text
 //! bench_predict prepare <preset> <agents> <seed> <inputs.safetensors>
 //!     synthetic walkers -> scene::build_inputs -> the network inputs (and the agents' tracks)
-//! bench_predict time <weights> <inputs> <threads> <iters> [logits.bin]
-//!     median of `VisionNet::forward` and of `VisionNet::predict_scene`, as one JSON line
+//! bench_predict time <weights> <inputs> <threads> <iters> [logits.bin|-] [warmup]
+//!     median of `VisionNet::forward` (after `warmup` untimed passes, default 1) and of
+//!     `VisionNet::predict_scene`, and every timed forward, as one JSON line
 //! bench_predict sgemm <threads> <n> <iters>
 //!     square sgemm GFLOP/s with the engine's GEMM (`threads` independent GEMMs in parallel)
 //! bench_predict kernels <weights> <targets> <threads> <iters>
@@ -198,6 +199,7 @@ fn time(
     threads: usize,
     iters: usize,
     logits_out: Option<&str>,
+    warmup: usize,
 ) -> Result<()> {
     let model = VisionNet::from_file(weights.as_ref())?;
     let bytes = std::fs::read(inputs)?;
@@ -209,6 +211,9 @@ fn time(
     let pool = build_pool(Some(threads))?;
     let (forward_ms, scene_ms, logits) = pool.install(|| -> Result<_> {
         let warm = model.forward(&inputs)?;
+        for _ in 1..warmup {
+            model.forward(&inputs)?;
+        }
         let forward_ms = timed(iters, || model.forward(&inputs).unwrap());
         let scene_ms = timed(iters.div_ceil(2).max(1), || {
             model.predict_scene(&agents).unwrap()
@@ -218,11 +223,13 @@ fn time(
     if let Some(path) = logits_out {
         std::fs::write(path, f32_bytes(logits.as_slice().unwrap()))?;
     }
+    let each: Vec<String> = forward_ms.iter().map(|t| format!("{t:.3}")).collect();
     println!(
-        "{{\"median_ms\": {:.4}, \"min_ms\": {:.4}, \"scene_median_ms\": {:.4}, \"iters\": {iters}}}",
+        "{{\"median_ms\": {:.4}, \"min_ms\": {:.4}, \"scene_median_ms\": {:.4}, \"iters\": {iters}, \"warmup\": {warmup}, \"times_ms\": [{}]}}",
         median(forward_ms.clone()),
         forward_ms.iter().cloned().fold(f64::INFINITY, f64::min),
         median(scene_ms),
+        each.join(", "),
     );
     Ok(())
 }
@@ -349,7 +356,8 @@ fn main() -> Result<()> {
             a(2)?,
             a(3)?.parse()?,
             a(4)?.parse()?,
-            args.get(5).map(String::as_str),
+            args.get(5).map(String::as_str).filter(|p| !p.is_empty() && *p != "-"),
+            args.get(6).map(|w| w.parse()).transpose()?.unwrap_or(1).max(1),
         ),
         "stages" => stages(a(1)?, a(2)?, a(3)?.parse()?, a(4)?.parse()?),
         "sgemm" => sgemm_peak(a(1)?.parse()?, a(2)?.parse()?, a(3)?.parse()?),
