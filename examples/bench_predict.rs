@@ -356,8 +356,14 @@ fn main() -> Result<()> {
             a(2)?,
             a(3)?.parse()?,
             a(4)?.parse()?,
-            args.get(5).map(String::as_str).filter(|p| !p.is_empty() && *p != "-"),
-            args.get(6).map(|w| w.parse()).transpose()?.unwrap_or(1).max(1),
+            args.get(5)
+                .map(String::as_str)
+                .filter(|p| !p.is_empty() && *p != "-"),
+            args.get(6)
+                .map(|w| w.parse())
+                .transpose()?
+                .unwrap_or(1)
+                .max(1),
         ),
         "stages" => stages(a(1)?, a(2)?, a(3)?.parse()?, a(4)?.parse()?),
         "sgemm" => sgemm_peak(a(1)?.parse()?, a(2)?.parse()?, a(3)?.parse()?),
