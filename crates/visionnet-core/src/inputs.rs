@@ -52,11 +52,7 @@ impl NetworkInputs {
     /// `(t_obs, grid)`, that indices are in range and values finite, so that a forward pass
     /// never indexes out of bounds.
     pub fn validate(&self, t_obs: usize, grid: usize) -> Result<()> {
-        self.validate_except(t_obs, grid, Rasters::default())?;
-        self.rasters_finite(Rasters {
-            basic_dis: true,
-            noise_dis: true,
-        })
+        self.validate_except(t_obs, grid, Rasters::default())
     }
 
     /// [`Self::validate`] without the NaN and infinity scan of the rasters named in `skip`,
@@ -121,6 +117,16 @@ pub(crate) struct Rasters {
     pub(crate) noise_dis: bool,
 }
 
+/// Whether `values` hold a NaN or an infinity (all exponent bits set), branch-free so that
+/// the fold vectorises; Eq. 14's pass uses it on its blocks of the rasters.
+#[inline(always)]
+pub(crate) fn has_nonfinite(values: &[f32]) -> bool {
+    const EXP: u32 = 0x7f80_0000;
+    values
+        .iter()
+        .fold(false, |acc, v| acc | (v.to_bits() & EXP == EXP))
+}
+
 /// An error naming `name` and the index of the first NaN or infinite value of `a`, if any.
 /// Contiguous arrays are scanned in branch-free chunks (the scan vectorises, 16 lanes in an
 /// AVX-512 frame); others element by element.
@@ -128,17 +134,9 @@ fn finite<D: ndarray::Dimension>(name: &str, a: ndarray::ArrayView<f32, D>) -> R
 where
     D::Pattern: std::fmt::Debug,
 {
-    const EXP: u32 = 0x7f80_0000;
     /// Floats per rayon task of the scan (256 KiB).
     const TASK: usize = 1 << 16;
-    let scan = |values: &[f32]| {
-        crate::kernels::wide(|| {
-            values.chunks(256).any(|c| {
-                c.iter()
-                    .fold(false, |acc, v| acc | (v.to_bits() & EXP == EXP))
-            })
-        })
-    };
+    let scan = |values: &[f32]| crate::kernels::wide(|| values.chunks(256).any(has_nonfinite));
     let bad = match a.as_slice_memory_order() {
         // The rasters of a large scene are hundreds of MiB: scanned on every thread.
         Some(values) if values.len() > TASK => values.par_chunks(TASK).any(scan),

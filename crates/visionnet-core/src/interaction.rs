@@ -16,7 +16,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use crate::config::Config;
 use crate::error::{Error, Result};
-use crate::inputs::{NetworkInputs, Rasters};
+use crate::inputs::{has_nonfinite, NetworkInputs, Rasters};
 use crate::kernels::activation::{exp, ln, sigmoid, sigmoid1, softplus1};
 use crate::kernels::conv::Conv2d;
 use crate::kernels::deconv::ConvTranspose2d;
@@ -328,10 +328,7 @@ impl DrivingSpaceTerms<'_> {
                 a[cells.clone()].try_into().expect("a block of N cells")
             };
             let note_nonfinite = |v: &[f32; N]| {
-                const EXP: u32 = 0x7f80_0000;
-                if v.iter()
-                    .fold(false, |acc, x| acc | (x.to_bits() & EXP == EXP))
-                {
+                if has_nonfinite(v) {
                     t.nonfinite.store(true, Ordering::Relaxed);
                 }
             };
