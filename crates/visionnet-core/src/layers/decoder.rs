@@ -2,9 +2,9 @@
 //! ConvT(4, 2, w2), ReLU, Conv(3, 1, T). `[N, Cin, H/8, W/8]` → logits `[N, T, H, W]`; the
 //! sigmoid is the caller's, since the decoder of SPEC §7 and `L_ce` read the logits.
 
-use ndarray::{s, Array4, ArrayView4};
+use ndarray::{concatenate, s, Array4, ArrayView4, Axis};
 
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::kernels::conv::Conv2d;
 use crate::kernels::deconv::ConvTranspose2d;
 use crate::layers::{conv, deconv4x2, ConvSpec};
@@ -39,22 +39,16 @@ impl Decoder {
         }
         // A few images at a time: the 8x upsampled intermediates of a block stay in cache
         // instead of going through memory (and fresh pages) for the whole batch. The blocks'
-        // logits are appended in order (no zero fill first).
-        let mut out: Vec<f32> = Vec::new();
-        let mut image_shape = (0, 0, 0);
-        for start in (0..n).step_by(IMAGES_PER_PASS) {
-            let end = (start + IMAGES_PER_PASS).min(n);
-            let y = self.forward_block(z.slice(s![start..end, .., .., ..]))?;
-            let (_, c, h, w) = y.dim();
-            image_shape = (c, h, w);
-            if out.capacity() == 0 {
-                out.reserve_exact(n * c * h * w);
-            }
-            out.extend_from_slice(y.as_standard_layout().as_slice().expect("standard layout"));
-        }
-        let (c, h, w) = image_shape;
-        Array4::from_shape_vec((n, c, h, w), out)
-            .map_err(|e| crate::error::Error::invalid("decoder", e.to_string()))
+        // logits are stacked in order (one copy, no zero fill first).
+        let blocks = (0..n)
+            .step_by(IMAGES_PER_PASS)
+            .map(|start| {
+                let end = (start + IMAGES_PER_PASS).min(n);
+                self.forward_block(z.slice(s![start..end, .., .., ..]))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let views: Vec<_> = blocks.iter().map(|b| b.view()).collect();
+        concatenate(Axis(0), &views).map_err(|e| Error::invalid("decoder", e.to_string()))
     }
 
     fn forward_block(&self, z: ArrayView4<f32>) -> Result<Array4<f32>> {
