@@ -132,20 +132,17 @@ mod tests {
         block.iter_mut().step_by(4096).for_each(|b| *b = 1);
         let at = block.as_ptr() as usize;
         let smaps = std::fs::read_to_string("/proc/self/smaps").expect("/proc/self/smaps");
+        // A mapping's header line starts with its address range, `lo-hi` in hex.
+        let range = |line: &str| -> Option<std::ops::Range<usize>> {
+            let (lo, hi) = line.split_once(' ')?.0.split_once('-')?;
+            Some(usize::from_str_radix(lo, 16).ok()?..usize::from_str_radix(hi, 16).ok()?)
+        };
         let mut inside = false;
         let mut flags = None;
         for line in smaps.lines() {
-            if let Some((range, _)) = line.split_once(' ') {
-                if let Some((lo, hi)) = range.split_once('-') {
-                    if let (Ok(lo), Ok(hi)) =
-                        (usize::from_str_radix(lo, 16), usize::from_str_radix(hi, 16))
-                    {
-                        inside = (lo..hi).contains(&at);
-                        continue;
-                    }
-                }
-            }
-            if inside && line.starts_with("VmFlags:") {
+            if let Some(r) = range(line) {
+                inside = r.contains(&at);
+            } else if inside && line.starts_with("VmFlags:") {
                 flags = Some(line.to_string());
             }
         }
