@@ -136,6 +136,12 @@ def main() -> None:
         # The Winograd path at its fewest input channels (8, C_p of Eq. 16): one channel chunk
         # cut short, one channel block, two bands of output rows.
         conv_case("conv.winograd_c8", 1, 8, 8, 20, 64, 3, 1, 1, 1, True)
+        # The narrow Winograd path (images 16 or 8 wide, the encoders' BasicBlock convs): 16
+        # wide, two tile rows per register, two bands, the last register half outside the
+        # image, two channel chunks (24 = 16 + 8) and two channel blocks; 8 wide, four tile
+        # rows per register, the last one partial, three images.
+        conv_case("conv.winograd_w16", 2, 24, 20, 22, 16, 3, 1, 1, 1, True)
+        conv_case("conv.winograd_w8", 3, 16, 13, 10, 8, 3, 1, 1, 1, False)
 
     OUT.parent.mkdir(parents=True, exist_ok=True)
     save_file(tensors, str(OUT), metadata=meta)

@@ -1,8 +1,9 @@
 //! Winograd fast convolution for the dense layers at full resolution.
 //!
 //! - F(2x2, 3x3) for the 3x3, stride-1, padding-1 convolutions with 8 or more input channels
-//!   (the decoders' last layer, Conv 64 -> T, and `C_p` of Eq. 16, Conv 8 -> 8 on every
-//!   pair). Per 2x2 output tile, the 4x4
+//!   (the decoders' last layer, Conv 64 -> T, `C_p` of Eq. 16, Conv 8 -> 8 on every pair,
+//!   and the encoders' BasicBlock convs, on images 8 or 16 wide too). Per 2x2 output tile,
+//!   the 4x4
 //!   input patch `d` and the kernel `g` go to the transform domain, `V = Bᵀ d B` and
 //!   `U = G g Gᵀ` (packed once at load), are multiplied there component by component and
 //!   summed over input channels (16 small GEMMs, `[Cout x Cin] · [Cin x tiles]`), and come
@@ -115,25 +116,36 @@ pub(crate) unsafe fn input_transform(
             if iy < 0 || iy >= h as isize {
                 continue;
             }
-            let [d0, d1, d2, d3] = tile_columns(x.add((ci * h + iy as usize) * w), c, w);
-            *tr = [
-                _mm512_sub_ps(d0, d2),
-                _mm512_add_ps(d1, d2),
-                _mm512_sub_ps(d2, d1),
-                _mm512_sub_ps(d1, d3),
-            ];
+            *tr = times_b(tile_columns(x.add((ci * h + iy as usize) * w), c, w));
         }
-        // Columns: V = Bᵀ t.
-        for j in 0..4 {
-            let col = [
-                _mm512_sub_ps(t[0][j], t[2][j]),
-                _mm512_add_ps(t[1][j], t[2][j]),
-                _mm512_sub_ps(t[2][j], t[1][j]),
-                _mm512_sub_ps(t[1][j], t[3][j]),
-            ];
-            for (i, &val) in col.iter().enumerate() {
-                _mm512_storeu_ps(v.add(((i * 4 + j) * k + kc) * 16), val);
-            }
+        store_bt_times(&t, v, k, kc);
+    }
+}
+
+/// `d Bᵀ`-side combination of one row `d` of a 4x4 patch: `(d0 - d2, d1 + d2, d2 - d1, d1 - d3)`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn times_b([d0, d1, d2, d3]: [__m512; 4]) -> [__m512; 4] {
+    [
+        _mm512_sub_ps(d0, d2),
+        _mm512_add_ps(d1, d2),
+        _mm512_sub_ps(d2, d1),
+        _mm512_sub_ps(d1, d3),
+    ]
+}
+
+/// `V = Bᵀ t` of the rows `t` ([`times_b`]), stored as channel `kc` of `v`
+/// (`[component][k][16]`).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+#[allow(clippy::needless_range_loop)]
+unsafe fn store_bt_times(t: &[[__m512; 4]; 4], v: *mut f32, k: usize, kc: usize) {
+    for j in 0..4 {
+        let col = times_b([t[0][j], t[1][j], t[2][j], t[3][j]]);
+        for (i, &val) in col.iter().enumerate() {
+            _mm512_storeu_ps(v.add(((i * 4 + j) * k + kc) * 16), val);
         }
     }
 }
@@ -210,35 +222,184 @@ pub(crate) unsafe fn output_transform<const CB: usize>(
     tiles: usize,
     relu: bool,
 ) {
-    let zero = _mm512_setzero_ps();
     let valid = 2 * tiles as isize;
     let (m_lo, m_hi) = (lane_mask(0, valid), lane_mask(0, valid - 16));
     for c in 0..CB {
-        let at = |i: usize, j: usize| _mm512_loadu_ps(m.add(((i * 4 + j) * CB + c) * 16));
-        // s[q][i] = Σ_j M[i][j] A[j][q]; Y[p][q] = Σ_i Aᵀ[p][i] s[q][i].
-        let mut s = [[zero; 4]; 2];
-        for i in 0..4 {
-            s[0][i] = _mm512_add_ps(_mm512_add_ps(at(i, 0), at(i, 1)), at(i, 2));
-            s[1][i] = _mm512_sub_ps(_mm512_sub_ps(at(i, 1), at(i, 2)), at(i, 3));
-        }
-        let b = _mm512_set1_ps(*bias.add(c));
-        for p in 0..2 {
-            let mut y = [zero; 2];
-            for (q, yq) in y.iter_mut().enumerate() {
-                let sq = s[q];
-                let sum = if p == 0 {
-                    _mm512_add_ps(_mm512_add_ps(sq[0], sq[1]), sq[2])
-                } else {
-                    _mm512_sub_ps(_mm512_sub_ps(sq[1], sq[2]), sq[3])
-                };
-                let val = _mm512_add_ps(sum, b);
-                *yq = if relu { _mm512_max_ps(val, zero) } else { val };
-            }
+        let y = output_tile::<CB>(m, bias, c, relu);
+        for (p, yp) in y.iter().enumerate() {
             // Columns 2 tx and 2 tx + 1 interleaved: one contiguous row of 2 x 16 outputs.
-            let (lo, hi) = interleave(y[0], y[1]);
+            let (lo, hi) = interleave(yp[0], yp[1]);
             let dst = out.add(c * h * w + (2 * ty + p) * w + 2 * tx0);
             _mm512_mask_storeu_ps(dst, m_lo, lo);
             _mm512_mask_storeu_ps(dst.wrapping_add(16), m_hi, hi);
+        }
+    }
+}
+
+/// `Y[p][q] = (Aᵀ M A)[p][q] + bias` (and a ReLU when `relu`) of output channel `c` of the
+/// block of width `CB`, from its `m` ([`accumulate`]), for the 16 tiles of a register.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+#[allow(clippy::needless_range_loop)]
+unsafe fn output_tile<const CB: usize>(
+    m: *const f32,
+    bias: *const f32,
+    c: usize,
+    relu: bool,
+) -> [[__m512; 2]; 2] {
+    let zero = _mm512_setzero_ps();
+    let at = |i: usize, j: usize| _mm512_loadu_ps(m.add(((i * 4 + j) * CB + c) * 16));
+    // s[q][i] = Σ_j M[i][j] A[j][q]; Y[p][q] = Σ_i Aᵀ[p][i] s[q][i].
+    let mut s = [[zero; 4]; 2];
+    for i in 0..4 {
+        s[0][i] = _mm512_add_ps(_mm512_add_ps(at(i, 0), at(i, 1)), at(i, 2));
+        s[1][i] = _mm512_sub_ps(_mm512_sub_ps(at(i, 1), at(i, 2)), at(i, 3));
+    }
+    let b = _mm512_set1_ps(*bias.add(c));
+    let mut y = [[zero; 2]; 2];
+    for (p, yp) in y.iter_mut().enumerate() {
+        for (q, yq) in yp.iter_mut().enumerate() {
+            let sq = s[q];
+            let sum = if p == 0 {
+                _mm512_add_ps(_mm512_add_ps(sq[0], sq[1]), sq[2])
+            } else {
+                _mm512_sub_ps(_mm512_sub_ps(sq[1], sq[2]), sq[3])
+            };
+            let val = _mm512_add_ps(sum, b);
+            *yq = if relu { _mm512_max_ps(val, zero) } else { val };
+        }
+    }
+    y
+}
+
+// ---------------------------------------------------------------------------------------
+// F(2x2, 3x3) on narrow images, `W` = 16 or 8 columns (the encoders' BasicBlock convs at
+// H/4 and H/8): a row holds too few tiles for a register, so the 16 tiles of one register
+// span `32 / W` tile rows (2 rows of 8 tiles at W = 16, 4 of 4 at W = 8), lane
+// `l = lr * W / 2 + lc` holding tile `(ty0 + lr, lc)`. The `32 / W` input rows a patch row
+// reads for those tile rows fill two registers, and each patch column is one lane
+// permutation of them; the transforms and the multiply are the wide form's.
+// ---------------------------------------------------------------------------------------
+
+/// Narrow image widths the Winograd path takes.
+fn is_narrow(w: usize) -> bool {
+    w == 8 || w == 16
+}
+
+/// Tile rows per register at width `W`.
+const fn narrow_tile_rows(w: usize) -> usize {
+    32 / w
+}
+
+/// Patch row `r` of the tile rows `ty0 ..` of one `[h, W]` plane: input rows
+/// `2 (ty0 + k) - 1 + r` for `k < 32 / W`, row `k` at lanes `k W ..` of the pair, zero
+/// outside `0..h`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn narrow_rows<const W: usize>(plane: *const f32, h: usize, y0: isize) -> [__m512; 2] {
+    let mut pair = [_mm512_setzero_ps(); 2];
+    for k in 0..narrow_tile_rows(W) {
+        let y = y0 + 2 * k as isize;
+        if y < 0 || y >= h as isize {
+            continue;
+        }
+        let (half, off) = (k * W / 16, k * W % 16);
+        let mask = lane_mask(off as isize, (off + W) as isize);
+        // Masked-off lanes are not read: the address may lie before the row.
+        let src = plane.add(y as usize * W).wrapping_sub(off);
+        pair[half] = _mm512_mask_loadu_ps(pair[half], mask, src);
+    }
+    pair
+}
+
+/// For each patch column `c`: the lane of [`narrow_rows`]' pair that tile lane `l` reads
+/// (input column `2 lc - 1 + c` of its row), and the lanes whose column is inside `0..W`.
+fn narrow_columns<const W: usize>() -> [([i32; 16], u16); 4] {
+    let tiles_w = W / 2;
+    std::array::from_fn(|c| {
+        let mut index = [0i32; 16];
+        let mut mask = 0u16;
+        for (l, i) in index.iter_mut().enumerate() {
+            let (lr, lc) = (l / tiles_w, l % tiles_w);
+            let col = (2 * lc + c) as isize - 1;
+            if (0..W as isize).contains(&col) {
+                *i = (lr * W) as i32 + col as i32;
+                mask |= 1 << l;
+            }
+        }
+        (index, mask)
+    })
+}
+
+/// `V = Bᵀ d B` of the 16 tiles of tile rows `ty0 ..` of images `W` wide, input channels
+/// `channels`, into `v` as `[component][k][16]`; `x` is one image `[Cin, h, W]`.
+///
+/// # Safety
+/// AVX-512F must be available; `x` must hold `cin * h * W` floats and `v` `16 * k * 16`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+pub(crate) unsafe fn narrow_input_transform<const W: usize>(
+    x: *const f32,
+    h: usize,
+    ty0: usize,
+    channels: std::ops::Range<usize>,
+    v: *mut f32,
+) {
+    let zero = _mm512_setzero_ps();
+    let k = channels.len();
+    let columns = narrow_columns::<W>();
+    let index: [__m512i; 4] =
+        std::array::from_fn(|c| _mm512_loadu_si512(columns[c].0.as_ptr().cast()));
+    for (kc, ci) in channels.enumerate() {
+        let plane = x.add(ci * h * W);
+        let mut t = [[zero; 4]; 4];
+        for (r, tr) in t.iter_mut().enumerate() {
+            let [lo, hi] = narrow_rows::<W>(plane, h, 2 * ty0 as isize - 1 + r as isize);
+            let d = std::array::from_fn(|c| {
+                _mm512_maskz_permutex2var_ps(columns[c].1, lo, index[c], hi)
+            });
+            *tr = times_b(d);
+        }
+        store_bt_times(&t, v, k, kc);
+    }
+}
+
+/// `Y = Aᵀ M A + bias` (and a ReLU when `relu`) for the channel block of width `CB` of the
+/// tile rows `ty0 ..` of images `W` wide, stored in the block's planes (`out`, `h x W`);
+/// output rows past `h` are not written.
+///
+/// # Safety
+/// AVX-512F must be available; `bias` holds the block's `CB` biases; the output rows must be
+/// written by no other thread.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+pub(crate) unsafe fn narrow_output_transform<const CB: usize, const W: usize>(
+    m: *const f32,
+    bias: *const f32,
+    out: *mut f32,
+    h: usize,
+    ty0: usize,
+    relu: bool,
+) {
+    for c in 0..CB {
+        let y = output_tile::<CB>(m, bias, c, relu);
+        for (p, yp) in y.iter().enumerate() {
+            // Interleaved, tile row `lr`'s output row `2 (ty0 + lr) + p` is lanes
+            // `lr W .. (lr + 1) W` of the pair.
+            let (lo, hi) = interleave(yp[0], yp[1]);
+            for lr in 0..narrow_tile_rows(W) {
+                let row = 2 * (ty0 + lr) + p;
+                if row >= h {
+                    break;
+                }
+                let (half, off) = (lr * W / 16, lr * W % 16);
+                let val = if half == 0 { lo } else { hi };
+                let mask = lane_mask(off as isize, (off + W) as isize);
+                let dst = out.add(c * h * W + row * W).wrapping_sub(off);
+                _mm512_mask_storeu_ps(dst, mask, val);
+            }
         }
     }
 }
@@ -503,9 +664,10 @@ const MIN_WIDTH: usize = 32;
 
 /// Runs `form` on `n` images `x` `[n, cin, h, w]` with the weights `packed` by
 /// [`pack_winograd`] or [`pack_subpixel_winograd`]: one task per (image, band of
-/// [`BAND_ROWS`] input rows); per 16 tiles of a tile row and chunk of input channels, one
-/// input transform shared by every channel block. `None` (nothing done) unless `h` and `w`
-/// are even and `w >= MIN_WIDTH`: the caller then takes another path.
+/// [`BAND_ROWS`] input rows); per register of 16 tiles (of a tile row, or of `32 / w` tile
+/// rows of a narrow image) and chunk of input channels, one input transform shared by every
+/// channel block. `None` (nothing done) unless `h` and `w` are even and `w >= MIN_WIDTH`, or
+/// the form is F(2x2, 3x3) on an image 8 or 16 wide: the caller then takes another path.
 ///
 /// # Safety
 /// AVX-512F must be available; `x` must hold `n * cin * h * w` floats, `packed` the packing
@@ -524,7 +686,8 @@ pub(crate) unsafe fn forward(
     w: usize,
     relu: bool,
 ) -> Option<Vec<f32>> {
-    if !h.is_multiple_of(2) || !w.is_multiple_of(2) || w < MIN_WIDTH {
+    let narrow = form == Form::Conv3x3 && is_narrow(w);
+    if !h.is_multiple_of(2) || !w.is_multiple_of(2) || (w < MIN_WIDTH && !narrow) {
         return None;
     }
     use super::direct::dispatch_block;
@@ -554,50 +717,71 @@ pub(crate) unsafe fn forward(
         TRANSFORMED.with_borrow_mut(|(v, m)| {
             v.resize(form.inputs() * chunk * 16, 0.0);
             m.resize(products * cout * 16, 0.0);
-            for ty in tile_rows.clone() {
-                for tx0 in (0..tiles_w).step_by(16) {
-                    let tiles = (tiles_w - tx0).min(16);
-                    // SAFETY: as the caller promised; `v` and `m` have the sizes set above;
-                    // each task writes the output rows of tile row `ty` (h is even) of its own
-                    // image and band only, so the tasks together write all `len` outputs once.
-                    unsafe {
-                        for ci0 in (0..cin).step_by(chunk) {
-                            let k = (cin - ci0).min(chunk);
-                            let (xs, vs) = (image.as_ptr(), v.as_mut_ptr());
-                            match form {
-                                Form::Conv3x3 => {
-                                    input_transform(xs, h, w, ty, tx0, ci0..ci0 + k, vs)
-                                }
-                                Form::Subpixel => {
-                                    subpixel_input_transform(xs, h, w, ty, tx0, ci0..ci0 + k, vs)
-                                }
-                            }
-                            for &(start, cb) in &blocks {
-                                let u = packed.as_ptr().add(start * cin * products);
-                                let mb = m.as_mut_ptr().add(start * products * 16);
-                                let vp = v.as_ptr();
-                                dispatch_block!(
-                                    cb,
-                                    accumulate::<_>(vp, u, cin, ci0, k, mb, ci0 == 0, vmap)
-                                );
+            // Registers of 16 tiles: `(tile row, first tile, tiles)` along each tile row,
+            // or, narrow, each over `32 / w` tile rows from the first.
+            let registers: Vec<(usize, usize, usize)> = if narrow {
+                let rows = tile_rows.clone().step_by(narrow_tile_rows(w));
+                rows.map(|ty| (ty, 0, 16)).collect()
+            } else {
+                let along = |ty| {
+                    (0..tiles_w)
+                        .step_by(16)
+                        .map(move |tx0| (ty, tx0, (tiles_w - tx0).min(16)))
+                };
+                tile_rows.clone().flat_map(along).collect()
+            };
+            for (ty, tx0, tiles) in registers {
+                // SAFETY: as the caller promised; `v` and `m` have the sizes set above;
+                // each task writes the output rows of tile row `ty` (h is even) of its own
+                // image and band only, so the tasks together write all `len` outputs once.
+                unsafe {
+                    for ci0 in (0..cin).step_by(chunk) {
+                        let k = (cin - ci0).min(chunk);
+                        let (xs, vs) = (image.as_ptr(), v.as_mut_ptr());
+                        let chans = ci0..ci0 + k;
+                        match form {
+                            Form::Conv3x3 if narrow => match w {
+                                8 => narrow_input_transform::<8>(xs, h, ty, chans, vs),
+                                _ => narrow_input_transform::<16>(xs, h, ty, chans, vs),
+                            },
+                            Form::Conv3x3 => input_transform(xs, h, w, ty, tx0, chans, vs),
+                            Form::Subpixel => {
+                                subpixel_input_transform(xs, h, w, ty, tx0, chans, vs)
                             }
                         }
                         for &(start, cb) in &blocks {
-                            let mb = m.as_ptr().add(start * products * 16);
-                            let b = bias.as_ptr().add(start);
-                            let o = dst.get().add((img * cout + start) * plane);
-                            match form {
-                                Form::Conv3x3 => dispatch_block!(
-                                    cb,
-                                    output_transform::<_>(mb, b, o, h, w, ty, tx0, tiles, relu)
-                                ),
-                                Form::Subpixel => dispatch_block!(
-                                    cb,
-                                    subpixel_output_transform::<_>(
-                                        mb, b, o, h, w, ty, tx0, tiles, relu
-                                    )
-                                ),
-                            }
+                            let u = packed.as_ptr().add(start * cin * products);
+                            let mb = m.as_mut_ptr().add(start * products * 16);
+                            let vp = v.as_ptr();
+                            dispatch_block!(
+                                cb,
+                                accumulate::<_>(vp, u, cin, ci0, k, mb, ci0 == 0, vmap)
+                            );
+                        }
+                    }
+                    for &(start, cb) in &blocks {
+                        let mb = m.as_ptr().add(start * products * 16);
+                        let b = bias.as_ptr().add(start);
+                        let o = dst.get().add((img * cout + start) * plane);
+                        match form {
+                            Form::Conv3x3 if narrow && w == 8 => dispatch_block!(
+                                cb,
+                                narrow_output_transform::<_, 8>(mb, b, o, h, ty, relu)
+                            ),
+                            Form::Conv3x3 if narrow => dispatch_block!(
+                                cb,
+                                narrow_output_transform::<_, 16>(mb, b, o, h, ty, relu)
+                            ),
+                            Form::Conv3x3 => dispatch_block!(
+                                cb,
+                                output_transform::<_>(mb, b, o, h, w, ty, tx0, tiles, relu)
+                            ),
+                            Form::Subpixel => dispatch_block!(
+                                cb,
+                                subpixel_output_transform::<_>(
+                                    mb, b, o, h, w, ty, tx0, tiles, relu
+                                )
+                            ),
                         }
                     }
                 }
