@@ -320,9 +320,15 @@ impl DrivingSpaceTerms<'_> {
         /// The `N` cells from flat offset `at`. Where a raster block is all zero the term is
         /// known without reading it: `σ(K_b) · 0 = 0`, and `max(0, 1e-6)^e = exp(e ln 1e-6)`
         /// (the same arithmetic as the general case, with `ln` of the floor computed once).
-        /// `N` is a constant, so each loop is one register wide, without a remainder.
+        /// `N` is a constant, so each loop is one register wide, without a remainder; `WIDE`
+        /// (inside [`wide`], AVX-512) takes the noise term of a 16-cell block through
+        /// [`noise_term_lanes`], the same bits.
         #[inline(always)]
-        fn block<const N: usize>(t: &DrivingSpaceTerms, at: usize, d: &mut [f32; N]) {
+        fn block<const N: usize, const WIDE: bool>(
+            t: &DrivingSpaceTerms,
+            at: usize,
+            d: &mut [f32; N],
+        ) {
             let cells = at..at + N;
             let take = |a: &'_ [f32]| -> [f32; N] {
                 a[cells.clone()].try_into().expect("a block of N cells")
@@ -347,7 +353,16 @@ impl DrivingSpaceTerms<'_> {
             if let (Some(kn), Some(cn)) = (t.noise_weight, t.noise_exponent) {
                 let (kn, cn, noise_dis) = (take(kn), take(cn), take(t.noise_dis));
                 note_nonfinite(&noise_dis);
-                if all_zero(&noise_dis) {
+                let floor_only = all_zero(&noise_dis);
+                #[cfg(target_arch = "x86_64")]
+                if WIDE && N == LANES {
+                    let dn = (!floor_only).then_some(noise_dis.as_ptr());
+                    // SAFETY: `WIDE` is set only inside `wide`, on a CPU with AVX-512; the
+                    // four arrays hold N = 16 floats.
+                    unsafe { noise_term_lanes(kn.as_ptr(), cn.as_ptr(), dn, d.as_mut_ptr()) };
+                    return;
+                }
+                if floor_only {
                     let ln_floor = ln(DN_FLOOR);
                     for i in 0..N {
                         d[i] += sigmoid1(kn[i]) * exp(softplus1(cn[i]) * ln_floor);
@@ -361,30 +376,51 @@ impl DrivingSpaceTerms<'_> {
             }
         }
         #[inline(always)]
-        fn body(t: &DrivingSpaceTerms, start: usize, dst: &mut [f32]) {
+        fn body<const WIDE: bool>(t: &DrivingSpaceTerms, start: usize, dst: &mut [f32]) {
             // Blocks of 16 lanes, then the cells past the last whole block one by one.
             let (blocks, rest) = dst.as_chunks_mut::<LANES>();
             let tail = start + blocks.len() * LANES;
             for (i, d) in blocks.iter_mut().enumerate() {
-                block(t, start + i * LANES, d);
+                block::<LANES, WIDE>(t, start + i * LANES, d);
             }
             for (j, d) in rest.iter_mut().enumerate() {
-                block::<1>(t, tail + j, std::array::from_mut(d));
+                block::<1, WIDE>(t, tail + j, std::array::from_mut(d));
             }
         }
         #[cfg(target_arch = "x86_64")]
         {
             #[target_feature(enable = "avx512f,avx512dq,avx512vl,fma")]
             unsafe fn wide(t: &DrivingSpaceTerms, start: usize, dst: &mut [f32]) {
-                body(t, start, dst)
+                body::<true>(t, start, dst)
             }
             if crate::kernels::has_avx512() {
                 // SAFETY: the CPU has the features `wide` was compiled for.
                 return unsafe { wide(self, start, dst) };
             }
         }
-        body(self, start, dst)
+        body::<false>(self, start, dst)
     }
+}
+
+/// `d += σ(K'_n) max(DN, 1e-6)^softplus(C_n)` on 16 cells, with `DN` all zero when `dn` is
+/// `None`: the scalar formula of [`DrivingSpaceTerms::eval`] through the 16-lane copies of
+/// its functions ([`crate::kernels::activation::lanes`]), so the same bits.
+///
+/// # Safety
+/// AVX-512F must be available; the pointers must each hold 16 floats.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn noise_term_lanes(kn: *const f32, cn: *const f32, dn: Option<*const f32>, d: *mut f32) {
+    use crate::kernels::activation::lanes;
+    use std::arch::x86_64::*;
+    let ln_dn = match dn {
+        None => _mm512_set1_ps(ln(DN_FLOOR)),
+        Some(dn) => lanes::ln(_mm512_max_ps(_mm512_loadu_ps(dn), _mm512_set1_ps(DN_FLOOR))),
+    };
+    let power = lanes::exp(_mm512_mul_ps(lanes::softplus(_mm512_loadu_ps(cn)), ln_dn));
+    let term = _mm512_mul_ps(lanes::sigmoid(_mm512_loadu_ps(kn)), power);
+    _mm512_storeu_ps(d, _mm512_add_ps(_mm512_loadu_ps(d), term));
 }
 
 /// Rows `idx` of a `[P, C, H, W]` array, as `[idx.len(), C, H, W]`.

@@ -158,9 +158,174 @@ pub fn softplus(x: &mut [f32]) {
     apply(x, softplus_slice);
 }
 
+/// AVX-512 copies of [`exp`], [`ln`], [`sigmoid1`] and [`softplus1`] on 16 lanes, for loops
+/// the compiler does not vectorise as well (Eq. 14's pass): the same operations in the same
+/// order, so the same bits. Only the exponent moves differ, and they are exact: `2^n` is
+/// applied by `scalef` instead of built from bits, and `ln`'s exponent and mantissa come
+/// from `getexp` / `getmant` instead of masks and shifts (for the positive normal inputs
+/// `ln` takes). Checked against the scalar functions bit for bit.
+#[cfg(target_arch = "x86_64")]
+pub(crate) mod lanes {
+    use std::arch::x86_64::*;
+
+    use super::{LN2_HI, LN2_LO, LOG2E};
+
+    /// [`super::exp`] of 16 lanes.
+    ///
+    /// # Safety
+    /// AVX-512F must be available.
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    pub(crate) unsafe fn exp(x: __m512) -> __m512 {
+        let k = _mm512_set1_ps;
+        let kept = _mm512_cmp_ps_mask::<_CMP_NLT_UQ>(x, k(-87.0));
+        // The clamp with NaN passing through (the second operand of max / min wins on NaN).
+        let x = _mm512_min_ps(k(88.0), _mm512_max_ps(k(-87.0), x));
+        let n = _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC }>(
+            _mm512_fmadd_ps(x, k(LOG2E), k(0.5)),
+        );
+        let r = _mm512_fmadd_ps(n, k(-LN2_HI), x);
+        let r = _mm512_fmadd_ps(n, k(-LN2_LO), r);
+        let mut p = k(1.987_569_1e-4);
+        p = _mm512_fmadd_ps(p, r, k(1.398_199_9e-3));
+        p = _mm512_fmadd_ps(p, r, k(8.333_452e-3));
+        p = _mm512_fmadd_ps(p, r, k(4.166_579_6e-2));
+        p = _mm512_fmadd_ps(p, r, k(1.666_666_5e-1));
+        p = _mm512_fmadd_ps(p, r, k(0.5));
+        let y = _mm512_add_ps(_mm512_fmadd_ps(p, _mm512_mul_ps(r, r), r), k(1.0));
+        _mm512_maskz_scalef_ps(kept, y, n)
+    }
+
+    /// [`super::ln`] of 16 positive normal lanes.
+    ///
+    /// # Safety
+    /// AVX-512F must be available.
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    pub(crate) unsafe fn ln(x: __m512) -> __m512 {
+        let k = _mm512_set1_ps;
+        // x = m 2^e, m in [0.5, 1): getexp gives e - 1.
+        let mut e = _mm512_add_ps(_mm512_getexp_ps(x), k(1.0));
+        let mut m = _mm512_getmant_ps::<_MM_MANT_NORM_P5_1, _MM_MANT_SIGN_SRC>(x);
+        let small = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(m, k(std::f32::consts::FRAC_1_SQRT_2));
+        e = _mm512_mask_sub_ps(e, small, e, k(1.0));
+        m = _mm512_mask_add_ps(m, small, m, m);
+        let x = _mm512_sub_ps(m, k(1.0));
+        let z = _mm512_mul_ps(x, x);
+        let mut p = k(7.037_683_6e-2);
+        p = _mm512_fmadd_ps(p, x, k(-1.151_461e-1));
+        p = _mm512_fmadd_ps(p, x, k(1.167_699_9e-1));
+        p = _mm512_fmadd_ps(p, x, k(-1.242_014_1e-1));
+        p = _mm512_fmadd_ps(p, x, k(1.424_932_3e-1));
+        p = _mm512_fmadd_ps(p, x, k(-1.666_805_8e-1));
+        p = _mm512_fmadd_ps(p, x, k(2.000_071_4e-1));
+        p = _mm512_fmadd_ps(p, x, k(-2.499_999_4e-1));
+        p = _mm512_fmadd_ps(p, x, k(0.333_333_3));
+        let mut y = _mm512_mul_ps(_mm512_mul_ps(p, x), z);
+        y = _mm512_fmadd_ps(e, k(LN2_LO), y);
+        y = _mm512_fmadd_ps(z, k(-0.5), y);
+        _mm512_fmadd_ps(e, k(LN2_HI), _mm512_add_ps(x, y))
+    }
+
+    /// `-|v|` (the sign bit set).
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    unsafe fn minus_abs(v: __m512) -> __m512 {
+        let sign = _mm512_set1_epi32(i32::MIN);
+        _mm512_castsi512_ps(_mm512_or_si512(_mm512_castps_si512(v), sign))
+    }
+
+    /// [`super::sigmoid1`] of 16 lanes.
+    ///
+    /// # Safety
+    /// AVX-512F must be available.
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    pub(crate) unsafe fn sigmoid(v: __m512) -> __m512 {
+        let one = _mm512_set1_ps(1.0);
+        let minus_v = _mm512_castsi512_ps(_mm512_xor_si512(
+            _mm512_castps_si512(v),
+            _mm512_set1_epi32(i32::MIN),
+        ));
+        _mm512_div_ps(one, _mm512_add_ps(one, exp(minus_v)))
+    }
+
+    /// [`super::softplus1`] of 16 lanes.
+    ///
+    /// # Safety
+    /// AVX-512F must be available.
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    pub(crate) unsafe fn softplus(v: __m512) -> __m512 {
+        let one = _mm512_set1_ps(1.0);
+        // ln_1p(y) = ln(u) + (y - (u - 1)) / u, u = 1 + y.
+        let y = exp(minus_abs(v));
+        let u = _mm512_add_ps(one, y);
+        let c = _mm512_sub_ps(y, _mm512_sub_ps(u, one));
+        let ln_1p = _mm512_add_ps(ln(u), _mm512_div_ps(c, u));
+        let s = _mm512_add_ps(_mm512_max_ps(v, _mm512_setzero_ps()), ln_1p);
+        let above = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(v, _mm512_set1_ps(20.0));
+        _mm512_mask_blend_ps(above, s, v)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The 16-lane copies give the scalar functions' bits on every input class they see:
+    /// exp over its whole clamped range and past it, ln over positive normals, sigmoid and
+    /// softplus across torch's threshold.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn lanes_match_the_scalar_functions_bit_for_bit() {
+        use std::arch::x86_64::*;
+        if !crate::kernels::has_avx512() {
+            return;
+        }
+        let check =
+            |name: &str, xs: &[f32], scalar: fn(f32) -> f32, wide: unsafe fn(__m512) -> __m512| {
+                for chunk in xs.chunks_exact(16) {
+                    let mut got = [0.0f32; 16];
+                    // SAFETY: AVX-512F is available (checked above).
+                    unsafe {
+                        _mm512_storeu_ps(got.as_mut_ptr(), wide(_mm512_loadu_ps(chunk.as_ptr())));
+                    }
+                    for (&x, &g) in chunk.iter().zip(&got) {
+                        assert_eq!(g.to_bits(), scalar(x).to_bits(), "{name}({x:e})");
+                    }
+                }
+            };
+        let span = |lo: f32, hi: f32, n: usize| -> Vec<f32> {
+            (0..n)
+                .map(|i| lo + (hi - lo) * i as f32 / (n - 1) as f32)
+                .collect()
+        };
+        let mut wide_range = span(-120.0, 120.0, 96_000);
+        wide_range.extend([
+            -87.0, -86.999_99, -87.000_01, 88.0, 20.0, 20.000_002, 19.999_998, 0.0, -0.0,
+        ]);
+        wide_range.resize(wide_range.len().div_ceil(16) * 16, 1.0);
+        check("exp", &wide_range, exp, lanes::exp);
+        check("sigmoid", &wide_range, sigmoid1, lanes::sigmoid);
+        check("softplus", &wide_range, softplus1, lanes::softplus);
+        let positive: Vec<f32> = (0..64_000)
+            .map(|i| (-125.9 + i as f32 * 253.8 / 64_000.0).exp2())
+            .chain([1e-6, 1.0, 2.0, 1.5])
+            .collect();
+        // The mantissa split at sqrt(1/2) and its neighbours.
+        let split = std::f32::consts::FRAC_1_SQRT_2;
+        let positive: Vec<f32> = positive
+            .into_iter()
+            .chain([
+                split,
+                f32::from_bits(split.to_bits() - 1),
+                f32::from_bits(split.to_bits() + 1),
+            ])
+            .chain(std::iter::repeat_n(1.5, 9))
+            .collect();
+        check("ln", &positive[..positive.len() / 16 * 16], ln, lanes::ln);
+    }
 
     #[test]
     fn exp_and_ln_match_libm() {
