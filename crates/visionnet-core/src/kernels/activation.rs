@@ -140,8 +140,28 @@ macro_rules! vectorised {
 }
 
 vectorised!(relu_slice, relu1);
-vectorised!(sigmoid_slice, sigmoid1);
 vectorised!(softplus_slice, softplus1);
+
+/// `sigmoid1` over a slice: 16 lanes at a time through [`lanes::sigmoid`] on AVX-512 (the
+/// same bits), the rest one by one.
+fn sigmoid_slice(x: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if crate::kernels::has_avx512() {
+        #[target_feature(enable = "avx512f")]
+        unsafe fn wide(x: &mut [f32]) {
+            use std::arch::x86_64::*;
+            let (blocks, rest) = x.as_chunks_mut::<16>();
+            for b in blocks {
+                let v = _mm512_loadu_ps(b.as_ptr());
+                _mm512_storeu_ps(b.as_mut_ptr(), lanes::sigmoid(v));
+            }
+            rest.iter_mut().for_each(|v| *v = sigmoid1(*v));
+        }
+        // SAFETY: the CPU has AVX-512F.
+        return unsafe { wide(x) };
+    }
+    x.iter_mut().for_each(|v| *v = sigmoid1(*v));
+}
 
 /// `max(x, 0)`; NaN stays NaN, as in torch.
 pub fn relu(x: &mut [f32]) {
