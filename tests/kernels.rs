@@ -354,6 +354,44 @@ fn max_over_agents_matches_pytorch() -> Result<()> {
     Ok(())
 }
 
+/// `Conv2d::forward_relu_max` (Eq. 16's ReLU and max over agents taken as `C_p`'s outputs are
+/// made) against `max_over_agents` of the ReLU'd conv, bit for bit: groups of one, three
+/// and no images, a partial tile register (40 wide) and a NaN; out-of-order groups and a
+/// narrow image go the general way with the same result; bad groups are the pool's errors.
+#[test]
+fn conv_relu_max_equals_the_max_over_agents_of_the_conv() -> Result<()> {
+    let conv = Conv2d::new(
+        "c_p",
+        arr4(11, (8, 8, 3, 3)),
+        Some(Array1::from_vec(lcg(12, 8))),
+        1,
+        1,
+        1,
+    )?;
+    for (groups, count, hw) in [
+        (vec![0, 1, 1, 1, 3], 4, (20, 40)),
+        (vec![0, 0, 1, 2, 2, 2], 3, (64, 64)),
+        (vec![1, 0, 1, 0, 2], 3, (20, 40)),
+        (vec![0, 1, 1], 2, (16, 16)),
+    ] {
+        let mut x = arr4(13, (groups.len(), 8, hw.0, hw.1));
+        x[[1, 3, 5, 7]] = f32::NAN;
+        let want = max_over_agents(conv.forward_with(x.view(), true)?.view(), &groups, count)?;
+        let got = conv.forward_relu_max(x.view(), &groups, count)?;
+        assert_eq!(got.shape(), want.shape());
+        for (g, w) in got.iter().zip(&want) {
+            assert!(
+                g.to_bits() == w.to_bits(),
+                "groups {groups:?}: {g} against {w}"
+            );
+        }
+    }
+    let x = arr4(14, (3, 8, 20, 40));
+    assert!(conv.forward_relu_max(x.view(), &[0, 1], 2).is_err());
+    assert!(conv.forward_relu_max(x.view(), &[0, 1, 2], 2).is_err());
+    Ok(())
+}
+
 #[test]
 fn max_over_agents_rejects_bad_indices() {
     let maps = Array4::<f32>::zeros((3, 1, 2, 2));

@@ -20,7 +20,6 @@ use crate::inputs::{has_nonfinite, NetworkInputs, Rasters};
 use crate::kernels::activation::{exp, ln, sigmoid, sigmoid1, softplus1};
 use crate::kernels::conv::Conv2d;
 use crate::kernels::deconv::ConvTranspose2d;
-use crate::kernels::pool::max_over_agents;
 use crate::layers::{conv, in_place, ConvSpec, Decoder, Encoder, KNet};
 use crate::weights::Vars;
 
@@ -224,14 +223,14 @@ impl InteractionNetwork {
             inputs.noise_dis.slice(s![start..end, .., .., ..]),
             nonfinite,
         )?;
-        let fused = crate::stage!("interaction.c_p", self.c_p.forward_with(dr.view(), true))?;
         let local: Vec<usize> = inputs.pair_target[start..end]
             .iter()
             .map(|t| t - first_target)
             .collect();
+        let targets = last_target - first_target + 1;
         let m = crate::stage!(
-            "interaction.max_over_agents",
-            max_over_agents(fused.view(), &local, last_target - first_target + 1)
+            "interaction.c_p_max",
+            self.c_p.forward_relu_max(dr.view(), &local, targets)
         )?;
         Ok((first_target, m))
     }

@@ -184,6 +184,54 @@ impl Conv2d {
             self.forward_layer(input, relu)
         )
     }
+    /// Eq. 16's `max_g ReLU(conv(x_i))` over the images `i` of each group `g`
+    /// (`groups[i]`, `count` groups; a group without images gives zeros): the result of
+    /// [`super::pool::max_over_agents`] on [`Self::forward_with`]`(input, true)`, to the
+    /// bit. On the Winograd path with `groups` in order, the running max is taken as the
+    /// outputs are made, without the per-image maps.
+    pub fn forward_relu_max(
+        &self,
+        input: ArrayView4<f32>,
+        groups: &[usize],
+        count: usize,
+    ) -> Result<Array4<f32>> {
+        crate::stage!(format!("conv {}", self.name), {
+            #[cfg(target_arch = "x86_64")]
+            if let Some(packed) = &self.winograd {
+                let (n, _, h, w) = input.dim();
+                let input = layer_input(&self.name, self.cin, &input)?;
+                let x = input
+                    .as_slice()
+                    .ok_or_else(|| Error::invalid(&self.name, "input is not contiguous"))?;
+                let outputs = super::winograd::Outputs::MaxInto { groups, count };
+                // SAFETY: as in `forward_layer`. `None`: a shape or grouping the Winograd
+                // path does not take.
+                let out = unsafe {
+                    super::winograd::forward(
+                        super::winograd::Form::Conv3x3,
+                        packed,
+                        self.bias.as_deref(),
+                        x,
+                        n,
+                        self.cin,
+                        self.cout,
+                        h,
+                        w,
+                        true,
+                        outputs,
+                    )
+                };
+                if let Some(out) = out {
+                    let (ho, wo) = self.output_size(h, w)?;
+                    return Array4::from_shape_vec((count, self.cout, ho, wo), out)
+                        .map_err(|e| Error::invalid(&self.name, e.to_string()));
+                }
+            }
+            let maps = self.forward_layer(input, true)?;
+            super::pool::max_over_agents(maps.view(), groups, count)
+        })
+    }
+
     fn forward_layer(&self, input: ArrayView4<f32>, relu: bool) -> Result<Array4<f32>> {
         let (n, _, h, w) = input.dim();
         let input = layer_input(&self.name, self.cin, &input)?;
@@ -208,6 +256,7 @@ impl Conv2d {
                     h,
                     w,
                     relu,
+                    super::winograd::Outputs::Each,
                 )
             };
             if let Some(out) = out {

@@ -241,6 +241,7 @@ impl ConvTranspose2d {
                     h,
                     w,
                     relu,
+                    super::winograd::Outputs::Each,
                 )
             };
             if let Some(out) = out {

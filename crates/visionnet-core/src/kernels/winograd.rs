@@ -221,6 +221,7 @@ pub(crate) unsafe fn output_transform<const CB: usize>(
     tx0: usize,
     tiles: usize,
     relu: bool,
+    max: bool,
 ) {
     let valid = 2 * tiles as isize;
     let (m_lo, m_hi) = (lane_mask(0, valid), lane_mask(0, valid - 16));
@@ -230,10 +231,26 @@ pub(crate) unsafe fn output_transform<const CB: usize>(
             // Columns 2 tx and 2 tx + 1 interleaved: one contiguous row of 2 x 16 outputs.
             let (lo, hi) = interleave(yp[0], yp[1]);
             let dst = out.add(c * h * w + (2 * ty + p) * w + 2 * tx0);
-            _mm512_mask_storeu_ps(dst, m_lo, lo);
-            _mm512_mask_storeu_ps(dst.wrapping_add(16), m_hi, hi);
+            for (at, mask, val) in [(dst, m_lo, lo), (dst.wrapping_add(16), m_hi, hi)] {
+                let val = if max {
+                    running_max(_mm512_maskz_loadu_ps(mask, at), val)
+                } else {
+                    val
+                };
+                _mm512_mask_storeu_ps(at, mask, val);
+            }
         }
     }
+}
+
+/// `v` where `v > d` or `v` is NaN, else `d`: the running max of
+/// [`super::pool::max_over_agents`], lane by lane.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn running_max(d: __m512, v: __m512) -> __m512 {
+    let take = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(v, d) | _mm512_cmp_ps_mask::<_CMP_UNORD_Q>(v, v);
+    _mm512_mask_blend_ps(take, d, v)
 }
 
 /// `Y[p][q] = (Aᵀ M A)[p][q] + bias` (and a ReLU when `relu`) of output channel `c` of the
@@ -656,6 +673,17 @@ impl Form {
     }
 }
 
+/// Where [`forward`] puts each image's output.
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum Outputs<'a> {
+    /// Image `i`'s output is output `i`.
+    Each,
+    /// Eq. 16's fusion: output `g` is the running max, from zero and in image order, of the
+    /// outputs of the images `i` with `groups[i] == g` (`groups` non-decreasing, below
+    /// `count`); the max of [`super::pool::max_over_agents`], without the per-image maps.
+    MaxInto { groups: &'a [usize], count: usize },
+}
+
 /// Input rows per task (8 tile rows).
 const BAND_ROWS: usize = 16;
 
@@ -668,6 +696,8 @@ const MIN_WIDTH: usize = 32;
 /// rows of a narrow image) and chunk of input channels, one input transform shared by every
 /// channel block. `None` (nothing done) unless `h` and `w` are even and `w >= MIN_WIDTH`, or
 /// the form is F(2x2, 3x3) on an image 8 or 16 wide: the caller then takes another path.
+/// [`Outputs::MaxInto`] (F(2x2, 3x3) on images at least `MIN_WIDTH` wide only, else `None`)
+/// runs one task per (group, band), the group's images in turn.
 ///
 /// # Safety
 /// AVX-512F must be available; `x` must hold `n * cin * h * w` floats, `packed` the packing
@@ -685,11 +715,34 @@ pub(crate) unsafe fn forward(
     h: usize,
     w: usize,
     relu: bool,
+    outputs: Outputs,
 ) -> Option<Vec<f32>> {
     let narrow = form == Form::Conv3x3 && is_narrow(w);
     if !h.is_multiple_of(2) || !w.is_multiple_of(2) || (w < MIN_WIDTH && !narrow) {
         return None;
     }
+    // The images of each output, in order.
+    let (max, sources): (bool, Vec<std::ops::Range<usize>>) = match outputs {
+        Outputs::Each => (false, (0..n).map(|i| i..i + 1).collect()),
+        Outputs::MaxInto { groups, count } => {
+            let ordered = groups.windows(2).all(|g| g[0] <= g[1]);
+            if form != Form::Conv3x3 || narrow || groups.len() != n || !ordered {
+                return None;
+            }
+            if groups.last().is_some_and(|&g| g >= count) {
+                return None;
+            }
+            let mut sources = vec![0..0; count];
+            for (i, &g) in groups.iter().enumerate() {
+                sources[g] = if sources[g].is_empty() {
+                    i..i + 1
+                } else {
+                    sources[g].start..i + 1
+                };
+            }
+            (true, sources)
+        }
+    };
     use super::direct::dispatch_block;
     use super::SharedMut;
     use rayon::prelude::*;
@@ -707,88 +760,98 @@ pub(crate) unsafe fn forward(
     let zeros = vec![0.0f32; cout];
     let bias = bias.unwrap_or(&zeros);
     let bands = h.div_ceil(BAND_ROWS);
-    let len = n * cout * plane;
-    let mut out: Vec<f32> = Vec::with_capacity(len);
+    let len = sources.len() * cout * plane;
+    // The running max starts from zero; otherwise every output is written once.
+    let mut out: Vec<f32> = if max {
+        vec![0.0; len]
+    } else {
+        Vec::with_capacity(len)
+    };
     let dst = SharedMut(out.as_mut_ptr());
-    (0..n * bands).into_par_iter().for_each(|t| {
-        let (img, band) = (t / bands, t % bands);
+    (0..sources.len() * bands).into_par_iter().for_each(|t| {
+        let (target, band) = (t / bands, t % bands);
         let tile_rows = band * BAND_ROWS / 2..((band + 1) * BAND_ROWS).min(h) / 2;
-        let image = &x[img * image_len..(img + 1) * image_len];
-        TRANSFORMED.with_borrow_mut(|(v, m)| {
-            v.resize(form.inputs() * chunk * 16, 0.0);
-            m.resize(products * cout * 16, 0.0);
-            // Registers of 16 tiles: `(tile row, first tile, tiles)` along each tile row,
-            // or, narrow, each over `32 / w` tile rows from the first.
-            let registers: Vec<(usize, usize, usize)> = if narrow {
-                let rows = tile_rows.clone().step_by(narrow_tile_rows(w));
-                rows.map(|ty| (ty, 0, 16)).collect()
-            } else {
-                let along = |ty| {
-                    (0..tiles_w)
-                        .step_by(16)
-                        .map(move |tx0| (ty, tx0, (tiles_w - tx0).min(16)))
+        for img in sources[target].clone() {
+            let image = &x[img * image_len..(img + 1) * image_len];
+            TRANSFORMED.with_borrow_mut(|(v, m)| {
+                v.resize(form.inputs() * chunk * 16, 0.0);
+                m.resize(products * cout * 16, 0.0);
+                // Registers of 16 tiles: `(tile row, first tile, tiles)` along each tile row,
+                // or, narrow, each over `32 / w` tile rows from the first.
+                let registers: Vec<(usize, usize, usize)> = if narrow {
+                    let rows = tile_rows.clone().step_by(narrow_tile_rows(w));
+                    rows.map(|ty| (ty, 0, 16)).collect()
+                } else {
+                    let along = |ty| {
+                        (0..tiles_w)
+                            .step_by(16)
+                            .map(move |tx0| (ty, tx0, (tiles_w - tx0).min(16)))
+                    };
+                    tile_rows.clone().flat_map(along).collect()
                 };
-                tile_rows.clone().flat_map(along).collect()
-            };
-            for (ty, tx0, tiles) in registers {
-                // SAFETY: as the caller promised; `v` and `m` have the sizes set above;
-                // each task writes the output rows of tile row `ty` (h is even) of its own
-                // image and band only, so the tasks together write all `len` outputs once.
-                unsafe {
-                    for ci0 in (0..cin).step_by(chunk) {
-                        let k = (cin - ci0).min(chunk);
-                        let (xs, vs) = (image.as_ptr(), v.as_mut_ptr());
-                        let chans = ci0..ci0 + k;
-                        match form {
-                            Form::Conv3x3 if narrow => match w {
-                                8 => narrow_input_transform::<8>(xs, h, ty, chans, vs),
-                                _ => narrow_input_transform::<16>(xs, h, ty, chans, vs),
-                            },
-                            Form::Conv3x3 => input_transform(xs, h, w, ty, tx0, chans, vs),
-                            Form::Subpixel => {
-                                subpixel_input_transform(xs, h, w, ty, tx0, chans, vs)
+                for (ty, tx0, tiles) in registers {
+                    // SAFETY: as the caller promised; `v` and `m` have the sizes set above;
+                    // each task writes the output rows of tile row `ty` (h is even) of its own
+                    // output and band only, so the tasks together write all `len` outputs
+                    // (once each, or in turn for the images of a group, inside one task).
+                    unsafe {
+                        for ci0 in (0..cin).step_by(chunk) {
+                            let k = (cin - ci0).min(chunk);
+                            let (xs, vs) = (image.as_ptr(), v.as_mut_ptr());
+                            let chans = ci0..ci0 + k;
+                            match form {
+                                Form::Conv3x3 if narrow => match w {
+                                    8 => narrow_input_transform::<8>(xs, h, ty, chans, vs),
+                                    _ => narrow_input_transform::<16>(xs, h, ty, chans, vs),
+                                },
+                                Form::Conv3x3 => input_transform(xs, h, w, ty, tx0, chans, vs),
+                                Form::Subpixel => {
+                                    subpixel_input_transform(xs, h, w, ty, tx0, chans, vs)
+                                }
+                            }
+                            for &(start, cb) in &blocks {
+                                let u = packed.as_ptr().add(start * cin * products);
+                                let mb = m.as_mut_ptr().add(start * products * 16);
+                                let vp = v.as_ptr();
+                                dispatch_block!(
+                                    cb,
+                                    accumulate::<_>(vp, u, cin, ci0, k, mb, ci0 == 0, vmap)
+                                );
                             }
                         }
                         for &(start, cb) in &blocks {
-                            let u = packed.as_ptr().add(start * cin * products);
-                            let mb = m.as_mut_ptr().add(start * products * 16);
-                            let vp = v.as_ptr();
-                            dispatch_block!(
-                                cb,
-                                accumulate::<_>(vp, u, cin, ci0, k, mb, ci0 == 0, vmap)
-                            );
-                        }
-                    }
-                    for &(start, cb) in &blocks {
-                        let mb = m.as_ptr().add(start * products * 16);
-                        let b = bias.as_ptr().add(start);
-                        let o = dst.get().add((img * cout + start) * plane);
-                        match form {
-                            Form::Conv3x3 if narrow && w == 8 => dispatch_block!(
-                                cb,
-                                narrow_output_transform::<_, 8>(mb, b, o, h, ty, relu)
-                            ),
-                            Form::Conv3x3 if narrow => dispatch_block!(
-                                cb,
-                                narrow_output_transform::<_, 16>(mb, b, o, h, ty, relu)
-                            ),
-                            Form::Conv3x3 => dispatch_block!(
-                                cb,
-                                output_transform::<_>(mb, b, o, h, w, ty, tx0, tiles, relu)
-                            ),
-                            Form::Subpixel => dispatch_block!(
-                                cb,
-                                subpixel_output_transform::<_>(
-                                    mb, b, o, h, w, ty, tx0, tiles, relu
-                                )
-                            ),
+                            let mb = m.as_ptr().add(start * products * 16);
+                            let b = bias.as_ptr().add(start);
+                            let o = dst.get().add((target * cout + start) * plane);
+                            match form {
+                                Form::Conv3x3 if narrow && w == 8 => dispatch_block!(
+                                    cb,
+                                    narrow_output_transform::<_, 8>(mb, b, o, h, ty, relu)
+                                ),
+                                Form::Conv3x3 if narrow => dispatch_block!(
+                                    cb,
+                                    narrow_output_transform::<_, 16>(mb, b, o, h, ty, relu)
+                                ),
+                                Form::Conv3x3 => dispatch_block!(
+                                    cb,
+                                    output_transform::<_>(
+                                        mb, b, o, h, w, ty, tx0, tiles, relu, max
+                                    )
+                                ),
+                                Form::Subpixel => dispatch_block!(
+                                    cb,
+                                    subpixel_output_transform::<_>(
+                                        mb, b, o, h, w, ty, tx0, tiles, relu
+                                    )
+                                ),
+                            }
                         }
                     }
                 }
-            }
-        });
+            });
+        }
     });
-    // SAFETY: the tasks wrote every element of the `len` outputs.
+    // SAFETY: the tasks wrote every element of the `len` outputs (or `out` was zeroed).
     unsafe { out.set_len(len) };
     Some(out)
 }
