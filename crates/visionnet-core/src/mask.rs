@@ -32,9 +32,6 @@ pub struct MaskNet {
     ones: Array3<f32>,
 }
 
-/// A window of one image's output and its computed cells `[T, rows, cols]`.
-type Computed = (Window, Array3<f32>);
-
 /// `[lo, hi)` row and column ranges.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 struct Window {
@@ -91,67 +88,82 @@ impl MaskNet {
             return self.forward_complement_dense(x);
         }
         let x = x.as_standard_layout();
-        let windows: Vec<Result<Option<Computed>>> = (0..n)
-            .into_par_iter()
-            .map(|i| {
-                let image = x.index_axis(Axis(0), i);
-                let Some(nonzero) = nonzero_box(image) else {
-                    return Ok(None);
+        let ones = self.ones.as_slice().expect("built in standard layout");
+        let plane = ones.len();
+        if n == 0 || plane == 0 {
+            return Ok(Array4::zeros((n, t, h, w)));
+        }
+        // Each image's output in one task: `f_c(1)`, then its window's cells over it (no
+        // zero fill first, no copy of the window's cells on the way).
+        let mut flat: Vec<f32> = Vec::with_capacity(n * plane);
+        let written: Vec<Result<()>> = flat.spare_capacity_mut()[..n * plane]
+            .par_chunks_mut(plane)
+            .enumerate()
+            .map(|(i, dst)| {
+                // SAFETY: `dst` holds `plane` floats, as does `ones`; once copied, every
+                // element of `dst` is initialised.
+                let dst = unsafe {
+                    std::ptr::copy_nonoverlapping(ones.as_ptr(), dst.as_mut_ptr().cast(), plane);
+                    &mut *(dst as *mut [std::mem::MaybeUninit<f32>] as *mut [f32])
                 };
-                let reach = REACH * LAYERS;
-                // Input window: the nonzero box grown by the two layers' reach twice over
-                // (once for the output cells it changes, once for the inputs those need).
-                let input = Window {
-                    rows: grow(nonzero.rows, 2 * reach, h, 1),
-                    cols: grow(nonzero.cols, 2 * reach, w, MIN_BOX_WIDTH),
-                };
-                let band = image
-                    .slice(s![
-                        ..,
-                        input.rows.0..input.rows.1,
-                        input.cols.0..input.cols.1
-                    ])
-                    .mapv(|v| 1.0 - v)
-                    .insert_axis(Axis(0));
-                let y =
-                    Self::dense(&self.conv1, &self.conv2, band.view())?.index_axis_move(Axis(0), 0);
-                // Output cells within `reach` of a window edge that is not an image edge saw
-                // zero padding instead of their neighbours: keep the inner part only.
-                let inner = |(lo, hi): (usize, usize), len: usize| {
-                    (
-                        if lo > 0 { lo + reach } else { 0 },
-                        if hi < len { hi - reach } else { len },
-                    )
-                };
-                let keep = Window {
-                    rows: inner(input.rows, h),
-                    cols: inner(input.cols, w),
-                };
-                let y = y
-                    .slice(s![
-                        ..,
-                        keep.rows.0 - input.rows.0..keep.rows.1 - input.rows.0,
-                        keep.cols.0 - input.cols.0..keep.cols.1 - input.cols.0
-                    ])
-                    .to_owned();
-                Ok(Some((keep, y)))
+                if let Some((keep, input, y)) = self.window(x.index_axis(Axis(0), i))? {
+                    let mut o = ndarray::ArrayViewMut3::from_shape((t, h, w), dst)
+                        .map_err(|e| crate::error::Error::invalid("f_c", e.to_string()))?;
+                    o.slice_mut(s![.., keep.rows.0..keep.rows.1, keep.cols.0..keep.cols.1])
+                        .assign(&y.slice(s![
+                            ..,
+                            keep.rows.0 - input.rows.0..keep.rows.1 - input.rows.0,
+                            keep.cols.0 - input.cols.0..keep.cols.1 - input.cols.0
+                        ]));
+                }
+                Ok(())
             })
             .collect();
-        // `f_c(1)` once per image, written once (no zero fill first).
-        let ones = self.ones.as_slice().expect("built in standard layout");
-        let mut flat = Vec::with_capacity(n * ones.len());
-        for _ in 0..n {
-            flat.extend_from_slice(ones);
-        }
-        let mut out = Array4::from_shape_vec((n, t, h, w), flat)
+        written.into_iter().collect::<Result<()>>()?;
+        // SAFETY: the tasks initialised all `n * plane` elements (none failed).
+        unsafe { flat.set_len(n * plane) };
+        let out = Array4::from_shape_vec((n, t, h, w), flat)
             .map_err(|e| crate::error::Error::invalid("f_c", e.to_string()))?;
-        for (mut o, window) in out.outer_iter_mut().zip(windows) {
-            if let Some((keep, y)) = window? {
-                o.slice_mut(s![.., keep.rows.0..keep.rows.1, keep.cols.0..keep.cols.1])
-                    .assign(&y);
-            }
-        }
         Ok(out)
+    }
+
+    /// For one image `[T_obs, H, W]` with nonzero cells: the output cells its window computes
+    /// correctly (`keep`), the window (`input`), and the two convolutions on the window
+    /// `[T, input rows, input cols]`. `None` for an all-zero image.
+    fn window(&self, image: ArrayView3<f32>) -> Result<Option<(Window, Window, Array3<f32>)>> {
+        let (_, h, w) = image.dim();
+        let Some(nonzero) = nonzero_box(image) else {
+            return Ok(None);
+        };
+        let reach = REACH * LAYERS;
+        // Input window: the nonzero box grown by the two layers' reach twice over (once for
+        // the output cells it changes, once for the inputs those need).
+        let input = Window {
+            rows: grow(nonzero.rows, 2 * reach, h, 1),
+            cols: grow(nonzero.cols, 2 * reach, w, MIN_BOX_WIDTH),
+        };
+        let band = image
+            .slice(s![
+                ..,
+                input.rows.0..input.rows.1,
+                input.cols.0..input.cols.1
+            ])
+            .mapv(|v| 1.0 - v)
+            .insert_axis(Axis(0));
+        let y = Self::dense(&self.conv1, &self.conv2, band.view())?.index_axis_move(Axis(0), 0);
+        // Output cells within `reach` of a window edge that is not an image edge saw zero
+        // padding instead of their neighbours: keep the inner part only.
+        let inner = |(lo, hi): (usize, usize), len: usize| {
+            (
+                if lo > 0 { lo + reach } else { 0 },
+                if hi < len { hi - reach } else { len },
+            )
+        };
+        let keep = Window {
+            rows: inner(input.rows, h),
+            cols: inner(input.cols, w),
+        };
+        Ok(Some((keep, input, y)))
     }
 }
 
