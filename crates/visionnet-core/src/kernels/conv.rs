@@ -197,31 +197,14 @@ impl Conv2d {
     ) -> Result<Array4<f32>> {
         crate::stage!(format!("conv {}", self.name), {
             #[cfg(target_arch = "x86_64")]
-            if let Some(packed) = &self.winograd {
+            {
                 let (n, _, h, w) = input.dim();
-                let input = layer_input(&self.name, self.cin, &input)?;
-                let x = input
+                let standard = layer_input(&self.name, self.cin, &input)?;
+                let x = standard
                     .as_slice()
                     .ok_or_else(|| Error::invalid(&self.name, "input is not contiguous"))?;
                 let outputs = super::winograd::Outputs::MaxInto { groups, count };
-                // SAFETY: as in `forward_layer`. `None`: a shape or grouping the Winograd
-                // path does not take.
-                let out = unsafe {
-                    super::winograd::forward(
-                        super::winograd::Form::Conv3x3,
-                        packed,
-                        self.bias.as_deref(),
-                        x,
-                        n,
-                        self.cin,
-                        self.cout,
-                        h,
-                        w,
-                        true,
-                        outputs,
-                    )
-                };
-                if let Some(out) = out {
+                if let Some(out) = self.winograd(x, n, h, w, true, outputs) {
                     let (ho, wo) = self.output_size(h, w)?;
                     return Array4::from_shape_vec((count, self.cout, ho, wo), out)
                         .map_err(|e| Error::invalid(&self.name, e.to_string()));
@@ -232,6 +215,38 @@ impl Conv2d {
         })
     }
 
+    /// The Winograd path on the `n` contiguous `[cin, h, w]` images `x`, when the layer has
+    /// it: `None` without it, or for a shape (or grouping) the path does not take.
+    #[cfg(target_arch = "x86_64")]
+    fn winograd(
+        &self,
+        x: &[f32],
+        n: usize,
+        h: usize,
+        w: usize,
+        relu: bool,
+        outputs: super::winograd::Outputs,
+    ) -> Option<Vec<f32>> {
+        let packed = self.winograd.as_ref()?;
+        // SAFETY: AVX-512F was checked when `packed` was built, for this layer's `cin` and
+        // `cout`; `x` is `n` contiguous `[cin, h, w]` images.
+        unsafe {
+            super::winograd::forward(
+                super::winograd::Form::Conv3x3,
+                packed,
+                self.bias.as_deref(),
+                x,
+                n,
+                self.cin,
+                self.cout,
+                h,
+                w,
+                relu,
+                outputs,
+            )
+        }
+    }
+
     fn forward_layer(&self, input: ArrayView4<f32>, relu: bool) -> Result<Array4<f32>> {
         let (n, _, h, w) = input.dim();
         let input = layer_input(&self.name, self.cin, &input)?;
@@ -240,29 +255,9 @@ impl Conv2d {
             .as_slice()
             .ok_or_else(|| Error::invalid(&self.name, "input is not contiguous"))?;
         #[cfg(target_arch = "x86_64")]
-        if let Some(packed) = &self.winograd {
-            // SAFETY: AVX-512F was checked when `packed` was built, for this layer's `cin`
-            // and `cout`; `x` is `n` contiguous `[cin, h, w]` images. `None`: a shape the
-            // Winograd path does not take.
-            let out = unsafe {
-                super::winograd::forward(
-                    super::winograd::Form::Conv3x3,
-                    packed,
-                    self.bias.as_deref(),
-                    x,
-                    n,
-                    self.cin,
-                    self.cout,
-                    h,
-                    w,
-                    relu,
-                    super::winograd::Outputs::Each,
-                )
-            };
-            if let Some(out) = out {
-                return Array4::from_shape_vec((n, self.cout, ho, wo), out)
-                    .map_err(|e| Error::invalid(&self.name, e.to_string()));
-            }
+        if let Some(out) = self.winograd(x, n, h, w, relu, super::winograd::Outputs::Each) {
+            return Array4::from_shape_vec((n, self.cout, ho, wo), out)
+                .map_err(|e| Error::invalid(&self.name, e.to_string()));
         }
         #[cfg(target_arch = "x86_64")]
         if let Some(packed) = &self.direct {

@@ -1,4 +1,5 @@
-//! Winograd fast convolution for the dense layers at full resolution.
+//! Winograd fast convolution for the dense layers (the decoders' and `C_p` at full
+//! resolution, the encoders' stride-1 convs at `H/4` and `H/8`).
 //!
 //! - F(2x2, 3x3) for the 3x3, stride-1, padding-1 convolutions with 8 or more input channels
 //!   (the decoders' last layer, Conv 64 -> T, `C_p` of Eq. 16, Conv 8 -> 8 on every pair,
@@ -204,10 +205,11 @@ pub(crate) const CONV_COMPONENTS: [usize; COMPONENTS] =
 /// `Y = Aᵀ M A + bias` (and a ReLU when `relu`) for the channel block of width `CB`, from
 /// its `m` ([`accumulate`]), stored as output rows `2 ty`, `2 ty + 1`, columns `2 tx0 ..` of
 /// the block's planes (`out`, planes `h * w` apart); `tiles` of the 16 are inside the image.
+/// With `max`, each output becomes the [`running_max`] of its present value and `Y`.
 ///
 /// # Safety
 /// AVX-512F must be available; `bias` holds the block's `CB` biases; the output rows must be
-/// inside the planes and written by no other thread.
+/// inside the planes (initialised, with `max`) and written by no other thread.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
