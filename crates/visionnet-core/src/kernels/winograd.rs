@@ -334,22 +334,26 @@ unsafe fn narrow_rows<const W: usize>(plane: *const f32, h: usize, y0: isize) ->
 }
 
 /// For each patch column `c`: the lane of [`narrow_rows`]' pair that tile lane `l` reads
-/// (input column `2 lc - 1 + c` of its row), and the lanes whose column is inside `0..W`.
-fn narrow_columns<const W: usize>() -> [([i32; 16], u16); 4] {
-    let tiles_w = W / 2;
-    std::array::from_fn(|c| {
-        let mut index = [0i32; 16];
-        let mut mask = 0u16;
-        for (l, i) in index.iter_mut().enumerate() {
+/// (input column `2 lc - 1 + c` of its row), and the lanes whose column is inside `0..w`.
+/// A `const fn`, so that each width's table is built at compile time.
+const fn narrow_columns(w: usize) -> [([i32; 16], u16); 4] {
+    let tiles_w = w / 2;
+    let mut table = [([0i32; 16], 0u16); 4];
+    let mut c = 0;
+    while c < 4 {
+        let mut l = 0;
+        while l < 16 {
             let (lr, lc) = (l / tiles_w, l % tiles_w);
             let col = (2 * lc + c) as isize - 1;
-            if (0..W as isize).contains(&col) {
-                *i = (lr * W) as i32 + col as i32;
-                mask |= 1 << l;
+            if col >= 0 && col < w as isize {
+                table[c].0[l] = (lr * w) as i32 + col as i32;
+                table[c].1 |= 1 << l;
             }
+            l += 1;
         }
-        (index, mask)
-    })
+        c += 1;
+    }
+    table
 }
 
 /// `V = Bᵀ d B` of the 16 tiles of tile rows `ty0 ..` of images `W` wide, input channels
@@ -368,7 +372,7 @@ pub(crate) unsafe fn narrow_input_transform<const W: usize>(
 ) {
     let zero = _mm512_setzero_ps();
     let k = channels.len();
-    let columns = narrow_columns::<W>();
+    let columns = const { narrow_columns(W) };
     let index: [__m512i; 4] =
         std::array::from_fn(|c| _mm512_loadu_si512(columns[c].0.as_ptr().cast()));
     for (kc, ci) in channels.enumerate() {
@@ -773,25 +777,25 @@ pub(crate) unsafe fn forward(
     (0..sources.len() * bands).into_par_iter().for_each(|t| {
         let (target, band) = (t / bands, t % bands);
         let tile_rows = band * BAND_ROWS / 2..((band + 1) * BAND_ROWS).min(h) / 2;
-        for img in sources[target].clone() {
-            let image = &x[img * image_len..(img + 1) * image_len];
-            TRANSFORMED.with_borrow_mut(|(v, m)| {
-                v.resize(form.inputs() * chunk * 16, 0.0);
-                m.resize(products * cout * 16, 0.0);
-                // Registers of 16 tiles: `(tile row, first tile, tiles)` along each tile row,
-                // or, narrow, each over `32 / w` tile rows from the first.
-                let registers: Vec<(usize, usize, usize)> = if narrow {
-                    let rows = tile_rows.clone().step_by(narrow_tile_rows(w));
-                    rows.map(|ty| (ty, 0, 16)).collect()
-                } else {
-                    let along = |ty| {
-                        (0..tiles_w)
-                            .step_by(16)
-                            .map(move |tx0| (ty, tx0, (tiles_w - tx0).min(16)))
-                    };
-                    tile_rows.clone().flat_map(along).collect()
-                };
-                for (ty, tx0, tiles) in registers {
+        // Registers of 16 tiles of the band: `(tile row, first tile, tiles)` along each tile
+        // row, or, narrow, each over `32 / w` tile rows from the first.
+        let registers: Vec<(usize, usize, usize)> = if narrow {
+            let rows = tile_rows.clone().step_by(narrow_tile_rows(w));
+            rows.map(|ty| (ty, 0, 16)).collect()
+        } else {
+            let along = |ty| {
+                (0..tiles_w)
+                    .step_by(16)
+                    .map(move |tx0| (ty, tx0, (tiles_w - tx0).min(16)))
+            };
+            tile_rows.clone().flat_map(along).collect()
+        };
+        TRANSFORMED.with_borrow_mut(|(v, m)| {
+            v.resize(form.inputs() * chunk * 16, 0.0);
+            m.resize(products * cout * 16, 0.0);
+            for img in sources[target].clone() {
+                let image = &x[img * image_len..(img + 1) * image_len];
+                for &(ty, tx0, tiles) in &registers {
                     // SAFETY: as the caller promised; `v` and `m` have the sizes set above;
                     // each task writes the output rows of tile row `ty` (h is even) of its own
                     // output and band only, so the tasks together write all `len` outputs
@@ -850,8 +854,8 @@ pub(crate) unsafe fn forward(
                         }
                     }
                 }
-            });
-        }
+            }
+        });
     });
     // SAFETY: the tasks wrote every element of the `len` outputs (or `out` was zeroed).
     unsafe { out.set_len(len) };
