@@ -133,7 +133,7 @@ impl Conv2d {
     }
 
     /// The same layer without its Winograd path, for callers that need the same arithmetic
-    /// at every image size (the Winograd path takes only images 32 or more wide).
+    /// at every image size (the Winograd path takes only images 32 or more wide, or 8 or 16).
     pub fn without_winograd(mut self) -> Self {
         self.winograd = None;
         self
@@ -196,11 +196,11 @@ impl Conv2d {
         count: usize,
     ) -> Result<Array4<f32>> {
         crate::stage!(format!("conv {}", self.name), {
+            let input = layer_input(&self.name, self.cin, &input)?;
             #[cfg(target_arch = "x86_64")]
             {
                 let (n, _, h, w) = input.dim();
-                let standard = layer_input(&self.name, self.cin, &input)?;
-                let x = standard
+                let x = input
                     .as_slice()
                     .ok_or_else(|| Error::invalid(&self.name, "input is not contiguous"))?;
                 let outputs = super::winograd::Outputs::MaxInto { groups, count };
@@ -210,7 +210,7 @@ impl Conv2d {
                         .map_err(|e| Error::invalid(&self.name, e.to_string()));
                 }
             }
-            let maps = self.forward_layer(input, true)?;
+            let maps = self.forward_layer(input.view(), true)?;
             super::pool::max_over_agents(maps.view(), groups, count)
         })
     }
