@@ -240,6 +240,7 @@ def main() -> None:
     ap.add_argument("--logits", help=argparse.SUPPRESS)
     ap.add_argument("--n", type=int, default=2048, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    args.warmup = max(1, args.warmup)  # every process warms up at least once
     if args.worker:
         args.threads = args.threads[0]
         {"torch": worker_torch, "ort": worker_ort, "export": worker_export, "torch_sgemm": worker_torch_sgemm}[
@@ -258,8 +259,9 @@ def main() -> None:
     me = [sys.executable, str(Path(__file__).resolve())]
 
     print(f"# {time.strftime('%Y-%m-%d %H:%M')}, {os.cpu_count()} logical CPUs, {cpu_name()}")
-    print(f"# {max(1, args.rounds)} round(s) of rust, torch, ort per row; {max(1, args.warmup)} untimed and "
+    print(f"# {max(1, args.rounds)} round(s) of rust, torch, ort per row; {args.warmup} untimed and "
           f"{args.iters} timed runs each")
+    wu = str(args.warmup)
     peak = {}
     for th in args.threads:
         r, _ = run_rss([rust, "sgemm", str(th), "2048", "5"])
@@ -288,7 +290,6 @@ def main() -> None:
                 lr, lt, lo = (str(OUT / f"logits_{w}.bin") for w in ("rust", "torch", "ort"))
                 runs = []
                 for _ in range(max(1, args.rounds)):
-                    wu = str(max(1, args.warmup))
                     r, r_rss = run_rss([rust, "time", weights, inputs, str(th), it, lr, wu])
                     t, t_rss = run_rss(me + ["--worker", "torch", "--weights", weights, "--inputs", inputs,
                                              "--threads", str(th), "--iters", it, "--logits", lt, "--warmup", wu])
