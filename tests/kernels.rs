@@ -13,7 +13,7 @@
 use std::collections::HashMap;
 
 use anyhow::{anyhow, Context, Result};
-use ndarray::{Array1, Array2, Array4, ArrayD, Ix1, Ix2, Ix4};
+use ndarray::{Array1, Array2, Array4, ArrayD, Axis, Ix1, Ix2, Ix4};
 use safetensors::SafeTensors;
 use serde_json::Value;
 use visionnet_core::kernels::{
@@ -742,10 +742,75 @@ fn same_size_depthwise_matches_a_naive_loop_and_its_producer_form() -> Result<()
         }
     })?;
     assert_eq!(produced, want);
+    // One image on the calling thread, into a caller's buffer (and its scratch reused
+    // across images): the same bits.
+    let mut pad = Vec::new();
+    for i in 0..n {
+        let mut one = vec![std::mem::MaybeUninit::new(f32::NAN); c * h * w];
+        dw.depthwise_planes_into(h, w, &mut one, &mut pad, |ch, y, row| {
+            for (xx, v) in row.iter_mut().enumerate() {
+                *v = x[[i, ch, y, xx]];
+            }
+        })?;
+        // SAFETY: initialised above (and overwritten by the pass).
+        let one: Vec<f32> = one
+            .into_iter()
+            .map(|v| unsafe { v.assume_init() })
+            .collect();
+        let want_i: Vec<f32> = want.index_axis(Axis(0), i).iter().copied().collect();
+        assert_eq!(one, want_i, "image {i}");
+    }
+    let mut short = vec![std::mem::MaybeUninit::new(0.0f32); c * h * w - 1];
+    assert!(dw
+        .depthwise_planes_into(h, w, &mut short, &mut pad, |_, _, _| {})
+        .is_err());
     let strided = Conv2d::new("dw_s2", weight, None, 2, 1, c)?;
     assert!(!strided.is_same_size_depthwise());
     assert!(strided
         .forward_depthwise_planes(n, h, w, |_, _, _| {})
         .is_err());
+    Ok(())
+}
+
+/// `ConvTranspose2d::forward_image_into` (one image, the calling thread, a caller's buffer)
+/// equals the batched forward to the bit: on the direct sub-pixel path (the K-nets' last
+/// layer, 4 -> 8), the Winograd one (32 -> 64) and the general GEMM + col2im one (stride 3);
+/// wrong lengths are errors naming the layer.
+#[test]
+fn deconv_one_image_into_a_buffer_equals_the_batched_forward() -> Result<()> {
+    for (name, (cin, cout, k, stride, padding), (h, w)) in [
+        ("k_n.deconv2", (4, 8, 4, 2, 1), (32, 32)),
+        ("decode.deconv3", (32, 64, 4, 2, 1), (32, 32)),
+        ("general", (3, 5, 3, 3, 0), (7, 9)),
+    ] {
+        let deconv = ConvTranspose2d::new(
+            name,
+            arr4(31, (cin, cout, k, k)),
+            Some(Array1::from(lcg(32, cout))),
+            stride,
+            padding,
+        )?;
+        let x = arr4(33, (3, cin, h, w));
+        for relu in [false, true] {
+            let want = deconv.forward_with(x.view(), relu)?;
+            let (_, _, ho, wo) = want.dim();
+            let mut out = vec![f32::NAN; cout * ho * wo];
+            for i in 0..3 {
+                let image: Vec<f32> = x.index_axis(Axis(0), i).iter().copied().collect();
+                deconv.forward_image_into(&image, h, w, relu, &mut out)?;
+                let want_i: Vec<f32> = want.index_axis(Axis(0), i).iter().copied().collect();
+                assert_eq!(out, want_i, "{name}, image {i}, relu {relu}");
+            }
+        }
+        let image = vec![0.0f32; cin * h * w];
+        let mut short = vec![0.0f32; 1];
+        let err = deconv
+            .forward_image_into(&image, h, w, false, &mut short)
+            .unwrap_err();
+        assert!(err.to_string().contains(name), "{err}");
+        assert!(deconv
+            .forward_image_into(&image[1..], h, w, false, &mut short)
+            .is_err());
+    }
     Ok(())
 }

@@ -5,10 +5,11 @@
 //! then per target `M = max_p ReLU(C_p(Dr_p))` over its pairs (Eq. 16), and the global drivable
 //! spaces `D = σ(Decode_k(Encode_k(M)))` (Eq. 17-18), `[N, T, H, W]`.
 //!
-//! Pairs are processed in chunks of whole targets, so the per-pair maps (the K-net outputs)
-//! never exist for the whole scene at once. `K_b` is needed only where the B-DIS is nonzero:
-//! its last layer runs cell by cell inside Eq. 14's pass (docs/DESIGN.md, *Skipping the
-//! zeros*).
+//! Pairs are processed in chunks of whole targets, and inside a chunk the K-nets' last
+//! layers, Eq. 14 and `h` run pair by pair: the per-pair maps (the K-net outputs) exist for
+//! one pair at a time, in the cache of the thread that uses them. `K_b` is needed only where
+//! the B-DIS is nonzero: its last layer runs cell by cell inside Eq. 14's pass
+//! (docs/DESIGN.md, *Skipping the zeros*).
 
 use ndarray::{s, Array4, ArrayView3, ArrayView4, Axis};
 use rayon::prelude::*;
@@ -97,6 +98,11 @@ impl InteractionNetwork {
 
     /// Eq. 14 for a block of pairs: `Dr` `[P, T_obs, H, W]`; `nonfinite` is set if a raster
     /// it reads ([`Self::rasters_read`]) holds a NaN or an infinity.
+    ///
+    /// The K-nets' first layers run on the whole block (one GEMM each); their last layers,
+    /// Eq. 14 and `h` run pair by pair, one task each: a pair's `K'_n` and `C_n` maps are
+    /// made into the task's buffers and read back while still in cache, and never exist for
+    /// the whole block.
     pub fn driving_spaces(
         &self,
         features: ArrayView3<f32>,
@@ -113,48 +119,96 @@ impl InteractionNetwork {
             .transpose()?;
         let noise = match (&self.noise_weight, &self.noise_exponent) {
             (Some(k_n), Some(c_n)) => Some((
-                crate::stage!("interaction.k_n", k_n.forward(features))?,
-                crate::stage!("interaction.c_n", c_n.forward(features))?,
+                k_n,
+                crate::stage!("interaction.k_n", k_n.hidden(features))?,
+                c_n,
+                crate::stage!("interaction.c_n", c_n.hidden(features))?,
             )),
             _ => None,
         };
         let basic_dis = basic_dis.as_standard_layout();
         let noise_dis = noise_dis.as_standard_layout();
         let (pairs, t_obs, h, w) = basic_dis.dim();
-        let basic_weight = match (&self.basic_weight, &basic_hidden) {
-            (Some(k_b), Some(hidden)) => {
-                let (_, c, hh, hw) = hidden.dim();
-                Some(BasicWeight {
-                    last: k_b.last_layer(),
-                    hidden: contiguous(Some(hidden))?.unwrap_or(&[]),
-                    image: c * hh * hw,
-                    hh,
-                    hw,
-                    t_obs,
-                    h,
-                    w,
-                })
-            }
-            _ => None,
-        };
-        let terms = DrivingSpaceTerms {
-            basic_weight,
-            basic_dis: basic_dis.as_slice().unwrap_or(&[]),
-            noise_weight: contiguous(noise.as_ref().map(|n| &n.0))?,
-            noise_exponent: contiguous(noise.as_ref().map(|n| &n.1))?,
-            noise_dis: noise_dis.as_slice().unwrap_or(&[]),
-            nonfinite,
+        let pair_len = t_obs * h * w;
+        let basic_dis = basic_dis.as_slice().unwrap_or(&[]);
+        let noise_dis = noise_dis.as_slice().unwrap_or(&[]);
+        let basic_hidden = contiguous(basic_hidden.as_ref())?.zip(basic_hidden.as_ref());
+        let noise_hidden = match &noise {
+            Some((_, kn, _, cn)) => Some((
+                contiguous(Some(kn))?.unwrap_or(&[]),
+                contiguous(Some(cn))?.unwrap_or(&[]),
+                kn.dim(),
+            )),
+            None => None,
         };
         // Eq. 14's maps are made row by row inside the depthwise pass of `h`: `Dr` before
         // `h` is never stored.
-        let dr = crate::stage!(
-            "interaction.eq14_h",
-            self.h
-                .forward_depthwise_planes(pairs, h, w, |plane, y, row| {
-                    terms.eval((plane * h + y) * w, row)
-                })
-        )?;
-        Ok(dr)
+        let mut dr: Vec<f32> = Vec::with_capacity(pairs * pair_len);
+        if pair_len > 0 {
+            crate::stage!(
+                "interaction.eq14_h",
+                dr.spare_capacity_mut()[..pairs * pair_len]
+                    .par_chunks_mut(pair_len)
+                    .enumerate()
+                    .try_for_each_init(
+                        || (Vec::new(), Vec::new(), Vec::new()),
+                        |(kn, cn, pad), (p, dst)| -> Result<()> {
+                            let noise_maps = match (&noise, &noise_hidden) {
+                                (Some((k_n, _, c_n, _)), Some((kn_hidden, cn_hidden, dim))) => {
+                                    let (_, c, hh, hw) = *dim;
+                                    let image = c * hh * hw;
+                                    for (net, hidden, buf) in
+                                        [(k_n, kn_hidden, &mut *kn), (c_n, cn_hidden, &mut *cn)]
+                                    {
+                                        buf.resize(pair_len, 0.0);
+                                        net.last_layer().forward_image_into(
+                                            &hidden[p * image..(p + 1) * image],
+                                            hh,
+                                            hw,
+                                            false,
+                                            buf,
+                                        )?;
+                                    }
+                                    Some((kn.as_slice(), cn.as_slice()))
+                                }
+                                _ => None,
+                            };
+                            let basic_weight = match (&self.basic_weight, basic_hidden) {
+                                (Some(k_b), Some((hidden, array))) => {
+                                    let (_, c, hh, hw) = array.dim();
+                                    let image = c * hh * hw;
+                                    Some(BasicWeight {
+                                        last: k_b.last_layer(),
+                                        hidden: &hidden[p * image..(p + 1) * image],
+                                        hh,
+                                        hw,
+                                        h,
+                                        w,
+                                    })
+                                }
+                                _ => None,
+                            };
+                            let cells = p * pair_len..(p + 1) * pair_len;
+                            let terms = DrivingSpaceTerms {
+                                basic_weight,
+                                basic_dis: basic_dis.get(cells.clone()).unwrap_or(&[]),
+                                noise_weight: noise_maps.map(|m| m.0),
+                                noise_exponent: noise_maps.map(|m| m.1),
+                                noise_dis: noise_dis.get(cells).unwrap_or(&[]),
+                                nonfinite,
+                            };
+                            self.h
+                                .depthwise_planes_into(h, w, dst, pad, |plane, y, row| {
+                                    terms.eval((plane * h + y) * w, row)
+                                })
+                        },
+                    )
+            )?;
+        }
+        // SAFETY: every pair's task wrote its `pair_len` outputs (none failed).
+        unsafe { dr.set_len(pairs * pair_len) };
+        Array4::from_shape_vec((pairs, t_obs, h, w), dr)
+            .map_err(|e| Error::invalid("driving_spaces", e.to_string()))
     }
 
     /// The fusion maps `M` `[N, T_obs, H, W]` of Eq. 16.
@@ -271,33 +325,34 @@ fn contiguous(a: Option<&Array4<f32>>) -> Result<Option<&[f32]>> {
     .transpose()
 }
 
-/// `K_b` (before its sigmoid) of one block of pairs, evaluated cell by cell: its last layer
-/// on the K-net's hidden maps `[P, C, hh, hw]`.
+/// `K_b` (before its sigmoid) of one pair, evaluated cell by cell: its last layer on the
+/// K-net's hidden maps `[C, hh, hw]` of the pair.
 struct BasicWeight<'a> {
     last: &'a ConvTranspose2d,
     hidden: &'a [f32],
-    /// Floats per pair of `hidden`.
-    image: usize,
     hh: usize,
     hw: usize,
-    t_obs: usize,
     h: usize,
     w: usize,
 }
 
 impl BasicWeight<'_> {
-    /// `K_b` at flat offset `at` of the `[P, T_obs, H, W]` maps.
+    /// `K_b` at flat offset `at` of the pair's `[T_obs, H, W]` maps.
     #[inline(always)]
     fn at(&self, at: usize) -> f32 {
-        let (plane, cell) = (at / (self.h * self.w), at % (self.h * self.w));
-        let (pair, step) = (plane / self.t_obs, plane % self.t_obs);
-        let image = &self.hidden[pair * self.image..(pair + 1) * self.image];
-        self.last
-            .output_at(image, self.hh, self.hw, step, cell / self.w, cell % self.w)
+        let (step, cell) = (at / (self.h * self.w), at % (self.h * self.w));
+        self.last.output_at(
+            self.hidden,
+            self.hh,
+            self.hw,
+            step,
+            cell / self.w,
+            cell % self.w,
+        )
     }
 }
 
-/// The maps of Eq. 14 for one block of pairs, flat and row-aligned.
+/// The maps of Eq. 14 for one pair, flat and row-aligned.
 struct DrivingSpaceTerms<'a> {
     basic_weight: Option<BasicWeight<'a>>,
     basic_dis: &'a [f32],

@@ -401,20 +401,66 @@ impl Conv2d {
         if out.is_empty() {
             return;
         }
+        out.par_chunks_mut(h * w)
+            .enumerate()
+            .for_each_init(Vec::new, |pad, (plane, dst)| {
+                self.depthwise_plane(plane, h, w, pad, &fill, dst)
+            });
+    }
+
+    /// [`Self::forward_depthwise_planes`] for the `Cin` planes of one image on the calling
+    /// thread, into `out` (`Cin * h * w` floats, every one written), with `pad` as the
+    /// padded-rows scratch: for a caller that is one task of a parallel loop. `fill(channel,
+    /// y, row)` as there.
+    pub fn depthwise_planes_into(
+        &self,
+        h: usize,
+        w: usize,
+        out: &mut [MaybeUninit<f32>],
+        pad: &mut Vec<f32>,
+        fill: impl Fn(usize, usize, &mut [f32]),
+    ) -> Result<()> {
+        if !self.is_same_size_depthwise() || out.len() != self.cout * h * w {
+            return Err(Error::invalid(
+                &self.name,
+                format!(
+                    "depthwise_planes_into needs a same-size depthwise convolution and {} outputs, got {}",
+                    self.cout * h * w,
+                    out.len()
+                ),
+            ));
+        }
+        for (plane, dst) in out.chunks_mut(h * w).enumerate() {
+            self.depthwise_plane(plane, h, w, pad, &fill, dst);
+        }
+        Ok(())
+    }
+
+    /// One plane of the same-size depthwise pass: its zero-padded input rows written by
+    /// `fill` into `pad` (resized and zero-bordered here), then convolved into `dst`.
+    fn depthwise_plane(
+        &self,
+        plane: usize,
+        h: usize,
+        w: usize,
+        pad: &mut Vec<f32>,
+        fill: &impl Fn(usize, usize, &mut [f32]),
+        dst: &mut [MaybeUninit<f32>],
+    ) {
         let (k, p) = (self.kh, self.padding);
         let (hp, wp) = (h + 2 * p, w + 2 * p);
-        out.par_chunks_mut(h * w).enumerate().for_each_init(
-            || vec![0.0f32; hp * wp],
-            |pad, (plane, dst)| {
-                for y in 0..h {
-                    fill(plane, y, &mut pad[(y + p) * wp + p..][..w]);
-                }
-                let ch = plane % self.cout;
-                let bias = self.bias.as_ref().map_or(0.0, |b| b[ch]);
-                let wts = &self.weight[ch * k * k..(ch + 1) * k * k];
-                convolve_plane(pad, wp, k, wts, bias, h, w, dst);
-            },
-        );
+        if pad.len() != hp * wp {
+            // The border stays zero: `fill` writes the inner rows only.
+            pad.clear();
+            pad.resize(hp * wp, 0.0);
+        }
+        for y in 0..h {
+            fill(plane, y, &mut pad[(y + p) * wp + p..][..w]);
+        }
+        let ch = plane % self.cout;
+        let bias = self.bias.as_ref().map_or(0.0, |b| b[ch]);
+        let wts = &self.weight[ch * k * k..(ch + 1) * k * k];
+        convolve_plane(pad, wp, k, wts, bias, h, w, dst);
     }
 
     /// One task per output plane: `out[n, c] = bias[c] + sum w[c, ky, kx] * x[n, c, shifted]`.

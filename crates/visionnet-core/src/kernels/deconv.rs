@@ -327,47 +327,126 @@ impl ConvTranspose2d {
         w: usize,
         relu: bool,
     ) -> Vec<f32> {
-        use super::direct::{channel_blocks, dispatch_block, run_bands, subpixel_rows, Plane};
-        let (cin, cout) = (self.cin, self.cout);
-        let blocks = channel_blocks(cout);
-        let g = Plane {
-            cin,
-            h,
-            w,
-            stride: 1,
-        };
-        let offsets = [
-            [SUBPIXEL_TAPS[0][0].0, SUBPIXEL_TAPS[0][1].0],
-            [SUBPIXEL_TAPS[1][0].0, SUBPIXEL_TAPS[1][1].0],
-        ];
+        let g = self.subpixel_plane(h, w);
         // SAFETY: each task writes output rows `2m + a`, `m` in `rows`, both parities `a`, of
         // image `img` for every channel block, so the tasks together write all
         // `n * cout * 4 * h * w` outputs, each once; the CPU has AVX-512F (checked when
-        // `packed` was built); the packed rows, the block's weights and biases are in bounds.
+        // `packed` was built).
         unsafe {
-            run_bands(
+            super::direct::run_bands(
                 x,
                 n,
                 g,
                 self.bias.as_deref(),
-                cout,
-                n * cout * 4 * h * w,
+                self.cout,
+                n * self.cout * 4 * h * w,
                 |img, rows, xs, row0, bias, dst| {
-                    for &(start, cb) in &blocks {
-                        for (a, &offs) in offsets.iter().enumerate() {
-                            let wp = packed.as_ptr().add(start * cin * 16 + a * cin * 8 * cb);
-                            let b = bias.add(start);
-                            let o = dst.add((img * cout + start) * 4 * h * w);
-                            let r = rows.clone();
-                            dispatch_block!(
-                                cb,
-                                subpixel_rows::<_>(xs, row0, g, wp, b, o, r, a, offs, relu)
-                            );
-                        }
-                    }
+                    self.subpixel_direct_rows(packed, g, img, rows, xs, row0, bias, dst, relu)
                 },
             )
         }
+    }
+
+    /// The packed-rows geometry of the direct sub-pixel kernel on `h x w` inputs.
+    #[cfg(target_arch = "x86_64")]
+    fn subpixel_plane(&self, h: usize, w: usize) -> super::direct::Plane {
+        super::direct::Plane {
+            cin: self.cin,
+            h,
+            w,
+            stride: 1,
+        }
+    }
+
+    /// Output rows `2m + a` (`m` in `rows`, both parities `a`) of image `img`, every channel
+    /// block, from the packed input rows `xs` (from row `row0`) into the output buffer `dst`.
+    ///
+    /// # Safety
+    /// As for [`super::direct::subpixel_rows`]: `packed` is this layer's direct packing,
+    /// `bias` holds `cout` values, `dst` image `img`'s outputs.
+    #[cfg(target_arch = "x86_64")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn subpixel_direct_rows(
+        &self,
+        packed: &[f32],
+        g: super::direct::Plane,
+        img: usize,
+        rows: std::ops::Range<usize>,
+        xs: *const f32,
+        row0: usize,
+        bias: *const f32,
+        dst: *mut f32,
+        relu: bool,
+    ) {
+        use super::direct::{channel_blocks, dispatch_block, subpixel_rows};
+        let (cin, cout, hw) = (self.cin, self.cout, g.h * g.w);
+        let offsets = [
+            [SUBPIXEL_TAPS[0][0].0, SUBPIXEL_TAPS[0][1].0],
+            [SUBPIXEL_TAPS[1][0].0, SUBPIXEL_TAPS[1][1].0],
+        ];
+        for (start, cb) in channel_blocks(cout) {
+            for (a, &offs) in offsets.iter().enumerate() {
+                let wp = packed.as_ptr().add(start * cin * 16 + a * cin * 8 * cb);
+                let b = bias.add(start);
+                let o = dst.add((img * cout + start) * 4 * hw);
+                let r = rows.clone();
+                dispatch_block!(
+                    cb,
+                    subpixel_rows::<_>(xs, row0, g, wp, b, o, r, a, offs, relu)
+                );
+            }
+        }
+    }
+
+    /// The layer on one image `[Cin, h, w]` (`image`, contiguous) into `out`
+    /// (`Cout * Ho * Wo` floats), on the calling thread: for a caller that is one task of a
+    /// parallel loop and keeps the result in its own (cache-resident) buffer. The same bits
+    /// as [`Self::forward_with`] on that image.
+    pub fn forward_image_into(
+        &self,
+        image: &[f32],
+        h: usize,
+        w: usize,
+        relu: bool,
+        out: &mut [f32],
+    ) -> Result<()> {
+        let (ho, wo) = self.output_size(h, w)?;
+        if image.len() != self.cin * h * w {
+            return Err(Error::shape(&self.name, &[self.cin, h, w], &[image.len()]));
+        }
+        if out.len() != self.cout * ho * wo {
+            return Err(Error::shape(
+                format!("{} output", self.name),
+                &[self.cout, ho, wo],
+                &[out.len()],
+            ));
+        }
+        #[cfg(target_arch = "x86_64")]
+        if let (Some(packed), None) = (&self.subpixel_direct, &self.subpixel_winograd) {
+            let g = self.subpixel_plane(h, w);
+            let zeros;
+            let bias = match &self.bias {
+                Some(b) => b.as_slice(),
+                None => {
+                    zeros = vec![0.0f32; self.cout];
+                    &zeros
+                }
+            };
+            let dst = out.as_mut_ptr();
+            // SAFETY: as in `forward_subpixel_direct`, for the one image (`img` 0) of `out`,
+            // every row at once.
+            unsafe {
+                super::direct::run_image(image, g, bias, dst, |img, rows, xs, row0, b, o| {
+                    self.subpixel_direct_rows(packed, g, img, rows, xs, row0, b, o, relu)
+                })
+            };
+            return Ok(());
+        }
+        let x = ArrayView4::from_shape((1, self.cin, h, w), image)
+            .map_err(|e| Error::invalid(&self.name, e.to_string()))?;
+        let y = self.forward_layer(x, relu)?;
+        out.copy_from_slice(y.as_slice().expect("built in standard layout"));
+        Ok(())
     }
 
     /// ConvTranspose(4, 2, 1) as four 2x2 convolutions, one per output parity: per task

@@ -297,16 +297,47 @@ where
         let (img, band) = (t / bands, t % bands);
         let rows = band * BAND_ROWS..((band + 1) * BAND_ROWS).min(ho);
         let image = &x[img * image_len..(img + 1) * image_len];
-        SCRATCH.with_borrow_mut(|scratch| {
-            let s = g.stride as isize;
-            let halo = rows.start as isize * s - 1..(rows.end as isize - 1) * s + 2;
-            let row0 = pack_rows(image, g, halo, scratch);
-            task(img, rows, scratch.as_ptr(), row0, bias.as_ptr(), dst.get());
-        });
+        run_rows(image, g, img, rows, bias.as_ptr(), dst.get(), &task);
     });
     // SAFETY: the caller's tasks wrote every element of the `len` outputs.
     unsafe { out.set_len(len) };
     out
+}
+
+/// [`run_bands`] for one image on the calling thread: all its rows in one call of
+/// `task(0, rows, packed, row0, bias, out)`, `out` the caller's buffer (`bias` as in
+/// [`run_bands`], `cout` values). For a caller that is itself one task of a parallel loop.
+///
+/// # Safety
+/// `task` must write only inside `out`, which must hold the image's outputs.
+#[cfg(target_arch = "x86_64")]
+pub(crate) unsafe fn run_image<F>(image: &[f32], g: Plane, bias: &[f32], out: *mut f32, task: F)
+where
+    F: Fn(usize, std::ops::Range<usize>, *const f32, usize, *const f32, *mut f32),
+{
+    run_rows(image, g, 0, 0..g.out_h(), bias.as_ptr(), out, &task);
+}
+
+/// One task of the direct kernels' plan: the input rows of output rows `rows` (a halo row
+/// each side) packed into the thread's scratch, then `task`.
+#[cfg(target_arch = "x86_64")]
+fn run_rows<F>(
+    image: &[f32],
+    g: Plane,
+    img: usize,
+    rows: std::ops::Range<usize>,
+    bias: *const f32,
+    out: *mut f32,
+    task: &F,
+) where
+    F: Fn(usize, std::ops::Range<usize>, *const f32, usize, *const f32, *mut f32),
+{
+    SCRATCH.with_borrow_mut(|scratch| {
+        let s = g.stride as isize;
+        let halo = rows.start as isize * s - 1..(rows.end as isize - 1) * s + 2;
+        let row0 = pack_rows(image, g, halo, scratch);
+        task(img, rows, scratch.as_ptr(), row0, bias, out);
+    });
 }
 
 /// Output rows `rows` of one 3x3 / padding 1 convolution at stride `g.stride` (1 or 2), for

@@ -3,6 +3,7 @@
 //! sigmoid is the caller's, since the decoder of SPEC §7 and `L_ce` read the logits.
 
 use ndarray::{concatenate, s, Array4, ArrayView4, Axis};
+use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 use crate::kernels::conv::Conv2d;
@@ -38,9 +39,12 @@ impl Decoder {
             return self.forward_block(z);
         }
         // A few images at a time: the 8x upsampled intermediates of a block stay in cache
-        // instead of going through memory (and fresh pages) for the whole batch. The blocks'
-        // logits are stacked in order (one copy, no zero fill first).
+        // instead of going through memory (and fresh pages) for the whole batch. The blocks
+        // run side by side as well as inside their layers (a block's small first layers no
+        // longer leave a thread idle), and their logits are stacked in order (one copy, no
+        // zero fill first).
         let blocks = (0..n)
+            .into_par_iter()
             .step_by(IMAGES_PER_PASS)
             .map(|start| {
                 let end = (start + IMAGES_PER_PASS).min(n);
