@@ -124,7 +124,7 @@ def main() -> None:
         conv_case("conv.k3s2p1_wide", 1, 8, 16, 40, 64, 3, 2, 1, 1, True)
         conv_case("conv.k3s2p1_wide_odd", 2, 5, 14, 21, 37, 3, 2, 1, 1, False)
         conv_case("conv.depthwise_wide", 1, 8, 8, 20, 37, 3, 1, 1, 8, True)
-        # The Winograd path (3x3, stride 1, >= 32 input channels, even size, width >= 32): a
+        # The Winograd path (3x3, stride 1, >= 8 input channels, even size, width >= 32): a
         # partial block of 16 tiles, two channel blocks, a channel chunk cut short (40 = 16 +
         # 16 + 8), and more than one band of output rows.
         conv_case("conv.winograd", 1, 40, 14, 18, 40, 3, 1, 1, 1, True)
@@ -142,6 +142,11 @@ def main() -> None:
         # rows per register, the last one partial, three images.
         conv_case("conv.winograd_w16", 2, 24, 20, 22, 16, 3, 1, 1, 1, True)
         conv_case("conv.winograd_w8", 3, 16, 13, 10, 8, 3, 1, 1, 1, False)
+        # F(4x4, 3x3) (sides multiples of 4, width >= 64; conv.winograd_64 and
+        # conv.winograd_c8 take it too): the last register of 16 tiles partial (80 = 64 +
+        # 16 columns), two bands of output rows (24 = 16 + 8), three channel chunks (40 = 16 +
+        # 16 + 8), two channel blocks, two images.
+        conv_case("conv.winograd_f4", 2, 40, 14, 24, 80, 3, 1, 1, 1, True)
 
     OUT.parent.mkdir(parents=True, exist_ok=True)
     save_file(tensors, str(OUT), metadata=meta)

@@ -50,6 +50,9 @@ pub struct Conv2d {
     /// For the direct case at stride 1 with at least [`WINOGRAD_MIN_CIN`] input channels:
     /// the weights in the Winograd domain ([`super::winograd::pack_winograd`]).
     winograd: Option<Vec<f32>>,
+    /// With `winograd`, the weights for F(4x4, 3x3) ([`super::winograd_f4::pack`]), used
+    /// on the images that form takes.
+    winograd_f4: Option<Vec<f32>>,
 }
 
 /// Narrowest image the direct 3x3 kernel takes (below, half its lanes would idle and the
@@ -115,11 +118,15 @@ impl Conv2d {
         .then(|| super::direct::pack_conv3x3(&weight, cout, cin));
         let winograd = (direct.is_some() && stride == 1 && cin >= WINOGRAD_MIN_CIN)
             .then(|| super::winograd::pack_winograd(&weight, cout, cin));
+        let winograd_f4 = winograd
+            .is_some()
+            .then(|| super::winograd_f4::pack(&weight, cout, cin));
         Ok(Conv2d {
             name: name.to_string(),
             weight,
             direct,
             winograd,
+            winograd_f4,
             bias: bias.map(|b| b.to_vec()),
             cin,
             cout,
@@ -136,6 +143,7 @@ impl Conv2d {
     /// at every image size (the Winograd path takes only images 32 or more wide, or 8 or 16).
     pub fn without_winograd(mut self) -> Self {
         self.winograd = None;
+        self.winograd_f4 = None;
         self
     }
 
@@ -227,12 +235,16 @@ impl Conv2d {
         relu: bool,
         outputs: super::winograd::Outputs,
     ) -> Option<Vec<f32>> {
-        let packed = self.winograd.as_ref()?;
+        use super::winograd::Form;
+        let (form, packed) = match &self.winograd_f4 {
+            Some(f4) if super::winograd_f4::takes(h, w) => (Form::Conv3x3F4, f4),
+            _ => (Form::Conv3x3, self.winograd.as_ref()?),
+        };
         // SAFETY: AVX-512F was checked when `packed` was built, for this layer's `cin` and
-        // `cout`; `x` is `n` contiguous `[cin, h, w]` images.
+        // `cout`, in the packing of `form`; `x` is `n` contiguous `[cin, h, w]` images.
         unsafe {
             super::winograd::forward(
-                super::winograd::Form::Conv3x3,
+                form,
                 packed,
                 self.bias.as_deref(),
                 x,

@@ -15,6 +15,7 @@ pub mod gemm;
 pub mod linear;
 pub mod pool;
 pub(crate) mod winograd;
+pub(crate) mod winograd_f4;
 
 pub use activation::{relu, sigmoid, softplus};
 pub use batchnorm::fold_batchnorm;

@@ -69,7 +69,7 @@ pub(crate) fn pack_winograd(weight: &[f32], cout: usize, cin: usize) -> Vec<f32>
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 #[inline]
-unsafe fn load_cols(row: *const f32, c0: isize, w: usize) -> __m512 {
+pub(crate) unsafe fn load_cols(row: *const f32, c0: isize, w: usize) -> __m512 {
     let mask = lane_mask(-c0, w as isize - c0);
     // Masked-off lanes are not read, so the address may lie before or past the row.
     _mm512_maskz_loadu_ps(mask, row.wrapping_offset(c0))
@@ -250,7 +250,7 @@ pub(crate) unsafe fn output_transform<const CB: usize>(
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 #[inline]
-unsafe fn running_max(d: __m512, v: __m512) -> __m512 {
+pub(crate) unsafe fn running_max(d: __m512, v: __m512) -> __m512 {
     let take = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(v, d) | _mm512_cmp_ps_mask::<_CMP_UNORD_Q>(v, v);
     _mm512_mask_blend_ps(take, d, v)
 }
@@ -643,6 +643,9 @@ pub(crate) unsafe fn subpixel_output_transform<const CB: usize>(
 pub(crate) enum Form {
     /// F(2x2, 3x3) for Conv(3, 1, 1): output `[Cout, h, w]`.
     Conv3x3,
+    /// F(4x4, 3x3) for Conv(3, 1, 1) ([`super::winograd_f4`]), on the images it
+    /// [`takes`](super::winograd_f4::takes): output `[Cout, h, w]`.
+    Conv3x3F4,
     /// F(2x2, 2x2) for the four sub-pixel convolutions of ConvTranspose(4, 2, 1): output
     /// `[Cout, 2h, 2w]`.
     Subpixel,
@@ -652,6 +655,7 @@ impl Form {
     fn components(self) -> &'static [usize] {
         match self {
             Form::Conv3x3 => &CONV_COMPONENTS,
+            Form::Conv3x3F4 => &super::winograd_f4::VMAP,
             Form::Subpixel => &SUBPIXEL_VMAP,
         }
     }
@@ -659,6 +663,7 @@ impl Form {
     fn inputs(self) -> usize {
         match self {
             Form::Conv3x3 => COMPONENTS,
+            Form::Conv3x3F4 => super::winograd_f4::COMPONENTS,
             Form::Subpixel => SUBPIXEL_INPUTS,
         }
     }
@@ -666,6 +671,7 @@ impl Form {
     fn chunk(self) -> usize {
         match self {
             Form::Conv3x3 => CHANNEL_CHUNK,
+            Form::Conv3x3F4 => super::winograd_f4::CHANNEL_CHUNK,
             Form::Subpixel => SUBPIXEL_CHANNEL_CHUNK,
         }
     }
@@ -673,8 +679,16 @@ impl Form {
     /// Output values per input value of a plane.
     fn upsampling(self) -> usize {
         match self {
-            Form::Conv3x3 => 1,
+            Form::Conv3x3 | Form::Conv3x3F4 => 1,
             Form::Subpixel => 4,
+        }
+    }
+
+    /// Input rows (and columns) per tile.
+    fn tile(self) -> usize {
+        match self {
+            Form::Conv3x3F4 => 4,
+            Form::Conv3x3 | Form::Subpixel => 2,
         }
     }
 }
@@ -727,12 +741,16 @@ pub(crate) unsafe fn forward(
     if !h.is_multiple_of(2) || !w.is_multiple_of(2) || (w < MIN_WIDTH && !narrow) {
         return None;
     }
+    if form == Form::Conv3x3F4 && !super::winograd_f4::takes(h, w) {
+        return None;
+    }
     // The images of each output, in order.
     let (max, sources): (bool, Vec<std::ops::Range<usize>>) = match outputs {
         Outputs::Each => (false, (0..n).map(|i| i..i + 1).collect()),
         Outputs::MaxInto { groups, count } => {
             let ordered = groups.windows(2).all(|g| g[0] <= g[1]);
-            if form != Form::Conv3x3 || narrow || groups.len() != n || !ordered {
+            let conv = matches!(form, Form::Conv3x3 | Form::Conv3x3F4);
+            if !conv || narrow || groups.len() != n || !ordered {
                 return None;
             }
             if groups.last().is_some_and(|&g| g >= count) {
@@ -750,6 +768,7 @@ pub(crate) unsafe fn forward(
         }
     };
     use super::direct::dispatch_block;
+    use super::winograd_f4::output_transform as output_transform_f4;
     use super::SharedMut;
     use rayon::prelude::*;
     thread_local! {
@@ -760,7 +779,8 @@ pub(crate) unsafe fn forward(
     let blocks = channel_blocks(cout);
     let vmap = form.components();
     let (products, chunk) = (vmap.len(), form.chunk());
-    let tiles_w = w / 2;
+    let tile = form.tile();
+    let tiles_w = w / tile;
     let image_len = cin * h * w;
     let plane = form.upsampling() * h * w;
     let zeros = vec![0.0f32; cout];
@@ -776,7 +796,7 @@ pub(crate) unsafe fn forward(
     let dst = SharedMut(out.as_mut_ptr());
     (0..sources.len() * bands).into_par_iter().for_each(|t| {
         let (target, band) = (t / bands, t % bands);
-        let tile_rows = band * BAND_ROWS / 2..((band + 1) * BAND_ROWS).min(h) / 2;
+        let tile_rows = band * BAND_ROWS / tile..((band + 1) * BAND_ROWS).min(h) / tile;
         // Registers of 16 tiles of the band: `(tile row, first tile, tiles)` along each tile
         // row, or, narrow, each over `32 / w` tile rows from the first.
         let registers: Vec<(usize, usize, usize)> = if narrow {
@@ -811,6 +831,9 @@ pub(crate) unsafe fn forward(
                                     _ => narrow_input_transform::<16>(xs, h, ty, chans, vs),
                                 },
                                 Form::Conv3x3 => input_transform(xs, h, w, ty, tx0, chans, vs),
+                                Form::Conv3x3F4 => super::winograd_f4::input_transform(
+                                    xs, h, w, ty, tx0, chans, vs,
+                                ),
                                 Form::Subpixel => {
                                     subpixel_input_transform(xs, h, w, ty, tx0, chans, vs)
                                 }
@@ -841,6 +864,12 @@ pub(crate) unsafe fn forward(
                                 Form::Conv3x3 => dispatch_block!(
                                     cb,
                                     output_transform::<_>(
+                                        mb, b, o, h, w, ty, tx0, tiles, relu, max
+                                    )
+                                ),
+                                Form::Conv3x3F4 => dispatch_block!(
+                                    cb,
+                                    output_transform_f4::<_>(
                                         mb, b, o, h, w, ty, tx0, tiles, relu, max
                                     )
                                 ),

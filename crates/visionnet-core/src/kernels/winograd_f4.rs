@@ -1,0 +1,359 @@
+//! Winograd F(4x4, 3x3) for the 3x3, stride-1, padding-1 convolutions at full resolution
+//! (the decoders' last layer, Conv 64 -> T, and `C_p` of Eq. 16), on images whose sides are
+//! multiples of 4 and at least [`MIN_WIDTH`] wide.
+//!
+//! Per 4x4 output tile, the 6x6 input patch `d` and the kernel `g` go to the transform
+//! domain, `V = Bᵀ d B` and `U = G g Gᵀ` (packed once at load), are multiplied component by
+//! component and summed over input channels (36 small GEMMs, the multiply of
+//! [`super::winograd::accumulate`]), and come back as `Y = Aᵀ M A`: 36 multiply-adds per
+//! 16 outputs and channel pair, against 64 for F(2x2, 3x3) and 144 direct.
+//!
+//! The interpolation points are `0, 1, -1, 2, -1/2` (and infinity) rather than the common
+//! `0, ±1, ±2`: the transforms' entries stay small (at most 2.5 in `Bᵀ`, 8 in `Aᵀ`), and the
+//! rounding error on the kernel fixtures is 3e-6 against 8e-6 for `±2` (float32 simulation
+//! against float64 direct sums; F(2x2, 3x3): 5e-7). `U` is computed in f64 and rounded once.
+//!
+//! Vectorised over 16 tiles of a tile row (64 output columns): the six input columns
+//! `4 tx - 1 ..= 4 tx + 4` of the 16 tiles come from four loads split twice by parity and
+//! two lane shifts.
+
+#[cfg(target_arch = "x86_64")]
+use std::arch::x86_64::*;
+
+use super::direct::channel_blocks;
+#[cfg(target_arch = "x86_64")]
+use super::direct::{interleave, lane_mask, split_parity};
+
+/// Transform components per tile (`6 x 6`).
+pub(crate) const COMPONENTS: usize = 36;
+
+/// Component `e` of `U` and `M` takes component `e` of `V`.
+pub(crate) const VMAP: [usize; COMPONENTS] = {
+    let mut v = [0; COMPONENTS];
+    let mut e = 0;
+    while e < COMPONENTS {
+        v[e] = e;
+        e += 1;
+    }
+    v
+};
+
+/// Input channels transformed and multiplied at a time (their `V` is 36 KiB).
+pub(crate) const CHANNEL_CHUNK: usize = 16;
+
+/// Narrowest image (a multiple of 4) the form takes: 16 tiles of 4 columns per register.
+pub(crate) const MIN_WIDTH: usize = 64;
+
+/// Whether the form takes an `h x w` image.
+pub(crate) fn takes(h: usize, w: usize) -> bool {
+    h.is_multiple_of(4) && w.is_multiple_of(4) && w >= MIN_WIDTH
+}
+
+/// `G` for the points `0, 1, -1, 2, -1/2, ∞`: row `j < 5` is `p_j^k / Π_{l≠j} (p_j - p_l)`.
+const G: [[f64; 3]; 6] = [
+    [1.0, 0.0, 0.0],
+    [-1.0 / 3.0, -1.0 / 3.0, -1.0 / 3.0],
+    [1.0 / 3.0, -1.0 / 3.0, 1.0 / 3.0],
+    [1.0 / 15.0, 2.0 / 15.0, 4.0 / 15.0],
+    [-16.0 / 15.0, 8.0 / 15.0, -4.0 / 15.0],
+    [0.0, 0.0, 1.0],
+];
+
+/// `Bᵀ` of the same points (`Aᵀ (G g ⊙ Bᵀ d) = g ⋆ d` for 6 inputs, 3 taps, 4 outputs);
+/// [`times_bt`] writes it out.
+#[cfg_attr(not(test), allow(dead_code))]
+const BT: [[f32; 6]; 6] = [
+    [1.0, 1.5, -2.0, -1.5, 1.0, 0.0],
+    [0.0, -1.0, -2.5, -0.5, 1.0, 0.0],
+    [0.0, 1.0, 0.5, -2.5, 1.0, 0.0],
+    [0.0, -0.5, -1.0, 0.5, 1.0, 0.0],
+    [0.0, 2.0, -1.0, -2.0, 1.0, 0.0],
+    [0.0, 1.0, 1.5, -2.0, -1.5, 1.0],
+];
+
+/// `Aᵀ`: row `i` is `p_j^i` (and 1 at infinity for the last row); [`times_at`] writes it
+/// out.
+#[cfg_attr(not(test), allow(dead_code))]
+const AT: [[f32; 6]; 4] = [
+    [1.0, 1.0, 1.0, 1.0, 1.0, 0.0],
+    [0.0, 1.0, -1.0, 2.0, -0.5, 0.0],
+    [0.0, 1.0, 1.0, 4.0, 0.25, 0.0],
+    [0.0, 1.0, -1.0, 8.0, -0.125, 1.0],
+];
+
+/// Packs `U = G g Gᵀ` of a weight `[Cout, Cin, 3, 3]` as `[block][component][Cin][len]`;
+/// block `(start, len)` of [`channel_blocks`] begins at `start * Cin * 36`.
+pub(crate) fn pack(weight: &[f32], cout: usize, cin: usize) -> Vec<f32> {
+    let mut packed = vec![0.0f32; cout * cin * COMPONENTS];
+    for (start, len) in channel_blocks(cout) {
+        let base = start * cin * COMPONENTS;
+        for c in 0..len {
+            for ci in 0..cin {
+                let k = &weight[((start + c) * cin + ci) * 9..][..9];
+                for i in 0..6 {
+                    for j in 0..6 {
+                        let mut u = 0.0f64;
+                        for a in 0..3 {
+                            for b in 0..3 {
+                                u += G[i][a] * f64::from(k[a * 3 + b]) * G[j][b];
+                            }
+                        }
+                        packed[base + ((i * 6 + j) * cin + ci) * len + c] = u as f32;
+                    }
+                }
+            }
+        }
+    }
+    packed
+}
+
+/// `Bᵀ d` of one 6-vector, written out (18 operations; the rows of [`BT`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn times_bt([d0, d1, d2, d3, d4, d5]: [__m512; 6]) -> [__m512; 6] {
+    let set = _mm512_set1_ps;
+    let a = _mm512_sub_ps(d1, d3);
+    let e = _mm512_sub_ps(d4, d2);
+    [
+        // d0 + 1.5 d1 - 2 d2 - 1.5 d3 + d4
+        _mm512_fmadd_ps(
+            set(1.5),
+            a,
+            _mm512_fmadd_ps(set(-2.0), d2, _mm512_add_ps(d0, d4)),
+        ),
+        // -d1 - 2.5 d2 - 0.5 d3 + d4
+        _mm512_fmadd_ps(
+            set(-2.5),
+            d2,
+            _mm512_fmadd_ps(set(-0.5), d3, _mm512_sub_ps(d4, d1)),
+        ),
+        // d1 + 0.5 d2 - 2.5 d3 + d4
+        _mm512_fmadd_ps(
+            set(0.5),
+            d2,
+            _mm512_fmadd_ps(set(-2.5), d3, _mm512_add_ps(d4, d1)),
+        ),
+        // -0.5 d1 - d2 + 0.5 d3 + d4
+        _mm512_fnmadd_ps(set(0.5), a, e),
+        // 2 d1 - d2 - 2 d3 + d4
+        _mm512_fmadd_ps(set(2.0), a, e),
+        // d1 + 1.5 d2 - 2 d3 - 1.5 d4 + d5
+        _mm512_fnmadd_ps(
+            set(1.5),
+            e,
+            _mm512_fmadd_ps(set(-2.0), d3, _mm512_add_ps(d1, d5)),
+        ),
+    ]
+}
+
+/// `Aᵀ m` of one 6-vector, written out (12 operations; the rows of [`AT`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn times_at([m0, m1, m2, m3, m4, m5]: [__m512; 6]) -> [__m512; 4] {
+    let set = _mm512_set1_ps;
+    let s = _mm512_add_ps(m1, m2);
+    let d = _mm512_sub_ps(m1, m2);
+    [
+        // m0 + m1 + m2 + m3 + m4
+        _mm512_add_ps(_mm512_add_ps(m0, s), _mm512_add_ps(m3, m4)),
+        // m1 - m2 + 2 m3 - 0.5 m4
+        _mm512_fmadd_ps(set(2.0), m3, _mm512_fmadd_ps(set(-0.5), m4, d)),
+        // m1 + m2 + 4 m3 + 0.25 m4
+        _mm512_fmadd_ps(set(4.0), m3, _mm512_fmadd_ps(set(0.25), m4, s)),
+        // m1 - m2 + 8 m3 - 0.125 m4 + m5
+        _mm512_fmadd_ps(
+            set(8.0),
+            m3,
+            _mm512_fmadd_ps(set(-0.125), m4, _mm512_add_ps(d, m5)),
+        ),
+    ]
+}
+
+/// The six input columns `4 tx - 1 ..= 4 tx + 4` of the 16 tiles `tx` from `c / 4` (`c` a
+/// multiple of 4) of one input row, zero outside `0..w`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn tile_columns(row: *const f32, c: isize, w: usize) -> [__m512; 6] {
+    use super::winograd::load_cols;
+    let (e01, o01) = split_parity(load_cols(row, c, w), load_cols(row, c + 16, w));
+    let (e23, o23) = split_parity(load_cols(row, c + 32, w), load_cols(row, c + 48, w));
+    // x[4 tx], x[4 tx + 2]; x[4 tx + 1], x[4 tx + 3].
+    let (x0, x2) = split_parity(e01, e23);
+    let (x1, x3) = split_parity(o01, o23);
+    // x[4 tx - 1]: x3 one lane up, x[c - 1] into lane 0; x[4 tx + 4]: x0 one lane down,
+    // x[c + 64] into lane 15.
+    let before = _mm512_castps_si512(load_cols(row, c - 16, w));
+    let after = _mm512_castps_si512(load_cols(row, c + 64, w));
+    let left = _mm512_alignr_epi32::<15>(_mm512_castps_si512(x3), before);
+    let right = _mm512_alignr_epi32::<1>(after, _mm512_castps_si512(x0));
+    [
+        _mm512_castsi512_ps(left),
+        x0,
+        x1,
+        x2,
+        x3,
+        _mm512_castsi512_ps(right),
+    ]
+}
+
+/// `V = Bᵀ d B` of the 16 tiles `tx0..tx0 + 16` of tile row `ty`, input channels
+/// `channels`, into `v` as `[component][k][16]` (`k = channels.len()`); `x` is one image
+/// `[Cin, h, w]`.
+///
+/// # Safety
+/// AVX-512F must be available; `x` must hold `cin * h * w` floats and `v` `36 * k * 16`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::needless_range_loop)]
+pub(crate) unsafe fn input_transform(
+    x: *const f32,
+    h: usize,
+    w: usize,
+    ty: usize,
+    tx0: usize,
+    channels: std::ops::Range<usize>,
+    v: *mut f32,
+) {
+    let zero = _mm512_setzero_ps();
+    let k = channels.len();
+    let c = 4 * tx0 as isize;
+    for (kc, ci) in channels.enumerate() {
+        // t[r][j] = (d[r] B)[j], d[r] = input row 4 ty - 1 + r at the six columns.
+        let mut t = [[zero; 6]; 6];
+        for (r, tr) in t.iter_mut().enumerate() {
+            let iy = (4 * ty + r) as isize - 1;
+            if iy < 0 || iy >= h as isize {
+                continue;
+            }
+            *tr = times_bt(tile_columns(x.add((ci * h + iy as usize) * w), c, w));
+        }
+        for j in 0..6 {
+            let col = times_bt([t[0][j], t[1][j], t[2][j], t[3][j], t[4][j], t[5][j]]);
+            for (i, &val) in col.iter().enumerate() {
+                _mm512_storeu_ps(v.add(((i * 6 + j) * k + kc) * 16), val);
+            }
+        }
+    }
+}
+
+/// `Y = Aᵀ M A + bias` (and a ReLU when `relu`) for the channel block of width `CB`, from
+/// its `m` ([`super::winograd::accumulate`], `[component][CB][16]`), stored as output rows
+/// `4 ty ..= 4 ty + 3`, columns `4 tx0 ..` of the block's planes (`out`, planes `h * w`
+/// apart); `tiles` of the 16 are inside the image. With `max`, each output becomes the
+/// running max of its present value and `Y`.
+///
+/// # Safety
+/// AVX-512F must be available; `bias` holds the block's `CB` biases; the output rows must be
+/// inside the planes (initialised, with `max`) and written by no other thread.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
+pub(crate) unsafe fn output_transform<const CB: usize>(
+    m: *const f32,
+    bias: *const f32,
+    out: *mut f32,
+    h: usize,
+    w: usize,
+    ty: usize,
+    tx0: usize,
+    tiles: usize,
+    relu: bool,
+    max: bool,
+) {
+    let zero = _mm512_setzero_ps();
+    let valid = 4 * tiles as isize;
+    let masks: [u16; 4] = std::array::from_fn(|q| lane_mask(0, valid - 16 * q as isize));
+    for c in 0..CB {
+        let at = |i: usize, j: usize| _mm512_loadu_ps(m.add(((i * 6 + j) * CB + c) * 16));
+        // s[q][i] = Σ_j M[i][j] A[j][q]; Y[p][q] = Σ_i Aᵀ[p][i] s[q][i].
+        let mut s = [[zero; 6]; 4];
+        for i in 0..6 {
+            let row = times_at([at(i, 0), at(i, 1), at(i, 2), at(i, 3), at(i, 4), at(i, 5)]);
+            for q in 0..4 {
+                s[q][i] = row[q];
+            }
+        }
+        let b = _mm512_set1_ps(*bias.add(c));
+        let cols: [[__m512; 4]; 4] = std::array::from_fn(|q| times_at(s[q]));
+        for p in 0..4 {
+            let y: [__m512; 4] = std::array::from_fn(|q| {
+                let val = _mm512_add_ps(cols[q][p], b);
+                if relu {
+                    _mm512_max_ps(val, zero)
+                } else {
+                    val
+                }
+            });
+            // Columns 4 tx + q: the even ones (q = 0, 2) and the odd ones (1, 3)
+            // interleaved, then the two interleaved: one row of 4 x 16 outputs.
+            let (even_lo, even_hi) = interleave(y[0], y[2]);
+            let (odd_lo, odd_hi) = interleave(y[1], y[3]);
+            let (r0, r1) = interleave(even_lo, odd_lo);
+            let (r2, r3) = interleave(even_hi, odd_hi);
+            let dst = out.add(c * h * w + (4 * ty + p) * w + 4 * tx0);
+            for (q, val) in [r0, r1, r2, r3].into_iter().enumerate() {
+                let (at, mask) = (dst.wrapping_add(16 * q), masks[q]);
+                let val = if max {
+                    super::winograd::running_max(_mm512_maskz_loadu_ps(mask, at), val)
+                } else {
+                    val
+                };
+                _mm512_mask_storeu_ps(at, mask, val);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `Aᵀ ((G g) ⊙ (Bᵀ d)) = g ⋆ d` for every basis `d` and `g`: the three matrices are one
+    /// algorithm (checked in f64).
+    #[test]
+    fn the_transforms_compute_the_correlation() {
+        for s in 0..6 {
+            for k in 0..3 {
+                for o in 0..4 {
+                    let got: f64 = (0..6)
+                        .map(|i| f64::from(AT[o][i]) * G[i][k] * f64::from(BT[i][s]))
+                        .sum();
+                    let want = if s == o + k { 1.0 } else { 0.0 };
+                    assert!((got - want).abs() < 1e-12, "s {s} k {k} o {o}: {got}");
+                }
+            }
+        }
+    }
+
+    /// The written-out transforms are the matrices: column `j` of [`BT`] and [`AT`] is the
+    /// transform of the unit vector `e_j`.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn the_written_out_transforms_are_the_matrices() {
+        if !crate::kernels::has_avx512() {
+            eprintln!("skipped: no AVX-512 on this CPU");
+            return;
+        }
+        let lanes = |v: __m512| {
+            let mut out = [0.0f32; 16];
+            // SAFETY: `out` holds 16 floats.
+            unsafe { _mm512_storeu_ps(out.as_mut_ptr(), v) };
+            out[0]
+        };
+        for j in 0..6 {
+            // SAFETY: the CPU has AVX-512F (checked above).
+            let unit: [__m512; 6] =
+                std::array::from_fn(|i| unsafe { _mm512_set1_ps(if i == j { 1.0 } else { 0.0 }) });
+            let (bt, at) = unsafe { (times_bt(unit), times_at(unit)) };
+            for i in 0..6 {
+                assert_eq!(lanes(bt[i]), BT[i][j], "Bᵀ[{i}][{j}]");
+            }
+            for i in 0..4 {
+                assert_eq!(lanes(at[i]), AT[i][j], "Aᵀ[{i}][{j}]");
+            }
+        }
+    }
+}
