@@ -308,6 +308,7 @@ pub(crate) unsafe fn output_transform<const CB: usize>(
 }
 
 #[cfg(test)]
+#[allow(clippy::needless_range_loop)]
 mod tests {
     use super::*;
 
