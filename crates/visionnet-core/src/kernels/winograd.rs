@@ -12,6 +12,8 @@
 //! - F(2x2, 2x2) for each of the four sub-pixel convolutions of ConvTranspose(4, 2, 1) (the
 //!   decoders' ConvT 32 -> 64): 36 multiply-adds per 2x2 input tile and channel pair instead
 //!   of 64, the four parities sharing one input transform (see the section below).
+//! - F(4x4, 3x3) ([`super::winograd_f4`]) in place of F(2x2, 3x3) on images whose sides are
+//!   multiples of 4 and at least 64 wide; this module's driver and multiply run it.
 //!
 //! (Lavin and Gray, "Fast Algorithms for Convolutional Neural Networks", 2016.) The
 //! transforms only add and subtract; `U` is computed in f64 and rounded once. Results differ

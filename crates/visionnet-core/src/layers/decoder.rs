@@ -12,8 +12,10 @@ use crate::layers::{conv, deconv4x2, ConvSpec};
 use crate::weights::Vars;
 
 /// Images per pass through the four layers; each image is computed on its own, so the result
-/// does not depend on it.
-const IMAGES_PER_PASS: usize = 4;
+/// does not depend on it. One image a pass keeps its upsampled intermediates in L2 (1 MiB at
+/// `compact`) and gives two threads the most passes to share: against two and four images,
+/// the same time at one thread and 3-10% less at two (docs/DESIGN.md, *The dense layers*).
+const IMAGES_PER_PASS: usize = 1;
 
 pub struct Decoder {
     deconvs: [ConvTranspose2d; 3],
