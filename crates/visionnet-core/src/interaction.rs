@@ -374,15 +374,11 @@ impl DrivingSpaceTerms<'_> {
         /// The `N` cells from flat offset `at`. Where a raster block is all zero the term is
         /// known without reading it: `σ(K_b) · 0 = 0`, and `max(0, 1e-6)^e = exp(e ln 1e-6)`
         /// (the same arithmetic as the general case, with `ln` of the floor computed once).
-        /// `N` is a constant, so each loop is one register wide, without a remainder; `WIDE`
-        /// (inside [`wide`], AVX-512) takes the noise term of a 16-cell block through
-        /// [`noise_term_lanes`], the same bits.
+        /// `N` is a constant, so each loop is one register wide, without a remainder. With
+        /// AVX-512, [`wide`] takes the whole blocks instead (the same bits), this the cells
+        /// past them.
         #[inline(always)]
-        fn block<const N: usize, const WIDE: bool>(
-            t: &DrivingSpaceTerms,
-            at: usize,
-            d: &mut [f32; N],
-        ) {
+        fn block<const N: usize>(t: &DrivingSpaceTerms, at: usize, d: &mut [f32; N]) {
             let cells = at..at + N;
             let take = |a: &'_ [f32]| -> [f32; N] {
                 a[cells.clone()].try_into().expect("a block of N cells")
@@ -407,16 +403,7 @@ impl DrivingSpaceTerms<'_> {
             if let (Some(kn), Some(cn)) = (t.noise_weight, t.noise_exponent) {
                 let (kn, cn, noise_dis) = (take(kn), take(cn), take(t.noise_dis));
                 note_nonfinite(&noise_dis);
-                let floor_only = all_zero(&noise_dis);
-                #[cfg(target_arch = "x86_64")]
-                if WIDE && N == LANES {
-                    let dn = (!floor_only).then_some(noise_dis.as_ptr());
-                    // SAFETY: `WIDE` is set only inside `wide`, on a CPU with AVX-512; the
-                    // four arrays hold N = 16 floats.
-                    unsafe { noise_term_lanes(kn.as_ptr(), cn.as_ptr(), dn, d.as_mut_ptr()) };
-                    return;
-                }
-                if floor_only {
+                if all_zero(&noise_dis) {
                     let ln_floor = ln(DN_FLOOR);
                     for i in 0..N {
                         d[i] += sigmoid1(kn[i]) * exp(softplus1(cn[i]) * ln_floor);
@@ -430,33 +417,93 @@ impl DrivingSpaceTerms<'_> {
             }
         }
         #[inline(always)]
-        fn body<const WIDE: bool>(t: &DrivingSpaceTerms, start: usize, dst: &mut [f32]) {
+        fn body(t: &DrivingSpaceTerms, start: usize, dst: &mut [f32]) {
             // Blocks of 16 lanes, then the cells past the last whole block one by one.
             let (blocks, rest) = dst.as_chunks_mut::<LANES>();
             let tail = start + blocks.len() * LANES;
             for (i, d) in blocks.iter_mut().enumerate() {
-                block::<LANES, WIDE>(t, start + i * LANES, d);
+                block::<LANES>(t, start + i * LANES, d);
             }
             for (j, d) in rest.iter_mut().enumerate() {
-                block::<1, WIDE>(t, tail + j, std::array::from_mut(d));
+                block::<1>(t, tail + j, std::array::from_mut(d));
             }
         }
         #[cfg(target_arch = "x86_64")]
         {
+            /// [`body`] with the whole blocks in registers: each block's values are loaded
+            /// from the maps once, with no copies of them on the stack, and its result stored
+            /// once; the same operations in the same order (the B-DIS term into lanes, then
+            /// the noise term added), so the same bits.
             #[target_feature(enable = "avx512f,avx512dq,avx512vl,fma")]
             unsafe fn wide(t: &DrivingSpaceTerms, start: usize, dst: &mut [f32]) {
-                body::<true>(t, start, dst)
+                use std::arch::x86_64::*;
+                let (blocks, rest) = dst.as_chunks_mut::<LANES>();
+                let end = start + blocks.len() * LANES;
+                let basic = t
+                    .basic_weight
+                    .as_ref()
+                    .map(|kb| (kb, &t.basic_dis[start..end]));
+                let noise = match (t.noise_weight, t.noise_exponent) {
+                    (Some(kn), Some(cn)) => {
+                        Some((&kn[start..end], &cn[start..end], &t.noise_dis[start..end]))
+                    }
+                    _ => None,
+                };
+                let magnitude = _mm512_set1_epi32(0x7fff_ffff);
+                let exponent = _mm512_set1_epi32(0x7f80_0000);
+                // Lanes whose value has an all-ones exponent (NaN or infinity).
+                let nonfinite =
+                    |v: __m512i| _mm512_cmpeq_epi32_mask(_mm512_and_si512(v, exponent), exponent);
+                let mut seen: u16 = 0;
+                for (i, d) in blocks.iter_mut().enumerate() {
+                    let at = i * LANES;
+                    let mut acc = _mm512_setzero_ps();
+                    if let Some((kb, db)) = basic {
+                        let b = _mm512_loadu_si512(db.as_ptr().add(at).cast());
+                        seen |= nonfinite(b);
+                        let nonzero = _mm512_test_epi32_mask(b, magnitude);
+                        if nonzero != 0 {
+                            let mut lanes = [0.0f32; LANES];
+                            for (l, v) in lanes.iter_mut().enumerate() {
+                                let bl = db[at + l];
+                                if bl != 0.0 {
+                                    *v = sigmoid1(kb.at(start + at + l)) * bl;
+                                }
+                            }
+                            acc = _mm512_loadu_ps(lanes.as_ptr());
+                        }
+                    }
+                    if let Some((kn, cn, dn)) = noise {
+                        let dn = dn.as_ptr().add(at);
+                        let raw = _mm512_loadu_si512(dn.cast());
+                        seen |= nonfinite(raw);
+                        let floor_only = _mm512_test_epi32_mask(raw, magnitude) == 0;
+                        let term = noise_term_lanes(
+                            kn.as_ptr().add(at),
+                            cn.as_ptr().add(at),
+                            (!floor_only).then_some(dn),
+                        );
+                        acc = _mm512_add_ps(acc, term);
+                    }
+                    _mm512_storeu_ps(d.as_mut_ptr(), acc);
+                }
+                if seen != 0 {
+                    t.nonfinite.store(true, Ordering::Relaxed);
+                }
+                for (j, d) in rest.iter_mut().enumerate() {
+                    block::<1>(t, end + j, std::array::from_mut(d));
+                }
             }
             if crate::kernels::has_avx512() {
                 // SAFETY: the CPU has the features `wide` was compiled for.
                 return unsafe { wide(self, start, dst) };
             }
         }
-        body::<false>(self, start, dst)
+        body(self, start, dst)
     }
 }
 
-/// `d += σ(K'_n) max(DN, 1e-6)^softplus(C_n)` on 16 cells, with `DN` all zero when `dn` is
+/// `σ(K'_n) max(DN, 1e-6)^softplus(C_n)` on 16 cells, with `DN` all zero when `dn` is
 /// `None`: the scalar formula of [`DrivingSpaceTerms::eval`] through the 16-lane copies of
 /// its functions ([`crate::kernels::activation::lanes`]), so the same bits.
 ///
@@ -465,7 +512,11 @@ impl DrivingSpaceTerms<'_> {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 #[inline]
-unsafe fn noise_term_lanes(kn: *const f32, cn: *const f32, dn: Option<*const f32>, d: *mut f32) {
+unsafe fn noise_term_lanes(
+    kn: *const f32,
+    cn: *const f32,
+    dn: Option<*const f32>,
+) -> std::arch::x86_64::__m512 {
     use crate::kernels::activation::lanes;
     use std::arch::x86_64::*;
     let ln_dn = match dn {
@@ -473,8 +524,7 @@ unsafe fn noise_term_lanes(kn: *const f32, cn: *const f32, dn: Option<*const f32
         Some(dn) => lanes::ln(_mm512_max_ps(_mm512_loadu_ps(dn), _mm512_set1_ps(DN_FLOOR))),
     };
     let power = lanes::exp(_mm512_mul_ps(lanes::softplus(_mm512_loadu_ps(cn)), ln_dn));
-    let term = _mm512_mul_ps(lanes::sigmoid(_mm512_loadu_ps(kn)), power);
-    _mm512_storeu_ps(d, _mm512_add_ps(_mm512_loadu_ps(d), term));
+    _mm512_mul_ps(lanes::sigmoid(_mm512_loadu_ps(kn)), power)
 }
 
 /// Rows `idx` of a `[P, C, H, W]` array, as `[idx.len(), C, H, W]`.
