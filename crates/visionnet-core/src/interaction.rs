@@ -257,7 +257,7 @@ impl InteractionNetwork {
             return Ok(Array4::zeros((0, shape[1], shape[2], shape[3])));
         }
         let views: Vec<_> = maps.iter().map(|m| m.view()).collect();
-        ndarray::concatenate(Axis(0), &views).map_err(|e| Error::invalid("fusion", e.to_string()))
+        crate::layers::concat4("fusion", 0, &views)
     }
 
     /// Eq. 14-16 for the pairs `pairs` (whole targets): the first target's index and the

@@ -6,7 +6,7 @@
 //! Synthesis (Eq. 21): logits `= Decode_p(z)`, `Ô = σ(logits)`, `[N, T, H, W]`.
 //! Without an interaction network (the paper's Baseline), `z = Encode_p(O_i)`.
 
-use ndarray::{concatenate, Array4, ArrayView4, Axis, Zip};
+use ndarray::{Array4, ArrayView4, Zip};
 
 use crate::config::Config;
 use crate::error::{Error, Result};
@@ -100,8 +100,7 @@ impl PredictionNetwork {
             (Some(encode_c), Some((gdas, mask))) => {
                 let filtered = Zip::from(&mask).and(&gdas).map_collect(|&m, &d| m * d);
                 let z_c = crate::stage!("prediction.encode_c", encode_c.forward(filtered.view()))?;
-                concatenate(Axis(1), &[z_p.view(), z_c.view()])
-                    .map_err(|e| Error::invalid("z", e.to_string()))?
+                crate::layers::concat4("z", 1, &[z_p.view(), z_c.view()])?
             }
             (None, None) => z_p,
             _ => {

@@ -2,10 +2,10 @@
 //! ConvT(4, 2, w2), ReLU, Conv(3, 1, T). `[N, Cin, H/8, W/8]` → logits `[N, T, H, W]`; the
 //! sigmoid is the caller's, since the decoder of SPEC §7 and `L_ce` read the logits.
 
-use ndarray::{concatenate, s, Array4, ArrayView4, Axis};
+use ndarray::{s, Array4, ArrayView4};
 use rayon::prelude::*;
 
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::kernels::conv::Conv2d;
 use crate::kernels::deconv::ConvTranspose2d;
 use crate::layers::{conv, deconv4x2, ConvSpec};
@@ -54,7 +54,7 @@ impl Decoder {
             })
             .collect::<Result<Vec<_>>>()?;
         let views: Vec<_> = blocks.iter().map(|b| b.view()).collect();
-        concatenate(Axis(0), &views).map_err(|e| Error::invalid("decoder", e.to_string()))
+        crate::layers::concat4("decoder", 0, &views)
     }
 
     fn forward_block(&self, z: ArrayView4<f32>) -> Result<Array4<f32>> {
