@@ -110,6 +110,17 @@ impl InteractionNetwork {
         noise_dis: ArrayView4<f32>,
         nonfinite: &AtomicBool,
     ) -> Result<Array4<f32>> {
+        if features.shape()[0] != basic_dis.shape()[0] || noise_dis.dim() != basic_dis.dim() {
+            return Err(Error::invalid(
+                "driving_spaces",
+                format!(
+                    "features {:?}, basic_dis {:?} and noise_dis {:?} must hold the same pairs",
+                    features.shape(),
+                    basic_dis.shape(),
+                    noise_dis.shape()
+                ),
+            ));
+        }
         // K_b is needed only where the B-DIS is nonzero (`σ(K_b) · 0 = 0`): its last layer
         // runs per such cell inside Eq. 14's pass, on the K-net's hidden maps.
         let basic_hidden = self

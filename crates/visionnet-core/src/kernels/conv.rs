@@ -449,7 +449,8 @@ impl Conv2d {
     }
 
     /// One plane of the same-size depthwise pass: its zero-padded input rows written by
-    /// `fill` into `pad` (resized and zero-bordered here), then convolved into `dst`.
+    /// `fill` into `pad` (sized and its border zeroed here, whatever it held), then
+    /// convolved into `dst`.
     fn depthwise_plane(
         &self,
         plane: usize,
@@ -461,10 +462,14 @@ impl Conv2d {
     ) {
         let (k, p) = (self.kh, self.padding);
         let (hp, wp) = (h + 2 * p, w + 2 * p);
-        if pad.len() != hp * wp {
-            // The border stays zero: `fill` writes the inner rows only.
-            pad.clear();
-            pad.resize(hp * wp, 0.0);
+        pad.resize(hp * wp, 0.0);
+        // The border: `p` rows above and below, `p` columns either side (`fill` writes the
+        // inner cells only).
+        pad[..p * wp].fill(0.0);
+        pad[(h + p) * wp..].fill(0.0);
+        for y in p..h + p {
+            pad[y * wp..y * wp + p].fill(0.0);
+            pad[y * wp + p + w..(y + 1) * wp].fill(0.0);
         }
         for y in 0..h {
             fill(plane, y, &mut pad[(y + p) * wp + p..][..w]);
