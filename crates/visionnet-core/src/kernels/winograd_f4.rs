@@ -10,8 +10,9 @@
 //!
 //! The interpolation points are `0, 1, -1, 2, -1/2` (and infinity) rather than the common
 //! `0, ±1, ±2`: the transforms' entries stay small (at most 2.5 in `Bᵀ`, 8 in `Aᵀ`), and the
-//! rounding error on the kernel fixtures is 3e-6 against 8e-6 for `±2` (float32 simulation
-//! against float64 direct sums; F(2x2, 3x3): 5e-7). `U` is computed in f64 and rounded once.
+//! rounding error on the kernel fixtures is 3.0-3.8e-6 against 6.8-7.6e-6 for `±2` (float32
+//! simulation against float64 sums; on the trained `conv_out`, 1.9e-6 against 5.4e-6, and
+//! 4.5e-7 for F(2x2, 3x3)). `U` is computed in f64 and rounded once.
 //!
 //! Vectorised over 16 tiles of a tile row (64 output columns): the six input columns
 //! `4 tx - 1 ..= 4 tx + 4` of the 16 tiles come from four loads split twice by parity and
