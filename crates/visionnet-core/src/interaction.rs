@@ -143,13 +143,12 @@ impl InteractionNetwork {
         let pair_len = t_obs * h * w;
         let basic_dis = basic_dis.as_slice().unwrap_or(&[]);
         let noise_dis = noise_dis.as_slice().unwrap_or(&[]);
-        let basic_hidden = contiguous(basic_hidden.as_ref())?.zip(basic_hidden.as_ref());
-        let noise_hidden = match &noise {
-            Some((_, kn, _, cn)) => Some((
-                contiguous(Some(kn))?.unwrap_or(&[]),
-                contiguous(Some(cn))?.unwrap_or(&[]),
-                kn.dim(),
-            )),
+        let basic = match (&self.basic_weight, &basic_hidden) {
+            (Some(k_b), Some(hidden)) => Some((k_b, Hidden::of(hidden)?)),
+            _ => None,
+        };
+        let noise = match &noise {
+            Some((k_n, kn, c_n, cn)) => Some([(*k_n, Hidden::of(kn)?), (*c_n, Hidden::of(cn)?)]),
             None => None,
         };
         // Eq. 14's maps are made row by row inside the depthwise pass of `h`: `Dr` before
@@ -162,43 +161,29 @@ impl InteractionNetwork {
                     .par_chunks_mut(pair_len)
                     .enumerate()
                     .try_for_each_init(
-                        || (Vec::new(), Vec::new(), Vec::new()),
-                        |(kn, cn, pad), (p, dst)| -> Result<()> {
-                            let noise_maps = match (&noise, &noise_hidden) {
-                                (Some((k_n, _, c_n, _)), Some((kn_hidden, cn_hidden, dim))) => {
-                                    let (_, c, hh, hw) = *dim;
-                                    let image = c * hh * hw;
-                                    for (net, hidden, buf) in
-                                        [(k_n, kn_hidden, &mut *kn), (c_n, cn_hidden, &mut *cn)]
-                                    {
-                                        buf.resize(pair_len, 0.0);
-                                        net.last_layer().forward_image_into(
-                                            &hidden[p * image..(p + 1) * image],
-                                            hh,
-                                            hw,
-                                            false,
-                                            buf,
-                                        )?;
-                                    }
-                                    Some((kn.as_slice(), cn.as_slice()))
+                        || [Vec::new(), Vec::new(), Vec::new()],
+                        |[kn, cn, pad], (p, dst)| -> Result<()> {
+                            if let Some(nets) = &noise {
+                                for ((net, hidden), buf) in nets.iter().zip([&mut *kn, &mut *cn]) {
+                                    buf.resize(pair_len, 0.0);
+                                    net.last_layer().forward_image_into(
+                                        hidden.pair(p),
+                                        hidden.hh,
+                                        hidden.hw,
+                                        false,
+                                        buf,
+                                    )?;
                                 }
-                                _ => None,
-                            };
-                            let basic_weight = match (&self.basic_weight, basic_hidden) {
-                                (Some(k_b), Some((hidden, array))) => {
-                                    let (_, c, hh, hw) = array.dim();
-                                    let image = c * hh * hw;
-                                    Some(BasicWeight {
-                                        last: k_b.last_layer(),
-                                        hidden: &hidden[p * image..(p + 1) * image],
-                                        hh,
-                                        hw,
-                                        h,
-                                        w,
-                                    })
-                                }
-                                _ => None,
-                            };
+                            }
+                            let noise_maps = noise.as_ref().map(|_| (kn.as_slice(), cn.as_slice()));
+                            let basic_weight = basic.as_ref().map(|(k_b, hidden)| BasicWeight {
+                                last: k_b.last_layer(),
+                                hidden: hidden.pair(p),
+                                hh: hidden.hh,
+                                hw: hidden.hw,
+                                h,
+                                w,
+                            });
                             let cells = p * pair_len..(p + 1) * pair_len;
                             let terms = DrivingSpaceTerms {
                                 basic_weight,
@@ -328,12 +313,32 @@ fn pair_chunks(pair_target: &[usize]) -> Vec<std::ops::Range<usize>> {
     chunks
 }
 
-fn contiguous(a: Option<&Array4<f32>>) -> Result<Option<&[f32]>> {
-    a.map(|a| {
-        a.as_slice()
-            .ok_or_else(|| Error::invalid("driving_spaces", "map is not contiguous"))
-    })
-    .transpose()
+/// A K-net's hidden maps `[P, C, hh, hw]` (`KNet::hidden`), contiguous, by pair.
+struct Hidden<'a> {
+    maps: &'a [f32],
+    /// Floats per pair.
+    image: usize,
+    hh: usize,
+    hw: usize,
+}
+
+impl<'a> Hidden<'a> {
+    fn of(a: &'a Array4<f32>) -> Result<Self> {
+        let (_, c, hh, hw) = a.dim();
+        Ok(Self {
+            maps: a
+                .as_slice()
+                .ok_or_else(|| Error::invalid("driving_spaces", "map is not contiguous"))?,
+            image: c * hh * hw,
+            hh,
+            hw,
+        })
+    }
+
+    /// Pair `p`'s maps `[C, hh, hw]`.
+    fn pair(&self, p: usize) -> &'a [f32] {
+        &self.maps[p * self.image..(p + 1) * self.image]
+    }
 }
 
 /// `K_b` (before its sigmoid) of one pair, evaluated cell by cell: its last layer on the
