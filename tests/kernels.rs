@@ -744,37 +744,27 @@ fn same_size_depthwise_matches_a_naive_loop_and_its_producer_form() -> Result<()
     assert_eq!(produced, want);
     // One image on the calling thread, into a caller's buffer (and its scratch reused
     // across images): the same bits.
-    let mut pad = Vec::new();
-    for i in 0..n {
+    let one_image = |i: usize, pad: &mut Vec<f32>| -> Result<Vec<f32>> {
         let mut one = vec![std::mem::MaybeUninit::new(f32::NAN); c * h * w];
-        dw.depthwise_planes_into(h, w, &mut one, &mut pad, |ch, y, row| {
+        dw.depthwise_planes_into(h, w, &mut one, pad, |ch, y, row| {
             for (xx, v) in row.iter_mut().enumerate() {
                 *v = x[[i, ch, y, xx]];
             }
         })?;
         // SAFETY: initialised above (and overwritten by the pass).
-        let one: Vec<f32> = one
+        Ok(one
             .into_iter()
             .map(|v| unsafe { v.assume_init() })
-            .collect();
-        let want_i: Vec<f32> = want.index_axis(Axis(0), i).iter().copied().collect();
-        assert_eq!(one, want_i, "image {i}");
+            .collect())
+    };
+    let image_of = |i: usize| -> Vec<f32> { want.index_axis(Axis(0), i).iter().copied().collect() };
+    let mut pad = Vec::new();
+    for i in 0..n {
+        assert_eq!(one_image(i, &mut pad)?, image_of(i), "image {i}");
     }
     // A scratch left by another geometry of the same size (border cells stale) is re-zeroed.
     let mut stale = vec![f32::NAN; (h + 2) * (w + 2)];
-    let mut one = vec![std::mem::MaybeUninit::new(0.0f32); c * h * w];
-    dw.depthwise_planes_into(h, w, &mut one, &mut stale, |ch, y, row| {
-        for (xx, v) in row.iter_mut().enumerate() {
-            *v = x[[0, ch, y, xx]];
-        }
-    })?;
-    // SAFETY: initialised above (and overwritten by the pass).
-    let one: Vec<f32> = one
-        .into_iter()
-        .map(|v| unsafe { v.assume_init() })
-        .collect();
-    let want_0: Vec<f32> = want.index_axis(Axis(0), 0).iter().copied().collect();
-    assert_eq!(one, want_0, "stale scratch");
+    assert_eq!(one_image(0, &mut stale)?, image_of(0), "stale scratch");
     let mut short = vec![std::mem::MaybeUninit::new(0.0f32); c * h * w - 1];
     assert!(dw
         .depthwise_planes_into(h, w, &mut short, &mut pad, |_, _, _| {})
