@@ -147,6 +147,14 @@ def main() -> None:
         # 16 columns), two bands of output rows (24 = 16 + 8), three channel chunks (40 = 16 +
         # 16 + 8), two channel blocks, two images.
         conv_case("conv.winograd_f4", 2, 40, 14, 24, 80, 3, 1, 1, 1, True)
+        # The stacked direct kernels (outputs 8 or 16 wide, the encoders' stride-2 convs at
+        # the smaller sizes; inputs 8 wide, the decoders' first ConvT): 8 outputs wide, two
+        # rows a register, an odd row count, two channel blocks, two images; 16 wide, a row a
+        # register and two a tile, an odd row count; the sub-pixel kernel on 8-wide inputs
+        # with an odd row count, two images.
+        conv_case("conv.k3s2p1_w8", 2, 13, 14, 15, 16, 3, 2, 1, 1, True)
+        conv_case("conv.k3s2p1_w16", 1, 6, 12, 29, 32, 3, 2, 1, 1, False)
+        deconv_case("deconv.k4s2p1_w8", 2, 12, 9, 7, 8, 4, 2, 1, True)
 
     OUT.parent.mkdir(parents=True, exist_ok=True)
     save_file(tensors, str(OUT), metadata=meta)

@@ -299,7 +299,9 @@ impl Conv2d {
         w: usize,
         relu: bool,
     ) -> Vec<f32> {
-        use super::direct::{channel_blocks, conv3x3_rows, dispatch_block, run_bands, Plane};
+        use super::direct::{
+            channel_blocks, conv3x3_rows, conv3x3_stacked, dispatch_block, run_bands, Plane,
+        };
         let blocks = channel_blocks(self.cout);
         let (cin, cout) = (self.cin, self.cout);
         let g = Plane {
@@ -331,6 +333,16 @@ impl Conv2d {
                             dispatch_block!(
                                 cb,
                                 conv3x3_rows::<_, 2>(xs, row0, g, wp, b, o, r, relu)
+                            );
+                        } else if wo == 16 {
+                            dispatch_block!(
+                                cb,
+                                conv3x3_stacked::<_, 1>(xs, row0, g, wp, b, o, r, relu)
+                            );
+                        } else if wo == 8 {
+                            dispatch_block!(
+                                cb,
+                                conv3x3_stacked::<_, 2>(xs, row0, g, wp, b, o, r, relu)
                             );
                         } else {
                             dispatch_block!(

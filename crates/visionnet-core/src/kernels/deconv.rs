@@ -378,7 +378,7 @@ impl ConvTranspose2d {
         dst: *mut f32,
         relu: bool,
     ) {
-        use super::direct::{channel_blocks, dispatch_block, subpixel_rows};
+        use super::direct::{channel_blocks, dispatch_block, subpixel_rows, subpixel_stacked};
         let (cin, cout, hw) = (self.cin, self.cout, g.h * g.w);
         let offsets = [
             [SUBPIXEL_TAPS[0][0].0, SUBPIXEL_TAPS[0][1].0],
@@ -390,10 +390,17 @@ impl ConvTranspose2d {
                 let b = bias.add(start);
                 let o = dst.add((img * cout + start) * 4 * hw);
                 let r = rows.clone();
-                dispatch_block!(
-                    cb,
-                    subpixel_rows::<_>(xs, row0, g, wp, b, o, r, a, offs, relu)
-                );
+                if g.w == 8 {
+                    dispatch_block!(
+                        cb,
+                        subpixel_stacked::<_>(xs, row0, g, wp, b, o, r, a, offs, relu)
+                    );
+                } else {
+                    dispatch_block!(
+                        cb,
+                        subpixel_rows::<_>(xs, row0, g, wp, b, o, r, a, offs, relu)
+                    );
+                }
             }
         }
     }

@@ -419,6 +419,101 @@ pub(crate) unsafe fn conv3x3_rows<const CB: usize, const NV: usize>(
     }
 }
 
+/// [`conv3x3_rows`] for outputs 8 or 16 wide (`16 / out_w` = `S` rows a vector): the
+/// register tile is `CB` channels x 2 vectors, each holding `S` consecutive output rows, so
+/// that a narrow output fills every lane and each broadcast weight feeds two vectors (at
+/// width 16 [`conv3x3_rows`] gives one vector a broadcast, at width 8 half a vector). A
+/// vector's rows are put together by masked loads; rows past `rows` or reading a padding
+/// row are masked out. Each output is the same sum in the same order as in
+/// [`conv3x3_rows`] (a masked-out row adds `0 * w`), so the same bits for finite weights.
+///
+/// # Safety
+/// As for [`conv3x3_rows`], and `g.out_w() * S == 16`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+pub(crate) unsafe fn conv3x3_stacked<const CB: usize, const S: usize>(
+    x: *const f32,
+    row0: usize,
+    g: Plane,
+    wp: *const f32,
+    bias: *const f32,
+    out: *mut f32,
+    rows: std::ops::Range<usize>,
+    relu: bool,
+) {
+    let Plane { cin, h, .. } = g;
+    let (ho, wo) = (g.out_h(), g.out_w());
+    debug_assert_eq!(wo * S, 16);
+    let hw = ho * wo;
+    let pitch = g.pitch();
+    let taps = g.tap_offsets();
+    let zero = _mm512_setzero_ps();
+    let mut oy0 = rows.start;
+    while oy0 < rows.end {
+        let mut acc = [[zero; 2]; CB];
+        for (c, a) in acc.iter_mut().enumerate() {
+            let b = _mm512_set1_ps(*bias.add(c));
+            *a = [b, b];
+        }
+        for ky in 0..3usize {
+            // Vector v, part p: output row oy0 + S v + p in lanes p wo .. (p + 1) wo, read
+            // from offset `at[v][p]` (the row's packed input row, less p wo) of `x`.
+            let mut mask = [[0u16; S]; 2];
+            let mut at = [[0isize; S]; 2];
+            for v in 0..2 {
+                for p in 0..S {
+                    let oy = oy0 + S * v + p;
+                    let iy = (oy * g.stride + ky) as isize - 1;
+                    if oy < rows.end && iy >= 0 && iy < h as isize {
+                        mask[v][p] = lane_mask((p * wo) as isize, ((p + 1) * wo) as isize);
+                        at[v][p] =
+                            ((iy as usize - row0) * cin * pitch) as isize - (p * wo) as isize;
+                    }
+                }
+            }
+            if mask.iter().flatten().all(|&m| m == 0) {
+                continue;
+            }
+            let wk0 = wp.add(ky * 3 * CB);
+            for ci in 0..cin {
+                let row = x.add(ci * pitch);
+                let wk = wk0.add(ci * 9 * CB);
+                for (kx, &tap) in taps.iter().enumerate() {
+                    let mut inp = [zero; 2];
+                    for (v, iv) in inp.iter_mut().enumerate() {
+                        for p in 0..S {
+                            let src = row.wrapping_offset(at[v][p] + tap as isize);
+                            *iv = _mm512_mask_loadu_ps(*iv, mask[v][p], src);
+                        }
+                    }
+                    let wt = wk.add(kx * CB);
+                    for (c, a) in acc.iter_mut().enumerate() {
+                        let b = _mm512_set1_ps(*wt.add(c));
+                        for v in 0..2 {
+                            a[v] = _mm512_fmadd_ps(inp[v], b, a[v]);
+                        }
+                    }
+                }
+            }
+        }
+        for (c, a) in acc.iter().enumerate() {
+            for (v, &val) in a.iter().enumerate() {
+                let val = if relu { _mm512_max_ps(val, zero) } else { val };
+                for p in 0..S {
+                    let oy = oy0 + S * v + p;
+                    if oy < rows.end {
+                        let m = lane_mask((p * wo) as isize, ((p + 1) * wo) as isize);
+                        let dst = out.add(c * hw + oy * wo).wrapping_sub(p * wo);
+                        _mm512_mask_storeu_ps(dst, m, val);
+                    }
+                }
+            }
+        }
+        oy0 += 2 * S;
+    }
+}
+
 /// Input rows `rows` of ConvTranspose(4, 2, 1) in sub-pixel form, output row parity `a`, for
 /// the channel block of width `CB`: writes output rows `2m + a` for `m` in `rows`, both
 /// column parities. `x` the packed rows of [`pack_rows`] starting at input row `row0`, `wp`
@@ -500,6 +595,91 @@ pub(crate) unsafe fn subpixel_rows<const CB: usize>(
     }
 }
 
+/// [`subpixel_rows`] for inputs 8 wide: each vector holds two input rows (lanes 0-7 row
+/// `m`, 8-15 row `m + 1`, put together by masked loads), so that every lane works; after the
+/// interleave of the column parities the two halves are output rows `2m + a` and
+/// `2m + 2 + a`, each one full store. A row past `rows` or reading a padding row is masked out;
+/// each output is the same sum in the same order as in [`subpixel_rows`].
+///
+/// # Safety
+/// As for [`subpixel_rows`], and `g.w == 8`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+pub(crate) unsafe fn subpixel_stacked<const CB: usize>(
+    x: *const f32,
+    row0: usize,
+    g: Plane,
+    wp: *const f32,
+    bias: *const f32,
+    out: *mut f32,
+    rows: std::ops::Range<usize>,
+    a: usize,
+    offsets: [isize; 2],
+    relu: bool,
+) {
+    let Plane { cin, h, w, .. } = g;
+    debug_assert_eq!(w, 8);
+    let pitch = g.pitch();
+    let (wo, out_plane) = (2 * w, 4 * h * w);
+    let zero = _mm512_setzero_ps();
+    let mut m0 = rows.start;
+    while m0 < rows.end {
+        let mut even = [zero; CB];
+        let mut odd = [zero; CB];
+        for c in 0..CB {
+            let b = _mm512_set1_ps(*bias.add(c));
+            even[c] = b;
+            odd[c] = b;
+        }
+        for (ty, &dy) in offsets.iter().enumerate() {
+            // Part p: input row m0 + p + dy in lanes 8p .. 8p + 8, from offset at[p] of `x`.
+            let mut mask = [0u16; 2];
+            let mut at = [0isize; 2];
+            for p in 0..2 {
+                let iy = (m0 + p) as isize + dy;
+                if m0 + p < rows.end && iy >= 0 && iy < h as isize {
+                    mask[p] = lane_mask(8 * p as isize, 8 * p as isize + 8);
+                    at[p] = ((iy as usize - row0) * cin * pitch) as isize - 8 * p as isize;
+                }
+            }
+            if mask == [0, 0] {
+                continue;
+            }
+            let wk0 = wp.add(ty * 4 * CB);
+            for ci in 0..cin {
+                let row = x.add(ci * pitch);
+                let load = |t: isize| {
+                    let lo = _mm512_maskz_loadu_ps(mask[0], row.wrapping_offset(at[0] + t));
+                    _mm512_mask_loadu_ps(lo, mask[1], row.wrapping_offset(at[1] + t))
+                };
+                let (left, mid, right) = (load(0), load(1), load(2));
+                let wk = wk0.add(ci * 8 * CB);
+                for c in 0..CB {
+                    even[c] = _mm512_fmadd_ps(left, _mm512_set1_ps(*wk.add(c)), even[c]);
+                    even[c] = _mm512_fmadd_ps(mid, _mm512_set1_ps(*wk.add(CB + c)), even[c]);
+                    odd[c] = _mm512_fmadd_ps(mid, _mm512_set1_ps(*wk.add(2 * CB + c)), odd[c]);
+                    odd[c] = _mm512_fmadd_ps(right, _mm512_set1_ps(*wk.add(3 * CB + c)), odd[c]);
+                }
+            }
+        }
+        for c in 0..CB {
+            let (mut lo, mut hi) = interleave(even[c], odd[c]);
+            if relu {
+                lo = _mm512_max_ps(lo, zero);
+                hi = _mm512_max_ps(hi, zero);
+            }
+            for (p, val) in [lo, hi].into_iter().enumerate() {
+                if m0 + p < rows.end {
+                    let dst = out.add(c * out_plane + (2 * (m0 + p) + a) * wo);
+                    _mm512_storeu_ps(dst, val);
+                }
+            }
+        }
+        m0 += 2;
+    }
+}
+
 /// Dispatches a const-generic kernel on the block width `cb` (1..=12).
 macro_rules! dispatch_block {
     ($cb:expr, $f:ident :: <_ $(, $rest:tt)*> ($($arg:expr),* $(,)?)) => {
@@ -521,3 +701,141 @@ macro_rules! dispatch_block {
     };
 }
 pub(crate) use dispatch_block;
+
+#[cfg(all(test, target_arch = "x86_64"))]
+mod tests {
+    use super::*;
+
+    fn values(seed: u32, len: usize) -> Vec<f32> {
+        let mut s = seed;
+        (0..len)
+            .map(|_| {
+                s = s.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                (s >> 8) as f32 / (1u32 << 24) as f32 - 0.5
+            })
+            .collect()
+    }
+
+    /// The stacked kernel gives [`conv3x3_rows`]' bits at output widths 8 and 16, strides 1
+    /// and 2, on whole images and on bands whose row count is not a multiple of its step
+    /// (and which start and end inside the image, away from the padding rows).
+    #[test]
+    fn stacked_rows_equal_the_row_kernel_to_the_bit() {
+        if !crate::kernels::has_avx512() {
+            return;
+        }
+        const CB: usize = 5;
+        for (stride, w, h) in [(2, 16, 16), (2, 16, 15), (2, 32, 13), (1, 8, 9), (1, 16, 7)] {
+            let cin = 3;
+            let g = Plane { cin, h, w, stride };
+            let (ho, wo) = (g.out_h(), g.out_w());
+            let x = values(7 + w as u32, cin * h * w);
+            let weights = pack_conv3x3(&values(11, CB * cin * 9), CB, cin);
+            let bias = values(13, CB);
+            for rows in [0..ho, 1..ho - 1, 2..3] {
+                let mut want = vec![f32::NAN; CB * ho * wo];
+                let mut got = want.clone();
+                for (out, stacked) in [(&mut want, false), (&mut got, true)] {
+                    let o = out.as_mut_ptr();
+                    run_rows(
+                        &x,
+                        g,
+                        0,
+                        rows.clone(),
+                        bias.as_ptr(),
+                        o,
+                        &|_, r, xs, row0, b, o| {
+                            // SAFETY: AVX-512F is available; the scratch holds the band's rows,
+                            // the weights, biases and planes cover CB channels.
+                            unsafe {
+                                let wp = weights.as_ptr();
+                                match (stacked, wo) {
+                                    (false, _) => {
+                                        conv3x3_rows::<CB, 1>(xs, row0, g, wp, b, o, r, true)
+                                    }
+                                    (true, 16) => {
+                                        conv3x3_stacked::<CB, 1>(xs, row0, g, wp, b, o, r, true)
+                                    }
+                                    (true, _) => {
+                                        conv3x3_stacked::<CB, 2>(xs, row0, g, wp, b, o, r, true)
+                                    }
+                                }
+                            }
+                        },
+                    );
+                }
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(
+                    bits(&got),
+                    bits(&want),
+                    "stride {stride}, {h}x{w}, rows {rows:?}"
+                );
+            }
+        }
+    }
+
+    /// The stacked sub-pixel kernel gives [`subpixel_rows`]' bits on 8-wide inputs, both
+    /// output row parities, on whole images and on bands of odd length inside the image.
+    #[test]
+    fn stacked_subpixel_rows_equal_the_row_kernel_to_the_bit() {
+        if !crate::kernels::has_avx512() {
+            return;
+        }
+        const CB: usize = 3;
+        let taps = [[(-1, 3), (0, 1)], [(0, 2), (1, 0)]];
+        let cin = 4;
+        let wt = values(17, cin * CB * 16);
+        let w = |ci: usize, co: usize, ky: usize, kx: usize| wt[((ci * CB + co) * 4 + ky) * 4 + kx];
+        let packed = pack_subpixel(w, cin, CB, &taps);
+        let bias = values(19, CB);
+        for h in [8, 7, 5] {
+            let g = Plane {
+                cin,
+                h,
+                w: 8,
+                stride: 1,
+            };
+            let x = values(23 + h as u32, cin * h * 8);
+            for rows in [0..h, 1..h - 1, 2..3] {
+                for (a, taps_a) in taps.iter().enumerate() {
+                    let offsets = [taps_a[0].0, taps_a[1].0];
+                    let mut want = vec![f32::NAN; CB * 4 * h * 8];
+                    let mut got = want.clone();
+                    for (out, stacked) in [(&mut want, false), (&mut got, true)] {
+                        let o = out.as_mut_ptr();
+                        run_rows(
+                            &x,
+                            g,
+                            0,
+                            rows.clone(),
+                            bias.as_ptr(),
+                            o,
+                            &|_, r, xs, row0, b, o| {
+                                // SAFETY: AVX-512F is available; the scratch holds the band's
+                                // rows, the weights, biases and planes cover CB channels.
+                                unsafe {
+                                    let wp = packed.as_ptr().add(a * cin * 8 * CB);
+                                    if stacked {
+                                        subpixel_stacked::<CB>(
+                                            xs, row0, g, wp, b, o, r, a, offsets, true,
+                                        )
+                                    } else {
+                                        subpixel_rows::<CB>(
+                                            xs, row0, g, wp, b, o, r, a, offsets, true,
+                                        )
+                                    }
+                                }
+                            },
+                        );
+                    }
+                    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                    assert_eq!(
+                        bits(&got),
+                        bits(&want),
+                        "{h} rows, band {rows:?}, parity {a}"
+                    );
+                }
+            }
+        }
+    }
+}
