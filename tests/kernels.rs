@@ -819,3 +819,55 @@ fn deconv_one_image_into_a_buffer_equals_the_batched_forward() -> Result<()> {
     }
     Ok(())
 }
+
+/// The BasicBlock's conv1 and 1x1 shortcut computed in one pass over the packed input
+/// (`Conv2d::forward_with_shortcut`) give the bits of the two layers run one after the
+/// other, on outputs 8, 16, 19 and 32 wide (the stacked, masked-tail and two-register tiles),
+/// with and without the shortcut's bias, and on inputs too narrow for the direct path.
+#[test]
+fn conv_with_shortcut_equals_the_two_convs() -> Result<()> {
+    for (i, &(n, cin, cout, h, w, bias)) in [
+        (2, 16, 32, 16, 16, true),
+        (1, 12, 20, 31, 32, true),
+        (2, 5, 14, 21, 37, false),
+        (1, 8, 24, 20, 64, true),
+        (3, 4, 6, 9, 10, true),
+    ]
+    .iter()
+    .enumerate()
+    {
+        let seed = 100 * i as u64;
+        let conv1 = Conv2d::new(
+            "conv1",
+            arr4(seed + 1, (cout, cin, 3, 3)),
+            Some(Array1::from(lcg(seed + 2, cout))),
+            2,
+            1,
+            1,
+        )?;
+        let shortcut = Conv2d::new(
+            "shortcut",
+            arr4(seed + 3, (cout, cin, 1, 1)),
+            bias.then(|| Array1::from(lcg(seed + 4, cout))),
+            2,
+            0,
+            1,
+        )?;
+        let x = arr4(seed + 5, (n, cin, h, w));
+        let (y, s) = conv1.forward_with_shortcut(x.view(), true, &shortcut)?;
+        let bits = |a: &Array4<f32>| a.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        let case = format!("{n}x{cin}x{h}x{w} -> {cout}");
+        assert_eq!(
+            bits(&y),
+            bits(&conv1.forward_with(x.view(), true)?),
+            "conv1, {case}"
+        );
+        assert_eq!(
+            bits(&s),
+            bits(&shortcut.forward(x.view())?),
+            "shortcut, {case}"
+        );
+        assert!(y.iter().all(|&v| v >= 0.0), "conv1's ReLU, {case}");
+    }
+    Ok(())
+}

@@ -155,6 +155,9 @@ def main() -> None:
         conv_case("conv.k3s2p1_w8", 2, 13, 14, 15, 16, 3, 2, 1, 1, True)
         conv_case("conv.k3s2p1_w16", 1, 6, 12, 29, 32, 3, 2, 1, 1, False)
         deconv_case("deconv.k4s2p1_w8", 2, 12, 9, 7, 8, 4, 2, 1, True)
+        # The 1x1 stride-2 shortcut on the direct kernel (input width >= 16): 16 outputs wide
+        # (a row a register), an odd row count, two channel blocks.
+        conv_case("conv.k1s2_wide", 2, 12, 20, 15, 32, 1, 2, 0, 1, True)
 
     OUT.parent.mkdir(parents=True, exist_ok=True)
     save_file(tensors, str(OUT), metadata=meta)

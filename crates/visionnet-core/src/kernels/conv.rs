@@ -44,8 +44,8 @@ pub struct Conv2d {
     padding: usize,
     groups: usize,
     path: Path,
-    /// For 3x3 / stride 1 or 2 / padding 1 on an AVX-512 CPU: the weights packed for
-    /// [`super::direct::conv3x3_rows`].
+    /// For 3x3 / stride 1 or 2 / padding 1, and 1x1 / stride 2 / padding 0 (the BasicBlock's
+    /// shortcut), on an AVX-512 CPU: the weights packed for [`super::direct::conv3x3_rows`].
     direct: Option<Vec<f32>>,
     /// For the direct case at stride 1 with at least [`WINOGRAD_MIN_CIN`] input channels:
     /// the weights in the Winograd domain ([`super::winograd::pack_winograd`]).
@@ -110,12 +110,10 @@ impl Conv2d {
         };
         let weight: Vec<f32> = weight.as_standard_layout().iter().copied().collect();
         let direct = (groups == 1
-            && kh == 3
-            && kw == 3
-            && (stride == 1 || stride == 2)
-            && padding == 1
+            && ((kh == 3 && kw == 3 && (stride == 1 || stride == 2) && padding == 1)
+                || (kh == 1 && kw == 1 && stride == 2 && padding == 0))
             && super::has_avx512_direct())
-        .then(|| super::direct::pack_conv3x3(&weight, cout, cin));
+        .then(|| super::direct::pack_conv(&weight, cout, cin, kh));
         let winograd = (direct.is_some() && stride == 1 && cin >= WINOGRAD_MIN_CIN)
             .then(|| super::winograd::pack_winograd(&weight, cout, cin));
         let winograd_f4 = winograd
@@ -288,7 +286,8 @@ impl Conv2d {
             .map_err(|e| Error::invalid(&self.name, e.to_string()))
     }
 
-    /// The direct AVX-512 3x3 kernel: one task per (image, channel block, band of rows).
+    /// The direct AVX-512 kernel (3x3, or 1x1 at stride 2): one task per (image, band of
+    /// rows), every channel block.
     #[cfg(target_arch = "x86_64")]
     fn forward_direct(
         &self,
@@ -299,61 +298,189 @@ impl Conv2d {
         w: usize,
         relu: bool,
     ) -> Vec<f32> {
-        use super::direct::{
-            channel_blocks, conv3x3_rows, conv3x3_stacked, dispatch_block, run_bands, Plane,
-        };
-        let blocks = channel_blocks(self.cout);
-        let (cin, cout) = (self.cin, self.cout);
-        let g = Plane {
-            cin,
-            h,
-            w,
-            stride: self.stride,
-        };
-        let (ho, wo) = (g.out_h(), g.out_w());
+        let g = self.plane(h, w);
+        let len = n * self.cout * g.out_h() * g.out_w();
         // SAFETY: each task writes rows `rows` of image `img` for every channel block, so the
         // tasks together write all `n * cout * ho * wo` outputs, each exactly once; the CPU has
-        // AVX-512F (checked when `packed` was built); the packed rows, the block's weights
-        // and biases are in bounds.
+        // AVX-512F (checked when `packed` was built).
         unsafe {
-            run_bands(
+            super::direct::run_bands(
                 x,
                 n,
                 g,
                 self.bias.as_deref(),
-                cout,
-                n * cout * ho * wo,
+                self.cout,
+                len,
                 |img, rows, xs, row0, bias, dst| {
-                    for &(start, cb) in &blocks {
-                        let wp = packed.as_ptr().add(start * cin * 9);
-                        let b = bias.add(start);
-                        let o = dst.add((img * cout + start) * ho * wo);
-                        let r = rows.clone();
-                        if wo >= 32 {
-                            dispatch_block!(
-                                cb,
-                                conv3x3_rows::<_, 2>(xs, row0, g, wp, b, o, r, relu)
-                            );
-                        } else if wo == 16 {
-                            dispatch_block!(
-                                cb,
-                                conv3x3_stacked::<_, 1>(xs, row0, g, wp, b, o, r, relu)
-                            );
-                        } else if wo == 8 {
-                            dispatch_block!(
-                                cb,
-                                conv3x3_stacked::<_, 2>(xs, row0, g, wp, b, o, r, relu)
-                            );
-                        } else {
-                            dispatch_block!(
-                                cb,
-                                conv3x3_rows::<_, 1>(xs, row0, g, wp, b, o, r, relu)
-                            );
-                        }
-                    }
+                    self.direct_rows(packed, g, img, rows, xs, row0, bias, dst, relu)
                 },
             )
         }
+    }
+
+    /// The packed-rows geometry of the direct kernel on `h x w` inputs.
+    #[cfg(target_arch = "x86_64")]
+    fn plane(&self, h: usize, w: usize) -> super::direct::Plane {
+        super::direct::Plane {
+            cin: self.cin,
+            h,
+            w,
+            stride: self.stride,
+        }
+    }
+
+    /// Output rows `rows` of image `img`, every channel block, from the packed input rows
+    /// `xs` (from input row `row0`) into the output buffer `dst` (`n` images).
+    ///
+    /// # Safety
+    /// As for [`super::direct::conv3x3_rows`]: `packed` is this layer's direct packing,
+    /// `bias` holds `cout` values, `dst` holds image `img`'s outputs.
+    #[cfg(target_arch = "x86_64")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn direct_rows(
+        &self,
+        packed: &[f32],
+        g: super::direct::Plane,
+        img: usize,
+        rows: std::ops::Range<usize>,
+        xs: *const f32,
+        row0: usize,
+        bias: *const f32,
+        dst: *mut f32,
+        relu: bool,
+    ) {
+        use super::direct::{channel_blocks, conv3x3_rows, conv3x3_stacked, dispatch_block};
+        let (cin, cout, k) = (self.cin, self.cout, self.kh);
+        let (ho, wo) = (g.out_h(), g.out_w());
+        for (start, cb) in channel_blocks(cout) {
+            let wp = packed.as_ptr().add(start * cin * k * k);
+            let b = bias.add(start);
+            let o = dst.add((img * cout + start) * ho * wo);
+            let r = rows.clone();
+            match (k, wo) {
+                (3, 32..) => {
+                    dispatch_block!(cb, conv3x3_rows::<_, 2, 3>(xs, row0, g, wp, b, o, r, relu))
+                }
+                (3, 16) => dispatch_block!(
+                    cb,
+                    conv3x3_stacked::<_, 1, 3>(xs, row0, g, wp, b, o, r, relu)
+                ),
+                (3, 8) => dispatch_block!(
+                    cb,
+                    conv3x3_stacked::<_, 2, 3>(xs, row0, g, wp, b, o, r, relu)
+                ),
+                (3, _) => {
+                    dispatch_block!(cb, conv3x3_rows::<_, 1, 3>(xs, row0, g, wp, b, o, r, relu))
+                }
+                (_, 32..) => {
+                    dispatch_block!(cb, conv3x3_rows::<_, 2, 1>(xs, row0, g, wp, b, o, r, relu))
+                }
+                (_, 16) => dispatch_block!(
+                    cb,
+                    conv3x3_stacked::<_, 1, 1>(xs, row0, g, wp, b, o, r, relu)
+                ),
+                (_, 8) => dispatch_block!(
+                    cb,
+                    conv3x3_stacked::<_, 2, 1>(xs, row0, g, wp, b, o, r, relu)
+                ),
+                (_, _) => {
+                    dispatch_block!(cb, conv3x3_rows::<_, 1, 1>(xs, row0, g, wp, b, o, r, relu))
+                }
+            }
+        }
+    }
+
+    /// `(self(x)` (with a ReLU when `relu`)`, shortcut(x))` for the BasicBlock's conv1 and
+    /// its 1x1 shortcut of the same stride on the same input: on the direct path both are
+    /// computed in the same tasks from the same packed input rows (the shortcut, a centre
+    /// tap of the 3x3 window, costs only its multiply-adds), else each on its own. The same
+    /// bits as the two forwards.
+    pub fn forward_with_shortcut(
+        &self,
+        input: ArrayView4<f32>,
+        relu: bool,
+        shortcut: &Conv2d,
+    ) -> Result<(Array4<f32>, Array4<f32>)> {
+        #[cfg(target_arch = "x86_64")]
+        if let (Some(packed), Some(sc_packed)) = (&self.direct, &shortcut.direct) {
+            let (n, _, h, w) = input.dim();
+            let fused = self.kh == 3
+                && shortcut.kh == 1
+                && shortcut.cin == self.cin
+                && shortcut.stride == self.stride
+                && w >= DIRECT_MIN_WIDTH
+                && !(self.winograd.is_some() && self.stride == 1);
+            if fused {
+                return crate::stage!(
+                    format!("conv {} + {}", self.name, shortcut.name),
+                    self.forward_fused(input, relu, shortcut, packed, sc_packed, n, h, w)
+                );
+            }
+        }
+        Ok((self.forward_with(input, relu)?, shortcut.forward(input)?))
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[allow(clippy::too_many_arguments)]
+    fn forward_fused(
+        &self,
+        input: ArrayView4<f32>,
+        relu: bool,
+        shortcut: &Conv2d,
+        packed: &[f32],
+        sc_packed: &[f32],
+        n: usize,
+        h: usize,
+        w: usize,
+    ) -> Result<(Array4<f32>, Array4<f32>)> {
+        let input = layer_input(&self.name, self.cin, &input)?;
+        let x = input
+            .as_slice()
+            .ok_or_else(|| Error::invalid(&self.name, "input is not contiguous"))?;
+        let g = self.plane(h, w);
+        let (ho, wo) = (g.out_h(), g.out_w());
+        let sc_len = n * shortcut.cout * ho * wo;
+        let mut sc_out: Vec<f32> = Vec::with_capacity(sc_len);
+        let sc_dst = super::SharedMut(sc_out.as_mut_ptr());
+        let sc_zeros = vec![0.0f32; shortcut.cout];
+        let sc_bias = shortcut.bias.as_deref().unwrap_or(&sc_zeros);
+        // SAFETY: each task writes rows `rows` of image `img` of both layers for every
+        // channel block, so the tasks together write all outputs of both, each once; the CPU
+        // has AVX-512F (checked when the packings were built); both layers read the same
+        // packed rows (same input, stride and geometry, checked by the caller).
+        let out = unsafe {
+            let out = super::direct::run_bands(
+                x,
+                n,
+                g,
+                self.bias.as_deref(),
+                self.cout,
+                n * self.cout * ho * wo,
+                |img, rows, xs, row0, bias, dst| {
+                    self.direct_rows(packed, g, img, rows.clone(), xs, row0, bias, dst, relu);
+                    shortcut.direct_rows(
+                        sc_packed,
+                        g,
+                        img,
+                        rows,
+                        xs,
+                        row0,
+                        sc_bias.as_ptr(),
+                        sc_dst.get(),
+                        false,
+                    );
+                },
+            );
+            sc_out.set_len(sc_len);
+            out
+        };
+        let shape = |c| (n, c, ho, wo);
+        Ok((
+            Array4::from_shape_vec(shape(self.cout), out)
+                .map_err(|e| Error::invalid(&self.name, e.to_string()))?,
+            Array4::from_shape_vec(shape(shortcut.cout), sc_out)
+                .map_err(|e| Error::invalid(&shortcut.name, e.to_string()))?,
+        ))
     }
 
     #[allow(clippy::too_many_arguments)]

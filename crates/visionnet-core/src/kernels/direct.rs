@@ -31,17 +31,19 @@ pub(crate) fn channel_blocks(cout: usize) -> Vec<(usize, usize)> {
     blocks
 }
 
-/// Packs a 3x3 conv weight `[Cout, Cin, 3, 3]` (row-major) as `[block][Cin][9][len]`; block
-/// `(start, len)` begins at `start * Cin * 9`.
-pub(crate) fn pack_conv3x3(weight: &[f32], cout: usize, cin: usize) -> Vec<f32> {
-    let mut packed = vec![0.0f32; cout * cin * 9];
+/// Packs a `k x k` conv weight `[Cout, Cin, k, k]` (row-major; `k` 3, or 1 for the 1x1
+/// stride-2 shortcut, the 3x3 kernels' centre tap) as `[block][Cin][k * k][len]`; block
+/// `(start, len)` begins at `start * Cin * k * k`.
+pub(crate) fn pack_conv(weight: &[f32], cout: usize, cin: usize, k: usize) -> Vec<f32> {
+    let taps = k * k;
+    let mut packed = vec![0.0f32; cout * cin * taps];
     for (start, len) in channel_blocks(cout) {
-        let base = start * cin * 9;
+        let base = start * cin * taps;
         for ci in 0..cin {
-            for tap in 0..9 {
+            for tap in 0..taps {
                 for c in 0..len {
-                    packed[base + (ci * 9 + tap) * len + c] =
-                        weight[((start + c) * cin + ci) * 9 + tap];
+                    packed[base + (ci * taps + tap) * len + c] =
+                        weight[((start + c) * cin + ci) * taps + tap];
                 }
             }
         }
@@ -340,7 +342,16 @@ fn run_rows<F>(
     });
 }
 
-/// Output rows `rows` of one 3x3 / padding 1 convolution at stride `g.stride` (1 or 2), for
+/// First tap (row and column) of a `K x K` kernel inside the 3x3 window: 0 for the 3x3
+/// kernel, 1 for the 1x1 (its one tap the window's centre: a 1x1 / padding 0 convolution
+/// reads input `(s oy, s ox)`, the 3x3 / padding 1 one's centre tap).
+#[inline(always)]
+const fn first_tap<const K: usize>() -> usize {
+    (3 - K) / 2
+}
+
+/// Output rows `rows` of one 3x3 / padding 1 convolution at stride `g.stride` (1 or 2)
+/// (`K` = 3), or of a 1x1 / padding 0 one (`K` = 1, weights from [`pack_conv`] with `k` = 1), for
 /// the channel block of width `CB`: `x` the packed rows of [`pack_rows`] starting at input
 /// row `row0`, `wp` the block's packed weights, `bias` the block's `CB` biases, `out` the
 /// block's first output plane (planes `out_h * out_w` apart).
@@ -352,7 +363,7 @@ fn run_rows<F>(
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::too_many_arguments)]
-pub(crate) unsafe fn conv3x3_rows<const CB: usize, const NV: usize>(
+pub(crate) unsafe fn conv3x3_rows<const CB: usize, const NV: usize, const K: usize>(
     x: *const f32,
     row0: usize,
     g: Plane,
@@ -379,7 +390,7 @@ pub(crate) unsafe fn conv3x3_rows<const CB: usize, const NV: usize>(
                     *v = b;
                 }
             }
-            for ky in 0..3usize {
+            for ky in first_tap::<K>()..first_tap::<K>() + K {
                 let iy = (oy * g.stride + ky) as isize - 1;
                 if iy < 0 || iy >= h as isize {
                     continue;
@@ -387,16 +398,16 @@ pub(crate) unsafe fn conv3x3_rows<const CB: usize, const NV: usize>(
                 // Packed column ox0 + 16v + taps[kx] holds input column
                 // stride * (ox0 + 16v) + kx - 1.
                 let base = x.add((iy as usize - row0) * cin * pitch + ox0);
-                let wk0 = wp.add(ky * 3 * CB);
+                let wk0 = wp.add((ky - first_tap::<K>()) * K * CB);
                 for ci in 0..cin {
                     let row = base.add(ci * pitch);
-                    let wk = wk0.add(ci * 9 * CB);
-                    for (kx, &tap) in taps.iter().enumerate() {
+                    let wk = wk0.add(ci * K * K * CB);
+                    for (kx, &tap) in taps.iter().enumerate().skip(first_tap::<K>()).take(K) {
                         let mut inp = [zero; NV];
                         for (v, iv) in inp.iter_mut().enumerate() {
                             *iv = _mm512_loadu_ps(row.add(16 * v + tap));
                         }
-                        let wt = wk.add(kx * CB);
+                        let wt = wk.add((kx - first_tap::<K>()) * CB);
                         for (c, a) in acc.iter_mut().enumerate() {
                             let b = _mm512_set1_ps(*wt.add(c));
                             for v in 0..NV {
@@ -432,7 +443,7 @@ pub(crate) unsafe fn conv3x3_rows<const CB: usize, const NV: usize>(
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::too_many_arguments)]
-pub(crate) unsafe fn conv3x3_stacked<const CB: usize, const S: usize>(
+pub(crate) unsafe fn conv3x3_stacked<const CB: usize, const S: usize, const K: usize>(
     x: *const f32,
     row0: usize,
     g: Plane,
@@ -456,7 +467,7 @@ pub(crate) unsafe fn conv3x3_stacked<const CB: usize, const S: usize>(
             let b = _mm512_set1_ps(*bias.add(c));
             *a = [b, b];
         }
-        for ky in 0..3usize {
+        for ky in first_tap::<K>()..first_tap::<K>() + K {
             // Vector v, part p: output row oy0 + S v + p in lanes p wo .. (p + 1) wo, read
             // from offset `at[v][p]` (the row's packed input row, less p wo) of `x`.
             let mut mask = [[0u16; S]; 2];
@@ -475,11 +486,11 @@ pub(crate) unsafe fn conv3x3_stacked<const CB: usize, const S: usize>(
             if mask.iter().flatten().all(|&m| m == 0) {
                 continue;
             }
-            let wk0 = wp.add(ky * 3 * CB);
+            let wk0 = wp.add((ky - first_tap::<K>()) * K * CB);
             for ci in 0..cin {
                 let row = x.add(ci * pitch);
-                let wk = wk0.add(ci * 9 * CB);
-                for (kx, &tap) in taps.iter().enumerate() {
+                let wk = wk0.add(ci * K * K * CB);
+                for (kx, &tap) in taps.iter().enumerate().skip(first_tap::<K>()).take(K) {
                     let mut inp = [zero; 2];
                     for (v, iv) in inp.iter_mut().enumerate() {
                         for p in 0..S {
@@ -487,7 +498,7 @@ pub(crate) unsafe fn conv3x3_stacked<const CB: usize, const S: usize>(
                             *iv = _mm512_mask_loadu_ps(*iv, mask[v][p], src);
                         }
                     }
-                    let wt = wk.add(kx * CB);
+                    let wt = wk.add((kx - first_tap::<K>()) * CB);
                     for (c, a) in acc.iter_mut().enumerate() {
                         let b = _mm512_set1_ps(*wt.add(c));
                         for v in 0..2 {
@@ -730,7 +741,7 @@ mod tests {
             let g = Plane { cin, h, w, stride };
             let (ho, wo) = (g.out_h(), g.out_w());
             let x = values(7 + w as u32, cin * h * w);
-            let weights = pack_conv3x3(&values(11, CB * cin * 9), CB, cin);
+            let weights = pack_conv(&values(11, CB * cin * 9), CB, cin, 3);
             let bias = values(13, CB);
             for rows in [0..ho, 1..ho - 1, 2..3] {
                 let mut want = vec![f32::NAN; CB * ho * wo];
@@ -751,13 +762,13 @@ mod tests {
                                 let wp = weights.as_ptr();
                                 match (stacked, wo) {
                                     (false, _) => {
-                                        conv3x3_rows::<CB, 1>(xs, row0, g, wp, b, o, r, true)
+                                        conv3x3_rows::<CB, 1, 3>(xs, row0, g, wp, b, o, r, true)
                                     }
                                     (true, 16) => {
-                                        conv3x3_stacked::<CB, 1>(xs, row0, g, wp, b, o, r, true)
+                                        conv3x3_stacked::<CB, 1, 3>(xs, row0, g, wp, b, o, r, true)
                                     }
                                     (true, _) => {
-                                        conv3x3_stacked::<CB, 2>(xs, row0, g, wp, b, o, r, true)
+                                        conv3x3_stacked::<CB, 2, 3>(xs, row0, g, wp, b, o, r, true)
                                     }
                                 }
                             }

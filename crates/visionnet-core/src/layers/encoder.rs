@@ -31,9 +31,9 @@ impl BasicBlock {
     }
 
     pub fn forward(&self, x: ArrayView4<f32>) -> Result<Array4<f32>> {
-        let y = self.conv1.forward_with(x, true)?;
+        // conv1 and the shortcut read the same input at the same stride: one pass over it.
+        let (y, s) = self.conv1.forward_with_shortcut(x, true, &self.shortcut)?;
         let mut y = self.conv2.forward(y.view())?;
-        let s = self.shortcut.forward(x)?;
         Zip::from(&mut y)
             .and(&s)
             .for_each(|a, &b| *a = (*a + b).max(0.0));
