@@ -8,10 +8,9 @@ use ndarray::{Array4, ArrayView3};
 
 use crate::config::Config;
 use crate::error::{Error, Result};
-use crate::kernels::activation::relu;
 use crate::kernels::deconv::ConvTranspose2d;
 use crate::kernels::linear::Linear;
-use crate::layers::{deconv4x2, in_place};
+use crate::layers::deconv4x2;
 use crate::weights::Vars;
 
 pub struct KNet {
@@ -58,8 +57,7 @@ impl KNet {
             .into_owned()
             .into_shape_with_order((p, 6 * self.t_obs))
             .map_err(|e| Error::invalid("features", e.to_string()))?;
-        let mut hidden = self.fc.forward(flat.view())?;
-        in_place(&mut hidden, relu);
+        let hidden = self.fc.forward_with(flat.view(), true)?;
         let hidden = hidden
             .into_shape_with_order((p, 2 * self.t_obs, self.quarter, self.quarter))
             .map_err(|e| Error::invalid("k-net hidden", e.to_string()))?;
