@@ -235,7 +235,7 @@ impl Conv2d {
     ) -> Option<Vec<f32>> {
         use super::winograd::Form;
         let (form, packed) = match &self.winograd_f4 {
-            Some(f4) if super::winograd_f4::takes(h, w) => (Form::Conv3x3F4, f4),
+            Some(f4) if super::winograd_f4::takes(h, w, self.cin) => (Form::Conv3x3F4, f4),
             _ => (Form::Conv3x3, self.winograd.as_ref()?),
         };
         // SAFETY: AVX-512F was checked when `packed` was built, for this layer's `cin` and

@@ -715,10 +715,12 @@ const MIN_WIDTH: usize = 32;
 /// Runs `form` on `n` images `x` `[n, cin, h, w]` with the weights `packed` by
 /// [`pack_winograd`] or [`pack_subpixel_winograd`]: one task per (image, band of
 /// [`BAND_ROWS`] input rows); per register of 16 tiles (of a tile row, or of `32 / w` tile
-/// rows of a narrow image) and chunk of input channels, one input transform shared by every
-/// channel block. `None` (nothing done) unless `h` and `w` are even and `w >= MIN_WIDTH`, or
-/// the form is F(2x2, 3x3) on an image 8 or 16 wide: the caller then takes another path.
-/// [`Outputs::MaxInto`] (F(2x2, 3x3) on images at least `MIN_WIDTH` wide only, else `None`)
+/// rows of a narrow image, or F(4x4, 3x3)'s [`super::winograd_f4::stacked`] rows) and chunk
+/// of input channels, one input transform shared by every channel block. `None` (nothing
+/// done) unless `h` and `w` are even and `w >= MIN_WIDTH`, or the form is F(2x2, 3x3) on an
+/// image 8 or 16 wide, and for F(4x4, 3x3) unless [`super::winograd_f4::takes`] the image:
+/// the caller then takes another path. [`Outputs::MaxInto`] (images at least `MIN_WIDTH`
+/// wide, F(4x4, 3x3) at least [`super::winograd_f4::MIN_WIDTH`], else `None`)
 /// runs one task per (group, band), the group's images in turn.
 ///
 /// # Safety
@@ -740,19 +742,28 @@ pub(crate) unsafe fn forward(
     outputs: Outputs,
 ) -> Option<Vec<f32>> {
     let narrow = form == Form::Conv3x3 && is_narrow(w);
-    if !h.is_multiple_of(2) || !w.is_multiple_of(2) || (w < MIN_WIDTH && !narrow) {
+    let f4 = form == Form::Conv3x3F4;
+    if !h.is_multiple_of(2) || !w.is_multiple_of(2) || (w < MIN_WIDTH && !narrow && !f4) {
         return None;
     }
-    if form == Form::Conv3x3F4 && !super::winograd_f4::takes(h, w) {
+    if form == Form::Conv3x3F4 && !super::winograd_f4::takes(h, w, cin) {
         return None;
     }
+    // F(4x4, 3x3) on 32 or 16 columns: 2 or 4 tile rows per register (a band's 16 input
+    // rows are 4 tile rows, so only the last band's last register may lack rows, which then
+    // lie outside the image).
+    let stacked = if form == Form::Conv3x3F4 {
+        super::winograd_f4::stacked(w)
+    } else {
+        1
+    };
     // The images of each output, in order.
     let (max, sources): (bool, Vec<std::ops::Range<usize>>) = match outputs {
         Outputs::Each => (false, (0..n).map(|i| i..i + 1).collect()),
         Outputs::MaxInto { groups, count } => {
             let ordered = groups.windows(2).all(|g| g[0] <= g[1]);
             let conv = matches!(form, Form::Conv3x3 | Form::Conv3x3F4);
-            if !conv || narrow || groups.len() != n || !ordered {
+            if !conv || narrow || stacked > 1 || groups.len() != n || !ordered {
                 return None;
             }
             if groups.last().is_some_and(|&g| g >= count) {
@@ -803,6 +814,9 @@ pub(crate) unsafe fn forward(
         // row, or, narrow, each over `32 / w` tile rows from the first.
         let registers: Vec<(usize, usize, usize)> = if narrow {
             let rows = tile_rows.clone().step_by(narrow_tile_rows(w));
+            rows.map(|ty| (ty, 0, 16)).collect()
+        } else if stacked > 1 {
+            let rows = tile_rows.clone().step_by(stacked);
             rows.map(|ty| (ty, 0, 16)).collect()
         } else {
             let along = |ty| {

@@ -42,12 +42,35 @@ pub(crate) const VMAP: [usize; COMPONENTS] = {
 /// Input channels transformed and multiplied at a time (their `V` is 36 KiB).
 pub(crate) const CHANNEL_CHUNK: usize = 16;
 
-/// Narrowest image (a multiple of 4) the form takes: 16 tiles of 4 columns per register.
+/// Narrowest image (a multiple of 4) the form takes a tile row at a time: 16 tiles of 4
+/// columns per register.
 pub(crate) const MIN_WIDTH: usize = 64;
 
-/// Whether the form takes an `h x w` image.
-pub(crate) fn takes(h: usize, w: usize) -> bool {
-    h.is_multiple_of(4) && w.is_multiple_of(4) && w >= MIN_WIDTH
+/// Fewest input channels for the form on 16-wide images: the conv 10 x `c -> c` at 16 x 16,
+/// one thread, against F(2x2, 3x3)'s narrow form: 0.88x (slower) at 32 channels
+/// (`compact`'s BasicBlock at H/4), 1.1x (faster) at 64 and at 128 (`paper`'s at H/8).
+pub(crate) const STACKED_16_MIN_CIN: usize = 64;
+
+/// Whether the form takes an `h x w` image of `cin` channels: sides multiples of 4, at
+/// least [`MIN_WIDTH`] wide, or 32 wide (the encoders' BasicBlock convs at H/4 of the
+/// `paper` preset; 1.3x F(2x2, 3x3) at 64 channels), or 16 wide from
+/// [`STACKED_16_MIN_CIN`] channels ([`stacked`]).
+pub(crate) fn takes(h: usize, w: usize, cin: usize) -> bool {
+    h.is_multiple_of(4)
+        && w.is_multiple_of(4)
+        && (w >= MIN_WIDTH || w == 32 || (w == 16 && cin >= STACKED_16_MIN_CIN))
+}
+
+/// Tile rows per register on an `w`-wide image the form takes: 1 from [`MIN_WIDTH`] up;
+/// `64 / w` on the narrower ones (2 at 32, 4 at 16), lanes `16 k / R ..` holding the `w / 4`
+/// tiles of tile row `ty + k`: the `R` input rows of a patch row side by side, as one
+/// 64-column row, the columns where two meet set to the zero padding.
+pub(crate) fn stacked(w: usize) -> usize {
+    if w >= MIN_WIDTH {
+        1
+    } else {
+        MIN_WIDTH / w
+    }
 }
 
 /// `G` for the points `0, 1, -1, 2, -1/2, ∞`: row `j < 5` is `p_j^k / Π_{l≠j} (p_j - p_l)`.
@@ -179,17 +202,25 @@ unsafe fn times_at([m0, m1, m2, m3, m4, m5]: [__m512; 6]) -> [__m512; 4] {
 #[inline]
 unsafe fn tile_columns(row: *const f32, c: isize, w: usize) -> [__m512; 6] {
     use super::winograd::load_cols;
-    let (e01, o01) = split_parity(load_cols(row, c, w), load_cols(row, c + 16, w));
-    let (e23, o23) = split_parity(load_cols(row, c + 32, w), load_cols(row, c + 48, w));
+    let load = |at: isize| load_cols(row, c + at, w);
+    columns_of([load(0), load(16), load(32), load(48)], load(-16), load(64))
+}
+
+/// The six patch columns of 16 tiles from the 64 columns `q` of one row (as four
+/// registers), `before` the 16 columns before them and `after` the 16 after.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn columns_of(q: [__m512; 4], before: __m512, after: __m512) -> [__m512; 6] {
+    let (e01, o01) = split_parity(q[0], q[1]);
+    let (e23, o23) = split_parity(q[2], q[3]);
     // x[4 tx], x[4 tx + 2]; x[4 tx + 1], x[4 tx + 3].
     let (x0, x2) = split_parity(e01, e23);
     let (x1, x3) = split_parity(o01, o23);
     // x[4 tx - 1]: x3 one lane up, x[c - 1] into lane 0; x[4 tx + 4]: x0 one lane down,
     // x[c + 64] into lane 15.
-    let before = _mm512_castps_si512(load_cols(row, c - 16, w));
-    let after = _mm512_castps_si512(load_cols(row, c + 64, w));
-    let left = _mm512_alignr_epi32::<15>(_mm512_castps_si512(x3), before);
-    let right = _mm512_alignr_epi32::<1>(after, _mm512_castps_si512(x0));
+    let left = _mm512_alignr_epi32::<15>(_mm512_castps_si512(x3), _mm512_castps_si512(before));
+    let right = _mm512_alignr_epi32::<1>(_mm512_castps_si512(after), _mm512_castps_si512(x0));
     [
         _mm512_castsi512_ps(left),
         x0,
@@ -198,6 +229,33 @@ unsafe fn tile_columns(row: *const f32, c: isize, w: usize) -> [__m512; 6] {
         x3,
         _mm512_castsi512_ps(right),
     ]
+}
+
+/// [`tile_columns`] for the [`stacked`] layout of `R` rows: `rows[k]` (input row of tile
+/// row `ty + k`, `None` for a padding row) in columns `64 k / R ..`; each row's outer
+/// columns are the zero padding.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn stacked_columns<const R: usize>(rows: [Option<*const f32>; R]) -> [__m512; 6] {
+    let zero = _mm512_setzero_ps();
+    let per_row = 4 / R;
+    let q: [__m512; 4] = std::array::from_fn(|i| match rows[i / per_row] {
+        Some(r) => _mm512_loadu_ps(r.add(16 * (i % per_row))),
+        None => zero,
+    });
+    let mut cols = columns_of(q, zero, zero);
+    // The first tile of each row but the first read the row before's last column, the
+    // last tile of each but the last the next row's first: padding.
+    let tiles = 16 / R;
+    let (mut first, mut last) = (0u16, 0u16);
+    for k in 1..R {
+        first |= 1 << (k * tiles);
+        last |= 1 << (k * tiles - 1);
+    }
+    cols[0] = _mm512_maskz_mov_ps(!first, cols[0]);
+    cols[5] = _mm512_maskz_mov_ps(!last, cols[5]);
+    cols
 }
 
 /// `V = Bᵀ d B` of the 16 tiles `tx0..tx0 + 16` of tile row `ty`, input channels
@@ -221,15 +279,34 @@ pub(crate) unsafe fn input_transform(
     let zero = _mm512_setzero_ps();
     let k = channels.len();
     let c = 4 * tx0 as isize;
+    let row = |ci: usize, iy: isize| {
+        (iy >= 0 && iy < h as isize).then(|| x.add((ci * h + iy as usize) * w))
+    };
     for (kc, ci) in channels.enumerate() {
-        // t[r][j] = (d[r] B)[j], d[r] = input row 4 ty - 1 + r at the six columns.
+        // t[r][j] = (d[r] B)[j], d[r] = input row 4 ty - 1 + r at the six columns (and,
+        // stacked, rows 4 (ty + k) - 1 + r of tile rows ty + k in the upper lanes).
         let mut t = [[zero; 6]; 6];
         for (r, tr) in t.iter_mut().enumerate() {
             let iy = (4 * ty + r) as isize - 1;
-            if iy < 0 || iy >= h as isize {
-                continue;
+            match stacked(w) {
+                1 => {
+                    if let Some(a) = row(ci, iy) {
+                        *tr = times_bt(tile_columns(a, c, w));
+                    }
+                }
+                2 => {
+                    let rows = [row(ci, iy), row(ci, iy + 4)];
+                    if rows.iter().any(Option::is_some) {
+                        *tr = times_bt(stacked_columns::<2>(rows));
+                    }
+                }
+                _ => {
+                    let rows: [_; 4] = std::array::from_fn(|k| row(ci, iy + 4 * k as isize));
+                    if rows.iter().any(Option::is_some) {
+                        *tr = times_bt(stacked_columns::<4>(rows));
+                    }
+                }
             }
-            *tr = times_bt(tile_columns(x.add((ci * h + iy as usize) * w), c, w));
         }
         for j in 0..6 {
             let col = times_bt([t[0][j], t[1][j], t[2][j], t[3][j], t[4][j], t[5][j]]);
@@ -244,7 +321,8 @@ pub(crate) unsafe fn input_transform(
 /// its `m` ([`super::winograd::accumulate`], `[component][CB][16]`), stored as output rows
 /// `4 ty ..= 4 ty + 3`, columns `4 tx0 ..` of the block's planes (`out`, planes `h * w`
 /// apart); `tiles` of the 16 are inside the image. With `max`, each output becomes the
-/// running max of its present value and `Y`.
+/// running max of its present value and `Y`. [`stacked`]: tile rows `ty ..` of the register (the
+/// rows inside the image), without `max`.
 ///
 /// # Safety
 /// AVX-512F must be available; `bias` holds the block's `CB` biases; the output rows must be
@@ -294,6 +372,18 @@ pub(crate) unsafe fn output_transform<const CB: usize>(
             let (odd_lo, odd_hi) = interleave(y[1], y[3]);
             let (r0, r1) = interleave(even_lo, odd_lo);
             let (r2, r3) = interleave(even_hi, odd_hi);
+            let rows = stacked(w);
+            if rows > 1 {
+                // Output columns 64 k / R .. are tile row ty + k's `w` outputs.
+                for (q, val) in [r0, r1, r2, r3].into_iter().enumerate() {
+                    let (k, col) = (q * 16 / w, q * 16 % w);
+                    let y = 4 * (ty + k) + p;
+                    if y < h {
+                        _mm512_storeu_ps(out.add(c * h * w + y * w + col), val);
+                    }
+                }
+                continue;
+            }
             let dst = out.add(c * h * w + (4 * ty + p) * w + 4 * tx0);
             for (q, val) in [r0, r1, r2, r3].into_iter().enumerate() {
                 let (at, mask) = (dst.wrapping_add(16 * q), masks[q]);
