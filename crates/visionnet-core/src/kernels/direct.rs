@@ -202,8 +202,20 @@ pub(crate) fn pack_rows(
     if scratch.len() < need {
         scratch.resize(need, 0.0);
     }
-    let hw = g.h * g.w;
-    let wo = g.out_w();
+    #[cfg(target_arch = "x86_64")]
+    if super::has_avx512() {
+        // SAFETY: the CPU has AVX-512F; rows `lo..hi` of every channel are inside `x`, and
+        // the scratch holds their `(hi - lo) * cin` packed rows.
+        unsafe { pack_rows_avx512(x, g, lo, hi, scratch) };
+        return lo;
+    }
+    pack_rows_portable(x, g, lo, hi, scratch);
+    lo
+}
+
+/// [`pack_rows`]' loop without AVX-512 (and the reference of its AVX-512 form).
+fn pack_rows_portable(x: &[f32], g: Plane, lo: usize, hi: usize, scratch: &mut [f32]) {
+    let (hw, pitch, wo) = (g.h * g.w, g.pitch(), g.out_w());
     for iy in lo..hi {
         for ci in 0..g.cin {
             let dst = &mut scratch[((iy - lo) * g.cin + ci) * pitch..][..pitch];
@@ -216,12 +228,6 @@ pub(crate) fn pack_rows(
                 // odd[j] = x[2j - 1] for j in 0..=wo, even[j] = x[2j] for j < wo (0 outside x).
                 let (odd, even) = dst.split_at_mut(wo + 1);
                 odd.fill(0.0);
-                #[cfg(target_arch = "x86_64")]
-                if super::has_avx512() {
-                    // SAFETY: the CPU has AVX-512F; the slices are as `deinterleave` needs.
-                    unsafe { deinterleave(src, &mut odd[1..], even) };
-                    continue;
-                }
                 for (o, pair) in odd[1..].iter_mut().zip(src.chunks_exact(2)) {
                     *o = pair[1];
                 }
@@ -231,32 +237,52 @@ pub(crate) fn pack_rows(
             }
         }
     }
-    lo
 }
 
-/// `even[j] = src[2j]`, `odd[j] = src[2j + 1]` for the pairs inside `src` (`odd` holds at least
-/// `src.len() / 2` values, `even` at least `(src.len() + 1) / 2`), 32 inputs per step.
+/// [`pack_rows`]' loop on AVX-512: each row with 16-lane masked loads and stores (no call
+/// per row), the same values.
 ///
 /// # Safety
-/// AVX-512F must be available.
+/// AVX-512F must be available; `x` must hold `cin * h * w` floats, `scratch` the packed rows
+/// `lo..hi` (`(hi - lo) * cin * pitch` floats).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn deinterleave(src: &[f32], odd: &mut [f32], even: &mut [f32]) {
-    assert!(odd.len() >= src.len() / 2 && even.len() >= src.len().div_ceil(2));
-    let mut i = 0;
-    while i + 32 <= src.len() {
-        let a = _mm512_loadu_ps(src.as_ptr().add(i));
-        let b = _mm512_loadu_ps(src.as_ptr().add(i + 16));
-        let (e, o) = split_parity(a, b);
-        _mm512_storeu_ps(even.as_mut_ptr().add(i / 2), e);
-        _mm512_storeu_ps(odd.as_mut_ptr().add(i / 2), o);
-        i += 32;
-    }
-    for (j, &x) in src.iter().enumerate().skip(i) {
-        if j % 2 == 0 {
-            even[j / 2] = x;
-        } else {
-            odd[j / 2] = x;
+unsafe fn pack_rows_avx512(x: &[f32], g: Plane, lo: usize, hi: usize, scratch: &mut [f32]) {
+    let (w, pitch, wo) = (g.w, g.pitch(), g.out_w());
+    assert!(scratch.len() >= (hi - lo) * g.cin * pitch && x.len() >= g.cin * g.h * g.w);
+    assert!(hi <= g.h);
+    let (src0, dst0) = (x.as_ptr(), scratch.as_mut_ptr());
+    for iy in lo..hi {
+        for ci in 0..g.cin {
+            let src = src0.add(ci * g.h * w + iy * w);
+            let dst = dst0.add(((iy - lo) * g.cin + ci) * pitch);
+            if g.stride == 1 {
+                // [0, x, 0]: the row one column on, a zero each side.
+                *dst = 0.0;
+                let mut i = 0;
+                while i < w {
+                    let m = lane_mask(0, (w - i) as isize);
+                    _mm512_mask_storeu_ps(dst.add(1 + i), m, _mm512_maskz_loadu_ps(m, src.add(i)));
+                    i += 16;
+                }
+                *dst.add(w + 1) = 0.0;
+            } else {
+                // [0, x1, x3, .. | x0, x2, ..]: odd[j] = x[2j - 1] (j in 0..=wo), even[j] =
+                // x[2j] (j < wo), zero outside x.
+                let (odd, even) = (dst, dst.add(wo + 1));
+                *odd = 0.0;
+                let mut i = 0;
+                while i < w {
+                    let a = _mm512_maskz_loadu_ps(lane_mask(0, (w - i) as isize), src.add(i));
+                    let b =
+                        _mm512_maskz_loadu_ps(lane_mask(0, (w - i) as isize - 16), src.add(i + 16));
+                    let (e, o) = split_parity(a, b);
+                    let m = lane_mask(0, (wo - i / 2) as isize);
+                    _mm512_mask_storeu_ps(even.add(i / 2), m, e);
+                    _mm512_mask_storeu_ps(odd.add(1 + i / 2), m, o);
+                    i += 32;
+                }
+            }
         }
     }
 }
@@ -846,6 +872,31 @@ mod tests {
                         "{h} rows, band {rows:?}, parity {a}"
                     );
                 }
+            }
+        }
+    }
+
+    /// The AVX-512 packing of input rows gives the portable loop's values at both strides,
+    /// on even and odd widths, whole 16- and 32-lane steps and tails, every position of the
+    /// pitch written.
+    #[test]
+    fn avx512_row_packing_equals_the_portable_loop() {
+        if !crate::kernels::has_avx512() {
+            return;
+        }
+        for stride in [1, 2] {
+            for w in [5, 16, 17, 31, 32, 37, 64, 80] {
+                let (cin, h) = (3, 7);
+                let g = Plane { cin, h, w, stride };
+                let x = values(29 + w as u32, cin * h * w);
+                let len = (h - 1) * cin * g.pitch();
+                let mut want = vec![f32::NAN; len];
+                pack_rows_portable(&x, g, 1, h, &mut want);
+                let mut got = vec![f32::NAN; len];
+                // SAFETY: AVX-512F is available; `got` holds rows 1..h of every channel.
+                unsafe { pack_rows_avx512(&x, g, 1, h, &mut got) };
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&got), bits(&want), "stride {stride}, width {w}");
             }
         }
     }
