@@ -868,6 +868,14 @@ fn conv_with_shortcut_equals_the_two_convs() -> Result<()> {
             "shortcut, {case}"
         );
         assert!(y.iter().all(|&v| v >= 0.0), "conv1's ReLU, {case}");
+        // An empty batch gives empty maps; an image of no rows is an error naming conv1.
+        let (y, s) =
+            conv1.forward_with_shortcut(arr4(0, (0, cin, h, w)).view(), true, &shortcut)?;
+        assert_eq!((y.len(), s.len()), (0, 0), "empty batch, {case}");
+        let err = conv1
+            .forward_with_shortcut(arr4(0, (1, cin, 0, w)).view(), true, &shortcut)
+            .expect_err("no rows");
+        assert!(err.to_string().contains("conv1"), "{err}");
     }
     Ok(())
 }

@@ -404,12 +404,13 @@ impl Conv2d {
         #[cfg(target_arch = "x86_64")]
         if let (Some(packed), Some(sc_packed)) = (&self.direct, &shortcut.direct) {
             let (n, _, h, w) = input.dim();
+            // Both direct (so groups 1, the 1x1 at stride 2 and padding 0), the same stride
+            // and input channels: the same packed rows and output size.
             let fused = self.kh == 3
                 && shortcut.kh == 1
                 && shortcut.cin == self.cin
                 && shortcut.stride == self.stride
-                && w >= DIRECT_MIN_WIDTH
-                && !(self.winograd.is_some() && self.stride == 1);
+                && w >= DIRECT_MIN_WIDTH;
             if fused {
                 return crate::stage!(
                     format!("conv {} + {}", self.name, shortcut.name),
@@ -437,8 +438,8 @@ impl Conv2d {
         let x = input
             .as_slice()
             .ok_or_else(|| Error::invalid(&self.name, "input is not contiguous"))?;
+        let (ho, wo) = self.output_size(h, w)?;
         let g = self.plane(h, w);
-        let (ho, wo) = (g.out_h(), g.out_w());
         let sc_len = n * shortcut.cout * ho * wo;
         let mut sc_out: Vec<f32> = Vec::with_capacity(sc_len);
         let sc_dst = super::SharedMut(sc_out.as_mut_ptr());

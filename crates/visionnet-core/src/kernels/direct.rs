@@ -273,9 +273,12 @@ unsafe fn pack_rows_avx512(x: &[f32], g: Plane, lo: usize, hi: usize, scratch: &
                 *odd = 0.0;
                 let mut i = 0;
                 while i < w {
+                    // Masked-off lanes are not read: the second half may lie past the row.
                     let a = _mm512_maskz_loadu_ps(lane_mask(0, (w - i) as isize), src.add(i));
-                    let b =
-                        _mm512_maskz_loadu_ps(lane_mask(0, (w - i) as isize - 16), src.add(i + 16));
+                    let b = _mm512_maskz_loadu_ps(
+                        lane_mask(0, (w - i) as isize - 16),
+                        src.wrapping_add(i + 16),
+                    );
                     let (e, o) = split_parity(a, b);
                     let m = lane_mask(0, (wo - i / 2) as isize);
                     _mm512_mask_storeu_ps(even.add(i / 2), m, e);

@@ -224,7 +224,10 @@ unsafe fn tile<const MR: usize>(
     use super::direct::lane_mask;
     use std::arch::x86_64::*;
     let masks: [u16; 4] = std::array::from_fn(|v| lane_mask(0, valid as isize - 16 * v as isize));
-    let b: [__m512; 4] = std::array::from_fn(|v| _mm512_maskz_loadu_ps(masks[v], bias.add(16 * v)));
+    // Masked-off lanes are not read or written, so a vector past `valid` may point past the
+    // row (hence `wrapping_add`).
+    let b: [__m512; 4] =
+        std::array::from_fn(|v| _mm512_maskz_loadu_ps(masks[v], bias.wrapping_add(16 * v)));
     let mut acc = [b; MR];
     for k in 0..fin {
         let wk: [__m512; 4] = std::array::from_fn(|v| _mm512_loadu_ps(w.add(k * CHUNK + 16 * v)));
@@ -242,7 +245,7 @@ unsafe fn tile<const MR: usize>(
             } else {
                 a[v]
             };
-            _mm512_mask_storeu_ps(out.add(r * fout + 16 * v), masks[v], val);
+            _mm512_mask_storeu_ps(out.wrapping_add(r * fout + 16 * v), masks[v], val);
         }
     }
 }
