@@ -756,6 +756,36 @@ mod tests {
             .collect()
     }
 
+    /// Runs `kernel(stacked, packed rows, row0, bias, out, rows)` on the band `rows` of `x`
+    /// with the row kernel (`stacked` false) and the stacked one into two outputs of `len`
+    /// NaNs (so an output left unwritten shows), and asserts they hold the same bits.
+    fn assert_stacked_equals_rows(
+        x: &[f32],
+        g: Plane,
+        bias: &[f32],
+        rows: std::ops::Range<usize>,
+        len: usize,
+        case: &str,
+        kernel: impl Fn(bool, *const f32, usize, *const f32, *mut f32, std::ops::Range<usize>),
+    ) {
+        let mut want = vec![f32::NAN; len];
+        let mut got = want.clone();
+        for (out, stacked) in [(&mut want, false), (&mut got, true)] {
+            let task = |_, r, xs, row0, b, o| kernel(stacked, xs, row0, b, o, r);
+            run_rows(
+                x,
+                g,
+                0,
+                rows.clone(),
+                bias.as_ptr(),
+                out.as_mut_ptr(),
+                &task,
+            );
+        }
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&got), bits(&want), "{case}, rows {rows:?}");
+    }
+
     /// The stacked kernel gives [`conv3x3_rows`]' bits at output widths 8 and 16, strides 1
     /// and 2, on whole images and on bands whose row count is not a multiple of its step
     /// (and which start and end inside the image, away from the padding rows).
@@ -771,44 +801,34 @@ mod tests {
             let (ho, wo) = (g.out_h(), g.out_w());
             let x = values(7 + w as u32, cin * h * w);
             let weights = pack_conv(&values(11, CB * cin * 9), CB, cin, 3);
+            let wp = weights.as_ptr();
             let bias = values(13, CB);
             for rows in [0..ho, 1..ho - 1, 2..3] {
-                let mut want = vec![f32::NAN; CB * ho * wo];
-                let mut got = want.clone();
-                for (out, stacked) in [(&mut want, false), (&mut got, true)] {
-                    let o = out.as_mut_ptr();
-                    run_rows(
-                        &x,
-                        g,
-                        0,
-                        rows.clone(),
-                        bias.as_ptr(),
-                        o,
-                        &|_, r, xs, row0, b, o| {
-                            // SAFETY: AVX-512F is available; the scratch holds the band's rows,
-                            // the weights, biases and planes cover CB channels.
-                            unsafe {
-                                let wp = weights.as_ptr();
-                                match (stacked, wo) {
-                                    (false, _) => {
-                                        conv3x3_rows::<CB, 1, 3>(xs, row0, g, wp, b, o, r, true)
-                                    }
-                                    (true, 16) => {
-                                        conv3x3_stacked::<CB, 1, 3>(xs, row0, g, wp, b, o, r, true)
-                                    }
-                                    (true, _) => {
-                                        conv3x3_stacked::<CB, 2, 3>(xs, row0, g, wp, b, o, r, true)
-                                    }
+                let case = format!("stride {stride}, {h}x{w}");
+                assert_stacked_equals_rows(
+                    &x,
+                    g,
+                    &bias,
+                    rows,
+                    CB * ho * wo,
+                    &case,
+                    |stacked, xs, row0, b, o, r| {
+                        // SAFETY: AVX-512F is available; the scratch holds the band's rows, the
+                        // weights, biases and planes cover CB channels.
+                        unsafe {
+                            match (stacked, wo) {
+                                (false, _) => {
+                                    conv3x3_rows::<CB, 1, 3>(xs, row0, g, wp, b, o, r, true)
+                                }
+                                (true, 16) => {
+                                    conv3x3_stacked::<CB, 1, 3>(xs, row0, g, wp, b, o, r, true)
+                                }
+                                (true, _) => {
+                                    conv3x3_stacked::<CB, 2, 3>(xs, row0, g, wp, b, o, r, true)
                                 }
                             }
-                        },
-                    );
-                }
-                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-                assert_eq!(
-                    bits(&got),
-                    bits(&want),
-                    "stride {stride}, {h}x{w}, rows {rows:?}"
+                        }
+                    },
                 );
             }
         }
@@ -839,40 +859,29 @@ mod tests {
             for rows in [0..h, 1..h - 1, 2..3] {
                 for (a, taps_a) in taps.iter().enumerate() {
                     let offsets = [taps_a[0].0, taps_a[1].0];
-                    let mut want = vec![f32::NAN; CB * 4 * h * 8];
-                    let mut got = want.clone();
-                    for (out, stacked) in [(&mut want, false), (&mut got, true)] {
-                        let o = out.as_mut_ptr();
-                        run_rows(
-                            &x,
-                            g,
-                            0,
-                            rows.clone(),
-                            bias.as_ptr(),
-                            o,
-                            &|_, r, xs, row0, b, o| {
-                                // SAFETY: AVX-512F is available; the scratch holds the band's
-                                // rows, the weights, biases and planes cover CB channels.
-                                unsafe {
-                                    let wp = packed.as_ptr().add(a * cin * 8 * CB);
-                                    if stacked {
-                                        subpixel_stacked::<CB>(
-                                            xs, row0, g, wp, b, o, r, a, offsets, true,
-                                        )
-                                    } else {
-                                        subpixel_rows::<CB>(
-                                            xs, row0, g, wp, b, o, r, a, offsets, true,
-                                        )
-                                    }
+                    // SAFETY (below): inside `packed`, parity `a`'s weights.
+                    let wp = unsafe { packed.as_ptr().add(a * cin * 8 * CB) };
+                    let case = format!("{h} rows, parity {a}");
+                    assert_stacked_equals_rows(
+                        &x,
+                        g,
+                        &bias,
+                        rows.clone(),
+                        CB * 4 * h * 8,
+                        &case,
+                        |stacked, xs, row0, b, o, r| {
+                            // SAFETY: AVX-512F is available; the scratch holds the band's rows,
+                            // the weights, biases and planes cover CB channels.
+                            unsafe {
+                                if stacked {
+                                    subpixel_stacked::<CB>(
+                                        xs, row0, g, wp, b, o, r, a, offsets, true,
+                                    )
+                                } else {
+                                    subpixel_rows::<CB>(xs, row0, g, wp, b, o, r, a, offsets, true)
                                 }
-                            },
-                        );
-                    }
-                    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-                    assert_eq!(
-                        bits(&got),
-                        bits(&want),
-                        "{h} rows, band {rows:?}, parity {a}"
+                            }
+                        },
                     );
                 }
             }
