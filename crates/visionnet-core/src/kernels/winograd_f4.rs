@@ -231,13 +231,23 @@ unsafe fn columns_of(q: [__m512; 4], before: __m512, after: __m512) -> [__m512; 
     ]
 }
 
-/// [`tile_columns`] for the [`stacked`] layout of `R` rows: `rows[k]` (input row of tile
-/// row `ty + k`, `None` for a padding row) in columns `64 k / R ..`; each row's outer
-/// columns are the zero padding.
+/// [`tile_columns`] for the [`stacked`] layout of `R` rows: input row `iy + 4 k` (of tile row
+/// `ty + k`; `row` gives `None` for a padding row) in columns `64 k / R ..`; each row's outer
+/// columns are the zero padding. `None` when all `R` rows are padding.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 #[inline]
-unsafe fn stacked_columns<const R: usize>(rows: [Option<*const f32>; R]) -> [__m512; 6] {
+unsafe fn stacked_columns<const R: usize>(
+    row: impl Fn(isize) -> Option<*const f32>,
+    iy: isize,
+) -> Option<[__m512; 6]> {
+    let mut rows = [None; R];
+    for (k, r) in rows.iter_mut().enumerate() {
+        *r = row(iy + 4 * k as isize);
+    }
+    if rows.iter().all(Option::is_none) {
+        return None;
+    }
     let zero = _mm512_setzero_ps();
     let per_row = 4 / R;
     let q: [__m512; 4] = std::array::from_fn(|i| match rows[i / per_row] {
@@ -255,7 +265,7 @@ unsafe fn stacked_columns<const R: usize>(rows: [Option<*const f32>; R]) -> [__m
     }
     cols[0] = _mm512_maskz_mov_ps(!first, cols[0]);
     cols[5] = _mm512_maskz_mov_ps(!last, cols[5]);
-    cols
+    Some(cols)
 }
 
 /// `V = Bᵀ d B` of the 16 tiles `tx0..tx0 + 16` of tile row `ty`, input channels
@@ -288,24 +298,13 @@ pub(crate) unsafe fn input_transform(
         let mut t = [[zero; 6]; 6];
         for (r, tr) in t.iter_mut().enumerate() {
             let iy = (4 * ty + r) as isize - 1;
-            match stacked(w) {
-                1 => {
-                    if let Some(a) = row(ci, iy) {
-                        *tr = times_bt(tile_columns(a, c, w));
-                    }
-                }
-                2 => {
-                    let rows = [row(ci, iy), row(ci, iy + 4)];
-                    if rows.iter().any(Option::is_some) {
-                        *tr = times_bt(stacked_columns::<2>(rows));
-                    }
-                }
-                _ => {
-                    let rows: [_; 4] = std::array::from_fn(|k| row(ci, iy + 4 * k as isize));
-                    if rows.iter().any(Option::is_some) {
-                        *tr = times_bt(stacked_columns::<4>(rows));
-                    }
-                }
+            let cols = match stacked(w) {
+                1 => row(ci, iy).map(|a| tile_columns(a, c, w)),
+                2 => stacked_columns::<2>(|y| row(ci, y), iy),
+                _ => stacked_columns::<4>(|y| row(ci, y), iy),
+            };
+            if let Some(cols) = cols {
+                *tr = times_bt(cols);
             }
         }
         for j in 0..6 {
