@@ -746,13 +746,15 @@ pub(crate) unsafe fn forward(
     if !h.is_multiple_of(2) || !w.is_multiple_of(2) || (w < MIN_WIDTH && !narrow && !f4) {
         return None;
     }
-    if form == Form::Conv3x3F4 && !super::winograd_f4::takes(h, w, cin) {
+    if f4 && !super::winograd_f4::takes(h, w, cin) {
         return None;
     }
-    // F(4x4, 3x3) on 32 or 16 columns: 2 or 4 tile rows per register (a band's 16 input
-    // rows are 4 tile rows, so only the last band's last register may lack rows, which then
-    // lie outside the image).
-    let stacked = if form == Form::Conv3x3F4 {
+    // Tile rows per register: `32 / w` on the narrow F(2x2, 3x3) images; F(4x4, 3x3) on 32 or
+    // 16 columns, 2 or 4 (a band's 16 input rows are 4 tile rows, so only the last band's
+    // last register may lack rows, which then lie outside the image); else 1.
+    let stacked = if narrow {
+        narrow_tile_rows(w)
+    } else if f4 {
         super::winograd_f4::stacked(w)
     } else {
         1
@@ -763,7 +765,7 @@ pub(crate) unsafe fn forward(
         Outputs::MaxInto { groups, count } => {
             let ordered = groups.windows(2).all(|g| g[0] <= g[1]);
             let conv = matches!(form, Form::Conv3x3 | Form::Conv3x3F4);
-            if !conv || narrow || stacked > 1 || groups.len() != n || !ordered {
+            if !conv || stacked > 1 || groups.len() != n || !ordered {
                 return None;
             }
             if groups.last().is_some_and(|&g| g >= count) {
@@ -811,11 +813,8 @@ pub(crate) unsafe fn forward(
         let (target, band) = (t / bands, t % bands);
         let tile_rows = band * BAND_ROWS / tile..((band + 1) * BAND_ROWS).min(h) / tile;
         // Registers of 16 tiles of the band: `(tile row, first tile, tiles)` along each tile
-        // row, or, narrow, each over `32 / w` tile rows from the first.
-        let registers: Vec<(usize, usize, usize)> = if narrow {
-            let rows = tile_rows.clone().step_by(narrow_tile_rows(w));
-            rows.map(|ty| (ty, 0, 16)).collect()
-        } else if stacked > 1 {
+        // row, or each over `stacked` tile rows from the first.
+        let registers: Vec<(usize, usize, usize)> = if stacked > 1 {
             let rows = tile_rows.clone().step_by(stacked);
             rows.map(|ty| (ty, 0, 16)).collect()
         } else {
