@@ -357,35 +357,34 @@ impl Conv2d {
             let b = bias.add(start);
             let o = dst.add((img * cout + start) * ho * wo);
             let r = rows.clone();
-            match (k, wo) {
-                (3, 32..) => {
-                    dispatch_block!(cb, conv3x3_rows::<_, 2, 3>(xs, row0, g, wp, b, o, r, relu))
-                }
-                (3, 16) => dispatch_block!(
-                    cb,
-                    conv3x3_stacked::<_, 1, 3>(xs, row0, g, wp, b, o, r, relu)
-                ),
-                (3, 8) => dispatch_block!(
-                    cb,
-                    conv3x3_stacked::<_, 2, 3>(xs, row0, g, wp, b, o, r, relu)
-                ),
-                (3, _) => {
-                    dispatch_block!(cb, conv3x3_rows::<_, 1, 3>(xs, row0, g, wp, b, o, r, relu))
-                }
-                (_, 32..) => {
-                    dispatch_block!(cb, conv3x3_rows::<_, 2, 1>(xs, row0, g, wp, b, o, r, relu))
-                }
-                (_, 16) => dispatch_block!(
-                    cb,
-                    conv3x3_stacked::<_, 1, 1>(xs, row0, g, wp, b, o, r, relu)
-                ),
-                (_, 8) => dispatch_block!(
-                    cb,
-                    conv3x3_stacked::<_, 2, 1>(xs, row0, g, wp, b, o, r, relu)
-                ),
-                (_, _) => {
-                    dispatch_block!(cb, conv3x3_rows::<_, 1, 1>(xs, row0, g, wp, b, o, r, relu))
-                }
+            // The kernel for the output width (two registers a row, stacked rows, one
+            // register a row), for the kernel size `K` (3, or the 1x1 shortcut).
+            macro_rules! by_width {
+                ($k:tt) => {
+                    match wo {
+                        32.. => dispatch_block!(
+                            cb,
+                            conv3x3_rows::<_, 2, $k>(xs, row0, g, wp, b, o, r, relu)
+                        ),
+                        16 => dispatch_block!(
+                            cb,
+                            conv3x3_stacked::<_, 1, $k>(xs, row0, g, wp, b, o, r, relu)
+                        ),
+                        8 => dispatch_block!(
+                            cb,
+                            conv3x3_stacked::<_, 2, $k>(xs, row0, g, wp, b, o, r, relu)
+                        ),
+                        _ => dispatch_block!(
+                            cb,
+                            conv3x3_rows::<_, 1, $k>(xs, row0, g, wp, b, o, r, relu)
+                        ),
+                    }
+                };
+            }
+            if k == 3 {
+                by_width!(3)
+            } else {
+                by_width!(1)
             }
         }
     }
