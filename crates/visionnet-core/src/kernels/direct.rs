@@ -18,17 +18,13 @@ use std::arch::x86_64::*;
 /// 32 zmm registers.
 pub(crate) const MAX_BLOCK: usize = 12;
 
-/// Output-channel blocks `(start, len)`: `ceil(cout / 12)` blocks of near-equal width.
-pub(crate) fn channel_blocks(cout: usize) -> Vec<(usize, usize)> {
+/// Output-channel blocks `(start, len)`: `ceil(cout / 12)` blocks of near-equal width (the
+/// first `cout % n` one wider). An iterator, so that the kernels' per-task loops over the
+/// blocks allocate nothing.
+pub(crate) fn channel_blocks(cout: usize) -> impl Iterator<Item = (usize, usize)> + Clone {
     let n = cout.div_ceil(MAX_BLOCK).max(1);
-    let mut blocks = Vec::with_capacity(n);
-    let mut start = 0;
-    for i in 0..n {
-        let len = cout / n + usize::from(i < cout % n);
-        blocks.push((start, len));
-        start += len;
-    }
-    blocks
+    let (base, wider) = (cout / n, cout % n);
+    (0..n).map(move |i| (i * base + i.min(wider), base + usize::from(i < wider)))
 }
 
 /// Packs a `k x k` conv weight `[Cout, Cin, k, k]` (row-major; `k` 3, or 1 for the 1x1
@@ -754,6 +750,26 @@ mod tests {
                 (s >> 8) as f32 / (1u32 << 24) as f32 - 0.5
             })
             .collect()
+    }
+
+    /// The channel blocks tile `0..cout` in order, `ceil(cout / 12)` of them, at most 12
+    /// wide, widths within one of each other and the wider first.
+    #[test]
+    fn channel_blocks_tile_the_channels() {
+        for cout in 1..=150 {
+            let blocks: Vec<_> = channel_blocks(cout).collect();
+            assert_eq!(blocks.len(), cout.div_ceil(MAX_BLOCK), "cout {cout}");
+            let mut next = 0;
+            for &(start, len) in &blocks {
+                assert_eq!(start, next, "cout {cout}");
+                assert!((1..=MAX_BLOCK).contains(&len), "cout {cout}");
+                next += len;
+            }
+            assert_eq!(next, cout);
+            assert!(blocks
+                .windows(2)
+                .all(|b| b[0].1 == b[1].1 || b[0].1 == b[1].1 + 1));
+        }
     }
 
     /// Runs `kernel(stacked, packed rows, row0, bias, out, rows)` on the band `rows` of `x`

@@ -791,7 +791,7 @@ pub(crate) unsafe fn forward(
         static TRANSFORMED: std::cell::RefCell<(Vec<f32>, Vec<f32>)> =
             const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
     }
-    let blocks = channel_blocks(cout);
+    let blocks: Vec<_> = channel_blocks(cout).collect();
     let vmap = form.components();
     let (products, chunk) = (vmap.len(), form.chunk());
     let tile = form.tile();
