@@ -48,7 +48,8 @@ pub(crate) const MIN_WIDTH: usize = 64;
 
 /// Fewest input channels for the form on 16-wide images: the conv 10 x `c -> c` at 16 x 16,
 /// one thread, against F(2x2, 3x3)'s narrow form: 0.88x (slower) at 32 channels
-/// (`compact`'s BasicBlock at H/4), 1.1x (faster) at 64 and at 128 (`paper`'s at H/8).
+/// (`compact`'s BasicBlock at H/4), 1.1x (faster) at 64 and at 128 (`paper`'s at H/8);
+/// docs/DESIGN.md, *The dense layers*, says how to repeat it.
 pub(crate) const STACKED_16_MIN_CIN: usize = 64;
 
 /// Whether the form takes an `h x w` image of `cin` channels: sides multiples of 4, at
