@@ -607,8 +607,15 @@ impl Conv2d {
         pad[..p * wp].fill(0.0);
         pad[(h + p) * wp..].fill(0.0);
         for y in p..h + p {
-            pad[y * wp..y * wp + p].fill(0.0);
-            pad[y * wp + p + w..(y + 1) * wp].fill(0.0);
+            let row = &mut pad[y * wp..(y + 1) * wp];
+            if p == 1 {
+                // Two stores, where `fill` would call memset twice a row.
+                row[0] = 0.0;
+                row[wp - 1] = 0.0;
+            } else {
+                row[..p].fill(0.0);
+                row[p + w..].fill(0.0);
+            }
         }
         for y in 0..h {
             fill(plane, y, &mut pad[(y + p) * wp + p..][..w]);

@@ -296,18 +296,16 @@ pub(crate) unsafe fn input_transform(
     for (kc, ci) in channels.enumerate() {
         // t[r][j] = (d[r] B)[j], d[r] = input row 4 ty - 1 + r at the six columns (and,
         // stacked, rows 4 (ty + k) - 1 + r of tile rows ty + k in the upper lanes).
-        let mut t = [[zero; 6]; 6];
-        for (r, tr) in t.iter_mut().enumerate() {
+        // Built row by row (a padding row is zero), so the 36 vectors are not zeroed first.
+        let t: [[__m512; 6]; 6] = std::array::from_fn(|r| {
             let iy = (4 * ty + r) as isize - 1;
             let cols = match stacked(w) {
                 1 => row(ci, iy).map(|a| tile_columns(a, c, w)),
                 2 => stacked_columns::<2>(|y| row(ci, y), iy),
                 _ => stacked_columns::<4>(|y| row(ci, y), iy),
             };
-            if let Some(cols) = cols {
-                *tr = times_bt(cols);
-            }
-        }
+            cols.map_or([zero; 6], |cols| times_bt(cols))
+        });
         for j in 0..6 {
             let col = times_bt([t[0][j], t[1][j], t[2][j], t[3][j], t[4][j], t[5][j]]);
             for (i, &val) in col.iter().enumerate() {
