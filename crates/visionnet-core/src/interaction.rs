@@ -18,10 +18,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use crate::config::Config;
 use crate::error::{Error, Result};
 use crate::inputs::{has_nonfinite, NetworkInputs, Rasters};
-use crate::kernels::activation::{exp, ln, sigmoid, sigmoid1, softplus1};
+use crate::kernels::activation::{exp, ln, sigmoid1, softplus1};
 use crate::kernels::conv::Conv2d;
 use crate::kernels::deconv::ConvTranspose2d;
-use crate::layers::{conv, in_place, ConvSpec, Decoder, Encoder, KNet};
+use crate::layers::{conv, ConvSpec, Decoder, Encoder, KNet};
 use crate::weights::Vars;
 
 /// Lower bound of the normalised N-DIS before the learned exponent (SPEC §5).
@@ -289,9 +289,11 @@ impl InteractionNetwork {
     pub fn forward(&self, inputs: &NetworkInputs) -> Result<Array4<f32>> {
         let m = self.fusion(inputs)?;
         let z = crate::stage!("interaction.encode_k", self.encode_k.forward(m.view()))?;
-        let mut d = crate::stage!("interaction.decode_k", self.decode_k.forward(z.view()))?;
-        in_place(&mut d, sigmoid);
-        Ok(d)
+        let (_, d) = crate::stage!(
+            "interaction.decode_k",
+            self.decode_k.forward_heads(z.view(), false, true)
+        )?;
+        Ok(d.expect("the sigmoid asked for"))
     }
 }
 

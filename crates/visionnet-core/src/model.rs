@@ -16,8 +16,6 @@ use crate::config::Config;
 use crate::error::Result;
 use crate::inputs::NetworkInputs;
 use crate::interaction::{gather_rows, InteractionNetwork};
-use crate::kernels::activation::sigmoid;
-use crate::layers::in_place;
 use crate::prediction::PredictionNetwork;
 use crate::weights::WeightStore;
 
@@ -140,14 +138,14 @@ impl VisionNet {
                 self.prediction.encode_observed(inputs.ogm.view())?,
             ),
         };
-        let logits = self.prediction.forward_encoded(
+        let (logits, ogm) = self.prediction.forward_encoded_maps(
             z_p,
             gdas.as_ref()
                 .zip(mask.as_ref())
                 .map(|(d, m)| (d.view(), m.view())),
+            true,
         )?;
-        let mut ogm = logits.clone();
-        in_place(&mut ogm, sigmoid);
+        let ogm = ogm.expect("the maps asked for");
         Ok(Outputs {
             logits,
             ogm,

@@ -96,6 +96,18 @@ impl PredictionNetwork {
         z_p: Array4<f32>,
         gdas_and_mask: Option<(ArrayView4<f32>, ArrayView4<f32>)>,
     ) -> Result<Array4<f32>> {
+        let (logits, _) = self.forward_encoded_maps(z_p, gdas_and_mask, false)?;
+        Ok(logits)
+    }
+
+    /// [`Self::forward_encoded`], and with `maps` also the predicted OGMs `Ô` (the logits'
+    /// sigmoid), made by the decoder's passes as they write the logits.
+    pub fn forward_encoded_maps(
+        &self,
+        z_p: Array4<f32>,
+        gdas_and_mask: Option<(ArrayView4<f32>, ArrayView4<f32>)>,
+        maps: bool,
+    ) -> Result<(Array4<f32>, Option<Array4<f32>>)> {
         let z = match (&self.encode_c, gdas_and_mask) {
             (Some(encode_c), Some((gdas, mask))) => {
                 let filtered = Zip::from(&mask).and(&gdas).map_collect(|&m, &d| m * d);
@@ -109,6 +121,10 @@ impl PredictionNetwork {
                 ))
             }
         };
-        crate::stage!("prediction.decode_p", self.decode_p.forward(z.view()))
+        let (logits, ogm) = crate::stage!(
+            "prediction.decode_p",
+            self.decode_p.forward_heads(z.view(), true, maps)
+        )?;
+        Ok((logits.expect("the logits asked for"), ogm))
     }
 }

@@ -1,11 +1,12 @@
 //! `Decode_k` and `Decode_p` (SPEC §5): ConvT(4, 2, w0), ReLU, ConvT(4, 2, w1), ReLU,
-//! ConvT(4, 2, w2), ReLU, Conv(3, 1, T). `[N, Cin, H/8, W/8]` → logits `[N, T, H, W]`; the
-//! sigmoid is the caller's, since the decoder of SPEC §7 and `L_ce` read the logits.
+//! ConvT(4, 2, w2), ReLU, Conv(3, 1, T). `[N, Cin, H/8, W/8]` → logits `[N, T, H, W]`, and
+//! their sigmoid on request ([`Decoder::forward_heads`]): the decoder of SPEC §7 and `L_ce`
+//! read the logits, `D` and `Ô` are the sigmoid maps.
 
 use ndarray::{s, Array4, ArrayView4};
 use rayon::prelude::*;
 
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::kernels::conv::Conv2d;
 use crate::kernels::deconv::ConvTranspose2d;
 use crate::layers::{conv, deconv4x2, ConvSpec};
@@ -16,6 +17,9 @@ use crate::weights::Vars;
 /// `compact`) and gives two threads the most passes to share: against two and four images,
 /// the same time at one thread and 3-10% less at two (docs/DESIGN.md, *The dense layers*).
 const IMAGES_PER_PASS: usize = 1;
+
+/// An output [`Decoder::forward_heads`] made if asked.
+pub type Maps = Option<Array4<f32>>;
 
 pub struct Decoder {
     deconvs: [ConvTranspose2d; 3],
@@ -35,26 +39,91 @@ impl Decoder {
         })
     }
 
+    /// Logits `[N, T, H, W]`.
     pub fn forward(&self, z: ArrayView4<f32>) -> Result<Array4<f32>> {
+        let (logits, _) = self.forward_heads(z, true, false)?;
+        Ok(logits.expect("logits asked for"))
+    }
+
+    /// The logits and/or their sigmoid `[N, T, H, W]`, as asked. Each image's pass writes
+    /// its logits into the batch's arrays (and takes the sigmoid) in its own task, while they
+    /// are in cache, where the blocks had been concatenated and the sigmoid taken over the
+    /// whole batch afterwards: two passes over arrays that had left L2. The same values.
+    pub fn forward_heads(
+        &self,
+        z: ArrayView4<f32>,
+        logits: bool,
+        sigmoid: bool,
+    ) -> Result<(Maps, Maps)> {
         let n = z.shape()[0];
-        if n <= IMAGES_PER_PASS {
-            return self.forward_block(z);
+        let (t, (h, w)) = (self.conv_out.out_channels(), self.output_size(z.dim())?);
+        let image = t * h * w;
+        let mut heads =
+            [logits, sigmoid].map(|on| on.then(|| Vec::<f32>::with_capacity(n * image)));
+        {
+            // One task per pass: its images and its parts of the two outputs.
+            let pass = IMAGES_PER_PASS * image;
+            let mut dsts = heads.each_mut().map(|v| {
+                v.as_mut()
+                    .map(|v| v.spare_capacity_mut()[..n * image].chunks_mut(pass))
+            });
+            let tasks: Vec<_> = (0..n)
+                .step_by(IMAGES_PER_PASS)
+                .map(|start| {
+                    let [l, g] = dsts.each_mut().map(|d| d.as_mut().and_then(|d| d.next()));
+                    (start, l, g)
+                })
+                .collect();
+            tasks.into_par_iter().with_max_len(1).try_for_each(
+                |(start, logits_dst, sigmoid_dst)| -> Result<()> {
+                    let end = (start + IMAGES_PER_PASS).min(n);
+                    let y = self.forward_block(z.slice(s![start..end, .., .., ..]))?;
+                    let y = y.as_slice().expect("a fresh array is contiguous");
+                    for (dst, act) in [(logits_dst, false), (sigmoid_dst, true)] {
+                        if let Some(dst) = dst {
+                            if dst.len() != y.len() {
+                                return Err(Error::invalid(
+                                    "decoder",
+                                    format!("a pass made {} values for {}", y.len(), dst.len()),
+                                ));
+                            }
+                            // SAFETY: `[MaybeUninit<f32>]` and `[f32]` have the same layout;
+                            // the copy initialises every element before any is read.
+                            let dst = unsafe {
+                                std::ptr::copy_nonoverlapping(
+                                    y.as_ptr(),
+                                    dst.as_mut_ptr().cast(),
+                                    y.len(),
+                                );
+                                &mut *(dst as *mut [std::mem::MaybeUninit<f32>] as *mut [f32])
+                            };
+                            if act {
+                                crate::kernels::activation::sigmoid(dst);
+                            }
+                        }
+                    }
+                    Ok(())
+                },
+            )?;
         }
-        // A few images at a time: the 8x upsampled intermediates of a block stay in cache
-        // instead of going through memory (and fresh pages) for the whole batch. The blocks
-        // run side by side as well as inside their layers (a block's small first layers no
-        // longer leave a thread idle), and their logits are stacked in order (one copy, no
-        // zero fill first).
-        let blocks = (0..n)
-            .into_par_iter()
-            .step_by(IMAGES_PER_PASS)
-            .map(|start| {
-                let end = (start + IMAGES_PER_PASS).min(n);
-                self.forward_block(z.slice(s![start..end, .., .., ..]))
+        let [a, b] = heads.map(|v| {
+            v.map(|mut v| {
+                // SAFETY: every image's task initialised its `image` elements (none failed).
+                unsafe { v.set_len(n * image) };
+                Array4::from_shape_vec((n, t, h, w), v).expect("n * image elements")
             })
-            .collect::<Result<Vec<_>>>()?;
-        let views: Vec<_> = blocks.iter().map(|b| b.view()).collect();
-        crate::layers::concat4("decoder", 0, &views)
+        });
+        Ok((a, b))
+    }
+
+    /// The output size `(H, W)` for an input `[N, Cin, h, w]`, or an error naming the layer
+    /// that rejects it (the channels are checked by the layers' passes).
+    fn output_size(&self, (_, _, h, w): (usize, usize, usize, usize)) -> Result<(usize, usize)> {
+        let mut hw = (h, w);
+        for deconv in &self.deconvs {
+            hw = deconv.output_size(hw.0, hw.1)?;
+        }
+        self.conv_out.output_size(hw.0, hw.1)
     }
 
     fn forward_block(&self, z: ArrayView4<f32>) -> Result<Array4<f32>> {
@@ -63,5 +132,39 @@ impl Decoder {
             x = deconv.forward_with(x.view(), true)?;
         }
         self.conv_out.forward(x.view())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::weights::WeightStore;
+
+    /// The heads written by the passes equal the logits of the layers one after another and
+    /// their sigmoid, for several images and for none.
+    #[test]
+    fn forward_heads_equal_the_layers_and_their_sigmoid() {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../tests/fixtures/network_compact.weights.safetensors"
+        );
+        let weights = WeightStore::from_file(std::path::Path::new(path)).unwrap();
+        let c = weights.config().clone();
+        let vars = weights.root().pp("interaction").pp("decode_k");
+        let decoder = Decoder::load(&vars, 4 * c.enc_width, c.dec_widths, c.t_future()).unwrap();
+        let g = c.grid / 8;
+        for n in [0, 3] {
+            let z = Array4::from_shape_fn((n, 4 * c.enc_width, g, g), |(i, j, k, l)| {
+                ((i * 7 + j * 3 + k * 5 + l) % 11) as f32 / 11.0 - 0.3
+            });
+            let mut want = decoder.forward_block(z.view()).unwrap();
+            let (logits, maps) = decoder.forward_heads(z.view(), true, true).unwrap();
+            assert_eq!(logits.unwrap(), want);
+            crate::layers::in_place(&mut want, crate::kernels::activation::sigmoid);
+            assert_eq!(maps.unwrap(), want);
+            let (none, maps) = decoder.forward_heads(z.view(), false, true).unwrap();
+            assert!(none.is_none());
+            assert_eq!(maps.unwrap(), want);
+        }
     }
 }
