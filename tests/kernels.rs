@@ -17,8 +17,8 @@ use ndarray::{Array1, Array2, Array4, ArrayD, Axis, Ix1, Ix2, Ix4};
 use safetensors::SafeTensors;
 use serde_json::Value;
 use visionnet_core::kernels::{
-    fold_batchnorm, max_over_agents, relu, sgemm, sigmoid, softplus, Conv2d, ConvTranspose2d,
-    Linear,
+    fold_batchnorm, max_over_agents, relu, sgemm, sigmoid, sigmoid_into, softplus, Conv2d,
+    ConvTranspose2d, Linear,
 };
 
 const FIXTURE: &str = concat!(
@@ -151,6 +151,35 @@ fn conv2d_matches_pytorch() -> Result<()> {
             max_abs_diff(&got, &want),
             TOL,
         );
+    }
+    Ok(())
+}
+
+/// `Conv2d::forward_to` writes the bits `forward` returns into the caller's buffer, on every
+/// path the conv fixtures take (Winograd forms writing there directly, the direct and GEMM
+/// paths through their own array), and rejects a buffer of the wrong size, naming the layer.
+#[test]
+fn conv2d_forward_to_writes_what_forward_returns() -> Result<()> {
+    let fx = Fixture::load()?;
+    for case in fx.cases("conv") {
+        let conv = conv_from(&fx, &case)?;
+        let input = fx.t4(&case, "input")?;
+        let want = conv.forward(input.view())?;
+        let mut dst = vec![std::mem::MaybeUninit::<f32>::uninit(); want.len()];
+        conv.forward_to(input.view(), false, &mut dst)?;
+        // SAFETY: `forward_to` returned Ok, so it wrote every element.
+        let got: Vec<f32> = dst.iter().map(|v| unsafe { v.assume_init() }).collect();
+        assert!(
+            got.iter()
+                .zip(want.iter())
+                .all(|(g, w)| g.to_bits() == w.to_bits()),
+            "{case}: forward_to differs from forward"
+        );
+        let mut short = vec![std::mem::MaybeUninit::<f32>::uninit(); want.len() - 1];
+        let err = conv
+            .forward_to(input.view(), false, &mut short)
+            .unwrap_err();
+        assert!(err.to_string().contains(&case), "{case}: {err}");
     }
     Ok(())
 }
@@ -303,6 +332,24 @@ fn activations_match_pytorch() -> Result<()> {
     softplus(&mut big);
     assert_eq!(big, vec![20.5, 1e30, 0.0]);
     Ok(())
+}
+
+/// `sigmoid_into` gives `sigmoid`'s bits, over whole 16-lane blocks and the cells past them.
+#[test]
+fn sigmoid_into_equals_sigmoid_in_place() {
+    let x: Vec<f32> = (0..1_037)
+        .map(|i| ((i as f32) * 0.61).sin() * 40.0)
+        .collect();
+    let mut want = x.clone();
+    sigmoid(&mut want);
+    let mut dst = vec![std::mem::MaybeUninit::<f32>::uninit(); x.len()];
+    sigmoid_into(&x, &mut dst);
+    // SAFETY: `sigmoid_into` writes every element.
+    let got: Vec<f32> = dst.iter().map(|v| unsafe { v.assume_init() }).collect();
+    assert!(got
+        .iter()
+        .zip(&want)
+        .all(|(g, w)| g.to_bits() == w.to_bits()));
 }
 
 #[test]

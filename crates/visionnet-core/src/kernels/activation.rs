@@ -163,6 +163,39 @@ fn sigmoid_slice(x: &mut [f32]) {
     x.iter_mut().for_each(|v| *v = sigmoid1(*v));
 }
 
+/// `dst[i] = sigmoid(src[i])` (the bits of [`sigmoid`]), every element of `dst` written;
+/// on the calling thread, for a caller that is one task of a parallel loop.
+///
+/// # Panics
+/// If the lengths differ.
+pub fn sigmoid_into(src: &[f32], dst: &mut [std::mem::MaybeUninit<f32>]) {
+    assert_eq!(
+        src.len(),
+        dst.len(),
+        "sigmoid_into: source and destination lengths"
+    );
+    #[cfg(target_arch = "x86_64")]
+    if crate::kernels::has_avx512() {
+        #[target_feature(enable = "avx512f")]
+        unsafe fn wide(src: &[f32], dst: &mut [std::mem::MaybeUninit<f32>]) {
+            use std::arch::x86_64::*;
+            let whole = src.len() / 16 * 16;
+            for i in (0..whole).step_by(16) {
+                let v = _mm512_loadu_ps(src.as_ptr().add(i));
+                _mm512_storeu_ps(dst.as_mut_ptr().add(i).cast(), lanes::sigmoid(v));
+            }
+            for (d, &v) in dst[whole..].iter_mut().zip(&src[whole..]) {
+                d.write(sigmoid1(v));
+            }
+        }
+        // SAFETY: the CPU has AVX-512F; the lengths are equal.
+        return unsafe { wide(src, dst) };
+    }
+    for (d, &v) in dst.iter_mut().zip(src) {
+        d.write(sigmoid1(v));
+    }
+}
+
 /// `max(x, 0)`; NaN stays NaN, as in torch.
 pub fn relu(x: &mut [f32]) {
     apply(x, relu_slice);

@@ -190,6 +190,49 @@ impl Conv2d {
             self.forward_layer(input, relu)
         )
     }
+    /// [`Self::forward_with`] into `dst` (`N * Cout * Ho * Wo` floats, every one written):
+    /// for a caller assembling a batch's array from passes. The Winograd path writes there
+    /// directly; the others through their own array.
+    pub fn forward_to(
+        &self,
+        input: ArrayView4<f32>,
+        relu: bool,
+        dst: &mut [MaybeUninit<f32>],
+    ) -> Result<()> {
+        crate::stage!(format!("conv {}", self.name), {
+            let (n, _, h, w) = input.dim();
+            let input = layer_input(&self.name, self.cin, &input)?;
+            let (ho, wo) = self.output_size(h, w)?;
+            if dst.len() != n * self.cout * ho * wo {
+                return Err(Error::invalid(
+                    &self.name,
+                    format!(
+                        "forward_to needs {} outputs, got {}",
+                        n * self.cout * ho * wo,
+                        dst.len()
+                    ),
+                ));
+            }
+            #[cfg(target_arch = "x86_64")]
+            {
+                let x = input
+                    .as_slice()
+                    .ok_or_else(|| Error::invalid(&self.name, "input is not contiguous"))?;
+                let (ptr, len) = (dst.as_mut_ptr().cast::<f32>(), dst.len());
+                let outputs = super::winograd::Outputs::EachInto { dst: ptr, len };
+                if self.winograd(x, n, h, w, relu, outputs).is_some() {
+                    return Ok(());
+                }
+            }
+            let out = self.forward_layer(input.view(), relu)?;
+            let out = out.as_slice().expect("a fresh array is contiguous");
+            for (d, &v) in dst.iter_mut().zip(out) {
+                d.write(v);
+            }
+            Ok(())
+        })
+    }
+
     /// Eq. 16's `max_g ReLU(conv(x_i))` over the images `i` of each group `g`
     /// (`groups[i]`, `count` groups; a group without images gives zeros): the result of
     /// [`super::pool::max_over_agents`] on [`Self::forward_with`]`(input, true)`, to the

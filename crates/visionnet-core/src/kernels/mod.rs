@@ -17,7 +17,7 @@ pub mod pool;
 pub(crate) mod winograd;
 pub(crate) mod winograd_f4;
 
-pub use activation::{relu, sigmoid, softplus};
+pub use activation::{relu, sigmoid, sigmoid_into, softplus};
 pub use batchnorm::fold_batchnorm;
 pub use conv::Conv2d;
 pub use deconv::ConvTranspose2d;

@@ -704,6 +704,9 @@ pub(crate) enum Outputs<'a> {
     /// outputs of the images `i` with `groups[i] == g` (`groups` non-decreasing, below
     /// `count`); the max of [`super::pool::max_over_agents`], without the per-image maps.
     MaxInto { groups: &'a [usize], count: usize },
+    /// As [`Outputs::Each`], written into the caller's `len` floats at `dst` (every one
+    /// written; the returned vector is then empty); `None` unless `len` is the outputs' size.
+    EachInto { dst: *mut f32, len: usize },
 }
 
 /// Input rows per task (8 tile rows).
@@ -761,7 +764,7 @@ pub(crate) unsafe fn forward(
     };
     // The images of each output, in order.
     let (max, sources): (bool, Vec<std::ops::Range<usize>>) = match outputs {
-        Outputs::Each => (false, (0..n).map(|i| i..i + 1).collect()),
+        Outputs::Each | Outputs::EachInto { .. } => (false, (0..n).map(|i| i..i + 1).collect()),
         Outputs::MaxInto { groups, count } => {
             let ordered = groups.windows(2).all(|g| g[0] <= g[1]);
             let conv = matches!(form, Form::Conv3x3 | Form::Conv3x3F4);
@@ -802,13 +805,20 @@ pub(crate) unsafe fn forward(
     let bias = bias.unwrap_or(&zeros);
     let bands = h.div_ceil(BAND_ROWS);
     let len = sources.len() * cout * plane;
+    let into = match outputs {
+        Outputs::EachInto { dst, len: given } if given == len => Some(dst),
+        Outputs::EachInto { .. } => return None,
+        _ => None,
+    };
     // The running max starts from zero; otherwise every output is written once.
     let mut out: Vec<f32> = if max {
         vec![0.0; len]
+    } else if into.is_some() {
+        Vec::new()
     } else {
         Vec::with_capacity(len)
     };
-    let dst = SharedMut(out.as_mut_ptr());
+    let dst = SharedMut(into.unwrap_or(out.as_mut_ptr()));
     (0..sources.len() * bands).into_par_iter().for_each(|t| {
         let (target, band) = (t / bands, t % bands);
         let tile_rows = band * BAND_ROWS / tile..((band + 1) * BAND_ROWS).min(h) / tile;
@@ -901,7 +911,9 @@ pub(crate) unsafe fn forward(
             }
         });
     });
-    // SAFETY: the tasks wrote every element of the `len` outputs (or `out` was zeroed).
-    unsafe { out.set_len(len) };
+    if into.is_none() {
+        // SAFETY: the tasks wrote every element of the `len` outputs (or `out` was zeroed).
+        unsafe { out.set_len(len) };
+    }
     Some(out)
 }

@@ -6,7 +6,10 @@
 use ndarray::{s, Array4, ArrayView4};
 use rayon::prelude::*;
 
-use crate::error::{Error, Result};
+use std::mem::MaybeUninit;
+
+use crate::error::Result;
+use crate::kernels::activation;
 use crate::kernels::conv::Conv2d;
 use crate::kernels::deconv::ConvTranspose2d;
 use crate::layers::{conv, deconv4x2, ConvSpec};
@@ -77,30 +80,26 @@ impl Decoder {
             tasks.into_par_iter().with_max_len(1).try_for_each(
                 |(start, logits_dst, sigmoid_dst)| -> Result<()> {
                     let end = (start + IMAGES_PER_PASS).min(n);
-                    let y = self.forward_block(z.slice(s![start..end, .., .., ..]))?;
-                    let y = y.as_slice().expect("a fresh array is contiguous");
-                    for (dst, act) in [(logits_dst, false), (sigmoid_dst, true)] {
-                        if let Some(dst) = dst {
-                            if dst.len() != y.len() {
-                                return Err(Error::invalid(
-                                    "decoder",
-                                    format!("a pass made {} values for {}", y.len(), dst.len()),
-                                ));
-                            }
-                            // SAFETY: `[MaybeUninit<f32>]` and `[f32]` have the same layout;
-                            // the copy initialises every element before any is read.
-                            let dst = unsafe {
-                                std::ptr::copy_nonoverlapping(
-                                    y.as_ptr(),
-                                    dst.as_mut_ptr().cast(),
-                                    y.len(),
-                                );
-                                &mut *(dst as *mut [std::mem::MaybeUninit<f32>] as *mut [f32])
-                            };
-                            if act {
-                                crate::kernels::activation::sigmoid(dst);
+                    let z = z.slice(s![start..end, .., .., ..]);
+                    match (logits_dst, sigmoid_dst) {
+                        (Some(logits), sigmoid) => {
+                            self.forward_block_into(z, logits)?;
+                            // SAFETY: `forward_block_into` initialised every element, and
+                            // `[MaybeUninit<f32>]` has the layout of `[f32]`.
+                            let logits =
+                                unsafe { &*(logits as *const [MaybeUninit<f32>] as *const [f32]) };
+                            if let Some(maps) = sigmoid {
+                                activation::sigmoid_into(logits, maps);
                             }
                         }
+                        (None, Some(maps)) => {
+                            self.forward_block_into(z, maps)?;
+                            // SAFETY: as above.
+                            let maps =
+                                unsafe { &mut *(maps as *mut [MaybeUninit<f32>] as *mut [f32]) };
+                            activation::sigmoid(maps);
+                        }
+                        (None, None) => {}
                     }
                     Ok(())
                 },
@@ -126,12 +125,26 @@ impl Decoder {
         self.conv_out.output_size(hw.0, hw.1)
     }
 
+    /// The logits of images `z` through the layers one after another (the reference of the
+    /// tests).
+    #[cfg(test)]
     fn forward_block(&self, z: ArrayView4<f32>) -> Result<Array4<f32>> {
+        self.conv_out.forward(self.upsample(z)?.view())
+    }
+
+    /// [`Self::forward_block`]'s logits written into `dst`, every element.
+    fn forward_block_into(&self, z: ArrayView4<f32>, dst: &mut [MaybeUninit<f32>]) -> Result<()> {
+        self.conv_out
+            .forward_to(self.upsample(z)?.view(), false, dst)
+    }
+
+    /// The three ConvT(4, 2) layers with their ReLUs.
+    fn upsample(&self, z: ArrayView4<f32>) -> Result<Array4<f32>> {
         let mut x = self.deconvs[0].forward_with(z, true)?;
         for deconv in &self.deconvs[1..] {
             x = deconv.forward_with(x.view(), true)?;
         }
-        self.conv_out.forward(x.view())
+        Ok(x)
     }
 }
 
