@@ -159,13 +159,17 @@ def main() -> None:
         # (a row a register), an odd row count, two channel blocks.
         conv_case("conv.k1s2_wide", 2, 12, 20, 15, 32, 1, 2, 0, 1, True)
         # F(4x4, 3x3) two tile rows per register (32 wide): five tile rows (the last
-        # register's second row outside the image), two bands (20 = 16 + 4 rows), two channel
-        # chunks (24 = 16 + 8), two channel blocks, two images.
+        # register's second row outside the image), two bands (20 = 16 + 4 rows), one channel
+        # chunk (24 < 32; two chunks while the stacked registers took 16 channels a chunk),
+        # two channel blocks, two images.
         conv_case("conv.winograd_f4_w32", 2, 24, 14, 20, 32, 3, 1, 1, 1, True)
         # Four tile rows per register (16 wide, from 64 input channels): three tile rows (the
-        # last register's fourth row outside the image), four channel chunks, one channel
-        # block, three images.
+        # last register's fourth row outside the image), two channel chunks of 32 (four of 16
+        # when the fixture was made), one channel block, three images.
         conv_case("conv.winograd_f4_w16", 3, 64, 9, 12, 16, 3, 1, 1, 1, False)
+        # The stacked registers' chunks of 32 channels with a partial last one (40 = 32 + 8),
+        # 32 wide, two channel blocks, two images.
+        conv_case("conv.winograd_f4_w32_chunks", 2, 40, 14, 12, 32, 3, 1, 1, 1, True)
 
     OUT.parent.mkdir(parents=True, exist_ok=True)
     save_file(tensors, str(OUT), metadata=meta)

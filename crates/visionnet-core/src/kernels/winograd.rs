@@ -670,10 +670,11 @@ impl Form {
         }
     }
 
-    fn chunk(self) -> usize {
+    /// Input channels per chunk on a `w`-wide image.
+    fn chunk(self, w: usize) -> usize {
         match self {
             Form::Conv3x3 => CHANNEL_CHUNK,
-            Form::Conv3x3F4 => super::winograd_f4::CHANNEL_CHUNK,
+            Form::Conv3x3F4 => super::winograd_f4::channel_chunk(w),
             Form::Subpixel => SUBPIXEL_CHANNEL_CHUNK,
         }
     }
@@ -796,7 +797,7 @@ pub(crate) unsafe fn forward(
     }
     let blocks: Vec<_> = channel_blocks(cout).collect();
     let vmap = form.components();
-    let (products, chunk) = (vmap.len(), form.chunk());
+    let (products, chunk) = (vmap.len(), form.chunk(w));
     let tile = form.tile();
     let tiles_w = w / tile;
     let image_len = cin * h * w;

@@ -39,8 +39,24 @@ pub(crate) const VMAP: [usize; COMPONENTS] = {
     v
 };
 
-/// Input channels transformed and multiplied at a time (their `V` is 36 KiB).
+/// Input channels transformed and multiplied at a time (their `V` is 36 KiB), on images
+/// [`MIN_WIDTH`] or more wide.
 pub(crate) const CHANNEL_CHUNK: usize = 16;
+
+/// [`CHANNEL_CHUNK`] for the [`stacked`] registers of the narrower images (`paper`'s
+/// BasicBlock convs, 64 and 128 channels): `V` 72 KiB, and `M` (of 64 or 128 output
+/// channels, 147 or 295 KiB) loaded and stored half as often. `paper`, 10 agents: 0.98 of
+/// the time at one thread, 0.94-0.96 at two (alternating pairs of `bench_predict time`).
+pub(crate) const STACKED_CHANNEL_CHUNK: usize = 32;
+
+/// The channel chunk on a `w`-wide image.
+pub(crate) fn channel_chunk(w: usize) -> usize {
+    if stacked(w) > 1 {
+        STACKED_CHANNEL_CHUNK
+    } else {
+        CHANNEL_CHUNK
+    }
+}
 
 /// Narrowest image (a multiple of 4) the form takes a tile row at a time: 16 tiles of 4
 /// columns per register.
