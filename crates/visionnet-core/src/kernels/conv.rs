@@ -199,7 +199,8 @@ impl Conv2d {
         relu: bool,
         dst: &mut [MaybeUninit<f32>],
     ) -> Result<()> {
-        crate::stage!(format!("conv {}", self.name), {
+        // The body as a closure, so that its early returns pass through the stage's timing.
+        let mut run = || -> Result<()> {
             let (n, _, h, w) = input.dim();
             let input = layer_input(&self.name, self.cin, &input)?;
             let (ho, wo) = self.output_size(h, w)?;
@@ -230,7 +231,8 @@ impl Conv2d {
                 d.write(v);
             }
             Ok(())
-        })
+        };
+        crate::stage!(format!("conv {}", self.name), run())
     }
 
     /// Eq. 16's `max_g ReLU(conv(x_i))` over the images `i` of each group `g`
@@ -244,7 +246,8 @@ impl Conv2d {
         groups: &[usize],
         count: usize,
     ) -> Result<Array4<f32>> {
-        crate::stage!(format!("conv {}", self.name), {
+        // The body as a closure, so that its early returns pass through the stage's timing.
+        let run = || -> Result<Array4<f32>> {
             let input = layer_input(&self.name, self.cin, &input)?;
             #[cfg(target_arch = "x86_64")]
             {
@@ -261,7 +264,8 @@ impl Conv2d {
             }
             let maps = self.forward_layer(input.view(), true)?;
             super::pool::max_over_agents(maps.view(), groups, count)
-        })
+        };
+        crate::stage!(format!("conv {}", self.name), run())
     }
 
     /// The Winograd path on the `n` contiguous `[cin, h, w]` images `x`, when the layer has
