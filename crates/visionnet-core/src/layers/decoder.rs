@@ -48,10 +48,13 @@ impl Decoder {
         Ok(logits.expect("logits asked for"))
     }
 
-    /// The logits and/or their sigmoid `[N, T, H, W]`, as asked. Each image's pass writes
-    /// its logits into the batch's arrays (and takes the sigmoid) in its own task, while they
-    /// are in cache, where the blocks had been concatenated and the sigmoid taken over the
-    /// whole batch afterwards: two passes over arrays that had left L2. The same values.
+    /// The logits and/or their sigmoid `[N, T, H, W]`, as asked. The passes of
+    /// [`IMAGES_PER_PASS`] images run side by side on the pool (as well as inside their
+    /// layers, so a pass's small first layers do not leave a thread idle); each writes its
+    /// logits into the batch's array (its last conv there directly) and takes their sigmoid
+    /// in its own task, while they are in cache, where the passes' arrays had been
+    /// concatenated and the sigmoid taken over the whole batch afterwards (a copy and one or
+    /// two passes over arrays that had left L2). The same values.
     pub fn forward_heads(
         &self,
         z: ArrayView4<f32>,
