@@ -342,7 +342,27 @@ fn kernels(weights: &str, targets: usize, threads: usize, iters: usize) -> Resul
     })
 }
 
+/// The default action for SIGPIPE (end the process quietly), as C programs have: Rust starts
+/// programs with it ignored, so `println!` to a closed pipe (`bench_predict kernels ... |
+/// head`) would panic.
+#[cfg(target_os = "linux")]
+fn quiet_on_closed_pipe() {
+    extern "C" {
+        fn signal(signum: i32, handler: usize) -> usize;
+    }
+    const SIGPIPE: i32 = 13;
+    const SIG_DFL: usize = 0;
+    // SAFETY: restores the default disposition of one signal; no handler runs Rust code.
+    unsafe {
+        signal(SIGPIPE, SIG_DFL);
+    }
+}
+
+#[cfg(not(target_os = "linux"))]
+fn quiet_on_closed_pipe() {}
+
 fn main() -> Result<()> {
+    quiet_on_closed_pipe();
     let args: Vec<String> = std::env::args().skip(1).collect();
     let a = |i: usize| -> Result<&str> {
         args.get(i)
