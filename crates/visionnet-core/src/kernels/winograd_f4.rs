@@ -45,8 +45,8 @@ pub(crate) const CHANNEL_CHUNK: usize = 16;
 
 /// [`CHANNEL_CHUNK`] for the [`stacked`] registers of the narrower images (`paper`'s
 /// BasicBlock convs, 64 and 128 channels): `V` 72 KiB, and `M` (of 64 or 128 output
-/// channels, 147 or 295 KiB) loaded and stored half as often. `paper`, 10 agents: 0.98 of
-/// the time at one thread, 0.94-0.96 at two (alternating pairs of `bench_predict time`).
+/// channels, 147 or 295 KiB) loaded and stored half as often. `paper`, 10 agents: 0.97 of
+/// the time at one thread, 0.98 at two (six alternating pairs of `bench_predict time`).
 pub(crate) const STACKED_CHANNEL_CHUNK: usize = 32;
 
 /// The channel chunk on a `w`-wide image.
