@@ -358,8 +358,8 @@ impl Conv2d {
                 self.bias.as_deref(),
                 self.cout,
                 len,
-                |img, rows, xs, row0, bias, dst| {
-                    self.direct_rows(packed, g, img, rows, xs, row0, bias, dst, relu)
+                |img, rows, xs, row0, zero_rows, bias, dst| {
+                    self.direct_rows(packed, g, img, rows, xs, row0, zero_rows, bias, dst, relu)
                 },
             )
         }
@@ -377,7 +377,8 @@ impl Conv2d {
     }
 
     /// Output rows `rows` of image `img`, every channel block, from the packed input rows
-    /// `xs` (from input row `row0`) into the output buffer `dst` (`n` images).
+    /// `xs` (from input row `row0`; the taps reading the rows of `z` skipped) into the
+    /// output buffer `dst` (`n` images).
     ///
     /// # Safety
     /// As for [`super::direct::conv3x3_rows`]: `packed` is this layer's direct packing,
@@ -392,6 +393,7 @@ impl Conv2d {
         rows: std::ops::Range<usize>,
         xs: *const f32,
         row0: usize,
+        z: super::direct::ZeroRows,
         bias: *const f32,
         dst: *mut f32,
         relu: bool,
@@ -411,19 +413,19 @@ impl Conv2d {
                     match wo {
                         32.. => dispatch_block!(
                             cb,
-                            conv3x3_rows::<_, 2, $k>(xs, row0, g, wp, b, o, r, relu)
+                            conv3x3_rows::<_, 2, $k>(xs, row0, z, g, wp, b, o, r, relu)
                         ),
                         16 => dispatch_block!(
                             cb,
-                            conv3x3_stacked::<_, 1, $k>(xs, row0, g, wp, b, o, r, relu)
+                            conv3x3_stacked::<_, 1, $k>(xs, row0, z, g, wp, b, o, r, relu)
                         ),
                         8 => dispatch_block!(
                             cb,
-                            conv3x3_stacked::<_, 2, $k>(xs, row0, g, wp, b, o, r, relu)
+                            conv3x3_stacked::<_, 2, $k>(xs, row0, z, g, wp, b, o, r, relu)
                         ),
                         _ => dispatch_block!(
                             cb,
-                            conv3x3_rows::<_, 1, $k>(xs, row0, g, wp, b, o, r, relu)
+                            conv3x3_rows::<_, 1, $k>(xs, row0, z, g, wp, b, o, r, relu)
                         ),
                     }
                 };
@@ -503,8 +505,9 @@ impl Conv2d {
                 self.bias.as_deref(),
                 self.cout,
                 n * self.cout * ho * wo,
-                |img, rows, xs, row0, bias, dst| {
-                    self.direct_rows(packed, g, img, rows.clone(), xs, row0, bias, dst, relu);
+                |img, rows, xs, row0, zero_rows, bias, dst| {
+                    let r = rows.clone();
+                    self.direct_rows(packed, g, img, r, xs, row0, zero_rows, bias, dst, relu);
                     shortcut.direct_rows(
                         sc_packed,
                         g,
@@ -512,6 +515,7 @@ impl Conv2d {
                         rows,
                         xs,
                         row0,
+                        zero_rows,
                         sc_bias.as_ptr(),
                         sc_dst.get(),
                         false,

@@ -340,7 +340,7 @@ impl ConvTranspose2d {
                 self.bias.as_deref(),
                 self.cout,
                 n * self.cout * 4 * h * w,
-                |img, rows, xs, row0, bias, dst| {
+                |img, rows, xs, row0, _, bias, dst| {
                     self.subpixel_direct_rows(packed, g, img, rows, xs, row0, bias, dst, relu)
                 },
             )
@@ -443,7 +443,7 @@ impl ConvTranspose2d {
             // SAFETY: as in `forward_subpixel_direct`, for the one image (`img` 0) of `out`,
             // every row at once.
             unsafe {
-                super::direct::run_image(image, g, bias, dst, |img, rows, xs, row0, b, o| {
+                super::direct::run_image(image, g, bias, dst, |img, rows, xs, row0, _, b, o| {
                     self.subpixel_direct_rows(packed, g, img, rows, xs, row0, b, o, relu)
                 })
             };

@@ -184,13 +184,14 @@ const SLACK: usize = 48;
 /// Copies input rows `rows` (clipped to the image) of the image `x` `[Cin, H, W]` into
 /// `scratch` as `[row][Cin][pitch]` in the layout of [`Plane::pitch`]: the rows one output row
 /// reads become contiguous (input planes are a power of two apart, and reading 3 x Cin of them
-/// at once thrashes the caches' sets). Returns the first row copied.
+/// at once thrashes the caches' sets). Returns the first row copied and the [`ZeroRows`]
+/// of the rows copied.
 pub(crate) fn pack_rows(
     x: &[f32],
     g: Plane,
     rows: std::ops::Range<isize>,
     scratch: &mut Vec<f32>,
-) -> usize {
+) -> (usize, ZeroRows) {
     let lo = rows.start.max(0) as usize;
     let hi = (rows.end.max(0) as usize).min(g.h).max(lo);
     let pitch = g.pitch();
@@ -202,20 +203,45 @@ pub(crate) fn pack_rows(
     if super::has_avx512() {
         // SAFETY: the CPU has AVX-512F; rows `lo..hi` of every channel are inside `x`, and
         // the scratch holds their `(hi - lo) * cin` packed rows.
-        unsafe { pack_rows_avx512(x, g, lo, hi, scratch) };
-        return lo;
+        return (lo, unsafe { pack_rows_avx512(x, g, lo, hi, scratch) });
     }
-    pack_rows_portable(x, g, lo, hi, scratch);
-    lo
+    (lo, pack_rows_portable(x, g, lo, hi, scratch))
+}
+
+/// Which packed rows are zero in every input channel: bit `k` for the row `row0 + k` (rows
+/// 64 or more past `row0` are never marked). A kernel skips the taps that read such a row
+/// (their products are `0 * w`, adding nothing to the sum, so the bits are those of the
+/// dense sum for finite weights): the encoders' first layer reads the observed OGMs, whose
+/// rows are mostly empty.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub(crate) struct ZeroRows(pub(crate) u64);
+
+impl ZeroRows {
+    /// Whether packed row `k` (input row `row0 + k`) is zero in every channel.
+    #[inline(always)]
+    pub(crate) fn has(self, k: usize) -> bool {
+        k < 64 && (self.0 >> k) & 1 == 1
+    }
+
+    /// Marks packed row `k` when `bits`, the OR of its values' bits without the sign, is 0.
+    #[inline(always)]
+    fn note(&mut self, k: usize, bits: u32) {
+        if k < 64 && bits & 0x7fff_ffff == 0 {
+            self.0 |= 1 << k;
+        }
+    }
 }
 
 /// [`pack_rows`]' loop without AVX-512 (and the reference of its AVX-512 form).
-fn pack_rows_portable(x: &[f32], g: Plane, lo: usize, hi: usize, scratch: &mut [f32]) {
+fn pack_rows_portable(x: &[f32], g: Plane, lo: usize, hi: usize, scratch: &mut [f32]) -> ZeroRows {
     let (hw, pitch, wo) = (g.h * g.w, g.pitch(), g.out_w());
+    let mut zero = ZeroRows::default();
     for iy in lo..hi {
+        let mut bits = 0u32;
         for ci in 0..g.cin {
             let dst = &mut scratch[((iy - lo) * g.cin + ci) * pitch..][..pitch];
             let src = &x[ci * hw + iy * g.w..][..g.w];
+            bits |= src.iter().fold(0, |a, v| a | v.to_bits());
             if g.stride == 1 {
                 dst[0] = 0.0;
                 dst[1..=g.w].copy_from_slice(src);
@@ -232,7 +258,9 @@ fn pack_rows_portable(x: &[f32], g: Plane, lo: usize, hi: usize, scratch: &mut [
                 }
             }
         }
+        zero.note(iy - lo, bits);
     }
+    zero
 }
 
 /// [`pack_rows`]' loop on AVX-512: each row with 16-lane masked loads and stores (no call
@@ -243,12 +271,20 @@ fn pack_rows_portable(x: &[f32], g: Plane, lo: usize, hi: usize, scratch: &mut [
 /// `lo..hi` (`(hi - lo) * cin * pitch` floats).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn pack_rows_avx512(x: &[f32], g: Plane, lo: usize, hi: usize, scratch: &mut [f32]) {
+unsafe fn pack_rows_avx512(
+    x: &[f32],
+    g: Plane,
+    lo: usize,
+    hi: usize,
+    scratch: &mut [f32],
+) -> ZeroRows {
     let (w, pitch, wo) = (g.w, g.pitch(), g.out_w());
     assert!(scratch.len() >= (hi - lo) * g.cin * pitch && x.len() >= g.cin * g.h * g.w);
     assert!(hi <= g.h);
     let (src0, dst0) = (x.as_ptr(), scratch.as_mut_ptr());
+    let mut zero = ZeroRows::default();
     for iy in lo..hi {
+        let mut bits = _mm512_setzero_si512();
         for ci in 0..g.cin {
             let src = src0.add(ci * g.h * w + iy * w);
             let dst = dst0.add(((iy - lo) * g.cin + ci) * pitch);
@@ -258,7 +294,9 @@ unsafe fn pack_rows_avx512(x: &[f32], g: Plane, lo: usize, hi: usize, scratch: &
                 let mut i = 0;
                 while i < w {
                     let m = lane_mask(0, (w - i) as isize);
-                    _mm512_mask_storeu_ps(dst.add(1 + i), m, _mm512_maskz_loadu_ps(m, src.add(i)));
+                    let v = _mm512_maskz_loadu_ps(m, src.add(i));
+                    bits = _mm512_or_si512(bits, _mm512_castps_si512(v));
+                    _mm512_mask_storeu_ps(dst.add(1 + i), m, v);
                     i += 16;
                 }
                 *dst.add(w + 1) = 0.0;
@@ -275,6 +313,8 @@ unsafe fn pack_rows_avx512(x: &[f32], g: Plane, lo: usize, hi: usize, scratch: &
                         lane_mask(0, (w - i) as isize - 16),
                         src.wrapping_add(i + 16),
                     );
+                    let ab = _mm512_or_si512(_mm512_castps_si512(a), _mm512_castps_si512(b));
+                    bits = _mm512_or_si512(bits, ab);
                     let (e, o) = split_parity(a, b);
                     let m = lane_mask(0, (wo - i / 2) as isize);
                     _mm512_mask_storeu_ps(even.add(i / 2), m, e);
@@ -283,7 +323,9 @@ unsafe fn pack_rows_avx512(x: &[f32], g: Plane, lo: usize, hi: usize, scratch: &
                 }
             }
         }
+        zero.note(iy - lo, _mm512_reduce_or_epi32(bits) as u32);
     }
+    zero
 }
 
 /// Input rows per task of the direct kernels.
@@ -293,7 +335,8 @@ const BAND_ROWS: usize = 16;
 /// (image, band of [`BAND_ROWS`] rows `rows` of [`Plane::out_h`]: output rows of the conv,
 /// input rows of the sub-pixel form). Each task gets the input rows its band reads (a halo
 /// row each side), packed by [`pack_rows`] into the thread's scratch, and calls
-/// `task(img, rows, packed, row0, bias, out)`; `bias` is the layer's (zeros if it has none),
+/// `task(img, rows, packed, row0, zero_rows, bias, out)` (`zero_rows` the [`ZeroRows`] of the
+/// packed rows); `bias` is the layer's (zeros if it has none),
 /// `out` the output buffer's start.
 ///
 /// # Safety
@@ -310,7 +353,7 @@ pub(crate) unsafe fn run_bands<F>(
     task: F,
 ) -> Vec<f32>
 where
-    F: Fn(usize, std::ops::Range<usize>, *const f32, usize, *const f32, *mut f32) + Sync,
+    F: Fn(usize, std::ops::Range<usize>, *const f32, usize, ZeroRows, *const f32, *mut f32) + Sync,
 {
     use rayon::prelude::*;
     let mut out: Vec<f32> = Vec::with_capacity(len);
@@ -332,7 +375,7 @@ where
 }
 
 /// [`run_bands`] for one image on the calling thread: all its rows in one call of
-/// `task(0, rows, packed, row0, bias, out)`, `out` the caller's buffer (`bias` as in
+/// `task(0, rows, packed, row0, zero_rows, bias, out)`, `out` the caller's buffer (`bias` as in
 /// [`run_bands`], `cout` values). For a caller that is itself one task of a parallel loop.
 ///
 /// # Safety
@@ -340,7 +383,7 @@ where
 #[cfg(target_arch = "x86_64")]
 pub(crate) unsafe fn run_image<F>(image: &[f32], g: Plane, bias: &[f32], out: *mut f32, task: F)
 where
-    F: Fn(usize, std::ops::Range<usize>, *const f32, usize, *const f32, *mut f32),
+    F: Fn(usize, std::ops::Range<usize>, *const f32, usize, ZeroRows, *const f32, *mut f32),
 {
     run_rows(image, g, 0, 0..g.out_h(), bias.as_ptr(), out, &task);
 }
@@ -357,13 +400,13 @@ fn run_rows<F>(
     out: *mut f32,
     task: &F,
 ) where
-    F: Fn(usize, std::ops::Range<usize>, *const f32, usize, *const f32, *mut f32),
+    F: Fn(usize, std::ops::Range<usize>, *const f32, usize, ZeroRows, *const f32, *mut f32),
 {
     SCRATCH.with_borrow_mut(|scratch| {
         let s = g.stride as isize;
         let halo = rows.start as isize * s - 1..(rows.end as isize - 1) * s + 2;
-        let row0 = pack_rows(image, g, halo, scratch);
-        task(img, rows, scratch.as_ptr(), row0, bias, out);
+        let (row0, zero_rows) = pack_rows(image, g, halo, scratch);
+        task(img, rows, scratch.as_ptr(), row0, zero_rows, bias, out);
     });
 }
 
@@ -391,6 +434,7 @@ const fn first_tap<const K: usize>() -> usize {
 pub(crate) unsafe fn conv3x3_rows<const CB: usize, const NV: usize, const K: usize>(
     x: *const f32,
     row0: usize,
+    zero_rows: ZeroRows,
     g: Plane,
     wp: *const f32,
     bias: *const f32,
@@ -417,7 +461,7 @@ pub(crate) unsafe fn conv3x3_rows<const CB: usize, const NV: usize, const K: usi
             }
             for ky in first_tap::<K>()..first_tap::<K>() + K {
                 let iy = (oy * g.stride + ky) as isize - 1;
-                if iy < 0 || iy >= h as isize {
+                if iy < 0 || iy >= h as isize || zero_rows.has(iy as usize - row0) {
                     continue;
                 }
                 // Packed column ox0 + 16v + taps[kx] holds input column
@@ -471,6 +515,7 @@ pub(crate) unsafe fn conv3x3_rows<const CB: usize, const NV: usize, const K: usi
 pub(crate) unsafe fn conv3x3_stacked<const CB: usize, const S: usize, const K: usize>(
     x: *const f32,
     row0: usize,
+    zero_rows: ZeroRows,
     g: Plane,
     wp: *const f32,
     bias: *const f32,
@@ -501,7 +546,11 @@ pub(crate) unsafe fn conv3x3_stacked<const CB: usize, const S: usize, const K: u
                 for p in 0..S {
                     let oy = oy0 + S * v + p;
                     let iy = (oy * g.stride + ky) as isize - 1;
-                    if oy < rows.end && iy >= 0 && iy < h as isize {
+                    if oy < rows.end
+                        && iy >= 0
+                        && iy < h as isize
+                        && !zero_rows.has(iy as usize - row0)
+                    {
                         mask[v][p] = lane_mask((p * wo) as isize, ((p + 1) * wo) as isize);
                         at[v][p] =
                             ((iy as usize - row0) * cin * pitch) as isize - (p * wo) as isize;
@@ -782,12 +831,12 @@ mod tests {
         rows: std::ops::Range<usize>,
         len: usize,
         case: &str,
-        kernel: impl Fn(bool, *const f32, usize, *const f32, *mut f32, std::ops::Range<usize>),
+        kernel: impl Fn(bool, *const f32, usize, ZeroRows, *const f32, *mut f32, std::ops::Range<usize>),
     ) {
         let mut want = vec![f32::NAN; len];
         let mut got = want.clone();
         for (out, stacked) in [(&mut want, false), (&mut got, true)] {
-            let task = |_, r, xs, row0, b, o| kernel(stacked, xs, row0, b, o, r);
+            let task = |_, r, xs, row0, z, b, o| kernel(stacked, xs, row0, z, b, o, r);
             run_rows(
                 x,
                 g,
@@ -828,25 +877,86 @@ mod tests {
                     rows,
                     CB * ho * wo,
                     &case,
-                    |stacked, xs, row0, b, o, r| {
+                    |stacked, xs, row0, z, b, o, r| {
                         // SAFETY: AVX-512F is available; the scratch holds the band's rows, the
                         // weights, biases and planes cover CB channels.
                         unsafe {
                             match (stacked, wo) {
                                 (false, _) => {
-                                    conv3x3_rows::<CB, 1, 3>(xs, row0, g, wp, b, o, r, true)
+                                    conv3x3_rows::<CB, 1, 3>(xs, row0, z, g, wp, b, o, r, true)
                                 }
                                 (true, 16) => {
-                                    conv3x3_stacked::<CB, 1, 3>(xs, row0, g, wp, b, o, r, true)
+                                    conv3x3_stacked::<CB, 1, 3>(xs, row0, z, g, wp, b, o, r, true)
                                 }
                                 (true, _) => {
-                                    conv3x3_stacked::<CB, 2, 3>(xs, row0, g, wp, b, o, r, true)
+                                    conv3x3_stacked::<CB, 2, 3>(xs, row0, z, g, wp, b, o, r, true)
                                 }
                             }
                         }
                     },
                 );
             }
+        }
+    }
+
+    /// The taps that read rows zero in every channel are skipped ([`ZeroRows`]), and the
+    /// outputs keep the bits of the sum with every tap, for the row and the stacked kernels,
+    /// at both strides: an input whose rows are mostly zero (as the observed OGMs are), run
+    /// with the packing's zero rows and with none marked.
+    #[test]
+    fn skipping_zero_rows_keeps_the_bits() {
+        if !crate::kernels::has_avx512() {
+            return;
+        }
+        const CB: usize = 5;
+        for (stride, w, h) in [
+            (2, 64, 20),
+            (2, 32, 17),
+            (2, 16, 16),
+            (1, 8, 9),
+            (1, 16, 12),
+        ] {
+            let cin = 3;
+            let g = Plane { cin, h, w, stride };
+            let (ho, wo) = (g.out_h(), g.out_w());
+            let mut x = vec![0.0f32; cin * h * w];
+            let v = values(31 + w as u32, cin * h * w);
+            // Nonzero rows 3, 4 and h - 2 (row 4 in one channel only), the rest zero.
+            for (ci, y) in [(0, 3), (1, 3), (2, 3), (1, 4), (0, h - 2), (2, h - 2)] {
+                let at = (ci * h + y) * w;
+                x[at..at + w].copy_from_slice(&v[at..at + w]);
+            }
+            let weights = pack_conv(&values(37, CB * cin * 9), CB, cin, 3);
+            let wp = weights.as_ptr();
+            let bias = values(41, CB);
+            let run = |skip: bool| {
+                let mut out = vec![f32::NAN; CB * ho * wo];
+                let marked = std::cell::Cell::new(ZeroRows::default());
+                let task = |_, r: std::ops::Range<usize>, xs, row0, z: ZeroRows, b, o| {
+                    let z = if skip { z } else { ZeroRows::default() };
+                    marked.set(ZeroRows(marked.get().0 | z.0));
+                    // SAFETY: AVX-512F is available; the scratch holds the band's rows, the
+                    // weights, biases and planes cover CB channels.
+                    unsafe {
+                        match wo {
+                            8 => conv3x3_stacked::<CB, 2, 3>(xs, row0, z, g, wp, b, o, r, true),
+                            16 => conv3x3_stacked::<CB, 1, 3>(xs, row0, z, g, wp, b, o, r, true),
+                            _ => conv3x3_rows::<CB, 2, 3>(xs, row0, z, g, wp, b, o, r, true),
+                        }
+                    }
+                };
+                run_rows(&x, g, 0, 0..ho, bias.as_ptr(), out.as_mut_ptr(), &task);
+                (out, marked.get())
+            };
+            let ((want, none), (got, marked)) = (run(false), run(true));
+            assert_eq!(none, ZeroRows::default());
+            assert_ne!(
+                marked,
+                ZeroRows::default(),
+                "stride {stride}, {h}x{w}: rows marked"
+            );
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&got), bits(&want), "stride {stride}, {h}x{w}");
         }
     }
 
@@ -885,7 +995,7 @@ mod tests {
                         rows.clone(),
                         CB * 4 * h * 8,
                         &case,
-                        |stacked, xs, row0, b, o, r| {
+                        |stacked, xs, row0, _, b, o, r| {
                             // SAFETY: AVX-512F is available; the scratch holds the band's rows,
                             // the weights, biases and planes cover CB channels.
                             unsafe {
@@ -916,13 +1026,22 @@ mod tests {
             for w in [5, 16, 17, 31, 32, 37, 64, 80] {
                 let (cin, h) = (3, 7);
                 let g = Plane { cin, h, w, stride };
-                let x = values(29 + w as u32, cin * h * w);
+                let mut x = values(29 + w as u32, cin * h * w);
+                // Rows 2 and 5 zero in every channel (row 5 as -0.0), row 3 in one only.
+                for ci in 0..cin {
+                    x[(ci * h + 2) * w..][..w].fill(0.0);
+                    x[(ci * h + 5) * w..][..w].fill(-0.0);
+                }
+                x[3 * w..4 * w].fill(0.0);
                 let len = (h - 1) * cin * g.pitch();
                 let mut want = vec![f32::NAN; len];
-                pack_rows_portable(&x, g, 1, h, &mut want);
+                let want_zero = pack_rows_portable(&x, g, 1, h, &mut want);
                 let mut got = vec![f32::NAN; len];
                 // SAFETY: AVX-512F is available; `got` holds rows 1..h of every channel.
-                unsafe { pack_rows_avx512(&x, g, 1, h, &mut got) };
+                let got_zero = unsafe { pack_rows_avx512(&x, g, 1, h, &mut got) };
+                assert_eq!(got_zero, want_zero, "stride {stride}, width {w}");
+                // Packed rows from input row 1: rows 2 and 5 are bits 1 and 4.
+                assert_eq!(want_zero, ZeroRows(0b1_0010), "stride {stride}, width {w}");
                 let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
                 assert_eq!(bits(&got), bits(&want), "stride {stride}, width {w}");
             }
