@@ -11,14 +11,14 @@
 //! the B-DIS is nonzero: its last layer runs cell by cell inside Eq. 14's pass
 //! (docs/DESIGN.md, *Skipping the zeros*).
 
-use ndarray::{s, Array4, ArrayView3, ArrayView4, Axis};
+use ndarray::{s, Array4, ArrayView3, ArrayView4};
 use rayon::prelude::*;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use crate::config::Config;
 use crate::error::{Error, Result};
 use crate::inputs::{has_nonfinite, NetworkInputs, Rasters};
-use crate::kernels::activation::{exp, ln, sigmoid1, softplus1};
+use crate::kernels::activation::{exp_in_range, ln_tabled, sigmoid1};
 use crate::kernels::conv::Conv2d;
 use crate::kernels::deconv::ConvTranspose2d;
 use crate::layers::{conv, ConvSpec, Decoder, Encoder, KNet};
@@ -249,8 +249,11 @@ impl InteractionNetwork {
                 format!("the pairs name {next_target} targets, the inputs have {n}"),
             ));
         }
-        if maps.is_empty() {
-            return Ok(Array4::zeros((0, shape[1], shape[2], shape[3])));
+        match maps.len() {
+            0 => return Ok(Array4::zeros((0, shape[1], shape[2], shape[3]))),
+            // One chunk (a scene of up to about 2 PAIR_CHUNK pairs): its maps are the scene's.
+            1 => return Ok(maps.pop().expect("one chunk")),
+            _ => {}
         }
         let views: Vec<_> = maps.iter().map(|m| m.view()).collect();
         crate::layers::concat4("fusion", 0, &views)
@@ -422,14 +425,13 @@ impl DrivingSpaceTerms<'_> {
                 let (kn, cn, noise_dis) = (take(kn), take(cn), take(t.noise_dis));
                 note_nonfinite(&noise_dis);
                 if all_zero(&noise_dis) {
-                    let ln_floor = ln(DN_FLOOR);
+                    let ln_floor = ln_tabled(DN_FLOOR);
                     for i in 0..N {
-                        d[i] += sigmoid1(kn[i]) * exp(softplus1(cn[i]) * ln_floor);
+                        d[i] += noise_term(kn[i], cn[i], ln_floor);
                     }
                 } else {
                     for i in 0..N {
-                        d[i] += sigmoid1(kn[i])
-                            * exp(softplus1(cn[i]) * ln(noise_dis[i].max(DN_FLOOR)));
+                        d[i] += noise_term(kn[i], cn[i], ln_tabled(noise_dis[i].max(DN_FLOOR)));
                     }
                 }
             }
@@ -521,9 +523,32 @@ impl DrivingSpaceTerms<'_> {
     }
 }
 
-/// `σ(K'_n) max(DN, 1e-6)^softplus(C_n)` on 16 cells, with `DN` all zero when `dn` is
-/// `None`: the scalar formula of [`DrivingSpaceTerms::eval`] through the 16-lane copies of
-/// its functions ([`crate::kernels::activation::lanes`]), so the same bits.
+/// Eq. 14's noise term of one cell, `σ(k) max(DN, 1e-6)^softplus(c)` with `ln_dn = ln
+/// max(DN, 1e-6)`, as `e^(ln_dn · sp) / (1 + e^(-k))`: `sp = ln(1 + e^c)` (`c` above torch's
+/// threshold 20) from `u = 1 + e^c` as `ln u + (e^c - (u - 1))` (the rounding of `u`
+/// corrected; the correction's `/ u` is left out, as it matters only where `u` is near 1),
+/// with [`exp_in_range`] and [`ln_tabled`]: three exponentials, one logarithm and one
+/// division, where the textbook form (a sigmoid, a stable softplus and the power) takes two
+/// divisions and the longer [`crate::kernels::activation::exp`] and `ln`. The arguments are
+/// clamped to `exp_in_range`'s range: `e^c` at `c < -87` is `e^-87` instead of a
+/// subnormal (1e-38 off), the power at an exponent below -87 is `e^-87` (1.6e-38 off), and
+/// `e^-k` is capped at `e^88` (`σ(k)` below 6e-39 off). [`noise_term_lanes`] gives the same
+/// bits on 16 cells; the test bounds the error against an f64 evaluation.
+#[inline(always)]
+fn noise_term(k: f32, c: f32, ln_dn: f32) -> f32 {
+    // `x.max(-87)` with NaN passing through, as `_mm512_max_ps(-87, x)`.
+    let floor = |x: f32| if x < -87.0 { -87.0 } else { x };
+    let a = exp_in_range(floor(c).min(20.0));
+    let u = 1.0 + a;
+    let sp = ln_tabled(u) + (a - (u - 1.0));
+    let sp = if c > 20.0 { c } else { sp };
+    let power = exp_in_range(floor(sp * ln_dn));
+    let neg_k = -k;
+    let e_neg_k = exp_in_range(if neg_k > 88.0 { 88.0 } else { floor(neg_k) });
+    power / (1.0 + e_neg_k)
+}
+
+/// [`noise_term`] on 16 cells, with `DN` all zero when `dn` is `None` (the same bits).
 ///
 /// # Safety
 /// AVX-512F must be available; the pointers must each hold 16 floats.
@@ -537,26 +562,64 @@ unsafe fn noise_term_lanes(
 ) -> std::arch::x86_64::__m512 {
     use crate::kernels::activation::lanes;
     use std::arch::x86_64::*;
+    let k = _mm512_set1_ps;
+    let one = k(1.0);
     let ln_dn = match dn {
-        None => _mm512_set1_ps(ln(DN_FLOOR)),
-        Some(dn) => lanes::ln(_mm512_max_ps(_mm512_loadu_ps(dn), _mm512_set1_ps(DN_FLOOR))),
+        None => k(ln_tabled(DN_FLOOR)),
+        Some(dn) => lanes::ln_tabled(_mm512_max_ps(_mm512_loadu_ps(dn), k(DN_FLOOR))),
     };
-    let power = lanes::exp(_mm512_mul_ps(lanes::softplus(_mm512_loadu_ps(cn)), ln_dn));
-    _mm512_mul_ps(lanes::sigmoid(_mm512_loadu_ps(kn)), power)
-}
-
-/// Rows `idx` of a `[P, C, H, W]` array, as `[idx.len(), C, H, W]`.
-pub(crate) fn gather_rows(a: ArrayView4<f32>, idx: &[usize]) -> Array4<f32> {
-    a.select(Axis(0), idx)
+    // max / min return their second operand where either is NaN: NaN passes through.
+    let floor = |x: __m512| _mm512_max_ps(k(-87.0), x);
+    let c = _mm512_loadu_ps(cn);
+    let a = lanes::exp_in_range(_mm512_min_ps(k(20.0), floor(c)));
+    let u = _mm512_add_ps(one, a);
+    let sp = _mm512_add_ps(lanes::ln_tabled(u), _mm512_sub_ps(a, _mm512_sub_ps(u, one)));
+    let above = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(c, k(20.0));
+    let sp = _mm512_mask_blend_ps(above, sp, c);
+    let power = lanes::exp_in_range(floor(_mm512_mul_ps(sp, ln_dn)));
+    let neg_k = _mm512_castsi512_ps(_mm512_xor_si512(
+        _mm512_castps_si512(_mm512_loadu_ps(kn)),
+        _mm512_set1_epi32(i32::MIN),
+    ));
+    let e_neg_k = lanes::exp_in_range(_mm512_min_ps(k(88.0), floor(neg_k)));
+    _mm512_div_ps(power, _mm512_add_ps(one, e_neg_k))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
+    /// [`noise_term`] against `σ(k) max(DN, 1e-6)^softplus(c)` in f64 over the K-nets' range
+    /// and past torch's softplus threshold, `DN` from the floor to 1: within `2e-7 (4 +
+    /// |ln_dn sp|)` relative (the float rounding of the exponent `ln_dn sp` alone is worth
+    /// `6e-8 |ln_dn sp|`) or 1e-37 absolute (the clamped tails).
+    #[test]
+    fn noise_term_is_accurate() {
+        let mut worst = 0.0f64;
+        for i in 0..400 {
+            let k = -30.0 + i as f32 * 0.15;
+            for j in 0..400 {
+                let c = -40.0 + j as f32 * 0.17;
+                for dn in [0.0f32, 1e-9, 1e-6, 3e-4, 0.02, 0.3, 0.77, 1.0] {
+                    let ln_dn = ln_tabled(dn.max(DN_FLOOR));
+                    let got = noise_term(k, c, ln_dn) as f64;
+                    let (k, c, dnf) = (k as f64, c as f64, (dn as f64).max(DN_FLOOR as f64));
+                    let sp = if c > 20.0 { c } else { c.exp().ln_1p() };
+                    let want = dnf.powf(sp) / (1.0 + (-k).exp());
+                    let scale = 2e-7 * (4.0 + (dnf.ln() * sp).abs());
+                    let err = (got - want).abs();
+                    if err > 1e-37 {
+                        worst = worst.max(err / (want * scale));
+                    }
+                }
+            }
+        }
+        assert!(worst <= 1.0, "worst error {worst} of the bound");
+    }
+
     /// Eq. 14's pass on rows whose width is not a multiple of the block (the cells past the
-    /// last whole block take the one-cell path), against the formula cell by cell: the same
-    /// arithmetic, so the same bits.
+    /// last whole block take the one-cell path), against the formula cell by cell
+    /// ([`noise_term`]): the same arithmetic, so the same bits.
     #[test]
     fn eq14_rows_of_any_width_match_the_formula() {
         for w in [1, 15, 16, 17, 37, 64] {
@@ -585,7 +648,7 @@ mod tests {
                 terms.eval(row * w, &mut dst);
                 for (x, &got) in dst.iter().enumerate() {
                     let i = row * w + x;
-                    let want = sigmoid1(kn[i]) * exp(softplus1(cn[i]) * ln(dn[i].max(DN_FLOOR)));
+                    let want = noise_term(kn[i], cn[i], ln_tabled(dn[i].max(DN_FLOOR)));
                     assert_eq!(got.to_bits(), want.to_bits(), "w {w} row {row} cell {x}");
                 }
             }

@@ -82,39 +82,84 @@ impl MaskNet {
     /// `f_c(1 - x)` for rasters `x` `[N, T_obs, H, W]`: `f_c(1)` outside the nonzero cells'
     /// reach, the two convolutions on a window around them (see the module note).
     pub fn forward_complement(&self, x: ArrayView4<f32>) -> Result<Array4<f32>> {
-        let (n, c, h, w) = x.dim();
+        let images: Vec<usize> = (0..x.shape()[0]).collect();
+        self.forward_complement_sum(&[x], &images)
+    }
+
+    /// `f_c(1 - x_1[j]) + f_c(1 - x_2[j]) + ...` for each image index `j` of `images`, as
+    /// `[images.len(), T, H, W]`, from rasters `x_r` `[P, T_obs, H, W]` (`M_c` of Eq. 19 from
+    /// the pairs' B-DIS and N-DIS at the targets' own pairs). The terms are added cell by cell
+    /// in the order of `rasters`, so the result has the bits of the maps of
+    /// [`Self::forward_complement`] summed; but no image is copied out of the rasters, no
+    /// term is stored as a map of its own, and each image's sum is made in one task.
+    pub fn forward_complement_sum(
+        &self,
+        rasters: &[ArrayView4<f32>],
+        images: &[usize],
+    ) -> Result<Array4<f32>> {
         let (t, gh, gw) = self.ones.dim();
-        if c != self.conv1.in_channels() || (h, w) != (gh, gw) {
-            return self.forward_complement_dense(x);
+        let n = images.len();
+        for x in rasters {
+            if let Some(&j) = images.iter().find(|&&j| j >= x.shape()[0]) {
+                return Err(crate::error::Error::invalid(
+                    "f_c",
+                    format!("image {j} of rasters {:?}", x.shape()),
+                ));
+            }
         }
-        let x = x.as_standard_layout();
+        let Some(first) = rasters.first() else {
+            return Err(crate::error::Error::Config("f_c needs a raster".into()));
+        };
+        let (_, c, h, w) = first.dim();
+        let windowed = c == self.conv1.in_channels()
+            && (h, w) == (gh, gw)
+            && rasters.iter().all(|x| x.dim() == first.dim());
+        if !windowed {
+            let mut sum: Option<Array4<f32>> = None;
+            for x in rasters {
+                let m = self.forward_complement_dense(x.select(Axis(0), images).view())?;
+                sum = Some(match sum {
+                    Some(acc) => acc + &m,
+                    None => m,
+                });
+            }
+            return Ok(sum.expect("a raster"));
+        }
+        let rasters: Vec<_> = rasters.iter().map(|x| x.as_standard_layout()).collect();
         let ones = self.ones.as_slice().expect("built in standard layout");
         let plane = ones.len();
         if n == 0 || plane == 0 {
             return Ok(Array4::zeros((n, t, h, w)));
         }
-        // Each image's output in one task: `f_c(1)`, then its window's cells over it (no
-        // zero fill first, no copy of the window's cells on the way).
+        // Each image's output in one task: `f_c(1)`, then the first term's window over it,
+        // then each further term added (its window's cells or `f_c(1)`'s).
         let mut flat: Vec<f32> = Vec::with_capacity(n * plane);
         let written: Vec<Result<()>> = flat.spare_capacity_mut()[..n * plane]
             .par_chunks_mut(plane)
-            .enumerate()
-            .map(|(i, dst)| {
+            .zip(images.par_iter())
+            .map(|(dst, &j)| {
                 // SAFETY: `dst` holds `plane` floats, as does `ones`; once copied, every
                 // element of `dst` is initialised.
                 let dst = unsafe {
                     std::ptr::copy_nonoverlapping(ones.as_ptr(), dst.as_mut_ptr().cast(), plane);
                     &mut *(dst as *mut [std::mem::MaybeUninit<f32>] as *mut [f32])
                 };
-                if let Some((keep, input, y)) = self.window(x.index_axis(Axis(0), i))? {
-                    let mut o = ndarray::ArrayViewMut3::from_shape((t, h, w), dst)
-                        .map_err(|e| crate::error::Error::invalid("f_c", e.to_string()))?;
-                    o.slice_mut(s![.., keep.rows.0..keep.rows.1, keep.cols.0..keep.cols.1])
-                        .assign(&y.slice(s![
-                            ..,
-                            keep.rows.0 - input.rows.0..keep.rows.1 - input.rows.0,
-                            keep.cols.0 - input.cols.0..keep.cols.1 - input.cols.0
-                        ]));
+                for (r, x) in rasters.iter().enumerate() {
+                    let window = self.window(x.index_axis(Axis(0), j))?;
+                    if r == 0 {
+                        if let Some((keep, input, y)) = window {
+                            let mut o = ndarray::ArrayViewMut3::from_shape((t, h, w), &mut *dst)
+                                .map_err(|e| crate::error::Error::invalid("f_c", e.to_string()))?;
+                            o.slice_mut(s![.., keep.rows.0..keep.rows.1, keep.cols.0..keep.cols.1])
+                                .assign(&y.slice(s![
+                                    ..,
+                                    keep.rows.0 - input.rows.0..keep.rows.1 - input.rows.0,
+                                    keep.cols.0 - input.cols.0..keep.cols.1 - input.cols.0
+                                ]));
+                        }
+                    } else {
+                        add_term(dst, ones, (t, h, w), window.as_ref());
+                    }
                 }
                 Ok(())
             })
@@ -164,6 +209,39 @@ impl MaskNet {
             cols: inner(input.cols, w),
         };
         Ok(Some((keep, input, y)))
+    }
+}
+
+/// `dst += f_c(1 - x)` for one image `[T, H, W]`: the window's cells (`keep` of the window
+/// computed on `input`, see [`MaskNet::window`]) where it has them, `f_c(1)` (`ones`)
+/// elsewhere; `None` for an all-zero image.
+fn add_term(
+    dst: &mut [f32],
+    ones: &[f32],
+    (t, h, w): (usize, usize, usize),
+    window: Option<&(Window, Window, Array3<f32>)>,
+) {
+    let add = |d: &mut [f32], s: &[f32]| d.iter_mut().zip(s).for_each(|(d, s)| *d += s);
+    for tt in 0..t {
+        for y in 0..h {
+            let at = (tt * h + y) * w;
+            let (d, o) = (&mut dst[at..at + w], &ones[at..at + w]);
+            match window {
+                Some((keep, input, win)) if (keep.rows.0..keep.rows.1).contains(&y) => {
+                    let (c0, c1) = keep.cols;
+                    let row = win.slice(s![
+                        tt,
+                        y - input.rows.0,
+                        c0 - input.cols.0..c1 - input.cols.0
+                    ]);
+                    let row = row.as_slice().expect("a row of a standard-layout array");
+                    add(&mut d[..c0], &o[..c0]);
+                    add(&mut d[c0..c1], row);
+                    add(&mut d[c1..], &o[c1..]);
+                }
+                _ => add(d, o),
+            }
+        }
     }
 }
 
@@ -260,6 +338,46 @@ mod tests {
             f_c.forward_complement(small.view()).unwrap(),
             f_c.forward_complement_dense(small.view()).unwrap()
         );
+    }
+
+    /// The sum over rasters at chosen images has the bits of the per-raster maps of those
+    /// images added (a window in one raster only, windows in both, none); an image index
+    /// past the rasters is an error naming it.
+    #[test]
+    fn summed_terms_equal_the_maps_added() {
+        let (t_obs, t_pred, t, g) = (8, 12, 12, 64);
+        let f_c = MaskNet::from_convs(
+            layer("conv1", t_pred, t_obs, 3),
+            layer("conv2", t, t_pred, 4),
+            g,
+        )
+        .unwrap();
+        let mut a = Array4::<f32>::zeros((4, t_obs, g, g));
+        let mut b = Array4::<f32>::zeros((4, t_obs, g, g));
+        for c in 0..t_obs {
+            a[[1, c, 10 + c, 12]] = 0.5;
+            b[[1, c, 40, 30 + c]] = 0.25;
+            b[[2, c, 5, 60 - c]] = 1.0;
+            a[[3, c, 30, 30]] = 0.75;
+            b[[3, c, 33, 28 + c]] = 0.5;
+        }
+        let images = [3, 1, 0, 2, 1];
+        let got = f_c
+            .forward_complement_sum(&[a.view(), b.view()], &images)
+            .unwrap();
+        let want = f_c
+            .forward_complement(a.select(Axis(0), &images).view())
+            .unwrap()
+            + &f_c
+                .forward_complement(b.select(Axis(0), &images).view())
+                .unwrap();
+        let bits = |v: &Array4<f32>| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&got), bits(&want));
+        let err = f_c
+            .forward_complement_sum(&[a.view(), b.view()], &[0, 4])
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("image 4"), "{err}");
     }
 
     #[test]

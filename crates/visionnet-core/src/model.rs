@@ -15,7 +15,7 @@ use ndarray::Array4;
 use crate::config::Config;
 use crate::error::Result;
 use crate::inputs::NetworkInputs;
-use crate::interaction::{gather_rows, InteractionNetwork};
+use crate::interaction::InteractionNetwork;
 use crate::prediction::PredictionNetwork;
 use crate::weights::WeightStore;
 
@@ -123,9 +123,11 @@ impl VisionNet {
                 let (gdas, own) = rayon::join(
                     || interaction.forward(inputs),
                     || -> Result<_> {
-                        let own_basic = gather_rows(inputs.basic_dis.view(), &inputs.self_pair);
-                        let own_noise = gather_rows(inputs.noise_dis.view(), &inputs.self_pair);
-                        let mask = self.prediction.mask(own_basic.view(), own_noise.view())?;
+                        let mask = self.prediction.mask(
+                            inputs.basic_dis.view(),
+                            inputs.noise_dis.view(),
+                            &inputs.self_pair,
+                        )?;
                         Ok((mask, self.prediction.encode_observed(inputs.ogm.view())?))
                     },
                 );

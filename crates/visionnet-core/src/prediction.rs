@@ -47,30 +47,32 @@ impl PredictionNetwork {
         })
     }
 
-    /// `M_c` of Eq. 19 from the targets' own B-DIS and N-DIS `[N, T_obs, H, W]`.
+    /// `M_c` of Eq. 19 `[N, T, H, W]` from the targets' own B-DIS and N-DIS: the rows
+    /// `own_pairs` of the pairs' rasters `[P, T_obs, H, W]`.
     pub fn mask(
         &self,
         basic_dis: ArrayView4<f32>,
         noise_dis: ArrayView4<f32>,
+        own_pairs: &[usize],
     ) -> Result<Array4<f32>> {
         let f_c = self
             .mask_net
             .as_ref()
             .ok_or_else(|| Error::Config("the mask needs an interaction network".into()))?;
-        let mut mask: Option<Array4<f32>> = None;
-        for (on, raster) in [
+        let rasters: Vec<ArrayView4<f32>> = [
             (self.use_basic_dis, basic_dis),
             (self.use_noise_dis, noise_dis),
-        ] {
-            if on {
-                let m = crate::stage!("prediction.f_c", f_c.forward_complement(raster))?;
-                mask = Some(match mask {
-                    Some(acc) => acc + &m,
-                    None => m,
-                });
-            }
+        ]
+        .into_iter()
+        .filter_map(|(on, raster)| on.then_some(raster))
+        .collect();
+        if rasters.is_empty() {
+            return Err(Error::Config("the mask needs B-DIS or N-DIS".into()));
         }
-        mask.ok_or_else(|| Error::Config("the mask needs B-DIS or N-DIS".into()))
+        crate::stage!(
+            "prediction.f_c",
+            f_c.forward_complement_sum(&rasters, own_pairs)
+        )
     }
 
     /// Logits `[N, T, H, W]` (Eq. 20-21); `gdas_and_mask` is `(D, M_c)` when the model has an

@@ -73,6 +73,107 @@ pub(crate) fn ln(x: f32) -> f32 {
     e.mul_add(LN2_HI, x + y)
 }
 
+/// Mantissa intervals of [`ln_tabled`]: `[1 + j/32, 1 + (j+1)/32)`.
+const LN_TABLE: usize = 32;
+
+/// `1 / c_j` rounded to f32, `c_j = 1 + (j + 1/2) / 32` the centre of interval `j`.
+const LN_INV: [f32; LN_TABLE] = {
+    let mut t = [0.0f32; LN_TABLE];
+    let mut j = 0;
+    while j < LN_TABLE {
+        t[j] = (1.0 / (1.0 + (j as f64 + 0.5) / 32.0)) as f32;
+        j += 1;
+    }
+    t
+};
+
+/// `-ln(LN_INV[j])` (of the rounded reciprocal, so that `ln m = ln(m LN_INV[j]) + LN_C[j]`
+/// holds exactly), rounded to f32.
+const LN_C: [f32; LN_TABLE] = [
+    0.015504186,
+    0.04580956,
+    0.0752234,
+    0.10379681,
+    0.13157636,
+    0.15860501,
+    0.18492234,
+    0.21056475,
+    0.23556606,
+    0.25995755,
+    0.28376815,
+    0.30702505,
+    0.32975328,
+    0.3519764,
+    0.3737164,
+    0.39499375,
+    0.41582793,
+    0.43623677,
+    0.45623744,
+    0.4758459,
+    0.49507722,
+    0.51394576,
+    0.53246486,
+    0.5506471,
+    0.56850475,
+    0.5860491,
+    0.6032908,
+    0.62024033,
+    0.6369075,
+    0.6533013,
+    0.6694306,
+    0.685304,
+];
+
+/// `e^x` for `x` in `[-87, 88]` (the caller clamps; the result is then normal): `x = n ln 2
+/// + r` with `n` the nearest integer to `x log2 e`, `|r| <= ln 2 / 2`, a degree-6
+/// polynomial in `r` (relative error 1.7e-8 before rounding), times `2^n`. Fewer operations
+/// than [`exp`] (no clamp, no underflow test, a shorter polynomial); within 2 ulp of libm
+/// (test). Its 16-lane copy [`lanes::exp_in_range`] gives the same bits.
+#[inline(always)]
+pub(crate) fn exp_in_range(x: f32) -> f32 {
+    let n = (x * LOG2E).round_ties_even();
+    let r = n.mul_add(-LN2_HI, x);
+    let r = n.mul_add(-LN2_LO, r);
+    let mut p = EXP6[0];
+    for &c in &EXP6[1..] {
+        p = p.mul_add(r, c);
+    }
+    // 2^n from its bits: n is in [-126, 127] for x in [-87, 88].
+    p * f32::from_bits(((n as i32 + 127) as u32) << 23)
+}
+
+/// The coefficients of [`exp_in_range`]'s polynomial, highest degree first.
+const EXP6: [f32; 7] = [
+    1.385_929_1e-3,
+    8.374_764e-3,
+    4.166_772_6e-2,
+    1.666_642_1e-1,
+    0.499_999_94,
+    1.0,
+    1.0,
+];
+
+/// `ln x` for positive normal `x`: `x = m 2^e` with `m` in `[1, 2)`; `m` in the interval
+/// `j` of [`LN_INV`] (the mantissa's top five bits), `r = m / c_j - 1` (`|r| < 1/64`, one
+/// fused multiply-add), `ln m = ln(1 + r) + ln c_j`, `ln(1 + r)` to degree 4 (truncation
+/// error below 2e-10). Fewer operations than [`ln`] (two table lookups in place of a
+/// degree-9 polynomial and the mantissa's fold at `sqrt 2`); within 4e-8 absolute where
+/// `|ln x| <= 1/2`, 2 ulp elsewhere (test). Its 16-lane copy [`lanes::ln_tabled`] gives the same bits.
+#[inline(always)]
+pub(crate) fn ln_tabled(x: f32) -> f32 {
+    let bits = x.to_bits();
+    let e = (((bits >> 23) & 0xff) as i32 - 127) as f32;
+    let m = f32::from_bits((bits & 0x007f_ffff) | 0x3f80_0000);
+    let j = ((bits >> 18) & 31) as usize;
+    let r = m.mul_add(LN_INV[j], -1.0);
+    let mut q = -0.25f32;
+    q = q.mul_add(r, 1.0 / 3.0);
+    q = q.mul_add(r, -0.5);
+    q = q.mul_add(r, 1.0);
+    let poly = e.mul_add(LN2_LO, q * r);
+    e.mul_add(LN2_HI, LN_C[j]) + poly
+}
+
 /// `ln(1 + y)` for `y` in `[0, 1]`, with the rounding of `1 + y` corrected.
 #[inline(always)]
 fn ln_1p(y: f32) -> f32 {
@@ -211,12 +312,13 @@ pub fn softplus(x: &mut [f32]) {
     apply(x, softplus_slice);
 }
 
-/// AVX-512 copies of [`exp`], [`ln`], [`sigmoid1`] and [`softplus1`] on 16 lanes, for loops
-/// the compiler does not vectorise as well (Eq. 14's pass): the same operations in the same
-/// order, so the same bits. Only the exponent moves differ, and they are exact: `2^n` is
-/// applied by `scalef` instead of built from bits, and `ln`'s exponent and mantissa come
-/// from `getexp` / `getmant` instead of masks and shifts (for the positive normal inputs
-/// `ln` takes). Checked against the scalar functions bit for bit.
+/// AVX-512 copies of [`exp`], [`sigmoid1`], [`exp_in_range`] and [`ln_tabled`] on 16 lanes,
+/// for loops the compiler does not vectorise as well (the sigmoid over maps, Eq. 14's pass):
+/// the same operations in the same order, so the same bits. Only the exponent moves differ,
+/// and they are exact: `2^n` is applied by `scalef` instead of built from bits, and
+/// `ln_tabled`'s exponent and mantissa come from `getexp` / `getmant` instead of masks and
+/// shifts (for the positive normal inputs it takes). Checked against the scalar functions bit
+/// for bit.
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod lanes {
     use std::arch::x86_64::*;
@@ -249,43 +351,54 @@ pub(crate) mod lanes {
         _mm512_maskz_scalef_ps(kept, y, n)
     }
 
-    /// [`super::ln`] of 16 positive normal lanes.
+    /// [`super::exp_in_range`] of 16 lanes (`x` in `[-87, 88]`).
     ///
     /// # Safety
     /// AVX-512F must be available.
     #[target_feature(enable = "avx512f")]
     #[inline]
-    pub(crate) unsafe fn ln(x: __m512) -> __m512 {
+    pub(crate) unsafe fn exp_in_range(x: __m512) -> __m512 {
+        use super::EXP6;
         let k = _mm512_set1_ps;
-        // x = m 2^e, m in [0.5, 1): getexp gives e - 1.
-        let mut e = _mm512_add_ps(_mm512_getexp_ps(x), k(1.0));
-        let mut m = _mm512_getmant_ps::<_MM_MANT_NORM_P5_1, _MM_MANT_SIGN_SRC>(x);
-        let small = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(m, k(std::f32::consts::FRAC_1_SQRT_2));
-        e = _mm512_mask_sub_ps(e, small, e, k(1.0));
-        m = _mm512_mask_add_ps(m, small, m, m);
-        let x = _mm512_sub_ps(m, k(1.0));
-        let z = _mm512_mul_ps(x, x);
-        let mut p = k(7.037_683_6e-2);
-        p = _mm512_fmadd_ps(p, x, k(-1.151_461e-1));
-        p = _mm512_fmadd_ps(p, x, k(1.167_699_9e-1));
-        p = _mm512_fmadd_ps(p, x, k(-1.242_014_1e-1));
-        p = _mm512_fmadd_ps(p, x, k(1.424_932_3e-1));
-        p = _mm512_fmadd_ps(p, x, k(-1.666_805_8e-1));
-        p = _mm512_fmadd_ps(p, x, k(2.000_071_4e-1));
-        p = _mm512_fmadd_ps(p, x, k(-2.499_999_4e-1));
-        p = _mm512_fmadd_ps(p, x, k(0.333_333_3));
-        let mut y = _mm512_mul_ps(_mm512_mul_ps(p, x), z);
-        y = _mm512_fmadd_ps(e, k(LN2_LO), y);
-        y = _mm512_fmadd_ps(z, k(-0.5), y);
-        _mm512_fmadd_ps(e, k(LN2_HI), _mm512_add_ps(x, y))
+        let n = _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(
+            _mm512_mul_ps(x, k(LOG2E)),
+        );
+        let r = _mm512_fmadd_ps(n, k(-LN2_HI), x);
+        let r = _mm512_fmadd_ps(n, k(-LN2_LO), r);
+        let mut p = k(EXP6[0]);
+        for &c in &EXP6[1..] {
+            p = _mm512_fmadd_ps(p, r, k(c));
+        }
+        _mm512_scalef_ps(p, n)
     }
 
-    /// `-|v|` (the sign bit set).
+    /// [`super::ln_tabled`] of 16 positive normal lanes.
+    ///
+    /// # Safety
+    /// AVX-512F must be available.
     #[target_feature(enable = "avx512f")]
     #[inline]
-    unsafe fn minus_abs(v: __m512) -> __m512 {
-        let sign = _mm512_set1_epi32(i32::MIN);
-        _mm512_castsi512_ps(_mm512_or_si512(_mm512_castps_si512(v), sign))
+    pub(crate) unsafe fn ln_tabled(x: __m512) -> __m512 {
+        use super::{LN_C, LN_INV};
+        let k = _mm512_set1_ps;
+        let e = _mm512_getexp_ps(x);
+        let m = _mm512_getmant_ps::<_MM_MANT_NORM_1_2, _MM_MANT_SIGN_SRC>(x);
+        // The mantissa's top five bits; the lookups read the low five bits of each lane.
+        let j = _mm512_srli_epi32::<18>(_mm512_castps_si512(x));
+        let table = |t: &[f32; 32]| {
+            let (lo, hi) = (
+                _mm512_loadu_ps(t.as_ptr()),
+                _mm512_loadu_ps(t.as_ptr().add(16)),
+            );
+            _mm512_permutex2var_ps(lo, j, hi)
+        };
+        let r = _mm512_fmadd_ps(m, table(&LN_INV), k(-1.0));
+        let mut q = k(-0.25);
+        q = _mm512_fmadd_ps(q, r, k(1.0 / 3.0));
+        q = _mm512_fmadd_ps(q, r, k(-0.5));
+        q = _mm512_fmadd_ps(q, r, k(1.0));
+        let poly = _mm512_fmadd_ps(e, k(LN2_LO), _mm512_mul_ps(q, r));
+        _mm512_add_ps(_mm512_fmadd_ps(e, k(LN2_HI), table(&LN_C)), poly)
     }
 
     /// [`super::sigmoid1`] of 16 lanes.
@@ -302,33 +415,14 @@ pub(crate) mod lanes {
         ));
         _mm512_div_ps(one, _mm512_add_ps(one, exp(minus_v)))
     }
-
-    /// [`super::softplus1`] of 16 lanes.
-    ///
-    /// # Safety
-    /// AVX-512F must be available.
-    #[target_feature(enable = "avx512f")]
-    #[inline]
-    pub(crate) unsafe fn softplus(v: __m512) -> __m512 {
-        let one = _mm512_set1_ps(1.0);
-        // ln_1p(y) = ln(u) + (y - (u - 1)) / u, u = 1 + y.
-        let y = exp(minus_abs(v));
-        let u = _mm512_add_ps(one, y);
-        let c = _mm512_sub_ps(y, _mm512_sub_ps(u, one));
-        let ln_1p = _mm512_add_ps(ln(u), _mm512_div_ps(c, u));
-        let s = _mm512_add_ps(_mm512_max_ps(v, _mm512_setzero_ps()), ln_1p);
-        let above = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(v, _mm512_set1_ps(20.0));
-        _mm512_mask_blend_ps(above, s, v)
-    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    /// The 16-lane copies give the scalar functions' bits on every input class they see:
-    /// exp over its whole clamped range and past it, ln over positive normals, sigmoid and
-    /// softplus across torch's threshold.
+    /// The 16-lane copies of `exp` and `sigmoid` give the scalar functions' bits over exp's
+    /// whole clamped range and past it (the tabled pair is checked in the next test).
     #[cfg(target_arch = "x86_64")]
     #[test]
     fn lanes_match_the_scalar_functions_bit_for_bit() {
@@ -361,23 +455,69 @@ mod tests {
         wide_range.resize(wide_range.len().div_ceil(16) * 16, 1.0);
         check("exp", &wide_range, exp, lanes::exp);
         check("sigmoid", &wide_range, sigmoid1, lanes::sigmoid);
-        check("softplus", &wide_range, softplus1, lanes::softplus);
-        let positive: Vec<f32> = (0..64_000)
-            .map(|i| (-125.9 + i as f32 * 253.8 / 64_000.0).exp2())
-            .chain([1e-6, 1.0, 2.0, 1.5])
+    }
+
+    /// The shorter `exp` and the tabled `ln` against f64, and their 16-lane copies against
+    /// them bit for bit: `exp_in_range` over its whole range, `ln_tabled` over positive
+    /// normals (every table interval, both ends of each, and exact powers of two).
+    #[test]
+    fn exp_in_range_and_ln_tabled_are_accurate_and_match_their_lanes() {
+        let ulp = |x: f32| f32::from_bits(x.abs().to_bits() + 1) - x.abs();
+        let mut xs: Vec<f32> = (0..175_000).map(|i| -87.0 + i as f32 * 1e-3).collect();
+        xs.extend([-87.0, 88.0, 0.0, -0.0, 20.0, -13.815_511]);
+        let mut worst_exp = 0.0f64;
+        for &x in &xs {
+            let (got, want) = (exp_in_range(x) as f64, (x as f64).exp());
+            worst_exp = worst_exp.max((got - want).abs() / ulp(want as f32) as f64);
+        }
+        assert!(worst_exp <= 2.0, "exp_in_range: {worst_exp} ulp");
+        let mut ys: Vec<f32> = (0..200_000)
+            .map(|i| (-125.9 + i as f32 * 253.0 / 200_000.0).exp2())
             .collect();
-        // The mantissa split at sqrt(1/2) and its neighbours.
-        let split = std::f32::consts::FRAC_1_SQRT_2;
-        let positive: Vec<f32> = positive
-            .into_iter()
-            .chain([
-                split,
-                f32::from_bits(split.to_bits() - 1),
-                f32::from_bits(split.to_bits() + 1),
-            ])
-            .chain(std::iter::repeat_n(1.5, 9))
-            .collect();
-        check("ln", &positive[..positive.len() / 16 * 16], ln, lanes::ln);
+        for j in 0..32u32 {
+            let lo = f32::from_bits(0x3f80_0000 | (j << 18));
+            ys.extend([
+                lo,
+                f32::from_bits(lo.to_bits() + (1 << 18) - 1),
+                lo * 1e-6,
+                lo * 1e6,
+            ]);
+        }
+        ys.extend([1.0, 2.0, 0.5, 1e-6, f32::MIN_POSITIVE, f32::MAX]);
+        let (mut worst_abs, mut worst_ulp) = (0.0f64, 0.0f64);
+        for &y in &ys {
+            let (got, want) = (ln_tabled(y) as f64, (y as f64).ln());
+            if want.abs() > 0.5 {
+                worst_ulp = worst_ulp.max((got - want).abs() / ulp(want as f32) as f64);
+            } else {
+                worst_abs = worst_abs.max((got - want).abs());
+            }
+        }
+        assert!(
+            worst_abs <= 4e-8 && worst_ulp <= 2.0,
+            "ln_tabled: {worst_abs:e}, {worst_ulp} ulp"
+        );
+        #[cfg(target_arch = "x86_64")]
+        if crate::kernels::has_avx512() {
+            use std::arch::x86_64::*;
+            let same = |name: &str,
+                        v: &[f32],
+                        scalar: fn(f32) -> f32,
+                        wide: unsafe fn(__m512) -> __m512| {
+                for chunk in v.chunks_exact(16) {
+                    let mut got = [0.0f32; 16];
+                    // SAFETY: AVX-512F is available (checked above).
+                    unsafe {
+                        _mm512_storeu_ps(got.as_mut_ptr(), wide(_mm512_loadu_ps(chunk.as_ptr())))
+                    };
+                    for (&x, &g) in chunk.iter().zip(&got) {
+                        assert_eq!(g.to_bits(), scalar(x).to_bits(), "{name}({x:e})");
+                    }
+                }
+            };
+            same("exp_in_range", &xs, exp_in_range, lanes::exp_in_range);
+            same("ln_tabled", &ys, ln_tabled, lanes::ln_tabled);
+        }
     }
 
     #[test]
