@@ -401,6 +401,53 @@ fn max_over_agents_matches_pytorch() -> Result<()> {
     Ok(())
 }
 
+/// `Conv2d::forward_relu_max_onto`, one image at a time onto a target's map (Eq. 16 as each
+/// pair's `Dr` is made), against `forward_relu_max` of the target's images at once, bit for
+/// bit: on the Winograd paths (64 x 64 with F(4x4, 3x3), 20 x 40 with F(2x2, 3x3), a NaN)
+/// and the general one (16 x 16), continuing from zeros, image by image and two at once;
+/// wrong sizes are errors naming the layer.
+#[test]
+fn conv_relu_max_onto_continues_the_max_over_agents() -> Result<()> {
+    let conv = Conv2d::new(
+        "c_p",
+        arr4(15, (8, 8, 3, 3)),
+        Some(Array1::from_vec(lcg(16, 8))),
+        1,
+        1,
+        1,
+    )?;
+    for (n, (h, w)) in [(3, (64, 64)), (4, (20, 40)), (2, (16, 16))] {
+        let mut x = arr4(17, (n, 8, h, w));
+        x[[1, 2, 3, 4]] = f32::NAN;
+        let want = conv.forward_relu_max(x.view(), &vec![0; n], 1)?;
+        let want: Vec<u32> = want.iter().map(|v| v.to_bits()).collect();
+        let flat = x.as_slice().unwrap();
+        let image = 8 * h * w;
+        let mut one_by_one = vec![0.0f32; 8 * h * w];
+        for i in 0..n {
+            let x_i = &flat[i * image..(i + 1) * image];
+            conv.forward_relu_max_onto(x_i, h, w, &mut one_by_one)?;
+        }
+        let mut two_at_once = vec![0.0f32; 8 * h * w];
+        conv.forward_relu_max_onto(&flat[..2 * image], h, w, &mut two_at_once)?;
+        conv.forward_relu_max_onto(&flat[2 * image..], h, w, &mut two_at_once)?;
+        for got in [&one_by_one, &two_at_once] {
+            let got: Vec<u32> = got.iter().map(|v| v.to_bits()).collect();
+            assert!(got == want, "{n} images of {h} x {w}");
+        }
+    }
+    let x = vec![0.0f32; 8 * 64 * 64];
+    let err = conv
+        .forward_relu_max_onto(&x, 64, 64, &mut [0.0; 10])
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("c_p"), "{err}");
+    assert!(conv
+        .forward_relu_max_onto(&x[1..], 64, 64, &mut vec![0.0; 8 * 64 * 64])
+        .is_err());
+    Ok(())
+}
+
 /// `Conv2d::forward_relu_max` (Eq. 16's ReLU and max over agents taken as `C_p`'s outputs are
 /// made) against `max_over_agents` of the ReLU'd conv, bit for bit: groups of one, three
 /// and no images, a partial tile register (40 wide) and a NaN; out-of-order groups and a

@@ -6,8 +6,9 @@
 //! spaces `D = σ(Decode_k(Encode_k(M)))` (Eq. 17-18), `[N, T, H, W]`.
 //!
 //! Pairs are processed in chunks of whole targets, and inside a chunk the K-nets' last
-//! layers, Eq. 14 and `h` run pair by pair: the per-pair maps (the K-net outputs) exist for
-//! one pair at a time, in the cache of the thread that uses them. `K_b` is needed only where
+//! layers, Eq. 14, `h` and `C_p` run pair by pair (one task per target, its pairs in turn):
+//! the per-pair maps (the K-net outputs, `Dr`) exist for one pair at a time, in the cache of
+//! the thread that uses them. `K_b` is needed only where
 //! the B-DIS is nonzero: its last layer runs cell by cell inside Eq. 14's pass
 //! (docs/DESIGN.md, *Skipping the zeros*).
 
@@ -102,7 +103,8 @@ impl InteractionNetwork {
     /// The K-nets' first layers run on the whole block (one GEMM each); their last layers,
     /// Eq. 14 and `h` run pair by pair, one task each: a pair's `K'_n` and `C_n` maps are
     /// made into the task's buffers and read back while still in cache, and never exist for
-    /// the whole block.
+    /// the whole block. (The forward pass itself goes on to `C_p` pair by pair too, without
+    /// storing `Dr`: [`Self::fusion`].)
     pub fn driving_spaces(
         &self,
         features: ArrayView3<f32>,
@@ -110,49 +112,8 @@ impl InteractionNetwork {
         noise_dis: ArrayView4<f32>,
         nonfinite: &AtomicBool,
     ) -> Result<Array4<f32>> {
-        if features.shape()[0] != basic_dis.shape()[0] || noise_dis.dim() != basic_dis.dim() {
-            return Err(Error::invalid(
-                "driving_spaces",
-                format!(
-                    "features {:?}, basic_dis {:?} and noise_dis {:?} must hold the same pairs",
-                    features.shape(),
-                    basic_dis.shape(),
-                    noise_dis.shape()
-                ),
-            ));
-        }
-        // K_b is needed only where the B-DIS is nonzero (`σ(K_b) · 0 = 0`): its last layer
-        // runs per such cell inside Eq. 14's pass, on the K-net's hidden maps.
-        let basic_hidden = self
-            .basic_weight
-            .as_ref()
-            .map(|k| crate::stage!("interaction.k_b", k.hidden(features)))
-            .transpose()?;
-        let noise = match (&self.noise_weight, &self.noise_exponent) {
-            (Some(k_n), Some(c_n)) => Some((
-                k_n,
-                crate::stage!("interaction.k_n", k_n.hidden(features))?,
-                c_n,
-                crate::stage!("interaction.c_n", c_n.hidden(features))?,
-            )),
-            _ => None,
-        };
-        let basic_dis = basic_dis.as_standard_layout();
-        let noise_dis = noise_dis.as_standard_layout();
-        let (pairs, t_obs, h, w) = basic_dis.dim();
-        let pair_len = t_obs * h * w;
-        let basic_dis = basic_dis.as_slice().unwrap_or(&[]);
-        let noise_dis = noise_dis.as_slice().unwrap_or(&[]);
-        let basic = match (&self.basic_weight, &basic_hidden) {
-            (Some(k_b), Some(hidden)) => Some((k_b, Hidden::of(hidden)?)),
-            _ => None,
-        };
-        let noise = match &noise {
-            Some((k_n, kn, c_n, cn)) => Some([(*k_n, Hidden::of(kn)?), (*c_n, Hidden::of(cn)?)]),
-            None => None,
-        };
-        // Eq. 14's maps are made row by row inside the depthwise pass of `h`: `Dr` before
-        // `h` is never stored.
+        let block = PairBlock::new(self, features, basic_dis, noise_dis)?;
+        let (pairs, pair_len) = (block.pairs, block.pair_len);
         let mut dr: Vec<f32> = Vec::with_capacity(pairs * pair_len);
         if pair_len > 0 {
             crate::stage!(
@@ -160,50 +121,14 @@ impl InteractionNetwork {
                 dr.spare_capacity_mut()[..pairs * pair_len]
                     .par_chunks_mut(pair_len)
                     .enumerate()
-                    .try_for_each_init(
-                        || [Vec::new(), Vec::new(), Vec::new()],
-                        |[kn, cn, pad], (p, dst)| -> Result<()> {
-                            if let Some(nets) = &noise {
-                                for ((net, hidden), buf) in nets.iter().zip([&mut *kn, &mut *cn]) {
-                                    buf.resize(pair_len, 0.0);
-                                    net.last_layer().forward_image_into(
-                                        hidden.pair(p),
-                                        hidden.hh,
-                                        hidden.hw,
-                                        false,
-                                        buf,
-                                    )?;
-                                }
-                            }
-                            let noise_maps = noise.as_ref().map(|_| (kn.as_slice(), cn.as_slice()));
-                            let basic_weight = basic.as_ref().map(|(k_b, hidden)| BasicWeight {
-                                last: k_b.last_layer(),
-                                hidden: hidden.pair(p),
-                                hh: hidden.hh,
-                                hw: hidden.hw,
-                                h,
-                                w,
-                            });
-                            let cells = p * pair_len..(p + 1) * pair_len;
-                            let terms = DrivingSpaceTerms {
-                                basic_weight,
-                                basic_dis: basic_dis.get(cells.clone()).unwrap_or(&[]),
-                                noise_weight: noise_maps.map(|m| m.0),
-                                noise_exponent: noise_maps.map(|m| m.1),
-                                noise_dis: noise_dis.get(cells).unwrap_or(&[]),
-                                nonfinite,
-                            };
-                            self.h
-                                .depthwise_planes_into(h, w, dst, pad, |plane, y, row| {
-                                    terms.eval((plane * h + y) * w, row)
-                                })
-                        },
-                    )
+                    .try_for_each_init(PairScratch::default, |scratch, (p, dst)| {
+                        block.driving_space(self, p, nonfinite, scratch, dst)
+                    })
             )?;
         }
         // SAFETY: every pair's task wrote its `pair_len` outputs (none failed).
         unsafe { dr.set_len(pairs * pair_len) };
-        Array4::from_shape_vec((pairs, t_obs, h, w), dr)
+        Array4::from_shape_vec(block.shape(), dr)
             .map_err(|e| Error::invalid("driving_spaces", e.to_string()))
     }
 
@@ -260,7 +185,12 @@ impl InteractionNetwork {
     }
 
     /// Eq. 14-16 for the pairs `pairs` (whole targets): the first target's index and the
-    /// fusion maps of its targets.
+    /// fusion maps of its targets. One task per target: for each of its pairs in turn, `Dr`
+    /// (Eq. 14 and `h`, [`Self::driving_spaces`]' per-pair work) into the task's buffer,
+    /// then `C_p` with its ReLU and the running max onto the target's map
+    /// ([`Conv2d::forward_relu_max_onto`]), while `Dr` is still in cache: the pairs' `Dr`
+    /// are never stored together. The same bits as `C_p`'s
+    /// [`Conv2d::forward_relu_max`] on the stored `Dr` (the max from zero, in pair order).
     fn fuse_chunk(
         &self,
         inputs: &NetworkInputs,
@@ -270,21 +200,53 @@ impl InteractionNetwork {
         let (start, end) = (pairs.start, pairs.end);
         let first_target = inputs.pair_target[start];
         let last_target = inputs.pair_target[end - 1];
-        let dr = self.driving_spaces(
+        let block = PairBlock::new(
+            self,
             inputs.features.slice(s![start..end, .., ..]),
             inputs.basic_dis.slice(s![start..end, .., .., ..]),
             inputs.noise_dis.slice(s![start..end, .., .., ..]),
-            nonfinite,
         )?;
-        let local: Vec<usize> = inputs.pair_target[start..end]
-            .iter()
-            .map(|t| t - first_target)
-            .collect();
         let targets = last_target - first_target + 1;
-        let m = crate::stage!(
-            "interaction.c_p_max",
-            self.c_p.forward_relu_max(dr.view(), &local, targets)
-        )?;
+        let (_, _, h, w) = block.shape();
+        let out_len = self.c_p.out_channels() * h * w;
+        // The chunk's pairs of each target, in order (`pair_target` is non-decreasing).
+        let mut pairs_of = vec![0..0; targets];
+        for (p, &t) in inputs.pair_target[start..end].iter().enumerate() {
+            let g = t - first_target;
+            pairs_of[g] = if pairs_of[g].is_empty() {
+                p..p + 1
+            } else {
+                pairs_of[g].start..p + 1
+            };
+        }
+        // The running max starts from zero (a target without pairs keeps zeros).
+        let mut m = vec![0.0f32; targets * out_len];
+        if out_len > 0 && block.pair_len > 0 {
+            crate::stage!(
+                "interaction.eq14_h_c_p",
+                m.par_chunks_mut(out_len)
+                    .zip(pairs_of.par_iter())
+                    .try_for_each_init(
+                        || (PairScratch::default(), Vec::new()),
+                        |(scratch, dr), (dst, pairs)| -> Result<()> {
+                            for p in pairs.clone() {
+                                dr.resize(block.pair_len, 0.0);
+                                // SAFETY: `[f32]` and `[MaybeUninit<f32>]` have the same
+                                // layout; the pass writes only initialised values.
+                                let uninit = unsafe {
+                                    &mut *(dr.as_mut_slice() as *mut [f32]
+                                        as *mut [std::mem::MaybeUninit<f32>])
+                                };
+                                block.driving_space(self, p, nonfinite, scratch, uninit)?;
+                                self.c_p.forward_relu_max_onto(dr, h, w, dst)?;
+                            }
+                            Ok(())
+                        },
+                    )
+            )?;
+        }
+        let m = Array4::from_shape_vec((targets, self.c_p.out_channels(), h, w), m)
+            .map_err(|e| Error::invalid("fusion", e.to_string()))?;
         Ok((first_target, m))
     }
 
@@ -297,6 +259,147 @@ impl InteractionNetwork {
             self.decode_k.forward_heads(z.view(), false, true)
         )?;
         Ok(d.expect("the sigmoid asked for"))
+    }
+}
+
+/// A block of pairs ready for Eq. 14: the K-nets' hidden maps (their first layers, run on
+/// the whole block) and the block's rasters, contiguous.
+struct PairBlock<'a> {
+    /// `K_b` and its hidden maps.
+    basic: Option<(&'a KNet, Array4<f32>)>,
+    /// `K'_n` and `C_n` with theirs.
+    noise: Option<[(&'a KNet, Array4<f32>); 2]>,
+    basic_dis: std::borrow::Cow<'a, [f32]>,
+    noise_dis: std::borrow::Cow<'a, [f32]>,
+    pairs: usize,
+    t_obs: usize,
+    h: usize,
+    w: usize,
+    /// Floats of one pair's maps, `T_obs * H * W`.
+    pair_len: usize,
+}
+
+/// A task's buffers for [`PairBlock::driving_space`]: the pair's `K'_n` and `C_n` maps and
+/// the depthwise pass's padded rows.
+#[derive(Default)]
+struct PairScratch {
+    kn: Vec<f32>,
+    cn: Vec<f32>,
+    pad: Vec<f32>,
+}
+
+impl<'a> PairBlock<'a> {
+    fn new(
+        net: &'a InteractionNetwork,
+        features: ArrayView3<f32>,
+        basic_dis: ArrayView4<'a, f32>,
+        noise_dis: ArrayView4<'a, f32>,
+    ) -> Result<Self> {
+        if features.shape()[0] != basic_dis.shape()[0] || noise_dis.dim() != basic_dis.dim() {
+            return Err(Error::invalid(
+                "driving_spaces",
+                format!(
+                    "features {:?}, basic_dis {:?} and noise_dis {:?} must hold the same pairs",
+                    features.shape(),
+                    basic_dis.shape(),
+                    noise_dis.shape()
+                ),
+            ));
+        }
+        // K_b is needed only where the B-DIS is nonzero (`σ(K_b) · 0 = 0`): its last layer
+        // runs per such cell inside Eq. 14's pass, on the K-net's hidden maps.
+        let basic = match &net.basic_weight {
+            Some(k_b) => Some((k_b, crate::stage!("interaction.k_b", k_b.hidden(features))?)),
+            None => None,
+        };
+        let noise = match (&net.noise_weight, &net.noise_exponent) {
+            (Some(k_n), Some(c_n)) => Some([
+                (k_n, crate::stage!("interaction.k_n", k_n.hidden(features))?),
+                (c_n, crate::stage!("interaction.c_n", c_n.hidden(features))?),
+            ]),
+            _ => None,
+        };
+        let (pairs, t_obs, h, w) = basic_dis.dim();
+        let flat = |a: ArrayView4<'a, f32>| -> std::borrow::Cow<'a, [f32]> {
+            match a.to_slice() {
+                Some(s) => std::borrow::Cow::Borrowed(s),
+                None => std::borrow::Cow::Owned(a.iter().copied().collect()),
+            }
+        };
+        Ok(Self {
+            basic,
+            noise,
+            basic_dis: flat(basic_dis),
+            noise_dis: flat(noise_dis),
+            pairs,
+            t_obs,
+            h,
+            w,
+            pair_len: t_obs * h * w,
+        })
+    }
+
+    /// `Dr` `[P, T_obs, H, W]`.
+    fn shape(&self) -> (usize, usize, usize, usize) {
+        (self.pairs, self.t_obs, self.h, self.w)
+    }
+
+    /// Pair `p`'s `Dr` `[T_obs, H, W]` (Eq. 14, then `h`) into `dst` (every value written):
+    /// the pair's `K'_n` and `C_n` maps made into the scratch, then Eq. 14's maps made row by
+    /// row inside the depthwise pass of `h`, so that `Dr` before `h` is never stored.
+    fn driving_space(
+        &self,
+        net: &InteractionNetwork,
+        p: usize,
+        nonfinite: &AtomicBool,
+        scratch: &mut PairScratch,
+        dst: &mut [std::mem::MaybeUninit<f32>],
+    ) -> Result<()> {
+        let (h, w, pair_len) = (self.h, self.w, self.pair_len);
+        let noise = match &self.noise {
+            Some(nets) => {
+                for ((net, hidden), buf) in nets.iter().zip([&mut scratch.kn, &mut scratch.cn]) {
+                    let hidden = Hidden::of(hidden)?;
+                    buf.resize(pair_len, 0.0);
+                    net.last_layer().forward_image_into(
+                        hidden.pair(p),
+                        hidden.hh,
+                        hidden.hw,
+                        false,
+                        buf,
+                    )?;
+                }
+                Some((scratch.kn.as_slice(), scratch.cn.as_slice()))
+            }
+            None => None,
+        };
+        let basic_weight = match &self.basic {
+            Some((k_b, hidden)) => {
+                let hidden = Hidden::of(hidden)?;
+                Some(BasicWeight {
+                    last: k_b.last_layer(),
+                    hidden: hidden.pair(p),
+                    hh: hidden.hh,
+                    hw: hidden.hw,
+                    h,
+                    w,
+                })
+            }
+            None => None,
+        };
+        let cells = p * pair_len..(p + 1) * pair_len;
+        let terms = DrivingSpaceTerms {
+            basic_weight,
+            basic_dis: self.basic_dis.get(cells.clone()).unwrap_or(&[]),
+            noise_weight: noise.map(|m| m.0),
+            noise_exponent: noise.map(|m| m.1),
+            noise_dis: self.noise_dis.get(cells).unwrap_or(&[]),
+            nonfinite,
+        };
+        net.h
+            .depthwise_planes_into(h, w, dst, &mut scratch.pad, |plane, y, row| {
+                terms.eval((plane * h + y) * w, row)
+            })
     }
 }
 

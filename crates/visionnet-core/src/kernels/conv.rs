@@ -268,6 +268,64 @@ impl Conv2d {
         crate::stage!(format!("conv {}", self.name), run())
     }
 
+    /// `dst = max(dst, ReLU(conv(x_i)))` elementwise for the images `x_i` of `x` (`[n, Cin,
+    /// h, w]`, contiguous) in turn, onto the caller's `dst` (`Cout * ho * wo` floats): one
+    /// group of [`Self::forward_relu_max`] continued from the values in `dst` (zeros at first),
+    /// so that Eq. 16's max can take a target's pairs as each is made. The same bits as
+    /// `forward_relu_max` over all the images at once (the Winograd path's running max, or
+    /// [`super::pool::max_over_agents`]' select, NaN propagating).
+    pub fn forward_relu_max_onto(
+        &self,
+        x: &[f32],
+        h: usize,
+        w: usize,
+        dst: &mut [f32],
+    ) -> Result<()> {
+        let mut run = || -> Result<()> {
+            let image = self.cin * h * w;
+            let (ho, wo) = self.output_size(h, w)?;
+            if image == 0 || !x.len().is_multiple_of(image) || dst.len() != self.cout * ho * wo {
+                return Err(Error::invalid(
+                    &self.name,
+                    format!(
+                        "forward_relu_max_onto: {} inputs for images of {}x{}x{}, {} outputs for {}",
+                        x.len(),
+                        self.cin,
+                        h,
+                        w,
+                        dst.len(),
+                        self.cout * ho * wo
+                    ),
+                ));
+            }
+            let n = x.len() / image;
+            #[cfg(target_arch = "x86_64")]
+            {
+                let outputs = super::winograd::Outputs::MaxOnto {
+                    dst: dst.as_mut_ptr(),
+                    len: dst.len(),
+                };
+                if self.winograd(x, n, h, w, true, outputs).is_some() {
+                    return Ok(());
+                }
+            }
+            let input = ArrayView4::from_shape((n, self.cin, h, w), x)
+                .map_err(|e| Error::invalid(&self.name, e.to_string()))?;
+            let maps = self.forward_layer(input, true)?;
+            let maps = maps.as_slice().expect("built in standard layout");
+            for map in maps.chunks_exact(dst.len()) {
+                super::wide(|| {
+                    for (d, &v) in dst.iter_mut().zip(map) {
+                        // NaN propagates, as in torch (and `max_over_agents`).
+                        *d = if v > *d || v.is_nan() { v } else { *d };
+                    }
+                })
+            }
+            Ok(())
+        };
+        crate::stage!(format!("conv {}", self.name), run())
+    }
+
     /// The Winograd path on the `n` contiguous `[cin, h, w]` images `x`, when the layer has
     /// it: `None` without it, or for a shape (or grouping) the path does not take.
     #[cfg(target_arch = "x86_64")]

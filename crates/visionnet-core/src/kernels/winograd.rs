@@ -708,6 +708,11 @@ pub(crate) enum Outputs<'a> {
     /// As [`Outputs::Each`], written into the caller's `len` floats at `dst` (every one
     /// written; the returned vector is then empty); `None` unless `len` is the outputs' size.
     EachInto { dst: *mut f32, len: usize },
+    /// One output: the running max, in image order, of the caller's `len` floats at `dst`
+    /// (initialised) and the outputs of every image, left at `dst` (the returned vector is
+    /// then empty); [`Outputs::MaxInto`] of one group, continued from the caller's values.
+    /// `None` unless `len` is one output's size, or where `MaxInto` would be `None`.
+    MaxOnto { dst: *mut f32, len: usize },
 }
 
 /// Input rows per task (8 tile rows).
@@ -766,6 +771,13 @@ pub(crate) unsafe fn forward(
     // The images of each output, in order.
     let (max, sources): (bool, Vec<std::ops::Range<usize>>) = match outputs {
         Outputs::Each | Outputs::EachInto { .. } => (false, (0..n).map(|i| i..i + 1).collect()),
+        Outputs::MaxOnto { .. } => {
+            let conv = matches!(form, Form::Conv3x3 | Form::Conv3x3F4);
+            if !conv || stacked > 1 {
+                return None;
+            }
+            (true, std::iter::once(0..n).collect())
+        }
         Outputs::MaxInto { groups, count } => {
             let ordered = groups.windows(2).all(|g| g[0] <= g[1]);
             let conv = matches!(form, Form::Conv3x3 | Form::Conv3x3F4);
@@ -807,15 +819,20 @@ pub(crate) unsafe fn forward(
     let bands = h.div_ceil(BAND_ROWS);
     let len = sources.len() * cout * plane;
     let into = match outputs {
-        Outputs::EachInto { dst, len: given } if given == len => Some(dst),
-        Outputs::EachInto { .. } => return None,
+        Outputs::EachInto { dst, len: given } | Outputs::MaxOnto { dst, len: given }
+            if given == len =>
+        {
+            Some(dst)
+        }
+        Outputs::EachInto { .. } | Outputs::MaxOnto { .. } => return None,
         _ => None,
     };
-    // The running max starts from zero; otherwise every output is written once.
-    let mut out: Vec<f32> = if max {
-        vec![0.0; len]
-    } else if into.is_some() {
+    // The running max starts from zero (or from the caller's values); otherwise every
+    // output is written once.
+    let mut out: Vec<f32> = if into.is_some() {
         Vec::new()
+    } else if max {
+        vec![0.0; len]
     } else {
         Vec::with_capacity(len)
     };
