@@ -171,6 +171,9 @@ impl Linear {
                 for chunk in first..(first + CHUNKS_PER_TASK).min(chunks) {
                     let j0 = chunk * CHUNK;
                     let wp = &packed[chunk * fin * CHUNK..(chunk + 1) * fin * CHUNK];
+                    // The next chunk's weights, fetched into the cache while the first tile
+                    // of this one runs (they come from L3 or memory: 0.8 to 3 MiB a layer).
+                    let next = packed.get((chunk + 1) * fin * CHUNK..(chunk + 2) * fin * CHUNK);
                     let mut r0 = 0;
                     while r0 < batch {
                         let rows = ROWS.min(batch - r0);
@@ -181,10 +184,14 @@ impl Linear {
                         unsafe {
                             let (xp, o) = (x.as_ptr().add(r0 * fin), dst.get().add(r0 * fout + j0));
                             let b = bias.as_ptr().add(j0);
+                            let ahead = match next {
+                                Some(n) if r0 == 0 => n.as_ptr(),
+                                _ => std::ptr::null(),
+                            };
                             macro_rules! tile {
                                 ($($m:literal),*) => {
                                     match rows {
-                                        $($m => tile::<$m>(xp, fin, wp.as_ptr(), b, o, fout, fout - j0, relu),)*
+                                        $($m => tile::<$m>(xp, fin, wp.as_ptr(), ahead, b, o, fout, fout - j0, relu),)*
                                         _ => unreachable!("at most ROWS rows a tile"),
                                     }
                                 };
@@ -203,11 +210,13 @@ impl Linear {
 
 /// `MR` rows x [`CHUNK`] outputs (the first `valid` of them stored): `out[r][j] =
 /// b[j] + sum_k x[r][k] w[k][j]` (ReLU'd when `relu`), `x` rows `fin` apart, `w` the chunk's
-/// packed `[fin][CHUNK]`, `out` rows `fout` apart.
+/// packed `[fin][CHUNK]`, `out` rows `fout` apart. Unless `ahead` is null, the `fin * CHUNK`
+/// floats there (the next chunk's weights) are prefetched along the way, a row of them per `k`.
 ///
 /// # Safety
-/// AVX-512F must be available; `x` holds `MR` rows, `w` `fin * CHUNK` floats, `bias` and
-/// `out` the `valid` (or `CHUNK`, if fewer) columns of every row.
+/// AVX-512F must be available; `x` holds `MR` rows, `w` (and `ahead`, if not null)
+/// `fin * CHUNK` floats, `bias` and `out` the `valid` (or `CHUNK`, if fewer) columns of every
+/// row.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::too_many_arguments)]
@@ -215,6 +224,7 @@ unsafe fn tile<const MR: usize>(
     x: *const f32,
     fin: usize,
     w: *const f32,
+    ahead: *const f32,
     bias: *const f32,
     out: *mut f32,
     fout: usize,
@@ -230,6 +240,11 @@ unsafe fn tile<const MR: usize>(
         std::array::from_fn(|v| _mm512_maskz_loadu_ps(masks[v], bias.wrapping_add(16 * v)));
     let mut acc = [b; MR];
     for k in 0..fin {
+        if !ahead.is_null() {
+            for v in 0..4 {
+                _mm_prefetch::<_MM_HINT_T0>(ahead.add(k * CHUNK + 16 * v).cast());
+            }
+        }
         let wk: [__m512; 4] = std::array::from_fn(|v| _mm512_loadu_ps(w.add(k * CHUNK + 16 * v)));
         for (r, a) in acc.iter_mut().enumerate() {
             let xr = _mm512_set1_ps(*x.add(r * fin + k));
