@@ -88,6 +88,12 @@ impl InteractionNetwork {
         })
     }
 
+    /// `C_p` of Eq. 16 (the 3x3 convolution whose ReLU'd outputs are maxed over a target's
+    /// pairs).
+    pub fn c_p(&self) -> &Conv2d {
+        &self.c_p
+    }
+
     /// The rasters Eq. 14's pass reads in full (and checks for NaN and infinity as it goes,
     /// see [`Self::fusion`]): the B-DIS with `K_b`, the N-DIS with `K'_n` and `C_n`.
     pub(crate) fn rasters_read(&self) -> Rasters {
