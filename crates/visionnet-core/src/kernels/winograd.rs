@@ -730,7 +730,8 @@ const MIN_WIDTH: usize = 32;
 /// image 8 or 16 wide, and for F(4x4, 3x3) unless [`super::winograd_f4::takes`] the image:
 /// the caller then takes another path. [`Outputs::MaxInto`] (images at least `MIN_WIDTH`
 /// wide, F(4x4, 3x3) at least [`super::winograd_f4::MIN_WIDTH`], else `None`)
-/// runs one task per (group, band), the group's images in turn.
+/// runs one task per (group, band), the group's images in turn; [`Outputs::MaxOnto`] (the
+/// same widths) one task per band, every image in turn onto the caller's map.
 ///
 /// # Safety
 /// AVX-512F must be available; `x` must hold `n * cin * h * w` floats, `packed` the packing
