@@ -110,10 +110,15 @@ impl MaskNet {
         let Some(first) = rasters.first() else {
             return Err(crate::error::Error::Config("f_c needs a raster".into()));
         };
+        if let Some(x) = rasters.iter().find(|x| x.dim() != first.dim()) {
+            return Err(crate::error::Error::shape(
+                "f_c: rasters",
+                first.shape(),
+                x.shape(),
+            ));
+        }
         let (_, c, h, w) = first.dim();
-        let windowed = c == self.conv1.in_channels()
-            && (h, w) == (gh, gw)
-            && rasters.iter().all(|x| x.dim() == first.dim());
+        let windowed = c == self.conv1.in_channels() && (h, w) == (gh, gw);
         if !windowed {
             let mut sum: Option<Array4<f32>> = None;
             for x in rasters {
@@ -342,7 +347,7 @@ mod tests {
 
     /// The sum over rasters at chosen images has the bits of the per-raster maps of those
     /// images added (a window in one raster only, windows in both, none); an image index
-    /// past the rasters is an error naming it.
+    /// past the rasters, or rasters of different shapes, are errors.
     #[test]
     fn summed_terms_equal_the_maps_added() {
         let (t_obs, t_pred, t, g) = (8, 12, 12, 64);
@@ -378,6 +383,12 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("image 4"), "{err}");
+        let small = Array4::<f32>::zeros((4, t_obs, 16, 16));
+        let err = f_c
+            .forward_complement_sum(&[a.view(), small.view()], &[0])
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("f_c"), "{err}");
     }
 
     #[test]
