@@ -314,12 +314,7 @@ impl Conv2d {
             let maps = self.forward_layer(input, true)?;
             let maps = maps.as_slice().expect("built in standard layout");
             for map in maps.chunks_exact(dst.len()) {
-                super::wide(|| {
-                    for (d, &v) in dst.iter_mut().zip(map) {
-                        // NaN propagates, as in torch (and `max_over_agents`).
-                        *d = if v > *d || v.is_nan() { v } else { *d };
-                    }
-                })
+                super::pool::running_max_into(dst, map);
             }
             Ok(())
         };

@@ -48,18 +48,24 @@ pub fn max_over_agents(
             .zip(rows_of.par_iter())
             .for_each(|(dst, rows)| {
                 // In an AVX-512 frame the select below is 16 lanes of compare and blend.
-                super::wide(|| {
-                    for &row in rows {
-                        for (d, &v) in dst.iter_mut().zip(&src[row * plane..(row + 1) * plane]) {
-                            // NaN propagates, as in torch.
-                            *d = if v > *d || v.is_nan() { v } else { *d };
-                        }
-                    }
-                })
+                for &row in rows {
+                    running_max_into(dst, &src[row * plane..(row + 1) * plane]);
+                }
             });
     }
     Array4::from_shape_vec((n_targets, c, h, w), out)
         .map_err(|e| Error::invalid("max_over_agents", e.to_string()))
+}
+
+/// `dst = max(dst, src)` elementwise, the running max of Eq. 16: `v` where `v > d` or `v` is
+/// NaN (NaN propagates, as in torch), else `d`; in an AVX-512 frame, where the select is 16
+/// lanes of compare and blend.
+pub(crate) fn running_max_into(dst: &mut [f32], src: &[f32]) {
+    super::wide(|| {
+        for (d, &v) in dst.iter_mut().zip(src) {
+            *d = if v > *d || v.is_nan() { v } else { *d };
+        }
+    })
 }
 
 #[cfg(test)]
