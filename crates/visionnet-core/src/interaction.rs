@@ -216,15 +216,12 @@ impl InteractionNetwork {
         let (_, _, h, w) = block.shape();
         let out_len = self.c_p.out_channels() * h * w;
         // The chunk's pairs of each target, in order (`pair_target` is non-decreasing).
-        let mut pairs_of = vec![0..0; targets];
-        for (p, &t) in inputs.pair_target[start..end].iter().enumerate() {
-            let g = t - first_target;
-            pairs_of[g] = if pairs_of[g].is_empty() {
-                p..p + 1
-            } else {
-                pairs_of[g].start..p + 1
-            };
-        }
+        let pairs_of = crate::kernels::pool::group_ranges(
+            inputs.pair_target[start..end]
+                .iter()
+                .map(|t| t - first_target),
+            targets,
+        );
         // The running max starts from zero (a target without pairs keeps zeros).
         let mut m = vec![0.0f32; targets * out_len];
         if out_len > 0 && block.pair_len > 0 {
@@ -235,8 +232,8 @@ impl InteractionNetwork {
                     .try_for_each_init(
                         || (PairScratch::default(), Vec::new()),
                         |(scratch, dr), (dst, pairs)| -> Result<()> {
+                            dr.resize(block.pair_len, 0.0);
                             for p in pairs.clone() {
-                                dr.resize(block.pair_len, 0.0);
                                 // SAFETY: `[f32]` and `[MaybeUninit<f32>]` have the same
                                 // layout; the pass writes only initialised values.
                                 let uninit = unsafe {

@@ -57,6 +57,23 @@ pub fn max_over_agents(
         .map_err(|e| Error::invalid("max_over_agents", e.to_string()))
 }
 
+/// The rows of each of `count` groups, from the groups of the rows in order (non-decreasing,
+/// each below `count`): group `g`'s rows are `ranges[g]`, empty for a group without rows.
+pub(crate) fn group_ranges(
+    groups: impl IntoIterator<Item = usize>,
+    count: usize,
+) -> Vec<std::ops::Range<usize>> {
+    let mut ranges = vec![0..0; count];
+    for (i, g) in groups.into_iter().enumerate() {
+        ranges[g] = if ranges[g].is_empty() {
+            i..i + 1
+        } else {
+            ranges[g].start..i + 1
+        };
+    }
+    ranges
+}
+
 /// `dst = max(dst, src)` elementwise, the running max of Eq. 16: `v` where `v > d` or `v` is
 /// NaN (NaN propagates, as in torch), else `d`; in an AVX-512 frame, where the select is 16
 /// lanes of compare and blend.

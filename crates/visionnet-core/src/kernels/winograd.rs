@@ -788,15 +788,10 @@ pub(crate) unsafe fn forward(
             if groups.last().is_some_and(|&g| g >= count) {
                 return None;
             }
-            let mut sources = vec![0..0; count];
-            for (i, &g) in groups.iter().enumerate() {
-                sources[g] = if sources[g].is_empty() {
-                    i..i + 1
-                } else {
-                    sources[g].start..i + 1
-                };
-            }
-            (true, sources)
+            (
+                true,
+                super::pool::group_ranges(groups.iter().copied(), count),
+            )
         }
     };
     use super::direct::dispatch_block;
