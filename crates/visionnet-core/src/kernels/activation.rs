@@ -421,28 +421,42 @@ pub(crate) mod lanes {
 mod tests {
     use super::*;
 
+    /// `wide` (a 16-lane copy) gives `scalar`'s bits on every value of `xs`, the last
+    /// register filled up with ones.
+    ///
+    /// AVX-512F must be available.
+    #[cfg(target_arch = "x86_64")]
+    fn assert_lanes_match(
+        name: &str,
+        xs: &[f32],
+        scalar: fn(f32) -> f32,
+        wide: unsafe fn(std::arch::x86_64::__m512) -> std::arch::x86_64::__m512,
+    ) {
+        use std::arch::x86_64::*;
+        assert!(crate::kernels::has_avx512(), "{name}: needs AVX-512F");
+        let mut xs = xs.to_vec();
+        xs.resize(xs.len().div_ceil(16) * 16, 1.0);
+        for chunk in xs.chunks_exact(16) {
+            let mut got = [0.0f32; 16];
+            // SAFETY: AVX-512F is available (checked above).
+            unsafe {
+                _mm512_storeu_ps(got.as_mut_ptr(), wide(_mm512_loadu_ps(chunk.as_ptr())));
+            }
+            for (&x, &g) in chunk.iter().zip(&got) {
+                assert_eq!(g.to_bits(), scalar(x).to_bits(), "{name}({x:e})");
+            }
+        }
+    }
+
     /// The 16-lane copies of `exp` and `sigmoid` give the scalar functions' bits over exp's
     /// whole clamped range and past it (the tabled pair is checked in the next test).
     #[cfg(target_arch = "x86_64")]
     #[test]
     fn lanes_match_the_scalar_functions_bit_for_bit() {
-        use std::arch::x86_64::*;
         if !crate::kernels::has_avx512() {
             return;
         }
-        let check =
-            |name: &str, xs: &[f32], scalar: fn(f32) -> f32, wide: unsafe fn(__m512) -> __m512| {
-                for chunk in xs.chunks_exact(16) {
-                    let mut got = [0.0f32; 16];
-                    // SAFETY: AVX-512F is available (checked above).
-                    unsafe {
-                        _mm512_storeu_ps(got.as_mut_ptr(), wide(_mm512_loadu_ps(chunk.as_ptr())));
-                    }
-                    for (&x, &g) in chunk.iter().zip(&got) {
-                        assert_eq!(g.to_bits(), scalar(x).to_bits(), "{name}({x:e})");
-                    }
-                }
-            };
+        let check = assert_lanes_match;
         let span = |lo: f32, hi: f32, n: usize| -> Vec<f32> {
             (0..n)
                 .map(|i| lo + (hi - lo) * i as f32 / (n - 1) as f32)
@@ -499,24 +513,8 @@ mod tests {
         );
         #[cfg(target_arch = "x86_64")]
         if crate::kernels::has_avx512() {
-            use std::arch::x86_64::*;
-            let same = |name: &str,
-                        v: &[f32],
-                        scalar: fn(f32) -> f32,
-                        wide: unsafe fn(__m512) -> __m512| {
-                for chunk in v.chunks_exact(16) {
-                    let mut got = [0.0f32; 16];
-                    // SAFETY: AVX-512F is available (checked above).
-                    unsafe {
-                        _mm512_storeu_ps(got.as_mut_ptr(), wide(_mm512_loadu_ps(chunk.as_ptr())))
-                    };
-                    for (&x, &g) in chunk.iter().zip(&got) {
-                        assert_eq!(g.to_bits(), scalar(x).to_bits(), "{name}({x:e})");
-                    }
-                }
-            };
-            same("exp_in_range", &xs, exp_in_range, lanes::exp_in_range);
-            same("ln_tabled", &ys, ln_tabled, lanes::ln_tabled);
+            assert_lanes_match("exp_in_range", &xs, exp_in_range, lanes::exp_in_range);
+            assert_lanes_match("ln_tabled", &ys, ln_tabled, lanes::ln_tabled);
         }
     }
 
