@@ -22,7 +22,8 @@
 //!
 //! Vectorised over 16 tiles of a tile row: the four input columns of 16 consecutive tiles are
 //! deinterleaved from the input rows in registers. Input channels go in chunks, so that their
-//! `V` stays close while it is multiplied.
+//! `V` stays close while it is multiplied; two registers of tiles are multiplied together, so
+//! that each weight loaded (a broadcast of `U`) serves 32 tiles.
 
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
@@ -196,6 +197,56 @@ pub(crate) unsafe fn accumulate<const CB: usize>(
         }
         for (c, a) in acc.iter().enumerate() {
             _mm512_storeu_ps(me.add(c * 16), *a);
+        }
+    }
+}
+
+/// [`accumulate`] for two registers of 16 tiles at once (`v[r]`, `m[r]`): each weight is
+/// loaded once for both, so the multiply reads half the weights per product. Each register's
+/// sums are those of [`accumulate`] on it, in the same order (the same bits).
+///
+/// # Safety
+/// As [`accumulate`], for each of the two `v` and `m`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
+pub(crate) unsafe fn accumulate_pair<const CB: usize>(
+    v: [*const f32; 2],
+    u: *const f32,
+    cin: usize,
+    ci0: usize,
+    k: usize,
+    m: [*mut f32; 2],
+    first: bool,
+    vmap: &[usize],
+) {
+    let zero = _mm512_setzero_ps();
+    for (e, &ve_index) in vmap.iter().enumerate() {
+        let ve = v.map(|v| v.add(ve_index * k * 16));
+        let ue = u.add((e * cin + ci0) * CB);
+        let me = m.map(|m| m.add(e * CB * 16));
+        let mut acc = [[zero; CB]; 2];
+        if !first {
+            for (r, acc) in acc.iter_mut().enumerate() {
+                for (c, a) in acc.iter_mut().enumerate() {
+                    *a = _mm512_loadu_ps(me[r].add(c * 16));
+                }
+            }
+        }
+        for kc in 0..k {
+            let x0 = _mm512_loadu_ps(ve[0].add(kc * 16));
+            let x1 = _mm512_loadu_ps(ve[1].add(kc * 16));
+            let uc = ue.add(kc * CB);
+            for c in 0..CB {
+                let wc = _mm512_set1_ps(*uc.add(c));
+                acc[0][c] = _mm512_fmadd_ps(x0, wc, acc[0][c]);
+                acc[1][c] = _mm512_fmadd_ps(x1, wc, acc[1][c]);
+            }
+        }
+        for (r, acc) in acc.iter().enumerate() {
+            for (c, a) in acc.iter().enumerate() {
+                _mm512_storeu_ps(me[r].add(c * 16), *a);
+            }
         }
     }
 }
@@ -725,7 +776,8 @@ const MIN_WIDTH: usize = 32;
 /// [`pack_winograd`] or [`pack_subpixel_winograd`]: one task per (image, band of
 /// [`BAND_ROWS`] input rows); per register of 16 tiles (of a tile row, or of `32 / w` tile
 /// rows of a narrow image, or F(4x4, 3x3)'s [`super::winograd_f4::stacked`] rows) and chunk
-/// of input channels, one input transform shared by every channel block. `None` (nothing
+/// of input channels, one input transform shared by every channel block, and the registers
+/// of a band multiplied two at a time ([`accumulate_pair`]). `None` (nothing
 /// done) unless `h` and `w` are even and `w >= MIN_WIDTH`, or the form is F(2x2, 3x3) on an
 /// image 8 or 16 wide, and for F(4x4, 3x3) unless [`super::winograd_f4::takes`] the image:
 /// the caller then takes another path. [`Outputs::MaxInto`] (images at least `MIN_WIDTH`
@@ -850,11 +902,14 @@ pub(crate) unsafe fn forward(
             tile_rows.clone().flat_map(along).collect()
         };
         TRANSFORMED.with_borrow_mut(|(v, m)| {
-            v.resize(form.inputs() * chunk * 16, 0.0);
-            m.resize(products * cout * 16, 0.0);
+            // Two registers at a time (their `V` and `M` side by side), so that each weight
+            // loaded serves 32 tiles ([`accumulate_pair`]); a last odd one alone.
+            let (v_len, m_len) = (form.inputs() * chunk * 16, products * cout * 16);
+            v.resize(2 * v_len, 0.0);
+            m.resize(2 * m_len, 0.0);
             for img in sources[target].clone() {
                 let image = &x[img * image_len..(img + 1) * image_len];
-                for &(ty, tx0, tiles) in &registers {
+                for pair in registers.chunks(2) {
                     // SAFETY: as the caller promised; `v` and `m` have the sizes set above;
                     // each task writes the output rows of tile row `ty` (h is even) of its own
                     // output and band only, so the tasks together write all `len` outputs
@@ -862,62 +917,84 @@ pub(crate) unsafe fn forward(
                     unsafe {
                         for ci0 in (0..cin).step_by(chunk) {
                             let k = (cin - ci0).min(chunk);
-                            let (xs, vs) = (image.as_ptr(), v.as_mut_ptr());
-                            let chans = ci0..ci0 + k;
-                            match form {
-                                Form::Conv3x3 if narrow => match w {
-                                    8 => narrow_input_transform::<8>(xs, h, ty, chans, vs),
-                                    _ => narrow_input_transform::<16>(xs, h, ty, chans, vs),
-                                },
-                                Form::Conv3x3 => input_transform(xs, h, w, ty, tx0, chans, vs),
-                                Form::Conv3x3F4 => super::winograd_f4::input_transform(
-                                    xs, h, w, ty, tx0, chans, vs,
-                                ),
-                                Form::Subpixel => {
-                                    subpixel_input_transform(xs, h, w, ty, tx0, chans, vs)
+                            for (r, &(ty, tx0, _)) in pair.iter().enumerate() {
+                                let (xs, vs) = (image.as_ptr(), v.as_mut_ptr().add(r * v_len));
+                                let chans = ci0..ci0 + k;
+                                match form {
+                                    Form::Conv3x3 if narrow => match w {
+                                        8 => narrow_input_transform::<8>(xs, h, ty, chans, vs),
+                                        _ => narrow_input_transform::<16>(xs, h, ty, chans, vs),
+                                    },
+                                    Form::Conv3x3 => input_transform(xs, h, w, ty, tx0, chans, vs),
+                                    Form::Conv3x3F4 => super::winograd_f4::input_transform(
+                                        xs, h, w, ty, tx0, chans, vs,
+                                    ),
+                                    Form::Subpixel => {
+                                        subpixel_input_transform(xs, h, w, ty, tx0, chans, vs)
+                                    }
                                 }
                             }
                             for &(start, cb) in &blocks {
                                 let u = packed.as_ptr().add(start * cin * products);
                                 let mb = m.as_mut_ptr().add(start * products * 16);
                                 let vp = v.as_ptr();
-                                dispatch_block!(
-                                    cb,
-                                    accumulate::<_>(vp, u, cin, ci0, k, mb, ci0 == 0, vmap)
-                                );
+                                let first = ci0 == 0;
+                                if pair.len() == 2 {
+                                    let (v1, m1) = (vp.add(v_len), mb.add(m_len));
+                                    dispatch_block!(
+                                        cb,
+                                        accumulate_pair::<_>(
+                                            [vp, v1],
+                                            u,
+                                            cin,
+                                            ci0,
+                                            k,
+                                            [mb, m1],
+                                            first,
+                                            vmap
+                                        )
+                                    );
+                                } else {
+                                    dispatch_block!(
+                                        cb,
+                                        accumulate::<_>(vp, u, cin, ci0, k, mb, first, vmap)
+                                    );
+                                }
                             }
                         }
-                        for &(start, cb) in &blocks {
-                            let mb = m.as_ptr().add(start * products * 16);
-                            let b = bias.as_ptr().add(start);
-                            let o = dst.get().add((target * cout + start) * plane);
-                            match form {
-                                Form::Conv3x3 if narrow && w == 8 => dispatch_block!(
-                                    cb,
-                                    narrow_output_transform::<_, 8>(mb, b, o, h, ty, relu)
-                                ),
-                                Form::Conv3x3 if narrow => dispatch_block!(
-                                    cb,
-                                    narrow_output_transform::<_, 16>(mb, b, o, h, ty, relu)
-                                ),
-                                Form::Conv3x3 => dispatch_block!(
-                                    cb,
-                                    output_transform::<_>(
-                                        mb, b, o, h, w, ty, tx0, tiles, relu, max
-                                    )
-                                ),
-                                Form::Conv3x3F4 => dispatch_block!(
-                                    cb,
-                                    output_transform_f4::<_>(
-                                        mb, b, o, h, w, ty, tx0, tiles, relu, max
-                                    )
-                                ),
-                                Form::Subpixel => dispatch_block!(
-                                    cb,
-                                    subpixel_output_transform::<_>(
-                                        mb, b, o, h, w, ty, tx0, tiles, relu
-                                    )
-                                ),
+                        for (r, &(ty, tx0, tiles)) in pair.iter().enumerate() {
+                            for &(start, cb) in &blocks {
+                                let mb = m.as_ptr().add(r * m_len + start * products * 16);
+                                let b = bias.as_ptr().add(start);
+                                let o = dst.get().add((target * cout + start) * plane);
+                                match form {
+                                    Form::Conv3x3 if narrow && w == 8 => dispatch_block!(
+                                        cb,
+                                        narrow_output_transform::<_, 8>(mb, b, o, h, ty, relu)
+                                    ),
+                                    Form::Conv3x3 if narrow => dispatch_block!(
+                                        cb,
+                                        narrow_output_transform::<_, 16>(mb, b, o, h, ty, relu)
+                                    ),
+                                    Form::Conv3x3 => dispatch_block!(
+                                        cb,
+                                        output_transform::<_>(
+                                            mb, b, o, h, w, ty, tx0, tiles, relu, max
+                                        )
+                                    ),
+                                    Form::Conv3x3F4 => dispatch_block!(
+                                        cb,
+                                        output_transform_f4::<_>(
+                                            mb, b, o, h, w, ty, tx0, tiles, relu, max
+                                        )
+                                    ),
+                                    Form::Subpixel => dispatch_block!(
+                                        cb,
+                                        subpixel_output_transform::<_>(
+                                            mb, b, o, h, w, ty, tx0, tiles, relu
+                                        )
+                                    ),
+                                }
                             }
                         }
                     }
@@ -930,4 +1007,84 @@ pub(crate) unsafe fn forward(
         unsafe { out.set_len(len) };
     }
     Some(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kernels::direct::dispatch_block;
+
+    /// [`accumulate_pair`] gives each of its two registers the bits [`accumulate`] gives it
+    /// alone: overwriting (`first`) and adding onto earlier sums, a channel range starting
+    /// inside `Cin`, every block width, and a component map that reuses components.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn accumulate_pair_equals_accumulate_on_each_register() {
+        if !crate::kernels::has_avx512() {
+            eprintln!("skipped: no AVX-512 on this CPU");
+            return;
+        }
+        let (cin, ci0, k) = (21usize, 5usize, 13usize);
+        let vmap = SUBPIXEL_VMAP;
+        let values = |seed: u32, len: usize| -> Vec<f32> {
+            (0..len as u32)
+                .map(|i| ((i.wrapping_mul(2_654_435_761) ^ seed) % 2001) as f32 / 1000.0 - 1.0)
+                .collect()
+        };
+        for cb in 1..=12 {
+            let u = values(1, vmap.len() * cin * cb);
+            let v: Vec<Vec<f32>> = (0..2)
+                .map(|r| values(2 + r, SUBPIXEL_INPUTS * k * 16))
+                .collect();
+            let start: Vec<Vec<f32>> = (0..2)
+                .map(|r| values(4 + r, vmap.len() * cb * 16))
+                .collect();
+            for first in [true, false] {
+                let mut alone = start.clone();
+                let mut pair = start.clone();
+                {
+                    // SAFETY: the CPU has AVX-512F (checked above); the buffers have the sizes
+                    // `accumulate` needs for `cb`, `cin`, `k` and `vmap`.
+                    unsafe {
+                        for (r, m) in alone.iter_mut().enumerate() {
+                            dispatch_block!(
+                                cb,
+                                accumulate::<_>(
+                                    v[r].as_ptr(),
+                                    u.as_ptr(),
+                                    cin,
+                                    ci0,
+                                    k,
+                                    m.as_mut_ptr(),
+                                    first,
+                                    &vmap
+                                )
+                            );
+                        }
+                        let (m0, m1) = pair.split_at_mut(1);
+                        dispatch_block!(
+                            cb,
+                            accumulate_pair::<_>(
+                                [v[0].as_ptr(), v[1].as_ptr()],
+                                u.as_ptr(),
+                                cin,
+                                ci0,
+                                k,
+                                [m0[0].as_mut_ptr(), m1[0].as_mut_ptr()],
+                                first,
+                                &vmap
+                            )
+                        );
+                    }
+                }
+                for r in 0..2 {
+                    let same = alone[r]
+                        .iter()
+                        .zip(&pair[r])
+                        .all(|(a, b)| a.to_bits() == b.to_bits());
+                    assert!(same, "block {cb}, first {first}, register {r}");
+                }
+            }
+        }
+    }
 }
