@@ -777,7 +777,8 @@ const MIN_WIDTH: usize = 32;
 /// [`BAND_ROWS`] input rows); per register of 16 tiles (of a tile row, or of `32 / w` tile
 /// rows of a narrow image, or F(4x4, 3x3)'s [`super::winograd_f4::stacked`] rows) and chunk
 /// of input channels, one input transform shared by every channel block, and the registers
-/// of a band multiplied two at a time ([`accumulate_pair`]). `None` (nothing
+/// of a band multiplied two at a time ([`accumulate_pair`]; where a band is one register,
+/// [`Outputs::Each`] runs two images a task for it). `None` (nothing
 /// done) unless `h` and `w` are even and `w >= MIN_WIDTH`, or the form is F(2x2, 3x3) on an
 /// image 8 or 16 wide, and for F(4x4, 3x3) unless [`super::winograd_f4::takes`] the image:
 /// the caller then takes another path. [`Outputs::MaxInto`] (images at least `MIN_WIDTH`
@@ -885,12 +886,11 @@ pub(crate) unsafe fn forward(
         Vec::with_capacity(len)
     };
     let dst = SharedMut(into.unwrap_or(out.as_mut_ptr()));
-    (0..sources.len() * bands).into_par_iter().for_each(|t| {
-        let (target, band) = (t / bands, t % bands);
+    // Registers of 16 tiles of a band: `(tile row, first tile, tiles)` along each tile row,
+    // or each over `stacked` tile rows from the first.
+    let registers_of = |band: usize| -> Vec<(usize, usize, usize)> {
         let tile_rows = band * BAND_ROWS / tile..((band + 1) * BAND_ROWS).min(h) / tile;
-        // Registers of 16 tiles of the band: `(tile row, first tile, tiles)` along each tile
-        // row, or each over `stacked` tile rows from the first.
-        let registers: Vec<(usize, usize, usize)> = if stacked > 1 {
+        if stacked > 1 {
             let rows = tile_rows.clone().step_by(stacked);
             rows.map(|ty| (ty, 0, 16)).collect()
         } else {
@@ -900,16 +900,34 @@ pub(crate) unsafe fn forward(
                     .map(move |tx0| (ty, tx0, (tiles_w - tx0).min(16)))
             };
             tile_rows.clone().flat_map(along).collect()
-        };
+        }
+    };
+    // Where a band is one register (small images), each task takes two images, so that the
+    // multiply still runs on pairs of registers.
+    let sources = if !max && registers_of(0).len() == 1 {
+        (0..n).step_by(2).map(|i| i..(i + 2).min(n)).collect()
+    } else {
+        sources
+    };
+    // Output of image `img` of source `target`: its own, or the group's running max.
+    let output_of = |target: usize, img: usize| if max { target } else { img };
+    (0..sources.len() * bands).into_par_iter().for_each(|t| {
+        let (target, band) = (t / bands, t % bands);
+        let registers = registers_of(band);
         TRANSFORMED.with_borrow_mut(|(v, m)| {
             // Two registers at a time (their `V` and `M` side by side), so that each weight
             // loaded serves 32 tiles ([`accumulate_pair`]); a last odd one alone.
             let (v_len, m_len) = (form.inputs() * chunk * 16, products * cout * 16);
             v.resize(2 * v_len, 0.0);
             m.resize(2 * m_len, 0.0);
-            for img in sources[target].clone() {
-                let image = &x[img * image_len..(img + 1) * image_len];
-                for pair in registers.chunks(2) {
+            // The task's registers, image by image (so a running max takes the images in
+            // order at every output).
+            let items: Vec<(usize, (usize, usize, usize))> = sources[target]
+                .clone()
+                .flat_map(|img| registers.iter().map(move |&r| (img, r)))
+                .collect();
+            {
+                for pair in items.chunks(2) {
                     // SAFETY: as the caller promised; `v` and `m` have the sizes set above;
                     // each task writes the output rows of tile row `ty` (h is even) of its own
                     // output and band only, so the tasks together write all `len` outputs
@@ -917,8 +935,9 @@ pub(crate) unsafe fn forward(
                     unsafe {
                         for ci0 in (0..cin).step_by(chunk) {
                             let k = (cin - ci0).min(chunk);
-                            for (r, &(ty, tx0, _)) in pair.iter().enumerate() {
-                                let (xs, vs) = (image.as_ptr(), v.as_mut_ptr().add(r * v_len));
+                            for (r, &(img, (ty, tx0, _))) in pair.iter().enumerate() {
+                                let xs = x.as_ptr().add(img * image_len);
+                                let vs = v.as_mut_ptr().add(r * v_len);
                                 let chans = ci0..ci0 + k;
                                 match form {
                                     Form::Conv3x3 if narrow => match w {
@@ -962,11 +981,12 @@ pub(crate) unsafe fn forward(
                                 }
                             }
                         }
-                        for (r, &(ty, tx0, tiles)) in pair.iter().enumerate() {
+                        for (r, &(img, (ty, tx0, tiles))) in pair.iter().enumerate() {
+                            let output = output_of(target, img);
                             for &(start, cb) in &blocks {
                                 let mb = m.as_ptr().add(r * m_len + start * products * 16);
                                 let b = bias.as_ptr().add(start);
-                                let o = dst.get().add((target * cout + start) * plane);
+                                let o = dst.get().add((output * cout + start) * plane);
                                 match form {
                                     Form::Conv3x3 if narrow && w == 8 => dispatch_block!(
                                         cb,
