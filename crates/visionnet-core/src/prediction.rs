@@ -112,7 +112,20 @@ impl PredictionNetwork {
     ) -> Result<(Array4<f32>, Option<Array4<f32>>)> {
         let z = match (&self.encode_c, gdas_and_mask) {
             (Some(encode_c), Some((gdas, mask))) => {
-                let filtered = Zip::from(&mask).and(&gdas).map_collect(|&m, &d| m * d);
+                // `M_c ⊙ D`: on contiguous maps one 16-lane loop (ndarray's `map_collect`
+                // went element by element, 0.3 ms at `compact` with 10 agents).
+                if mask.shape() != gdas.shape() {
+                    return Err(Error::shape("M_c * D: D", mask.shape(), gdas.shape()));
+                }
+                let filtered = match (mask.as_slice(), gdas.as_slice()) {
+                    (Some(m), Some(d)) => {
+                        let v: Vec<f32> =
+                            crate::kernels::wide(|| m.iter().zip(d).map(|(a, b)| a * b).collect());
+                        Array4::from_shape_vec(mask.raw_dim(), v)
+                            .map_err(|e| Error::invalid("M_c * D", e.to_string()))?
+                    }
+                    _ => Zip::from(&mask).and(&gdas).map_collect(|&m, &d| m * d),
+                };
                 let z_c = crate::stage!("prediction.encode_c", encode_c.forward(filtered.view()))?;
                 crate::layers::concat4("z", 1, &[z_p.view(), z_c.view()])?
             }
@@ -128,5 +141,30 @@ impl PredictionNetwork {
             self.decode_p.forward_heads(z.view(), true, maps)
         )?;
         Ok((logits.expect("the logits asked for"), ogm))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::weights::WeightStore;
+
+    /// `M_c` and `D` of different shapes are an error naming the product, not a panic.
+    #[test]
+    fn mask_and_gdas_of_different_shapes_are_an_error() -> Result<()> {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../tests/fixtures/network_compact.weights.safetensors");
+        let store = WeightStore::from_file(&path)?;
+        let config = store.config().clone();
+        let net = PredictionNetwork::load(&store.root().pp("prediction"), &config)?;
+        let (g, t) = (config.grid, config.t_future());
+        let ogm = Array4::<f32>::zeros((2, config.t_obs, g, g));
+        let gdas = Array4::<f32>::zeros((2, t, g, g));
+        let mask = Array4::<f32>::zeros((1, t, g, g));
+        let err = net
+            .forward(ogm.view(), Some((gdas.view(), mask.view())))
+            .unwrap_err();
+        assert!(err.to_string().contains("M_c * D"), "{err}");
+        Ok(())
     }
 }
