@@ -4,7 +4,7 @@
 
 use ndarray::{Array4, ArrayView4, Zip};
 
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::kernels::conv::Conv2d;
 use crate::layers::{conv_bn, ConvSpec};
 use crate::weights::Vars;
@@ -34,9 +34,20 @@ impl BasicBlock {
         // conv1 and the shortcut read the same input at the same stride: one pass over it.
         let (y, s) = self.conv1.forward_with_shortcut(x, true, &self.shortcut)?;
         let mut y = self.conv2.forward(y.view())?;
-        Zip::from(&mut y)
-            .and(&s)
-            .for_each(|a, &b| *a = (*a + b).max(0.0));
+        if y.shape() != s.shape() {
+            return Err(Error::shape("BasicBlock shortcut", y.shape(), s.shape()));
+        }
+        // The residual sum and its ReLU: one 16-lane loop on the contiguous maps.
+        match (y.as_slice_mut(), s.as_slice()) {
+            (Some(a), Some(b)) => crate::kernels::wide(|| {
+                a.iter_mut()
+                    .zip(b)
+                    .for_each(|(a, &b)| *a = (*a + b).max(0.0))
+            }),
+            _ => Zip::from(&mut y)
+                .and(&s)
+                .for_each(|a, &b| *a = (*a + b).max(0.0)),
+        }
         Ok(y)
     }
 }
