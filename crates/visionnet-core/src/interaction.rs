@@ -556,62 +556,83 @@ impl DrivingSpaceTerms<'_> {
         }
         #[cfg(target_arch = "x86_64")]
         {
-            /// [`body`] with the whole blocks in registers: each block's values are loaded
-            /// from the maps once, with no copies of them on the stack, and its result stored
-            /// once; the same operations in the same order (the B-DIS term into lanes, then
-            /// the noise term added), so the same bits.
+            /// Blocks of the `G`-block groups of [`wide`] (the noise terms of a group's blocks
+            /// computed side by side, [`noise_term_lanes_n`]: their long dependency chains
+            /// overlap, 0.99 of the forward pass at both presets against one block at a time).
+            const GROUP: usize = 4;
+            /// [`wide`]'s work on the `G` blocks at offsets `at` (from `start`) into `out`:
+            /// returns their lanes whose B-DIS or N-DIS value is not finite.
             #[target_feature(enable = "avx512f,avx512dq,avx512vl,fma")]
-            unsafe fn wide(t: &DrivingSpaceTerms, start: usize, dst: &mut [f32]) {
+            #[inline]
+            unsafe fn group<const G: usize>(
+                t: &DrivingSpaceTerms,
+                start: usize,
+                at: [usize; G],
+                out: [&mut [f32; LANES]; G],
+            ) -> u16 {
                 use std::arch::x86_64::*;
-                let (blocks, rest) = dst.as_chunks_mut::<LANES>();
-                let end = start + blocks.len() * LANES;
-                let basic = t
-                    .basic_weight
-                    .as_ref()
-                    .map(|kb| (kb, &t.basic_dis[start..end]));
-                let noise = match (t.noise_weight, t.noise_exponent) {
-                    (Some(kn), Some(cn)) => {
-                        Some((&kn[start..end], &cn[start..end], &t.noise_dis[start..end]))
-                    }
-                    _ => None,
-                };
                 let magnitude = _mm512_set1_epi32(0x7fff_ffff);
                 let exponent = _mm512_set1_epi32(0x7f80_0000);
                 // Lanes whose value has an all-ones exponent (NaN or infinity).
                 let nonfinite =
                     |v: __m512i| _mm512_cmpeq_epi32_mask(_mm512_and_si512(v, exponent), exponent);
                 let mut seen: u16 = 0;
-                for (i, d) in blocks.iter_mut().enumerate() {
-                    let at = i * LANES;
-                    let mut acc = _mm512_setzero_ps();
-                    if let Some((kb, db)) = basic {
-                        let b = _mm512_loadu_si512(db.as_ptr().add(at).cast());
+                let mut acc = [_mm512_setzero_ps(); G];
+                if let Some(kb) = &t.basic_weight {
+                    for (a, &at) in acc.iter_mut().zip(&at) {
+                        let db = &t.basic_dis[start + at..start + at + LANES];
+                        let b = _mm512_loadu_si512(db.as_ptr().cast());
                         seen |= nonfinite(b);
-                        let nonzero = _mm512_test_epi32_mask(b, magnitude);
-                        if nonzero != 0 {
+                        if _mm512_test_epi32_mask(b, magnitude) != 0 {
                             let mut lanes = [0.0f32; LANES];
                             for (l, v) in lanes.iter_mut().enumerate() {
-                                let bl = db[at + l];
-                                if bl != 0.0 {
-                                    *v = sigmoid1(kb.at(start + at + l)) * bl;
+                                if db[l] != 0.0 {
+                                    *v = sigmoid1(kb.at(start + at + l)) * db[l];
                                 }
                             }
-                            acc = _mm512_loadu_ps(lanes.as_ptr());
+                            *a = _mm512_loadu_ps(lanes.as_ptr());
                         }
                     }
-                    if let Some((kn, cn, dn)) = noise {
-                        let dn = dn.as_ptr().add(at);
+                }
+                if let (Some(kn), Some(cn)) = (t.noise_weight, t.noise_exponent) {
+                    let dn = at.map(|at| {
+                        let dn = t.noise_dis[start + at..start + at + LANES].as_ptr();
                         let raw = _mm512_loadu_si512(dn.cast());
                         seen |= nonfinite(raw);
-                        let floor_only = _mm512_test_epi32_mask(raw, magnitude) == 0;
-                        let term = noise_term_lanes(
-                            kn.as_ptr().add(at),
-                            cn.as_ptr().add(at),
-                            (!floor_only).then_some(dn),
-                        );
-                        acc = _mm512_add_ps(acc, term);
+                        // `None`: the block's N-DIS is all zero (the floor's logarithm).
+                        (_mm512_test_epi32_mask(raw, magnitude) != 0).then_some(dn)
+                    });
+                    let terms = noise_term_lanes_n(
+                        at.map(|at| kn[start + at..start + at + LANES].as_ptr()),
+                        at.map(|at| cn[start + at..start + at + LANES].as_ptr()),
+                        dn,
+                    );
+                    for (a, term) in acc.iter_mut().zip(terms) {
+                        *a = _mm512_add_ps(*a, term);
                     }
-                    _mm512_storeu_ps(d.as_mut_ptr(), acc);
+                }
+                for (o, a) in out.into_iter().zip(acc) {
+                    _mm512_storeu_ps(o.as_mut_ptr(), a);
+                }
+                seen
+            }
+            /// [`body`] with the whole blocks in registers: each block's values are loaded
+            /// from the maps once, with no copies of them on the stack, and its result stored
+            /// once; the same operations in the same order (the B-DIS term into lanes, then
+            /// the noise term added), so the same bits.
+            #[target_feature(enable = "avx512f,avx512dq,avx512vl,fma")]
+            unsafe fn wide(t: &DrivingSpaceTerms, start: usize, dst: &mut [f32]) {
+                let (blocks, rest) = dst.as_chunks_mut::<LANES>();
+                let end = start + blocks.len() * LANES;
+                let mut seen: u16 = 0;
+                let (groups, left) = blocks.as_chunks_mut::<GROUP>();
+                let first = groups.len() * GROUP * LANES;
+                for (g, chunk) in groups.iter_mut().enumerate() {
+                    let at = std::array::from_fn(|b| (GROUP * g + b) * LANES);
+                    seen |= group(t, start, at, chunk.each_mut());
+                }
+                for (r, b) in left.iter_mut().enumerate() {
+                    seen |= group(t, start, [first + r * LANES], [b]);
                 }
                 if seen != 0 {
                     t.nonfinite.store(true, Ordering::Relaxed);
@@ -638,7 +659,7 @@ impl DrivingSpaceTerms<'_> {
 /// divisions and the longer [`crate::kernels::activation::exp`] and `ln`. The arguments are
 /// clamped to `exp_in_range`'s range: `e^c` at `c < -87` is `e^-87` instead of a
 /// subnormal (1e-38 off), the power at an exponent below -87 is `e^-87` (1.6e-38 off), and
-/// `e^-k` is capped at `e^88` (`σ(k)` below 6e-39 off). [`noise_term_lanes`] gives the same
+/// `e^-k` is capped at `e^88` (`σ(k)` below 6e-39 off). [`noise_term_lanes_n`] gives the same
 /// bits on 16 cells; the test bounds the error against an f64 evaluation.
 #[inline(always)]
 fn noise_term(k: f32, c: f32, ln_dn: f32) -> f32 {
@@ -654,41 +675,55 @@ fn noise_term(k: f32, c: f32, ln_dn: f32) -> f32 {
     power / (1.0 + e_neg_k)
 }
 
-/// [`noise_term`] on 16 cells, with `DN` all zero when `dn` is `None` (the same bits).
+/// [`noise_term`] on `N` blocks of 16 cells, block `b` with `DN` all zero when `dn[b]` is
+/// `None` (the same bits); each step is taken on all the blocks before the next
+/// ([`crate::kernels::activation::lanes::exp_in_range_n`]), so that their long dependency
+/// chains overlap.
 ///
 /// # Safety
 /// AVX-512F must be available; the pointers must each hold 16 floats.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 #[inline]
-unsafe fn noise_term_lanes(
-    kn: *const f32,
-    cn: *const f32,
-    dn: Option<*const f32>,
-) -> std::arch::x86_64::__m512 {
-    use crate::kernels::activation::lanes;
+unsafe fn noise_term_lanes_n<const N: usize>(
+    kn: [*const f32; N],
+    cn: [*const f32; N],
+    dn: [Option<*const f32>; N],
+) -> [std::arch::x86_64::__m512; N] {
+    use crate::kernels::activation::lanes::{exp_in_range_n, ln_tabled_n};
     use std::arch::x86_64::*;
+    use std::array::from_fn;
     let k = _mm512_set1_ps;
     let one = k(1.0);
-    let ln_dn = match dn {
-        None => k(ln_tabled(DN_FLOOR)),
-        Some(dn) => lanes::ln_tabled(_mm512_max_ps(_mm512_loadu_ps(dn), k(DN_FLOOR))),
+    let ln_dn: [__m512; N] = if dn.iter().all(Option::is_none) {
+        [k(ln_tabled(DN_FLOOR)); N]
+    } else {
+        // A block with `DN` all zero takes the floor's logarithm by the same function.
+        ln_tabled_n(from_fn(|i| match dn[i] {
+            None => k(DN_FLOOR),
+            Some(dn) => _mm512_max_ps(_mm512_loadu_ps(dn), k(DN_FLOOR)),
+        }))
     };
     // max / min return their second operand where either is NaN: NaN passes through.
     let floor = |x: __m512| _mm512_max_ps(k(-87.0), x);
-    let c = _mm512_loadu_ps(cn);
-    let a = lanes::exp_in_range(_mm512_min_ps(k(20.0), floor(c)));
-    let u = _mm512_add_ps(one, a);
-    let sp = _mm512_add_ps(lanes::ln_tabled(u), _mm512_sub_ps(a, _mm512_sub_ps(u, one)));
-    let above = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(c, k(20.0));
-    let sp = _mm512_mask_blend_ps(above, sp, c);
-    let power = lanes::exp_in_range(floor(_mm512_mul_ps(sp, ln_dn)));
-    let neg_k = _mm512_castsi512_ps(_mm512_xor_si512(
-        _mm512_castps_si512(_mm512_loadu_ps(kn)),
-        _mm512_set1_epi32(i32::MIN),
-    ));
-    let e_neg_k = lanes::exp_in_range(_mm512_min_ps(k(88.0), floor(neg_k)));
-    _mm512_div_ps(power, _mm512_add_ps(one, e_neg_k))
+    let c: [__m512; N] = from_fn(|i| _mm512_loadu_ps(cn[i]));
+    let a: [__m512; N] = exp_in_range_n(from_fn(|i| _mm512_min_ps(k(20.0), floor(c[i]))));
+    let u: [__m512; N] = from_fn(|i| _mm512_add_ps(one, a[i]));
+    let ln_u: [__m512; N] = ln_tabled_n(u);
+    let sp: [__m512; N] = from_fn(|i| {
+        let sp = _mm512_add_ps(ln_u[i], _mm512_sub_ps(a[i], _mm512_sub_ps(u[i], one)));
+        let above = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(c[i], k(20.0));
+        _mm512_mask_blend_ps(above, sp, c[i])
+    });
+    let power: [__m512; N] = exp_in_range_n(from_fn(|i| floor(_mm512_mul_ps(sp[i], ln_dn[i]))));
+    let e_neg_k: [__m512; N] = exp_in_range_n(from_fn(|i| {
+        let neg_k = _mm512_castsi512_ps(_mm512_xor_si512(
+            _mm512_castps_si512(_mm512_loadu_ps(kn[i])),
+            _mm512_set1_epi32(i32::MIN),
+        ));
+        _mm512_min_ps(k(88.0), floor(neg_k))
+    }));
+    from_fn(|i| _mm512_div_ps(power[i], _mm512_add_ps(one, e_neg_k[i])))
 }
 
 #[cfg(test)]
@@ -724,11 +759,12 @@ mod tests {
     }
 
     /// Eq. 14's pass on rows whose width is not a multiple of the block (the cells past the
-    /// last whole block take the one-cell path), against the formula cell by cell
+    /// last whole block take the one-cell path) or of the group of four blocks (the blocks
+    /// past the last group go one by one), against the formula cell by cell
     /// ([`noise_term`]): the same arithmetic, so the same bits.
     #[test]
     fn eq14_rows_of_any_width_match_the_formula() {
-        for w in [1, 15, 16, 17, 37, 64] {
+        for w in [1, 15, 16, 17, 37, 64, 100, 128] {
             let cells = 3 * w;
             let kn: Vec<f32> = (0..cells).map(|i| (i as f32 * 0.37).sin() * 6.0).collect();
             let cn: Vec<f32> = (0..cells).map(|i| (i as f32 * 0.11).cos() * 4.0).collect();

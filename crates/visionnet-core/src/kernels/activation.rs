@@ -128,7 +128,7 @@ const LN_C: [f32; LN_TABLE] = [
 /// + r` with `n` the nearest integer to `x log2 e`, `|r| <= ln 2 / 2`, a degree-6
 /// polynomial in `r` (relative error 1.7e-8 before rounding), times `2^n`. Fewer operations
 /// than [`exp`] (no clamp, no underflow test, a shorter polynomial); within 2 ulp of libm
-/// (test). Its 16-lane copy [`lanes::exp_in_range`] gives the same bits.
+/// (test). Its 16-lane copy [`lanes::exp_in_range_n`] gives the same bits.
 #[inline(always)]
 pub(crate) fn exp_in_range(x: f32) -> f32 {
     let n = (x * LOG2E).round_ties_even();
@@ -158,7 +158,7 @@ const EXP6: [f32; 7] = [
 /// fused multiply-add), `ln m = ln(1 + r) + ln c_j`, `ln(1 + r)` to degree 4 (truncation
 /// error below 2e-10). Fewer operations than [`ln`] (two table lookups in place of a
 /// degree-9 polynomial and the mantissa's fold at `sqrt 2`); within 4e-8 absolute where
-/// `|ln x| <= 1/2`, 2 ulp elsewhere (test). Its 16-lane copy [`lanes::ln_tabled`] gives the same bits.
+/// `|ln x| <= 1/2`, 2 ulp elsewhere (test). Its 16-lane copy [`lanes::ln_tabled_n`] gives the same bits.
 #[inline(always)]
 pub(crate) fn ln_tabled(x: f32) -> f32 {
     let bits = x.to_bits();
@@ -351,54 +351,68 @@ pub(crate) mod lanes {
         _mm512_maskz_scalef_ps(kept, y, n)
     }
 
-    /// [`super::exp_in_range`] of 16 lanes (`x` in `[-87, 88]`).
+    /// [`super::exp_in_range`] of `N` registers of 16 lanes (`x` in `[-87, 88]`), each step
+    /// taken on all of them before the next, so that their dependency chains run side by
+    /// side (the same operations on each lane).
     ///
     /// # Safety
     /// AVX-512F must be available.
     #[target_feature(enable = "avx512f")]
     #[inline]
-    pub(crate) unsafe fn exp_in_range(x: __m512) -> __m512 {
+    pub(crate) unsafe fn exp_in_range_n<const N: usize>(x: [__m512; N]) -> [__m512; N] {
         use super::EXP6;
+        use std::array::from_fn;
         let k = _mm512_set1_ps;
-        let n = _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(
-            _mm512_mul_ps(x, k(LOG2E)),
-        );
-        let r = _mm512_fmadd_ps(n, k(-LN2_HI), x);
-        let r = _mm512_fmadd_ps(n, k(-LN2_LO), r);
-        let mut p = k(EXP6[0]);
+        let n: [__m512; N] = from_fn(|i| {
+            _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(
+                _mm512_mul_ps(x[i], k(LOG2E)),
+            )
+        });
+        let r: [__m512; N] = from_fn(|i| _mm512_fmadd_ps(n[i], k(-LN2_HI), x[i]));
+        let r: [__m512; N] = from_fn(|i| _mm512_fmadd_ps(n[i], k(-LN2_LO), r[i]));
+        let mut p = [k(EXP6[0]); N];
         for &c in &EXP6[1..] {
-            p = _mm512_fmadd_ps(p, r, k(c));
+            p = from_fn(|i| _mm512_fmadd_ps(p[i], r[i], k(c)));
         }
-        _mm512_scalef_ps(p, n)
+        from_fn(|i| _mm512_scalef_ps(p[i], n[i]))
     }
 
-    /// [`super::ln_tabled`] of 16 positive normal lanes.
+    /// [`super::ln_tabled`] of `N` registers of 16 positive normal lanes, step by step as
+    /// [`exp_in_range_n`].
     ///
     /// # Safety
     /// AVX-512F must be available.
     #[target_feature(enable = "avx512f")]
     #[inline]
-    pub(crate) unsafe fn ln_tabled(x: __m512) -> __m512 {
+    pub(crate) unsafe fn ln_tabled_n<const N: usize>(x: [__m512; N]) -> [__m512; N] {
         use super::{LN_C, LN_INV};
+        use std::array::from_fn;
         let k = _mm512_set1_ps;
-        let e = _mm512_getexp_ps(x);
-        let m = _mm512_getmant_ps::<_MM_MANT_NORM_1_2, _MM_MANT_SIGN_SRC>(x);
+        let e: [__m512; N] = from_fn(|i| _mm512_getexp_ps(x[i]));
+        let m: [__m512; N] =
+            from_fn(|i| _mm512_getmant_ps::<_MM_MANT_NORM_1_2, _MM_MANT_SIGN_SRC>(x[i]));
         // The mantissa's top five bits; the lookups read the low five bits of each lane.
-        let j = _mm512_srli_epi32::<18>(_mm512_castps_si512(x));
-        let table = |t: &[f32; 32]| {
+        let j: [__m512i; N] = from_fn(|i| _mm512_srli_epi32::<18>(_mm512_castps_si512(x[i])));
+        let table = |t: &[f32; 32], j: __m512i| {
             let (lo, hi) = (
                 _mm512_loadu_ps(t.as_ptr()),
                 _mm512_loadu_ps(t.as_ptr().add(16)),
             );
             _mm512_permutex2var_ps(lo, j, hi)
         };
-        let r = _mm512_fmadd_ps(m, table(&LN_INV), k(-1.0));
-        let mut q = k(-0.25);
-        q = _mm512_fmadd_ps(q, r, k(1.0 / 3.0));
-        q = _mm512_fmadd_ps(q, r, k(-0.5));
-        q = _mm512_fmadd_ps(q, r, k(1.0));
-        let poly = _mm512_fmadd_ps(e, k(LN2_LO), _mm512_mul_ps(q, r));
-        _mm512_add_ps(_mm512_fmadd_ps(e, k(LN2_HI), table(&LN_C)), poly)
+        let r: [__m512; N] = from_fn(|i| _mm512_fmadd_ps(m[i], table(&LN_INV, j[i]), k(-1.0)));
+        let mut q = [k(-0.25); N];
+        for c in [1.0 / 3.0, -0.5, 1.0] {
+            q = from_fn(|i| _mm512_fmadd_ps(q[i], r[i], k(c)));
+        }
+        let poly: [__m512; N] =
+            from_fn(|i| _mm512_fmadd_ps(e[i], k(LN2_LO), _mm512_mul_ps(q[i], r[i])));
+        from_fn(|i| {
+            _mm512_add_ps(
+                _mm512_fmadd_ps(e[i], k(LN2_HI), table(&LN_C, j[i])),
+                poly[i],
+            )
+        })
     }
 
     /// [`super::sigmoid1`] of 16 lanes.
@@ -513,8 +527,16 @@ mod tests {
         );
         #[cfg(target_arch = "x86_64")]
         if crate::kernels::has_avx512() {
-            assert_lanes_match("exp_in_range", &xs, exp_in_range, lanes::exp_in_range);
-            assert_lanes_match("ln_tabled", &ys, ln_tabled, lanes::ln_tabled);
+            // One register, and the last of three taken together.
+            // SAFETY (the four closures): `assert_lanes_match` checked AVX-512F.
+            let exp1 = |v| unsafe { lanes::exp_in_range_n([v])[0] };
+            let exp3 = |v| unsafe { lanes::exp_in_range_n([v, v, v])[2] };
+            let ln1 = |v| unsafe { lanes::ln_tabled_n([v])[0] };
+            let ln3 = |v| unsafe { lanes::ln_tabled_n([v, v, v])[2] };
+            assert_lanes_match("exp_in_range", &xs, exp_in_range, exp1);
+            assert_lanes_match("exp_in_range, 3 at once", &xs, exp_in_range, exp3);
+            assert_lanes_match("ln_tabled", &ys, ln_tabled, ln1);
+            assert_lanes_match("ln_tabled, 3 at once", &ys, ln_tabled, ln3);
         }
     }
 
