@@ -556,9 +556,9 @@ impl DrivingSpaceTerms<'_> {
         }
         #[cfg(target_arch = "x86_64")]
         {
-            /// Blocks of the `G`-block groups of [`wide`] (the noise terms of a group's blocks
-            /// computed side by side, [`noise_term_lanes_n`]: their long dependency chains
-            /// overlap, 0.99 of the forward pass at both presets against one block at a time).
+            /// Blocks per group in [`wide`]: a group's noise terms are computed side by side
+            /// ([`noise_term_lanes_n`]), so that their long dependency chains overlap (0.99 of
+            /// the forward pass at both presets against one block at a time).
             const GROUP: usize = 4;
             /// [`wide`]'s work on the `G` blocks at offsets `at` (from `start`) into `out`:
             /// returns their lanes whose B-DIS or N-DIS value is not finite.

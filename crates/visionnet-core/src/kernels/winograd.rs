@@ -154,69 +154,27 @@ unsafe fn store_bt_times(t: &[[__m512; 4]; 4], v: *mut f32, k: usize, kc: usize)
     }
 }
 
-/// For the channel block of width `CB`: `M += U ⊙ V` per component over the `k` input
-/// channels `ci0..ci0 + k` of `v` (as written by an input transform), component `e` of `U`
-/// and `M` taking component `vmap[e]` of `V`; `m` is the block's `[component][CB][16]`,
-/// overwritten instead when `first`.
+/// For the channel block of width `CB` and `R` registers of 16 tiles: `M += U ⊙ V` per
+/// component over the `k` input channels `ci0..ci0 + k` of `v[r]` (as written by an input
+/// transform), component `e` of `U` and `M` taking component `vmap[e]` of `V`; `m[r]` is
+/// register `r`'s block `[component][CB][16]`, overwritten instead when `first`. Each weight
+/// is broadcast once for the `R` registers (the driver runs two: half the weight loads per
+/// product); each register's sums are the same, in the same order, whatever `R`.
 ///
 /// # Safety
 /// AVX-512F must be available; `u` the block's packed weights (`vmap.len()` components for
-/// `cin` channels), `v` as many components as `vmap` names for `k` channels, `m` must hold
-/// `vmap.len() * CB * 16` floats.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[allow(clippy::too_many_arguments)]
-pub(crate) unsafe fn accumulate<const CB: usize>(
-    v: *const f32,
-    u: *const f32,
-    cin: usize,
-    ci0: usize,
-    k: usize,
-    m: *mut f32,
-    first: bool,
-    vmap: &[usize],
-) {
-    let zero = _mm512_setzero_ps();
-    for (e, &ve_index) in vmap.iter().enumerate() {
-        let ve = v.add(ve_index * k * 16);
-        let ue = u.add((e * cin + ci0) * CB);
-        let me = m.add(e * CB * 16);
-        // Accumulators in registers, loaded and stored once per chunk.
-        let mut acc = [zero; CB];
-        if !first {
-            for (c, a) in acc.iter_mut().enumerate() {
-                *a = _mm512_loadu_ps(me.add(c * 16));
-            }
-        }
-        for kc in 0..k {
-            let x = _mm512_loadu_ps(ve.add(kc * 16));
-            let uc = ue.add(kc * CB);
-            for (c, a) in acc.iter_mut().enumerate() {
-                *a = _mm512_fmadd_ps(x, _mm512_set1_ps(*uc.add(c)), *a);
-            }
-        }
-        for (c, a) in acc.iter().enumerate() {
-            _mm512_storeu_ps(me.add(c * 16), *a);
-        }
-    }
-}
-
-/// [`accumulate`] for two registers of 16 tiles at once (`v[r]`, `m[r]`): each weight is
-/// loaded once for both, so the multiply reads half the weights per product. Each register's
-/// sums are those of [`accumulate`] on it, in the same order (the same bits).
-///
-/// # Safety
-/// As [`accumulate`], for each of the two `v` and `m`.
+/// `cin` channels), each `v[r]` as many components as `vmap` names for `k` channels, each
+/// `m[r]` must hold `vmap.len() * CB * 16` floats.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
-pub(crate) unsafe fn accumulate_pair<const CB: usize>(
-    v: [*const f32; 2],
+pub(crate) unsafe fn accumulate<const CB: usize, const R: usize>(
+    v: [*const f32; R],
     u: *const f32,
     cin: usize,
     ci0: usize,
     k: usize,
-    m: [*mut f32; 2],
+    m: [*mut f32; R],
     first: bool,
     vmap: &[usize],
 ) {
@@ -225,7 +183,8 @@ pub(crate) unsafe fn accumulate_pair<const CB: usize>(
         let ve = v.map(|v| v.add(ve_index * k * 16));
         let ue = u.add((e * cin + ci0) * CB);
         let me = m.map(|m| m.add(e * CB * 16));
-        let mut acc = [[zero; CB]; 2];
+        // Accumulators in registers, loaded and stored once per chunk.
+        let mut acc = [[zero; CB]; R];
         if !first {
             for (r, acc) in acc.iter_mut().enumerate() {
                 for (c, a) in acc.iter_mut().enumerate() {
@@ -234,13 +193,13 @@ pub(crate) unsafe fn accumulate_pair<const CB: usize>(
             }
         }
         for kc in 0..k {
-            let x0 = _mm512_loadu_ps(ve[0].add(kc * 16));
-            let x1 = _mm512_loadu_ps(ve[1].add(kc * 16));
+            let x: [__m512; R] = std::array::from_fn(|r| _mm512_loadu_ps(ve[r].add(kc * 16)));
             let uc = ue.add(kc * CB);
             for c in 0..CB {
                 let wc = _mm512_set1_ps(*uc.add(c));
-                acc[0][c] = _mm512_fmadd_ps(x0, wc, acc[0][c]);
-                acc[1][c] = _mm512_fmadd_ps(x1, wc, acc[1][c]);
+                for r in 0..R {
+                    acc[r][c] = _mm512_fmadd_ps(x[r], wc, acc[r][c]);
+                }
             }
         }
         for (r, acc) in acc.iter().enumerate() {
@@ -777,7 +736,7 @@ const MIN_WIDTH: usize = 32;
 /// [`BAND_ROWS`] input rows); per register of 16 tiles (of a tile row, or of `32 / w` tile
 /// rows of a narrow image, or F(4x4, 3x3)'s [`super::winograd_f4::stacked`] rows) and chunk
 /// of input channels, one input transform shared by every channel block, and the registers
-/// of a band multiplied two at a time ([`accumulate_pair`]; where a band is one register,
+/// of a band multiplied two at a time ([`accumulate`]; where a band is one register,
 /// [`Outputs::Each`] runs two images a task for it). `None` (nothing
 /// done) unless `h` and `w` are even and `w >= MIN_WIDTH`, or the form is F(2x2, 3x3) on an
 /// image 8 or 16 wide, and for F(4x4, 3x3) unless [`super::winograd_f4::takes`] the image:
@@ -916,7 +875,7 @@ pub(crate) unsafe fn forward(
         let registers = registers_of(band);
         TRANSFORMED.with_borrow_mut(|(v, m)| {
             // Two registers at a time (their `V` and `M` side by side), so that each weight
-            // loaded serves 32 tiles ([`accumulate_pair`]); a last odd one alone.
+            // loaded serves 32 tiles ([`accumulate`]); a last odd one alone.
             let (v_len, m_len) = (form.inputs() * chunk * 16, products * cout * 16);
             v.resize(2 * v_len, 0.0);
             m.resize(2 * m_len, 0.0);
@@ -926,95 +885,94 @@ pub(crate) unsafe fn forward(
                 .clone()
                 .flat_map(|img| registers.iter().map(move |&r| (img, r)))
                 .collect();
-            {
-                for pair in items.chunks(2) {
-                    // SAFETY: as the caller promised; `v` and `m` have the sizes set above;
-                    // each task writes the output rows of tile row `ty` (h is even) of its own
-                    // output and band only, so the tasks together write all `len` outputs
-                    // (once each, or in turn for the images of a group, inside one task).
-                    unsafe {
-                        for ci0 in (0..cin).step_by(chunk) {
-                            let k = (cin - ci0).min(chunk);
-                            for (r, &(img, (ty, tx0, _))) in pair.iter().enumerate() {
-                                let xs = x.as_ptr().add(img * image_len);
-                                let vs = v.as_mut_ptr().add(r * v_len);
-                                let chans = ci0..ci0 + k;
-                                match form {
-                                    Form::Conv3x3 if narrow => match w {
-                                        8 => narrow_input_transform::<8>(xs, h, ty, chans, vs),
-                                        _ => narrow_input_transform::<16>(xs, h, ty, chans, vs),
-                                    },
-                                    Form::Conv3x3 => input_transform(xs, h, w, ty, tx0, chans, vs),
-                                    Form::Conv3x3F4 => super::winograd_f4::input_transform(
-                                        xs, h, w, ty, tx0, chans, vs,
-                                    ),
-                                    Form::Subpixel => {
-                                        subpixel_input_transform(xs, h, w, ty, tx0, chans, vs)
-                                    }
-                                }
-                            }
-                            for &(start, cb) in &blocks {
-                                let u = packed.as_ptr().add(start * cin * products);
-                                let mb = m.as_mut_ptr().add(start * products * 16);
-                                let vp = v.as_ptr();
-                                let first = ci0 == 0;
-                                if pair.len() == 2 {
-                                    let (v1, m1) = (vp.add(v_len), mb.add(m_len));
-                                    dispatch_block!(
-                                        cb,
-                                        accumulate_pair::<_>(
-                                            [vp, v1],
-                                            u,
-                                            cin,
-                                            ci0,
-                                            k,
-                                            [mb, m1],
-                                            first,
-                                            vmap
-                                        )
-                                    );
-                                } else {
-                                    dispatch_block!(
-                                        cb,
-                                        accumulate::<_>(vp, u, cin, ci0, k, mb, first, vmap)
-                                    );
+            for pair in items.chunks(2) {
+                // SAFETY: as the caller promised; `v` and `m` have the sizes set above;
+                // each task writes the output rows of tile row `ty` (h is even) of its own
+                // outputs (its images', or its group's) and band only, so the tasks
+                // together write all `len` outputs (once each, or in turn for the images of a
+                // group, inside one task).
+                unsafe {
+                    for ci0 in (0..cin).step_by(chunk) {
+                        let k = (cin - ci0).min(chunk);
+                        for (r, &(img, (ty, tx0, _))) in pair.iter().enumerate() {
+                            let xs = x.as_ptr().add(img * image_len);
+                            let vs = v.as_mut_ptr().add(r * v_len);
+                            let chans = ci0..ci0 + k;
+                            match form {
+                                Form::Conv3x3 if narrow => match w {
+                                    8 => narrow_input_transform::<8>(xs, h, ty, chans, vs),
+                                    _ => narrow_input_transform::<16>(xs, h, ty, chans, vs),
+                                },
+                                Form::Conv3x3 => input_transform(xs, h, w, ty, tx0, chans, vs),
+                                Form::Conv3x3F4 => super::winograd_f4::input_transform(
+                                    xs, h, w, ty, tx0, chans, vs,
+                                ),
+                                Form::Subpixel => {
+                                    subpixel_input_transform(xs, h, w, ty, tx0, chans, vs)
                                 }
                             }
                         }
-                        for (r, &(img, (ty, tx0, tiles))) in pair.iter().enumerate() {
-                            let output = output_of(target, img);
-                            for &(start, cb) in &blocks {
-                                let mb = m.as_ptr().add(r * m_len + start * products * 16);
-                                let b = bias.as_ptr().add(start);
-                                let o = dst.get().add((output * cout + start) * plane);
-                                match form {
-                                    Form::Conv3x3 if narrow && w == 8 => dispatch_block!(
-                                        cb,
-                                        narrow_output_transform::<_, 8>(mb, b, o, h, ty, relu)
-                                    ),
-                                    Form::Conv3x3 if narrow => dispatch_block!(
-                                        cb,
-                                        narrow_output_transform::<_, 16>(mb, b, o, h, ty, relu)
-                                    ),
-                                    Form::Conv3x3 => dispatch_block!(
-                                        cb,
-                                        output_transform::<_>(
-                                            mb, b, o, h, w, ty, tx0, tiles, relu, max
-                                        )
-                                    ),
-                                    Form::Conv3x3F4 => dispatch_block!(
-                                        cb,
-                                        output_transform_f4::<_>(
-                                            mb, b, o, h, w, ty, tx0, tiles, relu, max
-                                        )
-                                    ),
-                                    Form::Subpixel => dispatch_block!(
-                                        cb,
-                                        subpixel_output_transform::<_>(
-                                            mb, b, o, h, w, ty, tx0, tiles, relu
-                                        )
-                                    ),
-                                }
+                        for &(start, cb) in &blocks {
+                            let u = packed.as_ptr().add(start * cin * products);
+                            let mb = m.as_mut_ptr().add(start * products * 16);
+                            let vp = v.as_ptr();
+                            let first = ci0 == 0;
+                            if pair.len() == 2 {
+                                let (v1, m1) = (vp.add(v_len), mb.add(m_len));
+                                dispatch_block!(
+                                    cb,
+                                    accumulate::<_, 2>(
+                                        [vp, v1],
+                                        u,
+                                        cin,
+                                        ci0,
+                                        k,
+                                        [mb, m1],
+                                        first,
+                                        vmap
+                                    )
+                                );
+                            } else {
+                                dispatch_block!(
+                                    cb,
+                                    accumulate::<_, 1>([vp], u, cin, ci0, k, [mb], first, vmap)
+                                );
+                            }
+                        }
+                    }
+                    for (r, &(img, (ty, tx0, tiles))) in pair.iter().enumerate() {
+                        let output = output_of(target, img);
+                        for &(start, cb) in &blocks {
+                            let mb = m.as_ptr().add(r * m_len + start * products * 16);
+                            let b = bias.as_ptr().add(start);
+                            let o = dst.get().add((output * cout + start) * plane);
+                            match form {
+                                Form::Conv3x3 if narrow && w == 8 => dispatch_block!(
+                                    cb,
+                                    narrow_output_transform::<_, 8>(mb, b, o, h, ty, relu)
+                                ),
+                                Form::Conv3x3 if narrow => dispatch_block!(
+                                    cb,
+                                    narrow_output_transform::<_, 16>(mb, b, o, h, ty, relu)
+                                ),
+                                Form::Conv3x3 => dispatch_block!(
+                                    cb,
+                                    output_transform::<_>(
+                                        mb, b, o, h, w, ty, tx0, tiles, relu, max
+                                    )
+                                ),
+                                Form::Conv3x3F4 => dispatch_block!(
+                                    cb,
+                                    output_transform_f4::<_>(
+                                        mb, b, o, h, w, ty, tx0, tiles, relu, max
+                                    )
+                                ),
+                                Form::Subpixel => dispatch_block!(
+                                    cb,
+                                    subpixel_output_transform::<_>(
+                                        mb, b, o, h, w, ty, tx0, tiles, relu
+                                    )
+                                ),
                             }
                         }
                     }
@@ -1034,12 +992,12 @@ mod tests {
     use super::*;
     use crate::kernels::direct::dispatch_block;
 
-    /// [`accumulate_pair`] gives each of its two registers the bits [`accumulate`] gives it
+    /// [`accumulate`] on two registers gives each of them the bits it gives the register
     /// alone: overwriting (`first`) and adding onto earlier sums, a channel range starting
     /// inside `Cin`, every block width, and a component map that reuses components.
     #[cfg(target_arch = "x86_64")]
     #[test]
-    fn accumulate_pair_equals_accumulate_on_each_register() {
+    fn accumulate_on_two_registers_equals_each_alone() {
         if !crate::kernels::has_avx512() {
             eprintln!("skipped: no AVX-512 on this CPU");
             return;
@@ -1069,13 +1027,13 @@ mod tests {
                         for (r, m) in alone.iter_mut().enumerate() {
                             dispatch_block!(
                                 cb,
-                                accumulate::<_>(
-                                    v[r].as_ptr(),
+                                accumulate::<_, 1>(
+                                    [v[r].as_ptr()],
                                     u.as_ptr(),
                                     cin,
                                     ci0,
                                     k,
-                                    m.as_mut_ptr(),
+                                    [m.as_mut_ptr()],
                                     first,
                                     &vmap
                                 )
@@ -1084,7 +1042,7 @@ mod tests {
                         let (m0, m1) = pair.split_at_mut(1);
                         dispatch_block!(
                             cb,
-                            accumulate_pair::<_>(
+                            accumulate::<_, 2>(
                                 [v[0].as_ptr(), v[1].as_ptr()],
                                 u.as_ptr(),
                                 cin,
