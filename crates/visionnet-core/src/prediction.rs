@@ -113,18 +113,20 @@ impl PredictionNetwork {
         let z = match (&self.encode_c, gdas_and_mask) {
             (Some(encode_c), Some((gdas, mask))) => {
                 // `M_c ⊙ D`: on contiguous maps one 16-lane loop (ndarray's `map_collect`
-                // went element by element, 0.3 ms at `compact` with 10 agents).
+                // went element by element: 1.3% of the pass at `compact`, 10 agents, `perf`).
                 if mask.shape() != gdas.shape() {
                     return Err(Error::shape("M_c * D: D", mask.shape(), gdas.shape()));
                 }
+                let times = |&m: &f32, &d: &f32| m * d;
                 let filtered = match (mask.as_slice(), gdas.as_slice()) {
                     (Some(m), Some(d)) => {
-                        let v: Vec<f32> =
-                            crate::kernels::wide(|| m.iter().zip(d).map(|(a, b)| a * b).collect());
+                        let v: Vec<f32> = crate::kernels::wide(|| {
+                            m.iter().zip(d).map(|(m, d)| times(m, d)).collect()
+                        });
                         Array4::from_shape_vec(mask.raw_dim(), v)
                             .map_err(|e| Error::invalid("M_c * D", e.to_string()))?
                     }
-                    _ => Zip::from(&mask).and(&gdas).map_collect(|&m, &d| m * d),
+                    _ => Zip::from(&mask).and(&gdas).map_collect(times),
                 };
                 let z_c = crate::stage!("prediction.encode_c", encode_c.forward(filtered.view()))?;
                 crate::layers::concat4("z", 1, &[z_p.view(), z_c.view()])?

@@ -38,15 +38,12 @@ impl BasicBlock {
             return Err(Error::shape("BasicBlock shortcut", y.shape(), s.shape()));
         }
         // The residual sum and its ReLU: one 16-lane loop on the contiguous maps.
+        let add_relu = |a: &mut f32, &b: &f32| *a = (*a + b).max(0.0);
         match (y.as_slice_mut(), s.as_slice()) {
-            (Some(a), Some(b)) => crate::kernels::wide(|| {
-                a.iter_mut()
-                    .zip(b)
-                    .for_each(|(a, &b)| *a = (*a + b).max(0.0))
-            }),
-            _ => Zip::from(&mut y)
-                .and(&s)
-                .for_each(|a, &b| *a = (*a + b).max(0.0)),
+            (Some(a), Some(b)) => {
+                crate::kernels::wide(|| a.iter_mut().zip(b).for_each(|(a, b)| add_relu(a, b)))
+            }
+            _ => Zip::from(&mut y).and(&s).for_each(add_relu),
         }
         Ok(y)
     }
