@@ -303,12 +303,15 @@ def main() -> None:
                          scene_median_ms=median([x[0]["scene_median_ms"] for x in runs]))
                 t_ms, o_ms = median([x[2] for x in runs]), median([x[4] for x in runs])
                 r_rss, t_rss, o_rss = (max(x[i] for x in runs) for i in (1, 3, 5))
-                speedup = median([min(x[2], x[4]) / x[0]["median_ms"] for x in runs])
+                ratios = [min(x[2], x[4]) / x[0]["median_ms"] for x in runs]
+                speedup = median(ratios)
                 gflops = flops / (r["median_ms"] * 1e-3) / 1e9
                 row = dict(preset=preset, agents=n, pairs=info["pairs"], threads=th, rust_ms=r["median_ms"],
                            rust_scene_ms=r["scene_median_ms"], torch_ms=t_ms, ort_ms=o_ms,
                            speedup=speedup, rounds=len(runs), gflop=flops / 1e9, gflops=gflops,
-                           peak_gflops=peak[th], rss_mib=(r_rss, t_rss, o_rss), diff_rust=d_rust, diff_ort=d_ort)
+                           peak_gflops=peak[th], rss_mib=(r_rss, t_rss, o_rss), diff_rust=d_rust, diff_ort=d_ort,
+                           round_speedups=ratios,
+                           round_ms=[(x[0]["median_ms"], x[2], x[4]) for x in runs])
                 rows.append(row)
                 print(
                     f"| {preset} | {n} | {info['pairs']} | {th} | {r['median_ms']:.1f} | {r['scene_median_ms']:.1f} | "
@@ -318,6 +321,12 @@ def main() -> None:
                     flush=True,
                 )
     print()
+    # Each round's figures, so that a median over few rounds can be read with its spread.
+    for row in rows:
+        each = ", ".join(f"{s:.2f}x ({r:.1f} / {t:.1f} / {o:.1f})"
+                         for s, (r, t, o) in zip(row["round_speedups"], row["round_ms"]))
+        print(f"# rounds of {row['preset']} {row['agents']} agents {row['threads']} thread(s), "
+              f"speed-up (rust / torch / ort ms): {each}")
     for th in args.threads:
         r, _ = run_rss([rust, "kernels", str(ROOT / "tests/fixtures/network_compact.weights.safetensors"), "10",
                         str(th), "7"])
