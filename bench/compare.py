@@ -1,6 +1,7 @@
 """Side-by-side latency of the Rust engine, PyTorch eager and ONNX Runtime on one scene.
 
     python3 bench/compare.py --threads 1 2 --agents 10 50 --preset compact paper
+    python3 bench/compare.py --threads 1 --agents 10 --interleave 60
 
 For each preset (weights: tests/fixtures/network_<preset>.weights.safetensors, the parity
 fixtures) and each scene size, the Rust timing program (examples/bench_predict.rs) draws a
@@ -26,6 +27,14 @@ each target's latency, and the speed-up is the median of the per-round ratios. G
 analytic FLOP count (2 x multiply-adds of every conv / transposed conv / linear layer) over
 its median; the GEMM peak is the best of the engine's sgemm and torch.mm at n = 2048 on the
 same thread count, measured in the same run. The outputs are checked against torch's.
+
+With `--interleave N` the rounds give way to one process per target held open for the row:
+each starts and warms up in turn (`--serve`: "ready", then one timed pass per line on stdin),
+then the driver asks rust, torch and ort for one pass each, in turn, N times, and the
+speed-up is the median of the N per-turn ratios (quartiles printed after the table). On a
+machine whose speed changes from one second to the next this pairs each engine pass with
+torch and ORT passes a second or two apart, where rounds pair processes tens of seconds
+apart; the `scene` column is not measured in this mode.
 """
 
 from __future__ import annotations
@@ -46,6 +55,28 @@ OUT = ROOT / "bench" / "out"
 # ---------------------------------------------------------------- workers (own processes)
 
 
+def passes(args, run) -> tuple[list[float], object]:
+    """`args.warmup` untimed calls of `run`, then the timed ones: `args.iters` of them, or with
+    `--serve` one per line read from stdin (its milliseconds printed at once, "ready" first),
+    until stdin closes. Returns the times and the last output."""
+    for _ in range(args.warmup):
+        out = run()
+    times = []
+    if args.serve:
+        print("ready", flush=True)
+        for _ in sys.stdin:
+            t0 = time.perf_counter()
+            out = run()
+            times.append((time.perf_counter() - t0) * 1e3)
+            print(f"{times[-1]:.4f}", flush=True)
+    else:
+        for _ in range(args.iters):
+            t0 = time.perf_counter()
+            out = run()
+            times.append((time.perf_counter() - t0) * 1e3)
+    return times, out
+
+
 def worker_torch(args) -> None:
     import torch
 
@@ -58,16 +89,11 @@ def worker_torch(args) -> None:
     inputs = load_file(args.inputs)
     inputs.pop("positions")
     with torch.inference_mode():
-        for _ in range(args.warmup):
-            out = model(**inputs)
-        times = []
-        for _ in range(args.iters):
-            t0 = time.perf_counter()
-            out = model(**inputs)
-            times.append((time.perf_counter() - t0) * 1e3)
+        times, out = passes(args, lambda: model(**inputs))
     if args.logits:
         out["logits"].numpy().astype("float32").tofile(args.logits)
-    print(json.dumps({"times_ms": times}))
+    if not args.serve:
+        print(json.dumps({"times_ms": times}))
 
 
 def worker_export(args) -> None:
@@ -133,16 +159,11 @@ def worker_ort(args) -> None:
     sess = ort.InferenceSession(args.onnx, opts, providers=["CPUExecutionProvider"])
     inputs = load_file(args.inputs)
     feed = {i.name: inputs[i.name] for i in sess.get_inputs()}
-    for _ in range(args.warmup):
-        out = sess.run(None, feed)
-    times = []
-    for _ in range(args.iters):
-        t0 = time.perf_counter()
-        out = sess.run(None, feed)
-        times.append((time.perf_counter() - t0) * 1e3)
+    times, out = passes(args, lambda: sess.run(None, feed))
     if args.logits:
         np.asarray(out[0], dtype=np.float32).tofile(args.logits)
-    print(json.dumps({"times_ms": times}))
+    if not args.serve:
+        print(json.dumps({"times_ms": times}))
 
 
 def worker_torch_sgemm(args) -> None:
@@ -181,6 +202,38 @@ def run_rss(cmd: list[str], env=None) -> tuple[dict | list, float]:
         raise SystemExit(f"{' '.join(cmd)} failed:\n{(OUT / 'stderr.tmp').read_text()}")
     lines = [json.loads(line) for line in outfile.read_text().splitlines() if line.startswith("{")]
     return (lines[0] if len(lines) == 1 else lines), usage.ru_maxrss / 1024
+
+
+def interleaved(cmds: list[list[str]], n: int) -> tuple[list[list[float]], list[float]]:
+    """Starts each `--serve` worker of `cmds` in turn (each warms up before the next starts),
+    then asks each for one timed pass in turn, `n` times over, so that the three see the same
+    stretch of the machine's speed pass by pass. Returns each worker's times (ms) and peak
+    RSS (MiB)."""
+    procs = []
+    try:
+        for cmd in cmds:
+            p = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1)
+            if p.stdout.readline().strip() != "ready":
+                raise SystemExit(f"{' '.join(cmd)} did not start")
+            procs.append(p)
+        times = [[] for _ in procs]
+        for _ in range(n):
+            for p, t in zip(procs, times):
+                p.stdin.write("\n")
+                p.stdin.flush()
+                t.append(float(p.stdout.readline()))
+        rss = []
+        for p, cmd in zip(procs, cmds):
+            p.stdin.close()
+            _, status, usage = os.wait4(p.pid, 0)
+            if os.waitstatus_to_exitcode(status) != 0:
+                raise SystemExit(f"{' '.join(cmd)} failed")
+            rss.append(usage.ru_maxrss / 1024)
+        return times, rss
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
 
 
 def cfg_of(preset: str) -> dict:
@@ -230,6 +283,10 @@ def main() -> None:
                     help="untimed passes before the timed ones, the same for all three (default 3)")
     ap.add_argument("--rounds", type=int, default=3,
                     help="rust/torch/ort turns per row (median quoted; ratios taken round by round)")
+    ap.add_argument("--interleave", type=int, default=0, metavar="N",
+                    help="instead of rounds: the three targets each in one process held open, "
+                         "N timed passes each taken in turn (rust, torch, ort, rust, ...); "
+                         "the speed-up is the median of the N per-turn ratios")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--no-build", action="store_true", help="use the already built timing program")
     ap.add_argument("--json", help="also write the rows to this file")
@@ -239,6 +296,7 @@ def main() -> None:
     ap.add_argument("--onnx", help=argparse.SUPPRESS)
     ap.add_argument("--logits", help=argparse.SUPPRESS)
     ap.add_argument("--n", type=int, default=2048, help=argparse.SUPPRESS)
+    ap.add_argument("--serve", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     args.warmup = max(1, args.warmup)  # every process warms up at least once
     if args.worker:
@@ -259,8 +317,12 @@ def main() -> None:
     me = [sys.executable, str(Path(__file__).resolve())]
 
     print(f"# {time.strftime('%Y-%m-%d %H:%M')}, {os.cpu_count()} logical CPUs, {cpu_name()}")
-    print(f"# {max(1, args.rounds)} round(s) of rust, torch, ort per row; {args.warmup} untimed and "
-          f"{args.iters} timed runs each")
+    if args.interleave:
+        print(f"# rust, torch, ort each in one process per row, {args.warmup} untimed runs, then "
+              f"{args.interleave} timed runs each, taken in turn")
+    else:
+        print(f"# {max(1, args.rounds)} round(s) of rust, torch, ort per row; {args.warmup} untimed and "
+              f"{args.iters} timed runs each")
     wu = str(args.warmup)
     peak = {}
     for th in args.threads:
@@ -289,7 +351,19 @@ def main() -> None:
                 it = str(args.iters)
                 lr, lt, lo = (str(OUT / f"logits_{w}.bin") for w in ("rust", "torch", "ort"))
                 runs = []
-                for _ in range(max(1, args.rounds)):
+                if args.interleave:
+                    cmds = [
+                        [rust, "serve", weights, inputs, str(th), wu, lr],
+                        me + ["--worker", "torch", "--serve", "--weights", weights, "--inputs", inputs,
+                              "--threads", str(th), "--logits", lt, "--warmup", wu],
+                        me + ["--worker", "ort", "--serve", "--onnx", onnx, "--inputs", inputs,
+                              "--threads", str(th), "--logits", lo, "--warmup", wu],
+                    ]
+                    times, rss = interleaved(cmds, args.interleave)
+                    for rt, tt, ot in zip(*times):
+                        runs.append(({"median_ms": rt, "scene_median_ms": float("nan")}, rss[0], tt, rss[1],
+                                     ot, rss[2]))
+                for _ in range(0 if args.interleave else max(1, args.rounds)):
                     r, r_rss = run_rss([rust, "time", weights, inputs, str(th), it, lr, wu])
                     t, t_rss = run_rss(me + ["--worker", "torch", "--weights", weights, "--inputs", inputs,
                                              "--threads", str(th), "--iters", it, "--logits", lt, "--warmup", wu])
@@ -323,10 +397,15 @@ def main() -> None:
     print()
     # Each round's figures, so that a median over few rounds can be read with its spread.
     for row in rows:
+        what = f"{row['preset']} {row['agents']} agents {row['threads']} thread(s)"
+        if args.interleave:
+            q = np.percentile(row["round_speedups"], [0, 25, 50, 75, 100])
+            print(f"# turns of {what}: speed-up min {q[0]:.2f}x, quartiles {q[1]:.2f}x / {q[2]:.2f}x / "
+                  f"{q[3]:.2f}x, max {q[4]:.2f}x")
+            continue
         each = ", ".join(f"{s:.2f}x ({r:.1f} / {t:.1f} / {o:.1f})"
                          for s, (r, t, o) in zip(row["round_speedups"], row["round_ms"]))
-        print(f"# rounds of {row['preset']} {row['agents']} agents {row['threads']} thread(s), "
-              f"speed-up (rust / torch / ort ms): {each}")
+        print(f"# rounds of {what}, speed-up (rust / torch / ort ms): {each}")
     for th in args.threads:
         r, _ = run_rss([rust, "kernels", str(ROOT / "tests/fixtures/network_compact.weights.safetensors"), "10",
                         str(th), "7"])

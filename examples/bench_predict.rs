@@ -6,6 +6,10 @@
 //! bench_predict time <weights> <inputs> <threads> <iters> [logits.bin|-] [warmup]
 //!     median of `VisionNet::forward` (after `warmup` untimed passes, default 1) and of
 //!     `VisionNet::predict_scene`, and every timed forward, as one JSON line
+//! bench_predict serve <weights> <inputs> <threads> <warmup> [logits.bin|-]
+//!     `warmup` untimed forwards, then "ready"; then one timed forward per line read from
+//!     stdin, its milliseconds printed at once; at the end of stdin the last logits are
+//!     written (the harness's `--interleave`)
 //! bench_predict sgemm <threads> <n> <iters>
 //!     square sgemm GFLOP/s with the engine's GEMM (`threads` independent GEMMs in parallel)
 //! bench_predict kernels <weights> <targets> <threads> <iters>
@@ -234,6 +238,42 @@ fn time(
     Ok(())
 }
 
+/// The harness's interleaved timing: see the module docs.
+fn serve(
+    weights: &str,
+    inputs: &str,
+    threads: usize,
+    warmup: usize,
+    logits_out: Option<&str>,
+) -> Result<()> {
+    use std::io::{BufRead, Write};
+    let model = VisionNet::from_file(weights.as_ref())?;
+    let bytes = std::fs::read(inputs)?;
+    let (inputs, _) = load_inputs(&bytes)?;
+    let pool = build_pool(Some(threads))?;
+    let last = pool.install(|| -> Result<_> {
+        let mut last = model.forward(&inputs)?;
+        for _ in 1..warmup {
+            last = model.forward(&inputs)?;
+        }
+        let mut out = std::io::stdout().lock();
+        writeln!(out, "ready")?;
+        out.flush()?;
+        for line in std::io::stdin().lock().lines() {
+            line?;
+            let t0 = Instant::now();
+            last = model.forward(&inputs)?;
+            writeln!(out, "{:.4}", t0.elapsed().as_secs_f64() * 1e3)?;
+            out.flush()?;
+        }
+        Ok(last)
+    })?;
+    if let Some(path) = logits_out {
+        std::fs::write(path, f32_bytes(last.logits.as_slice().unwrap()))?;
+    }
+    Ok(())
+}
+
 /// Per-stage milliseconds per forward, slowest first (nested stages overlap their parents).
 fn stages(weights: &str, inputs: &str, threads: usize, iters: usize) -> Result<()> {
     if !cfg!(feature = "profile") {
@@ -384,6 +424,15 @@ fn main() -> Result<()> {
                 .transpose()?
                 .unwrap_or(1)
                 .max(1),
+        ),
+        "serve" => serve(
+            a(1)?,
+            a(2)?,
+            a(3)?.parse()?,
+            a(4)?.parse()?,
+            args.get(5)
+                .map(String::as_str)
+                .filter(|p| !p.is_empty() && *p != "-"),
         ),
         "stages" => stages(a(1)?, a(2)?, a(3)?.parse()?, a(4)?.parse()?),
         "sgemm" => sgemm_peak(a(1)?.parse()?, a(2)?.parse()?, a(3)?.parse()?),
