@@ -204,6 +204,12 @@ def run_rss(cmd: list[str], env=None) -> tuple[dict | list, float]:
     return (lines[0] if len(lines) == 1 else lines), usage.ru_maxrss / 1024
 
 
+# Seconds between two passes of `--interleave`: at two threads, one after another without a
+# pause, the engine's passes took as long as at one thread (64.7 against 65.4 ms, compact, 10
+# agents) while the torch and ORT processes' idle threads were still spinning.
+PAUSE_S = 0.25
+
+
 def interleaved(cmds: list[list[str]], n: int) -> tuple[list[list[float]], list[float]]:
     """Starts each `--serve` worker of `cmds` in turn (each warms up before the next starts),
     then asks each for one timed pass in turn, `n` times over, so that the three see the same
@@ -222,6 +228,9 @@ def interleaved(cmds: list[list[str]], n: int) -> tuple[list[list[float]], list[
                 p.stdin.write("\n")
                 p.stdin.flush()
                 t.append(float(p.stdout.readline()))
+                # Idle pools of the worker just run (OpenMP's and ORT's threads spin for a
+                # while after a pass) would take cores from the next one.
+                time.sleep(PAUSE_S)
         rss = []
         for p, cmd in zip(procs, cmds):
             p.stdin.close()
