@@ -34,7 +34,7 @@ then the driver asks rust, torch and ort for one pass each, in turn, N times, an
 speed-up is the median of the N per-turn ratios (quartiles printed after the table). On a
 machine whose speed changes from one second to the next this pairs each engine pass with
 torch and ORT passes a second or two apart, where rounds pair processes tens of seconds
-apart; the `scene` column is not measured in this mode.
+apart; the `scene` column is not measured in this mode (`-`).
 """
 
 from __future__ import annotations
@@ -390,14 +390,15 @@ def main() -> None:
                 speedup = median(ratios)
                 gflops = flops / (r["median_ms"] * 1e-3) / 1e9
                 row = dict(preset=preset, agents=n, pairs=info["pairs"], threads=th, rust_ms=r["median_ms"],
-                           rust_scene_ms=r["scene_median_ms"], torch_ms=t_ms, ort_ms=o_ms,
+                           rust_scene_ms=None if args.interleave else r["scene_median_ms"], torch_ms=t_ms, ort_ms=o_ms,
                            speedup=speedup, rounds=len(runs), gflop=flops / 1e9, gflops=gflops,
                            peak_gflops=peak[th], rss_mib=(r_rss, t_rss, o_rss), diff_rust=d_rust, diff_ort=d_ort,
                            round_speedups=ratios,
                            round_ms=[(x[0]["median_ms"], x[2], x[4]) for x in runs])
                 rows.append(row)
+                scene = "-" if args.interleave else f"{r['scene_median_ms']:.1f}"
                 print(
-                    f"| {preset} | {n} | {info['pairs']} | {th} | {r['median_ms']:.1f} | {r['scene_median_ms']:.1f} | "
+                    f"| {preset} | {n} | {info['pairs']} | {th} | {r['median_ms']:.1f} | {scene} | "
                     f"{t_ms:.1f} | {o_ms:.1f} | {row['speedup']:.2f}x | {gflops:.1f} | "
                     f"{100 * gflops / peak[th]:.0f}% | {r_rss:.0f} / {t_rss:.0f} / {o_rss:.0f} | "
                     f"rust {d_rust:.1e}, ort {d_ort:.1e} |",
