@@ -409,6 +409,12 @@ fn main() -> Result<()> {
             .map(String::as_str)
             .with_context(|| format!("missing argument {i}; see the module docs"))
     };
+    // An optional output path: absent, empty or `-` for none.
+    let path_at = |i: usize| {
+        args.get(i)
+            .map(String::as_str)
+            .filter(|p| !p.is_empty() && *p != "-")
+    };
     match a(0)? {
         "prepare" => prepare(a(1)?, a(2)?.parse()?, a(3)?.parse()?, a(4)?),
         "time" => time(
@@ -416,24 +422,14 @@ fn main() -> Result<()> {
             a(2)?,
             a(3)?.parse()?,
             a(4)?.parse()?,
-            args.get(5)
-                .map(String::as_str)
-                .filter(|p| !p.is_empty() && *p != "-"),
+            path_at(5),
             args.get(6)
                 .map(|w| w.parse())
                 .transpose()?
                 .unwrap_or(1)
                 .max(1),
         ),
-        "serve" => serve(
-            a(1)?,
-            a(2)?,
-            a(3)?.parse()?,
-            a(4)?.parse()?,
-            args.get(5)
-                .map(String::as_str)
-                .filter(|p| !p.is_empty() && *p != "-"),
-        ),
+        "serve" => serve(a(1)?, a(2)?, a(3)?.parse()?, a(4)?.parse()?, path_at(5)),
         "stages" => stages(a(1)?, a(2)?, a(3)?.parse()?, a(4)?.parse()?),
         "sgemm" => sgemm_peak(a(1)?.parse()?, a(2)?.parse()?, a(3)?.parse()?),
         "kernels" => kernels(a(1)?, a(2)?.parse()?, a(3)?.parse()?, a(4)?.parse()?),
