@@ -370,35 +370,36 @@ def main() -> None:
                     ]
                     times, rss = interleaved(cmds, args.interleave)
                     for rt, tt, ot in zip(*times):
-                        runs.append(({"median_ms": rt, "scene_median_ms": float("nan")}, rss[0], tt, rss[1],
-                                     ot, rss[2]))
-                for _ in range(0 if args.interleave else max(1, args.rounds)):
-                    r, r_rss = run_rss([rust, "time", weights, inputs, str(th), it, lr, wu])
-                    t, t_rss = run_rss(me + ["--worker", "torch", "--weights", weights, "--inputs", inputs,
-                                             "--threads", str(th), "--iters", it, "--logits", lt, "--warmup", wu])
-                    o, o_rss = run_rss(me + ["--worker", "ort", "--onnx", onnx, "--inputs", inputs,
-                                             "--threads", str(th), "--iters", it, "--logits", lo, "--warmup", wu])
-                    runs.append((r, r_rss, median(t["times_ms"]), t_rss, median(o["times_ms"]), o_rss))
+                        runs.append(({"median_ms": rt}, rss[0], tt, rss[1], ot, rss[2]))
+                else:
+                    for _ in range(max(1, args.rounds)):
+                        r, r_rss = run_rss([rust, "time", weights, inputs, str(th), it, lr, wu])
+                        t, t_rss = run_rss(me + ["--worker", "torch", "--weights", weights, "--inputs", inputs,
+                                                 "--threads", str(th), "--iters", it, "--logits", lt, "--warmup", wu])
+                        o, o_rss = run_rss(me + ["--worker", "ort", "--onnx", onnx, "--inputs", inputs,
+                                                 "--threads", str(th), "--iters", it, "--logits", lo, "--warmup", wu])
+                        runs.append((r, r_rss, median(t["times_ms"]), t_rss, median(o["times_ms"]), o_rss))
                 ref = np.fromfile(lt, dtype=np.float32)
                 d_rust = float(np.abs(np.fromfile(lr, dtype=np.float32) - ref).max())
                 d_ort = float(np.abs(np.fromfile(lo, dtype=np.float32) - ref).max())
-                r = dict(median_ms=median([x[0]["median_ms"] for x in runs]),
-                         scene_median_ms=median([x[0]["scene_median_ms"] for x in runs]))
+                rust_ms = median([x[0]["median_ms"] for x in runs])
+                # `predict_scene` is timed by `bench_predict time` only (not in `--interleave`).
+                scene_ms = None if args.interleave else median([x[0]["scene_median_ms"] for x in runs])
                 t_ms, o_ms = median([x[2] for x in runs]), median([x[4] for x in runs])
                 r_rss, t_rss, o_rss = (max(x[i] for x in runs) for i in (1, 3, 5))
                 ratios = [min(x[2], x[4]) / x[0]["median_ms"] for x in runs]
                 speedup = median(ratios)
-                gflops = flops / (r["median_ms"] * 1e-3) / 1e9
-                row = dict(preset=preset, agents=n, pairs=info["pairs"], threads=th, rust_ms=r["median_ms"],
-                           rust_scene_ms=None if args.interleave else r["scene_median_ms"], torch_ms=t_ms, ort_ms=o_ms,
+                gflops = flops / (rust_ms * 1e-3) / 1e9
+                row = dict(preset=preset, agents=n, pairs=info["pairs"], threads=th, rust_ms=rust_ms,
+                           rust_scene_ms=scene_ms, torch_ms=t_ms, ort_ms=o_ms,
                            speedup=speedup, rounds=len(runs), gflop=flops / 1e9, gflops=gflops,
                            peak_gflops=peak[th], rss_mib=(r_rss, t_rss, o_rss), diff_rust=d_rust, diff_ort=d_ort,
                            round_speedups=ratios,
                            round_ms=[(x[0]["median_ms"], x[2], x[4]) for x in runs])
                 rows.append(row)
-                scene = "-" if args.interleave else f"{r['scene_median_ms']:.1f}"
+                scene = "-" if scene_ms is None else f"{scene_ms:.1f}"
                 print(
-                    f"| {preset} | {n} | {info['pairs']} | {th} | {r['median_ms']:.1f} | {scene} | "
+                    f"| {preset} | {n} | {info['pairs']} | {th} | {rust_ms:.1f} | {scene} | "
                     f"{t_ms:.1f} | {o_ms:.1f} | {row['speedup']:.2f}x | {gflops:.1f} | "
                     f"{100 * gflops / peak[th]:.0f}% | {r_rss:.0f} / {t_rss:.0f} / {o_rss:.0f} | "
                     f"rust {d_rust:.1e}, ort {d_ort:.1e} |",
