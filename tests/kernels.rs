@@ -155,6 +155,54 @@ fn conv2d_matches_pytorch() -> Result<()> {
     Ok(())
 }
 
+/// The BasicBlock's conv1 and its 1x1 stride-2 shortcut computed in one pass
+/// (`Conv2d::forward_with_shortcut`; on these inputs the stride-2 Winograd form, the shortcut
+/// from its input transform) match PyTorch's two convs, and conv1 there has the bits of
+/// conv1 alone.
+#[test]
+fn conv_with_shortcut_matches_pytorch() -> Result<()> {
+    let fx = Fixture::load()?;
+    for case in fx.cases("shortcut") {
+        let conv1 = Conv2d::new("conv1", fx.t4(&case, "weight")?, fx.bias(&case)?, 2, 1, 1)?;
+        let shortcut = Conv2d::new(
+            "shortcut",
+            fx.t4(&case, "shortcut_weight")?,
+            fx.get(&case, "shortcut_bias")
+                .map(|b| b.into_dimensionality::<Ix1>())
+                .transpose()?,
+            2,
+            0,
+            1,
+        )?;
+        let x = fx.t4(&case, "input")?;
+        let (y, s) = conv1.forward_with_shortcut(x.view(), true, &shortcut)?;
+        let (want_y, want_s) = (fx.t4(&case, "output")?, fx.t4(&case, "shortcut_output")?);
+        let conv_case = format!("{case} conv1");
+        assert_close(
+            &conv_case,
+            y.shape(),
+            want_y.shape(),
+            max_abs_diff(&y, &want_y),
+            TOL,
+        );
+        let sc_case = format!("{case} shortcut");
+        assert_close(
+            &sc_case,
+            s.shape(),
+            want_s.shape(),
+            max_abs_diff(&s, &want_s),
+            TOL,
+        );
+        let bits = |a: &Array4<f32>| a.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        assert_eq!(
+            bits(&y),
+            bits(&conv1.forward_with(x.view(), true)?),
+            "{case}"
+        );
+    }
+    Ok(())
+}
+
 /// `Conv2d::forward_to` writes the bits `forward` returns into the caller's buffer, on every
 /// path the conv fixtures take (Winograd forms writing there directly, the direct and GEMM
 /// paths through their own array), and rejects a buffer of the wrong size, naming the layer.
@@ -914,10 +962,12 @@ fn deconv_one_image_into_a_buffer_equals_the_batched_forward() -> Result<()> {
     Ok(())
 }
 
-/// The BasicBlock's conv1 and 1x1 shortcut computed in one pass over the packed input
-/// (`Conv2d::forward_with_shortcut`) give the bits of the two layers run one after the
-/// other, on outputs 8, 16, 19 and 32 wide (the stacked, masked-tail and two-register tiles),
-/// with and without the shortcut's bias, and on inputs too narrow for the direct path.
+/// The BasicBlock's conv1 and 1x1 shortcut computed in one pass over the packed input of the
+/// direct kernels (`Conv2d::forward_with_shortcut`) give the bits of the two layers run one
+/// after the other, on outputs 8, 16, 19 and 32 wide (the stacked, masked-tail and
+/// two-register tiles), with and without the shortcut's bias, and on inputs too narrow for
+/// the direct path. (The stride-2 Winograd form's pass, whose shortcut sums in another
+/// order, is checked against PyTorch: `conv_with_shortcut_matches_pytorch`.)
 #[test]
 fn conv_with_shortcut_equals_the_two_convs() -> Result<()> {
     for (i, &(n, cin, cout, h, w, bias)) in [

@@ -170,6 +170,33 @@ def main() -> None:
         # The stacked registers' chunks of 32 channels with a partial last one (40 = 32 + 8),
         # 32 wide, two channel blocks, two images.
         conv_case("conv.winograd_f4_w32_chunks", 2, 40, 14, 12, 32, 3, 1, 1, 1, True)
+        # F(2x2, 3x3) at stride 2 (sides multiples of 4, input width >= 64, >= 16 channels):
+        # 64 wide (one register a tile row), two channel chunks (20 = 16 + 4), three channel
+        # blocks (26 = 9 + 9 + 8), three bands of input rows (36 = 16 + 16 + 4), two images;
+        # 128 wide (two registers a tile row), one chunk, one block.
+        conv_case("conv.winograd_s2_w64", 2, 20, 26, 36, 64, 3, 2, 1, 1, True)
+        conv_case("conv.winograd_s2_w128", 1, 16, 12, 20, 128, 3, 2, 1, 1, False)
+        # Two tile rows a register (32 wide, from 64 channels): five tile rows (the last
+        # register's second row outside the image), five chunks (72 = 4 x 16 + 8), two
+        # channel blocks, three images.
+        conv_case("conv.winograd_s2_w32", 3, 72, 14, 20, 32, 3, 2, 1, 1, True)
+        # The BasicBlock's conv1 (3x3, stride 2, ReLU) and its 1x1 stride-2 shortcut on one
+        # input, the shortcut computed from the stride-2 Winograd form's input transform: 64
+        # wide with two channel chunks and two blocks of the shortcut (20 = 10 + 10), and 32
+        # wide (two tile rows a register), the shortcut without a bias.
+        for key, (n, cin, cout, h, w, sc_bias) in {
+            "shortcut.s2_w64": (2, 24, 20, 20, 64, True),
+            "shortcut.s2_w32": (1, 64, 12, 24, 32, False),
+        }.items():
+            conv1 = torch.nn.Conv2d(cin, cout, 3, 2, 1, bias=True)
+            sc = torch.nn.Conv2d(cin, cout, 1, 2, 0, bias=sc_bias)
+            x = torch.randn(n, cin, h, w)
+            arrays = dict(input=x, weight=conv1.weight, bias=conv1.bias,
+                          output=torch.relu(conv1(x)), shortcut_weight=sc.weight,
+                          shortcut_output=sc(x))
+            if sc_bias:
+                arrays["shortcut_bias"] = sc.bias
+            put(key, {}, **arrays)
 
     OUT.parent.mkdir(parents=True, exist_ok=True)
     save_file(tensors, str(OUT), metadata=meta)

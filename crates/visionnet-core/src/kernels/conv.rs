@@ -53,6 +53,12 @@ pub struct Conv2d {
     /// With `winograd`, the weights for F(4x4, 3x3) ([`super::winograd_f4::pack`]), used
     /// on the images that form takes.
     winograd_f4: Option<Vec<f32>>,
+    /// For the direct 3x3 case at stride 2 with at least [`WINOGRAD_MIN_CIN`] input
+    /// channels: the weights for [`super::winograd_s2`].
+    winograd_s2: Option<Vec<f32>>,
+    /// For the direct 1x1 case at stride 2 (the BasicBlock's shortcut): its weights for the
+    /// shortcut of [`super::winograd::Shortcut`].
+    winograd_s2_shortcut: Option<Vec<f32>>,
 }
 
 /// Narrowest image the direct 3x3 kernel takes (below, half its lanes would idle and the
@@ -64,6 +70,10 @@ const DIRECT_MIN_WIDTH: usize = 16;
 /// pair) it is already faster than the direct kernel: stage profiler, `compact`, 50 agents,
 /// one thread, `C_p` 13.5-14.4 ms against 16.8.
 const WINOGRAD_MIN_CIN: usize = 8;
+
+/// Fewest input channels for [`super::winograd_s2`]: the stems (8 or 12 channels) stay on
+/// the direct kernel, which skips the zero rows of the OGMs and was as fast on the others.
+const WINOGRAD_S2_MIN_CIN: usize = 16;
 
 impl Conv2d {
     /// Builds the layer; `name` (e.g. the PyTorch `state_dict` prefix) appears in every error.
@@ -119,12 +129,19 @@ impl Conv2d {
         let winograd_f4 = winograd
             .is_some()
             .then(|| super::winograd_f4::pack(&weight, cout, cin));
+        let winograd_s2 =
+            (direct.is_some() && stride == 2 && kh == 3 && cin >= WINOGRAD_S2_MIN_CIN)
+                .then(|| super::winograd_s2::pack(&weight, cout, cin));
+        let winograd_s2_shortcut = (direct.is_some() && stride == 2 && kh == 1)
+            .then(|| super::winograd_s2::pack_shortcut(&weight, cout, cin));
         Ok(Conv2d {
             name: name.to_string(),
             weight,
             direct,
             winograd,
             winograd_f4,
+            winograd_s2,
+            winograd_s2_shortcut,
             bias: bias.map(|b| b.to_vec()),
             cin,
             cout,
@@ -142,6 +159,8 @@ impl Conv2d {
     pub fn without_winograd(mut self) -> Self {
         self.winograd = None;
         self.winograd_f4 = None;
+        self.winograd_s2 = None;
+        self.winograd_s2_shortcut = None;
         self
     }
 
@@ -333,10 +352,31 @@ impl Conv2d {
         relu: bool,
         outputs: super::winograd::Outputs,
     ) -> Option<Vec<f32>> {
+        self.winograd_with(x, n, h, w, relu, outputs, None)
+    }
+
+    /// [`Self::winograd`], with the BasicBlock's shortcut computed beside it where given
+    /// (stride 2 only).
+    #[cfg(target_arch = "x86_64")]
+    #[allow(clippy::too_many_arguments)]
+    fn winograd_with(
+        &self,
+        x: &[f32],
+        n: usize,
+        h: usize,
+        w: usize,
+        relu: bool,
+        outputs: super::winograd::Outputs,
+        shortcut: Option<super::winograd::Shortcut>,
+    ) -> Option<Vec<f32>> {
         use super::winograd::Form;
-        let (form, packed) = match &self.winograd_f4 {
-            Some(f4) if super::winograd_f4::takes(h, w, self.cin) => (Form::Conv3x3F4, f4),
-            _ => (Form::Conv3x3, self.winograd.as_ref()?),
+        let (form, packed) = if self.stride == 2 {
+            (Form::Conv3x3S2, self.winograd_s2.as_ref()?)
+        } else {
+            match &self.winograd_f4 {
+                Some(f4) if super::winograd_f4::takes(h, w, self.cin) => (Form::Conv3x3F4, f4),
+                _ => (Form::Conv3x3, self.winograd.as_ref()?),
+            }
         };
         // SAFETY: AVX-512F was checked when `packed` was built, for this layer's `cin` and
         // `cout`, in the packing of `form`; `x` is `n` contiguous `[cin, h, w]` images.
@@ -353,6 +393,7 @@ impl Conv2d {
                 w,
                 relu,
                 outputs,
+                shortcut,
             )
         }
     }
@@ -503,6 +544,10 @@ impl Conv2d {
         shortcut: &Conv2d,
     ) -> Result<(Array4<f32>, Array4<f32>)> {
         #[cfg(target_arch = "x86_64")]
+        if let Some(out) = self.winograd_with_shortcut(input, relu, shortcut)? {
+            return Ok(out);
+        }
+        #[cfg(target_arch = "x86_64")]
         if let (Some(packed), Some(sc_packed)) = (&self.direct, &shortcut.direct) {
             let (n, _, h, w) = input.dim();
             // Both direct (so groups 1, the 1x1 at stride 2 and padding 0), the same stride
@@ -520,6 +565,55 @@ impl Conv2d {
             }
         }
         Ok((self.forward_with(input, relu)?, shortcut.forward(input)?))
+    }
+
+    /// [`Self::forward_with_shortcut`] on [`super::winograd_s2`] with the shortcut beside it,
+    /// where both layers have that path and it takes the input; `None` otherwise.
+    #[cfg(target_arch = "x86_64")]
+    fn winograd_with_shortcut(
+        &self,
+        input: ArrayView4<f32>,
+        relu: bool,
+        shortcut: &Conv2d,
+    ) -> Result<Option<(Array4<f32>, Array4<f32>)>> {
+        let (n, _, h, w) = input.dim();
+        let (Some(_), Some(sc_packed)) = (&self.winograd_s2, &shortcut.winograd_s2_shortcut) else {
+            return Ok(None);
+        };
+        if shortcut.cin != self.cin || !super::winograd_s2::takes(h, w, self.cin) {
+            return Ok(None);
+        }
+        let run = || -> Result<Option<(Array4<f32>, Array4<f32>)>> {
+            let input = layer_input(&self.name, self.cin, &input)?;
+            let x = input
+                .as_slice()
+                .ok_or_else(|| Error::invalid(&self.name, "input is not contiguous"))?;
+            let (ho, wo) = self.output_size(h, w)?;
+            let sc_len = n * shortcut.cout * ho * wo;
+            let mut sc_out: Vec<f32> = Vec::with_capacity(sc_len);
+            let sc_zeros = vec![0.0f32; shortcut.cout];
+            let sc = super::winograd::Shortcut {
+                packed: sc_packed,
+                bias: shortcut.bias.as_deref().unwrap_or(&sc_zeros),
+                cout: shortcut.cout,
+                dst: super::SharedMut(sc_out.as_mut_ptr()),
+            };
+            let outputs = super::winograd::Outputs::Each;
+            let Some(out) = self.winograd_with(x, n, h, w, relu, outputs, Some(sc)) else {
+                return Ok(None);
+            };
+            // SAFETY: the Winograd pass wrote every one of the shortcut's outputs.
+            unsafe { sc_out.set_len(sc_len) };
+            let shape = (n, self.cout, ho, wo);
+            let sc_shape = (n, shortcut.cout, ho, wo);
+            Ok(Some((
+                Array4::from_shape_vec(shape, out)
+                    .map_err(|e| Error::invalid(&self.name, e.to_string()))?,
+                Array4::from_shape_vec(sc_shape, sc_out)
+                    .map_err(|e| Error::invalid(&shortcut.name, e.to_string()))?,
+            )))
+        };
+        crate::stage!(format!("conv {} + {}", self.name, shortcut.name), run())
     }
 
     #[cfg(target_arch = "x86_64")]

@@ -242,6 +242,7 @@ impl ConvTranspose2d {
                     w,
                     relu,
                     super::winograd::Outputs::Each,
+                    None,
                 )
             };
             if let Some(out) = out {

@@ -16,6 +16,7 @@ pub mod linear;
 pub mod pool;
 pub(crate) mod winograd;
 pub(crate) mod winograd_f4;
+pub(crate) mod winograd_s2;
 
 pub use activation::{relu, sigmoid, sigmoid_into, softplus};
 pub use batchnorm::fold_batchnorm;

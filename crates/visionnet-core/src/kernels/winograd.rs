@@ -661,6 +661,9 @@ pub(crate) enum Form {
     /// F(2x2, 2x2) for the four sub-pixel convolutions of ConvTranspose(4, 2, 1): output
     /// `[Cout, 2h, 2w]`.
     Subpixel,
+    /// F(2x2, 3x3) at stride 2 for Conv(3, 2, 1) ([`super::winograd_s2`]), on the images it
+    /// [`takes`](super::winograd_s2::takes): output `[Cout, h / 2, w / 2]`.
+    Conv3x3S2,
 }
 
 impl Form {
@@ -669,6 +672,7 @@ impl Form {
             Form::Conv3x3 => &CONV_COMPONENTS,
             Form::Conv3x3F4 => &super::winograd_f4::VMAP,
             Form::Subpixel => &SUBPIXEL_VMAP,
+            Form::Conv3x3S2 => &super::winograd_s2::VMAP,
         }
     }
 
@@ -677,6 +681,7 @@ impl Form {
             Form::Conv3x3 => COMPONENTS,
             Form::Conv3x3F4 => super::winograd_f4::COMPONENTS,
             Form::Subpixel => SUBPIXEL_INPUTS,
+            Form::Conv3x3S2 => super::winograd_s2::COMPONENTS,
         }
     }
 
@@ -686,21 +691,23 @@ impl Form {
             Form::Conv3x3 => CHANNEL_CHUNK,
             Form::Conv3x3F4 => super::winograd_f4::channel_chunk(w),
             Form::Subpixel => SUBPIXEL_CHANNEL_CHUNK,
+            Form::Conv3x3S2 => super::winograd_s2::CHANNEL_CHUNK,
         }
     }
 
-    /// Output values per input value of a plane.
-    fn upsampling(self) -> usize {
+    /// Output values of a plane of an `h x w` input.
+    fn out_plane(self, h: usize, w: usize) -> usize {
         match self {
-            Form::Conv3x3 | Form::Conv3x3F4 => 1,
-            Form::Subpixel => 4,
+            Form::Conv3x3 | Form::Conv3x3F4 => h * w,
+            Form::Subpixel => 4 * h * w,
+            Form::Conv3x3S2 => (h / 2) * (w / 2),
         }
     }
 
     /// Input rows (and columns) per tile.
     fn tile(self) -> usize {
         match self {
-            Form::Conv3x3F4 => 4,
+            Form::Conv3x3F4 | Form::Conv3x3S2 => 4,
             Form::Conv3x3 | Form::Subpixel => 2,
         }
     }
@@ -723,6 +730,22 @@ pub(crate) enum Outputs<'a> {
     /// then empty); [`Outputs::MaxInto`] of one group, continued from the caller's values.
     /// `None` unless `len` is one output's size, or where `MaxInto` would be `None`.
     MaxOnto { dst: *mut f32, len: usize },
+}
+
+/// The BasicBlock's 1x1, stride-2 shortcut, computed by [`forward`] of
+/// [`Form::Conv3x3S2`] beside the block's first conv from the same input transform: its
+/// inputs `x[2 oy][2 ox]` are components `(0, 0)`, `(0, 1)`, `(1, 0)`, `(1, 1)` of the 2x2
+/// tile's `V`, so it costs four multiply-adds per tile and channel pair and no pass of its
+/// own over the input.
+#[derive(Clone, Copy)]
+pub(crate) struct Shortcut<'a> {
+    /// Weights from [`super::winograd_s2::pack_shortcut`].
+    pub packed: &'a [f32],
+    /// `cout` biases.
+    pub bias: &'a [f32],
+    pub cout: usize,
+    /// The shortcut's `n * cout * (h / 2) * (w / 2)` outputs, every one written.
+    pub dst: super::SharedMut,
 }
 
 /// Input rows per task (8 tile rows).
@@ -762,6 +785,7 @@ pub(crate) unsafe fn forward(
     w: usize,
     relu: bool,
     outputs: Outputs,
+    shortcut: Option<Shortcut>,
 ) -> Option<Vec<f32>> {
     let narrow = form == Form::Conv3x3 && is_narrow(w);
     let f4 = form == Form::Conv3x3F4;
@@ -771,6 +795,13 @@ pub(crate) unsafe fn forward(
     if f4 && !super::winograd_f4::takes(h, w, cin) {
         return None;
     }
+    let s2 = form == Form::Conv3x3S2;
+    if s2 && !super::winograd_s2::takes(h, w, cin) {
+        return None;
+    }
+    if shortcut.is_some() && !(s2 && matches!(outputs, Outputs::Each)) {
+        return None;
+    }
     // Tile rows per register: `32 / w` on the narrow F(2x2, 3x3) images; F(4x4, 3x3) on 32 or
     // 16 columns, 2 or 4 (a band's 16 input rows are 4 tile rows, so only the last band's
     // last register may lack rows, which then lie outside the image); else 1.
@@ -778,6 +809,8 @@ pub(crate) unsafe fn forward(
         narrow_tile_rows(w)
     } else if f4 {
         super::winograd_f4::stacked(w)
+    } else if s2 {
+        super::winograd_s2::stacked(w)
     } else {
         1
     };
@@ -808,12 +841,16 @@ pub(crate) unsafe fn forward(
     };
     use super::direct::dispatch_block;
     use super::winograd_f4::output_transform as output_transform_f4;
+    use super::winograd_s2::output_transform as output_transform_s2;
+    use super::winograd_s2::shortcut_output as shortcut_output_s2;
+    use super::winograd_s2::SHORTCUT_VMAP;
     use super::SharedMut;
     use rayon::prelude::*;
     thread_local! {
         /// `V` of one channel chunk and `M` of every channel block.
-        static TRANSFORMED: std::cell::RefCell<(Vec<f32>, Vec<f32>)> =
-            const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
+        /// `V` of one channel chunk, `M` of every channel block, and the shortcut's `M`.
+        static TRANSFORMED: std::cell::RefCell<(Vec<f32>, Vec<f32>, Vec<f32>)> =
+            const { std::cell::RefCell::new((Vec::new(), Vec::new(), Vec::new())) };
     }
     let blocks: Vec<_> = channel_blocks(cout).collect();
     let vmap = form.components();
@@ -821,7 +858,7 @@ pub(crate) unsafe fn forward(
     let tile = form.tile();
     let tiles_w = w / tile;
     let image_len = cin * h * w;
-    let plane = form.upsampling() * h * w;
+    let plane = form.out_plane(h, w);
     let zeros = vec![0.0f32; cout];
     let bias = bias.unwrap_or(&zeros);
     let bands = h.div_ceil(BAND_ROWS);
@@ -873,12 +910,15 @@ pub(crate) unsafe fn forward(
     (0..sources.len() * bands).into_par_iter().for_each(|t| {
         let (target, band) = (t / bands, t % bands);
         let registers = registers_of(band);
-        TRANSFORMED.with_borrow_mut(|(v, m)| {
+        TRANSFORMED.with_borrow_mut(|(v, m, m_sc)| {
             // Two registers at a time (their `V` and `M` side by side), so that each weight
             // loaded serves 32 tiles ([`accumulate`]); a last odd one alone.
             let (v_len, m_len) = (form.inputs() * chunk * 16, products * cout * 16);
             v.resize(2 * v_len, 0.0);
             m.resize(2 * m_len, 0.0);
+            let sc_products = SHORTCUT_VMAP.len();
+            let sc_m_len = shortcut.map_or(0, |sc| sc_products * sc.cout * 16);
+            m_sc.resize(2 * sc_m_len, 0.0);
             // The task's registers, image by image (so a running max takes the images in
             // order at every output).
             let items: Vec<(usize, (usize, usize, usize))> = sources[target]
@@ -910,6 +950,9 @@ pub(crate) unsafe fn forward(
                                 Form::Subpixel => {
                                     subpixel_input_transform(xs, h, w, ty, tx0, chans, vs)
                                 }
+                                Form::Conv3x3S2 => super::winograd_s2::input_transform(
+                                    xs, h, w, ty, tx0, chans, vs,
+                                ),
                             }
                         }
                         for &(start, cb) in &blocks {
@@ -939,8 +982,48 @@ pub(crate) unsafe fn forward(
                                 );
                             }
                         }
+                        if let Some(sc) = shortcut {
+                            let vm = SHORTCUT_VMAP.as_slice();
+                            for (start, cb) in channel_blocks(sc.cout) {
+                                let u = sc.packed.as_ptr().add(start * cin * sc_products);
+                                let mb = m_sc.as_mut_ptr().add(start * sc_products * 16);
+                                let (vp, first) = (v.as_ptr(), ci0 == 0);
+                                if pair.len() == 2 {
+                                    let (v1, m1) = (vp.add(v_len), mb.add(sc_m_len));
+                                    dispatch_block!(
+                                        cb,
+                                        accumulate::<_, 2>(
+                                            [vp, v1],
+                                            u,
+                                            cin,
+                                            ci0,
+                                            k,
+                                            [mb, m1],
+                                            first,
+                                            vm
+                                        )
+                                    );
+                                } else {
+                                    dispatch_block!(
+                                        cb,
+                                        accumulate::<_, 1>([vp], u, cin, ci0, k, [mb], first, vm)
+                                    );
+                                }
+                            }
+                        }
                     }
                     for (r, &(img, (ty, tx0, tiles))) in pair.iter().enumerate() {
+                        if let Some(sc) = shortcut {
+                            for (start, cb) in channel_blocks(sc.cout) {
+                                let mb = m_sc.as_ptr().add(r * sc_m_len + start * sc_products * 16);
+                                let b = sc.bias.as_ptr().add(start);
+                                let o = sc.dst.get().add((img * sc.cout + start) * plane);
+                                dispatch_block!(
+                                    cb,
+                                    shortcut_output_s2::<_>(mb, b, o, h, w, ty, tx0, tiles)
+                                );
+                            }
+                        }
                         let output = output_of(target, img);
                         for &(start, cb) in &blocks {
                             let mb = m.as_ptr().add(r * m_len + start * products * 16);
@@ -972,6 +1055,10 @@ pub(crate) unsafe fn forward(
                                     subpixel_output_transform::<_>(
                                         mb, b, o, h, w, ty, tx0, tiles, relu
                                     )
+                                ),
+                                Form::Conv3x3S2 => dispatch_block!(
+                                    cb,
+                                    output_transform_s2::<_>(mb, b, o, h, w, ty, tx0, tiles, relu)
                                 ),
                             }
                         }

@@ -217,7 +217,7 @@ unsafe fn times_at([m0, m1, m2, m3, m4, m5]: [__m512; 6]) -> [__m512; 4] {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 #[inline]
-unsafe fn tile_columns(row: *const f32, c: isize, w: usize) -> [__m512; 6] {
+pub(crate) unsafe fn tile_columns(row: *const f32, c: isize, w: usize) -> [__m512; 6] {
     use super::winograd::load_cols;
     let load = |at: isize| load_cols(row, c + at, w);
     columns_of([load(0), load(16), load(32), load(48)], load(-16), load(64))
@@ -254,7 +254,7 @@ unsafe fn columns_of(q: [__m512; 4], before: __m512, after: __m512) -> [__m512; 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 #[inline]
-unsafe fn stacked_columns<const R: usize>(
+pub(crate) unsafe fn stacked_columns<const R: usize>(
     row: impl Fn(isize) -> Option<*const f32>,
     iy: isize,
 ) -> Option<[__m512; 6]> {
