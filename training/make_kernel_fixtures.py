@@ -197,6 +197,13 @@ def main() -> None:
             if sc_bias:
                 arrays["shortcut_bias"] = sc.bias
             put(key, {}, **arrays)
+        # The Winograd sub-pixel path on inputs 16 or 8 wide (the decoders' first ConvT, 16
+        # outputs): 16 wide, two tile rows a register, five tile rows (the last register's
+        # second row outside the image), two channel chunks (40 = 32 + 8), two channel
+        # blocks, two images; 8 wide, four tile rows a register, six tile rows (the last
+        # register half outside), one block of 20, three images.
+        deconv_case("deconv.winograd_w16", 2, 40, 16, 10, 16, 4, 2, 1, True)
+        deconv_case("deconv.winograd_w8", 3, 24, 20, 12, 8, 4, 2, 1, False)
 
     OUT.parent.mkdir(parents=True, exist_ok=True)
     save_file(tensors, str(OUT), metadata=meta)

@@ -45,8 +45,11 @@ pub struct ConvTranspose2d {
 const WINOGRAD_MIN_CIN: usize = 16;
 
 /// Fewest output channels for the Winograd sub-pixel path (with fewer, its input transform
-/// is a large share of the work).
-const WINOGRAD_MIN_COUT: usize = 32;
+/// is a large share of the work). 16 takes the decoders' first ConvT (`4C` or `8C` → 16 on
+/// inputs `H/8` wide, the path's narrow form): stage profiler, 10 images, one thread, `paper`
+/// (16 wide) `Decode_p`'s 8.4-9.5 → 6.1-6.2 ms and `Decode_k`'s 4.3-4.8 → 3.2-3.3 against the
+/// direct kernel; `compact` (8 wide) the same time (1.37-1.42 against 1.38-1.42 ms).
+const WINOGRAD_MIN_COUT: usize = 16;
 
 /// Input taps of ConvTranspose(4, 2, 1) for output parity `a`: `(input offset, kernel index)`.
 /// `out[2m + a] += w[k] * x[m + offset]`, from `2 * iy - 1 + k = 2m + a`.

@@ -10,8 +10,12 @@
 //!   summed over input channels (16 small GEMMs, `[Cout x Cin] · [Cin x tiles]`), and come
 //!   back as `Y = Aᵀ M A`: 16 multiply-adds per tile and channel pair instead of 36.
 //! - F(2x2, 2x2) for each of the four sub-pixel convolutions of ConvTranspose(4, 2, 1) (the
-//!   decoders' ConvT 32 -> 64): 36 multiply-adds per 2x2 input tile and channel pair instead
-//!   of 64, the four parities sharing one input transform (see the section below).
+//!   decoders' ConvT 32 -> 64, and their first ConvT on inputs 16 or 8 wide): 36
+//!   multiply-adds per 2x2 input tile and channel pair instead of 64, the four parities
+//!   sharing one input transform (see the section below).
+//! - F(2x2, 3x3) at stride 2 ([`super::winograd_s2`]) for the encoders' BasicBlock conv1,
+//!   its 1x1 shortcut from the same transform ([`Shortcut`]); this module's driver and
+//!   multiply run it.
 //! - F(4x4, 3x3) ([`super::winograd_f4`]) in place of F(2x2, 3x3) on images whose sides are
 //!   multiples of 4 and at least 64 wide; this module's driver and multiply run it.
 //!
@@ -310,7 +314,9 @@ unsafe fn output_tile<const CB: usize>(
 // span `32 / W` tile rows (2 rows of 8 tiles at W = 16, 4 of 4 at W = 8), lane
 // `l = lr * W / 2 + lc` holding tile `(ty0 + lr, lc)`. The `32 / W` input rows a patch row
 // reads for those tile rows fill two registers, and each patch column is one lane
-// permutation of them; the transforms and the multiply are the wide form's.
+// permutation of them; the transforms and the multiply are the wide form's. The sub-pixel
+// form reads the same 4x4 patches, and takes the same layout on narrow inputs
+// ([`narrow_subpixel_input_transform`]; its output rows stored by tile row).
 // ---------------------------------------------------------------------------------------
 
 /// Narrow image widths the Winograd path takes.
@@ -539,15 +545,6 @@ pub(crate) unsafe fn subpixel_input_transform(
     let zero = _mm512_setzero_ps();
     let k = channels.len();
     let c = 2 * tx0 as isize;
-    let combos = |d: [__m512; 4]| {
-        [
-            _mm512_sub_ps(d[0], d[1]),
-            d[1],
-            _mm512_sub_ps(d[2], d[1]),
-            d[2],
-            _mm512_sub_ps(d[3], d[2]),
-        ]
-    };
     for (kc, ci) in channels.enumerate() {
         let mut t = [[zero; 5]; 4];
         for (r, tr) in t.iter_mut().enumerate() {
@@ -555,14 +552,71 @@ pub(crate) unsafe fn subpixel_input_transform(
             if iy < 0 || iy >= h as isize {
                 continue;
             }
-            *tr = combos(tile_columns(x.add((ci * h + iy as usize) * w), c, w));
+            *tr = subpixel_combos(tile_columns(x.add((ci * h + iy as usize) * w), c, w));
         }
-        for j in 0..5 {
-            let col = combos([t[0][j], t[1][j], t[2][j], t[3][j]]);
-            for (i, &val) in col.iter().enumerate() {
-                _mm512_storeu_ps(v.add(((i * 5 + j) * k + kc) * 16), val);
-            }
+        store_subpixel_columns(&t, v, k, kc);
+    }
+}
+
+/// The five combinations `r0 - r1, r1, r2 - r1, r2, r3 - r2` of the sub-pixel form's 4-vector.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn subpixel_combos(d: [__m512; 4]) -> [__m512; 5] {
+    [
+        _mm512_sub_ps(d[0], d[1]),
+        d[1],
+        _mm512_sub_ps(d[2], d[1]),
+        d[2],
+        _mm512_sub_ps(d[3], d[2]),
+    ]
+}
+
+/// The column combinations of the rows' combinations `t`, stored as channel `kc` of `v`
+/// (`[component][k][16]`, component `5 i + j`).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+#[allow(clippy::needless_range_loop)]
+unsafe fn store_subpixel_columns(t: &[[__m512; 5]; 4], v: *mut f32, k: usize, kc: usize) {
+    for j in 0..5 {
+        let col = subpixel_combos([t[0][j], t[1][j], t[2][j], t[3][j]]);
+        for (i, &val) in col.iter().enumerate() {
+            _mm512_storeu_ps(v.add(((i * 5 + j) * k + kc) * 16), val);
         }
+    }
+}
+
+/// [`subpixel_input_transform`] on inputs `W` = 16 or 8 wide, the 16 tiles spanning the tile
+/// rows `ty0 ..` as in [`narrow_input_transform`] (the same 4x4 patches).
+///
+/// # Safety
+/// AVX-512F must be available; `x` must hold `cin * h * W` floats and `v` `25 * k * 16`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+pub(crate) unsafe fn narrow_subpixel_input_transform<const W: usize>(
+    x: *const f32,
+    h: usize,
+    ty0: usize,
+    channels: std::ops::Range<usize>,
+    v: *mut f32,
+) {
+    let zero = _mm512_setzero_ps();
+    let k = channels.len();
+    let columns = const { narrow_columns(W) };
+    let index: [__m512i; 4] =
+        std::array::from_fn(|c| _mm512_loadu_si512(columns[c].0.as_ptr().cast()));
+    for (kc, ci) in channels.enumerate() {
+        let plane = x.add(ci * h * W);
+        let mut t = [[zero; 5]; 4];
+        for (r, tr) in t.iter_mut().enumerate() {
+            let [lo, hi] = narrow_rows::<W>(plane, h, 2 * ty0 as isize - 1 + r as isize);
+            let d = std::array::from_fn(|c| {
+                _mm512_maskz_permutex2var_ps(columns[c].1, lo, index[c], hi)
+            });
+            *tr = subpixel_combos(d);
+        }
+        store_subpixel_columns(&t, v, k, kc);
     }
 }
 
@@ -577,7 +631,7 @@ pub(crate) unsafe fn subpixel_input_transform(
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
-pub(crate) unsafe fn subpixel_output_transform<const CB: usize>(
+pub(crate) unsafe fn subpixel_output_transform<const CB: usize, const NARROW: bool>(
     m: *const f32,
     bias: *const f32,
     out: *mut f32,
@@ -637,6 +691,22 @@ pub(crate) unsafe fn subpixel_output_transform<const CB: usize>(
                     pd(a_hi, pairs_lo, b_hi),
                     pd(a_hi, pairs_hi, b_hi),
                 ];
+                if NARROW {
+                    // Tile row `ty + lr`'s `2 w` outputs are vectors `lr 2w / 16 ..` of the
+                    // four (`w` 16 or 8: whole vectors).
+                    let per_row = 2 * w / 16;
+                    for lr in 0..narrow_tile_rows(w) {
+                        let row = 4 * (ty + lr) + 2 * p + a;
+                        if row >= 2 * h {
+                            break;
+                        }
+                        let dst = out.add(c * 4 * h * w + row * wo);
+                        for q in 0..per_row {
+                            _mm512_storeu_ps(dst.add(16 * q), rows[lr * per_row + q]);
+                        }
+                    }
+                    continue;
+                }
                 let dst = out.add(c * 4 * h * w + (4 * ty + 2 * p + a) * wo + 4 * tx0);
                 for (q, &val) in rows.iter().enumerate() {
                     _mm512_mask_storeu_ps(dst.wrapping_add(16 * q), masks[q], val);
@@ -787,7 +857,7 @@ pub(crate) unsafe fn forward(
     outputs: Outputs,
     shortcut: Option<Shortcut>,
 ) -> Option<Vec<f32>> {
-    let narrow = form == Form::Conv3x3 && is_narrow(w);
+    let narrow = matches!(form, Form::Conv3x3 | Form::Subpixel) && is_narrow(w);
     let f4 = form == Form::Conv3x3F4;
     if !h.is_multiple_of(2) || !w.is_multiple_of(2) || (w < MIN_WIDTH && !narrow && !f4) {
         return None;
@@ -947,6 +1017,12 @@ pub(crate) unsafe fn forward(
                                 Form::Conv3x3F4 => super::winograd_f4::input_transform(
                                     xs, h, w, ty, tx0, chans, vs,
                                 ),
+                                Form::Subpixel if narrow => match w {
+                                    8 => narrow_subpixel_input_transform::<8>(xs, h, ty, chans, vs),
+                                    _ => {
+                                        narrow_subpixel_input_transform::<16>(xs, h, ty, chans, vs)
+                                    }
+                                },
                                 Form::Subpixel => {
                                     subpixel_input_transform(xs, h, w, ty, tx0, chans, vs)
                                 }
@@ -1050,9 +1126,15 @@ pub(crate) unsafe fn forward(
                                         mb, b, o, h, w, ty, tx0, tiles, relu, max
                                     )
                                 ),
+                                Form::Subpixel if narrow => dispatch_block!(
+                                    cb,
+                                    subpixel_output_transform::<_, true>(
+                                        mb, b, o, h, w, ty, tx0, tiles, relu
+                                    )
+                                ),
                                 Form::Subpixel => dispatch_block!(
                                     cb,
-                                    subpixel_output_transform::<_>(
+                                    subpixel_output_transform::<_, false>(
                                         mb, b, o, h, w, ty, tx0, tiles, relu
                                     )
                                 ),
