@@ -49,21 +49,31 @@ pub(crate) fn pack_winograd(weight: &[f32], cout: usize, cin: usize) -> Vec<f32>
         [0.5, -0.5, 0.5],
         [0.0, 0.0, 1.0],
     ];
-    let mut packed = vec![0.0f32; cout * cin * COMPONENTS];
+    pack_3x3(weight, cout, cin, &G)
+}
+
+/// Packs `U = G g Gᵀ` (each entry summed in f64, rounded once) of a 3x3 weight
+/// `[Cout, Cin, 3, 3]` as `[block][component][Cin][len]`, component `i n + j` for the `n`
+/// rows of `g`; block `(start, len)` of [`channel_blocks`] begins at `start * Cin * n²`. The
+/// packing of F(2x2, 3x3), F(4x4, 3x3) and the stride-2 form, which differ in `G` alone.
+pub(crate) fn pack_3x3(weight: &[f32], cout: usize, cin: usize, g: &[[f64; 3]]) -> Vec<f32> {
+    let n = g.len();
+    let components = n * n;
+    let mut packed = vec![0.0f32; cout * cin * components];
     for (start, len) in channel_blocks(cout) {
-        let base = start * cin * COMPONENTS;
+        let base = start * cin * components;
         for c in 0..len {
             for ci in 0..cin {
                 let k = &weight[((start + c) * cin + ci) * 9..][..9];
-                for i in 0..4 {
-                    for j in 0..4 {
+                for i in 0..n {
+                    for j in 0..n {
                         let mut u = 0.0f64;
                         for a in 0..3 {
                             for b in 0..3 {
-                                u += G[i][a] * f64::from(k[a * 3 + b]) * G[j][b];
+                                u += g[i][a] * f64::from(k[a * 3 + b]) * g[j][b];
                             }
                         }
-                        packed[base + ((i * 4 + j) * cin + ci) * len + c] = u as f32;
+                        packed[base + ((i * n + j) * cin + ci) * len + c] = u as f32;
                     }
                 }
             }
@@ -390,21 +400,41 @@ pub(crate) unsafe fn narrow_input_transform<const W: usize>(
 ) {
     let zero = _mm512_setzero_ps();
     let k = channels.len();
-    let columns = const { narrow_columns(W) };
-    let index: [__m512i; 4] =
-        std::array::from_fn(|c| _mm512_loadu_si512(columns[c].0.as_ptr().cast()));
+    let index = narrow_index::<W>();
     for (kc, ci) in channels.enumerate() {
         let plane = x.add(ci * h * W);
         let mut t = [[zero; 4]; 4];
         for (r, tr) in t.iter_mut().enumerate() {
-            let [lo, hi] = narrow_rows::<W>(plane, h, 2 * ty0 as isize - 1 + r as isize);
-            let d = std::array::from_fn(|c| {
-                _mm512_maskz_permutex2var_ps(columns[c].1, lo, index[c], hi)
-            });
-            *tr = times_b(d);
+            *tr = times_b(narrow_patch_row::<W>(plane, h, ty0, r, &index));
         }
         store_bt_times(&t, v, k, kc);
     }
+}
+
+/// [`narrow_columns`]' lane permutations in registers.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn narrow_index<const W: usize>() -> [__m512i; 4] {
+    let columns = const { narrow_columns(W) };
+    std::array::from_fn(|c| _mm512_loadu_si512(columns[c].0.as_ptr().cast()))
+}
+
+/// The four columns of patch row `r` of the 16 tiles of tile rows `ty0 ..` of one `[h, W]`
+/// plane (`index` from [`narrow_index`]), zero outside the image.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn narrow_patch_row<const W: usize>(
+    plane: *const f32,
+    h: usize,
+    ty0: usize,
+    r: usize,
+    index: &[__m512i; 4],
+) -> [__m512; 4] {
+    let columns = const { narrow_columns(W) };
+    let [lo, hi] = narrow_rows::<W>(plane, h, 2 * ty0 as isize - 1 + r as isize);
+    std::array::from_fn(|c| _mm512_maskz_permutex2var_ps(columns[c].1, lo, index[c], hi))
 }
 
 /// `Y = Aᵀ M A + bias` (and a ReLU when `relu`) for the channel block of width `CB` of the
@@ -603,18 +633,12 @@ pub(crate) unsafe fn narrow_subpixel_input_transform<const W: usize>(
 ) {
     let zero = _mm512_setzero_ps();
     let k = channels.len();
-    let columns = const { narrow_columns(W) };
-    let index: [__m512i; 4] =
-        std::array::from_fn(|c| _mm512_loadu_si512(columns[c].0.as_ptr().cast()));
+    let index = narrow_index::<W>();
     for (kc, ci) in channels.enumerate() {
         let plane = x.add(ci * h * W);
         let mut t = [[zero; 5]; 4];
         for (r, tr) in t.iter_mut().enumerate() {
-            let [lo, hi] = narrow_rows::<W>(plane, h, 2 * ty0 as isize - 1 + r as isize);
-            let d = std::array::from_fn(|c| {
-                _mm512_maskz_permutex2var_ps(columns[c].1, lo, index[c], hi)
-            });
-            *tr = subpixel_combos(d);
+            *tr = subpixel_combos(narrow_patch_row::<W>(plane, h, ty0, r, &index));
         }
         store_subpixel_columns(&t, v, k, kc);
     }

@@ -21,7 +21,6 @@
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
 
-use super::direct::channel_blocks;
 #[cfg(target_arch = "x86_64")]
 use super::direct::{interleave, lane_mask, split_parity};
 
@@ -125,27 +124,7 @@ const AT: [[f32; 6]; 4] = [
 /// Packs `U = G g Gᵀ` of a weight `[Cout, Cin, 3, 3]` as `[block][component][Cin][len]`;
 /// block `(start, len)` of [`channel_blocks`] begins at `start * Cin * 36`.
 pub(crate) fn pack(weight: &[f32], cout: usize, cin: usize) -> Vec<f32> {
-    let mut packed = vec![0.0f32; cout * cin * COMPONENTS];
-    for (start, len) in channel_blocks(cout) {
-        let base = start * cin * COMPONENTS;
-        for c in 0..len {
-            for ci in 0..cin {
-                let k = &weight[((start + c) * cin + ci) * 9..][..9];
-                for i in 0..6 {
-                    for j in 0..6 {
-                        let mut u = 0.0f64;
-                        for a in 0..3 {
-                            for b in 0..3 {
-                                u += G[i][a] * f64::from(k[a * 3 + b]) * G[j][b];
-                            }
-                        }
-                        packed[base + ((i * 6 + j) * cin + ci) * len + c] = u as f32;
-                    }
-                }
-            }
-        }
-    }
-    packed
+    super::winograd::pack_3x3(weight, cout, cin, &G)
 }
 
 /// `Bᵀ d` of one 6-vector, written out (18 operations; the rows of [`BT`]).
