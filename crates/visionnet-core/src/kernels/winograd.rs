@@ -224,6 +224,48 @@ pub(crate) unsafe fn accumulate<const CB: usize, const R: usize>(
     }
 }
 
+/// [`accumulate`] for every channel block `(start, len)` of a layer ([`channel_blocks`]):
+/// `u` the layer's packing for `vmap` (`vmap.len()` components), `chans` = `(cin, ci0, k)`
+/// the chunk of input channels, `v` the chunk's transforms of `registers` (1 or 2) registers
+/// `v_len` apart, `m` the blocks' `M` of each register, `m_len` apart.
+///
+/// # Safety
+/// As for [`accumulate`], for every block.
+#[cfg(target_arch = "x86_64")]
+#[allow(clippy::too_many_arguments)]
+#[inline]
+unsafe fn accumulate_blocks(
+    blocks: impl Iterator<Item = (usize, usize)>,
+    u: *const f32,
+    vmap: &[usize],
+    (cin, ci0, k): (usize, usize, usize),
+    v: *const f32,
+    v_len: usize,
+    m: *mut f32,
+    m_len: usize,
+    registers: usize,
+) {
+    use super::direct::dispatch_block;
+    let products = vmap.len();
+    let first = ci0 == 0;
+    for (start, cb) in blocks {
+        let u = u.add(start * cin * products);
+        let mb = m.add(start * products * 16);
+        if registers == 2 {
+            let (v1, m1) = (v.add(v_len), mb.add(m_len));
+            dispatch_block!(
+                cb,
+                accumulate::<_, 2>([v, v1], u, cin, ci0, k, [mb, m1], first, vmap)
+            );
+        } else {
+            dispatch_block!(
+                cb,
+                accumulate::<_, 1>([v], u, cin, ci0, k, [mb], first, vmap)
+            );
+        }
+    }
+}
+
 /// The identity component map of F(2x2, 3x3) for [`accumulate`].
 pub(crate) const CONV_COMPONENTS: [usize; COMPONENTS] =
     [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15];
@@ -941,7 +983,6 @@ pub(crate) unsafe fn forward(
     use super::SharedMut;
     use rayon::prelude::*;
     thread_local! {
-        /// `V` of one channel chunk and `M` of every channel block.
         /// `V` of one channel chunk, `M` of every channel block, and the shortcut's `M`.
         static TRANSFORMED: std::cell::RefCell<(Vec<f32>, Vec<f32>, Vec<f32>)> =
             const { std::cell::RefCell::new((Vec::new(), Vec::new(), Vec::new())) };
@@ -1055,61 +1096,25 @@ pub(crate) unsafe fn forward(
                                 ),
                             }
                         }
-                        for &(start, cb) in &blocks {
-                            let u = packed.as_ptr().add(start * cin * products);
-                            let mb = m.as_mut_ptr().add(start * products * 16);
-                            let vp = v.as_ptr();
-                            let first = ci0 == 0;
-                            if pair.len() == 2 {
-                                let (v1, m1) = (vp.add(v_len), mb.add(m_len));
-                                dispatch_block!(
-                                    cb,
-                                    accumulate::<_, 2>(
-                                        [vp, v1],
-                                        u,
-                                        cin,
-                                        ci0,
-                                        k,
-                                        [mb, m1],
-                                        first,
-                                        vmap
-                                    )
-                                );
-                            } else {
-                                dispatch_block!(
-                                    cb,
-                                    accumulate::<_, 1>([vp], u, cin, ci0, k, [mb], first, vmap)
-                                );
-                            }
-                        }
+                        let (vp, regs) = (v.as_ptr(), pair.len());
+                        let chans = (cin, ci0, k);
+                        let (u, mp) = (packed.as_ptr(), m.as_mut_ptr());
+                        accumulate_blocks(
+                            blocks.iter().copied(),
+                            u,
+                            vmap,
+                            chans,
+                            vp,
+                            v_len,
+                            mp,
+                            m_len,
+                            regs,
+                        );
                         if let Some(sc) = shortcut {
+                            let (u, mp) = (sc.packed.as_ptr(), m_sc.as_mut_ptr());
+                            let blocks = channel_blocks(sc.cout);
                             let vm = SHORTCUT_VMAP.as_slice();
-                            for (start, cb) in channel_blocks(sc.cout) {
-                                let u = sc.packed.as_ptr().add(start * cin * sc_products);
-                                let mb = m_sc.as_mut_ptr().add(start * sc_products * 16);
-                                let (vp, first) = (v.as_ptr(), ci0 == 0);
-                                if pair.len() == 2 {
-                                    let (v1, m1) = (vp.add(v_len), mb.add(sc_m_len));
-                                    dispatch_block!(
-                                        cb,
-                                        accumulate::<_, 2>(
-                                            [vp, v1],
-                                            u,
-                                            cin,
-                                            ci0,
-                                            k,
-                                            [mb, m1],
-                                            first,
-                                            vm
-                                        )
-                                    );
-                                } else {
-                                    dispatch_block!(
-                                        cb,
-                                        accumulate::<_, 1>([vp], u, cin, ci0, k, [mb], first, vm)
-                                    );
-                                }
-                            }
+                            accumulate_blocks(blocks, u, vm, chans, vp, v_len, mp, sc_m_len, regs);
                         }
                     }
                     for (r, &(img, (ty, tx0, tiles))) in pair.iter().enumerate() {

@@ -174,15 +174,8 @@ pub(crate) unsafe fn input_transform(
         // Built row by row (a padding row is zero), so the vectors are not zeroed first.
         let t: [[__m512; 5]; 5] = std::array::from_fn(|r| {
             let iy = (4 * ty + r) as isize - 1;
-            if stacked(w) == 1 && (iy < 0 || iy >= h as isize) {
-                return [zero; 5];
-            }
             let cols = match stacked(w) {
-                1 => Some(super::winograd_f4::tile_columns(
-                    x.add((ci * h + iy as usize) * w),
-                    c,
-                    w,
-                )),
+                1 => row(ci, iy).map(|a| super::winograd_f4::tile_columns(a, c, w)),
                 2 => super::winograd_f4::stacked_columns::<2>(|y| row(ci, y), iy),
                 _ => super::winograd_f4::stacked_columns::<4>(|y| row(ci, y), iy),
             };
@@ -224,8 +217,6 @@ pub(crate) unsafe fn output_transform<const CB: usize>(
 ) {
     let zero = _mm512_setzero_ps();
     let (ho, wo) = (h / 2, w / 2);
-    let valid = 2 * tiles as isize;
-    let (m_lo, m_hi) = (lane_mask(0, valid), lane_mask(0, valid - 16));
     for c in 0..CB {
         let at = |i: usize, j: usize| _mm512_loadu_ps(m.add(((i * 5 + j) * CB + c) * 16));
         // s[q][i] = Σ_j M[i][j] A[j][q]; Y[p][q] = Σ_i Aᵀ[p][i] s[q][i].
@@ -246,23 +237,15 @@ pub(crate) unsafe fn output_transform<const CB: usize>(
                     val
                 }
             });
-            store_row(
-                y,
-                out.add(c * ho * wo),
-                ho,
-                wo,
-                2 * ty + p,
-                tx0,
-                (m_lo, m_hi),
-            );
+            store_row(y, out.add(c * ho * wo), ho, wo, 2 * ty + p, tx0, tiles);
         }
     }
 }
 
 /// Stores output row `oy` of the register's tiles from their columns `y = (Y[p][0],
-/// Y[p][1])` (tiles from `tx0`, `masks` the lanes of the two halves inside the image); on
-/// the [`stacked`] registers (`wo` 16 or 8), rows `oy + 2 k` of tile rows `ty + k`, those
-/// inside the `ho` rows.
+/// Y[p][1])` (tiles from `tx0`, `tiles` of the 16 inside the image); on the [`stacked`]
+/// registers (`wo` 16 or 8), rows `oy + 2 k` of tile rows `ty + k`, those inside the `ho`
+/// rows.
 ///
 /// # Safety
 /// AVX-512F must be available; `plane` must hold the channel's `ho * wo` outputs.
@@ -276,11 +259,13 @@ unsafe fn store_row(
     wo: usize,
     oy: usize,
     tx0: usize,
-    (m_lo, m_hi): (u16, u16),
+    tiles: usize,
 ) {
     // Columns 2 tx and 2 tx + 1 interleaved: 2 x 16 outputs in tile order.
     let (lo, hi) = interleave(y[0], y[1]);
     if wo >= 32 {
+        let valid = 2 * tiles as isize;
+        let (m_lo, m_hi) = (lane_mask(0, valid), lane_mask(0, valid - 16));
         let dst = plane.add(oy * wo + 2 * tx0);
         _mm512_mask_storeu_ps(dst, m_lo, lo);
         _mm512_mask_storeu_ps(dst.wrapping_add(16), m_hi, hi);
@@ -325,22 +310,12 @@ pub(crate) unsafe fn shortcut_output<const CB: usize>(
     tiles: usize,
 ) {
     let (ho, wo) = (h / 2, w / 2);
-    let valid = 2 * tiles as isize;
-    let (m_lo, m_hi) = (lane_mask(0, valid), lane_mask(0, valid - 16));
     for c in 0..CB {
         let b = _mm512_set1_ps(*bias.add(c));
         for p in 0..2 {
             let y = [0, 1]
                 .map(|q| _mm512_add_ps(_mm512_loadu_ps(m.add(((2 * p + q) * CB + c) * 16)), b));
-            store_row(
-                y,
-                out.add(c * ho * wo),
-                ho,
-                wo,
-                2 * ty + p,
-                tx0,
-                (m_lo, m_hi),
-            );
+            store_row(y, out.add(c * ho * wo), ho, wo, 2 * ty + p, tx0, tiles);
         }
     }
 }
