@@ -168,21 +168,25 @@ unsafe fn store_bt_times(t: &[[__m512; 4]; 4], v: *mut f32, k: usize, kc: usize)
     }
 }
 
-/// For the channel block of width `CB` and `R` registers of 16 tiles: `M += U ⊙ V` per
-/// component over the `k` input channels `ci0..ci0 + k` of `v[r]` (as written by an input
-/// transform), component `e` of `U` and `M` taking component `vmap[e]` of `V`; `m[r]` is
-/// register `r`'s block `[component][CB][16]`, overwritten instead when `first`. Each weight
-/// is broadcast once for the `R` registers (the driver runs two: half the weight loads per
-/// product); each register's sums are the same, in the same order, whatever `R`.
+/// For `blocks` consecutive channel blocks of width `CB` and `R` registers of 16 tiles:
+/// `M += U ⊙ V` per component over the `k` input channels `ci0..ci0 + k` of `v[r]` (as
+/// written by an input transform), component `e` of `U` and `M` taking component `vmap[e]`
+/// of `V`; `m[r]` is register `r`'s `M` of the first block, `[component][CB][16]`,
+/// overwritten instead when `first`. Each weight is broadcast once for the `R` registers (the
+/// driver runs two: half the weight loads per product), and each component goes through all
+/// the blocks before the next (its `V` read from L1 by all but the first); each register's
+/// and block's sums are the same, in the same order, whatever `R` and `blocks`.
 ///
 /// # Safety
-/// AVX-512F must be available; `u` the block's packed weights (`vmap.len()` components for
-/// `cin` channels), each `v[r]` as many components as `vmap` names for `k` channels, each
-/// `m[r]` must hold `vmap.len() * CB * 16` floats.
+/// AVX-512F must be available; `u` the first block's packed weights (`vmap.len()` components
+/// for `cin` channels; the next block's `CB * cin * vmap.len()` floats on), each `v[r]` as
+/// many components as `vmap` names for `k` channels, each `m[r]` must hold
+/// `blocks * vmap.len() * CB * 16` floats.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
 pub(crate) unsafe fn accumulate<const CB: usize, const R: usize>(
+    blocks: usize,
     v: [*const f32; R],
     u: *const f32,
     cin: usize,
@@ -193,32 +197,35 @@ pub(crate) unsafe fn accumulate<const CB: usize, const R: usize>(
     vmap: &[usize],
 ) {
     let zero = _mm512_setzero_ps();
+    let products = vmap.len();
     for (e, &ve_index) in vmap.iter().enumerate() {
         let ve = v.map(|v| v.add(ve_index * k * 16));
-        let ue = u.add((e * cin + ci0) * CB);
-        let me = m.map(|m| m.add(e * CB * 16));
-        // Accumulators in registers, loaded and stored once per chunk.
-        let mut acc = [[zero; CB]; R];
-        if !first {
-            for (r, acc) in acc.iter_mut().enumerate() {
-                for (c, a) in acc.iter_mut().enumerate() {
-                    *a = _mm512_loadu_ps(me[r].add(c * 16));
+        for b in 0..blocks {
+            let ue = u.add(b * CB * cin * products + (e * cin + ci0) * CB);
+            let me = m.map(|m| m.add(b * CB * products * 16 + e * CB * 16));
+            // Accumulators in registers, loaded and stored once per chunk.
+            let mut acc = [[zero; CB]; R];
+            if !first {
+                for (r, acc) in acc.iter_mut().enumerate() {
+                    for (c, a) in acc.iter_mut().enumerate() {
+                        *a = _mm512_loadu_ps(me[r].add(c * 16));
+                    }
                 }
             }
-        }
-        for kc in 0..k {
-            let x: [__m512; R] = std::array::from_fn(|r| _mm512_loadu_ps(ve[r].add(kc * 16)));
-            let uc = ue.add(kc * CB);
-            for c in 0..CB {
-                let wc = _mm512_set1_ps(*uc.add(c));
-                for r in 0..R {
-                    acc[r][c] = _mm512_fmadd_ps(x[r], wc, acc[r][c]);
+            for kc in 0..k {
+                let x: [__m512; R] = std::array::from_fn(|r| _mm512_loadu_ps(ve[r].add(kc * 16)));
+                let uc = ue.add(kc * CB);
+                for c in 0..CB {
+                    let wc = _mm512_set1_ps(*uc.add(c));
+                    for r in 0..R {
+                        acc[r][c] = _mm512_fmadd_ps(x[r], wc, acc[r][c]);
+                    }
                 }
             }
-        }
-        for (r, acc) in acc.iter().enumerate() {
-            for (c, a) in acc.iter().enumerate() {
-                _mm512_storeu_ps(me[r].add(c * 16), *a);
+            for (r, acc) in acc.iter().enumerate() {
+                for (c, a) in acc.iter().enumerate() {
+                    _mm512_storeu_ps(me[r].add(c * 16), *a);
+                }
             }
         }
     }
@@ -227,7 +234,10 @@ pub(crate) unsafe fn accumulate<const CB: usize, const R: usize>(
 /// [`accumulate`] for every channel block `(start, len)` of a layer ([`channel_blocks`]):
 /// `u` the layer's packing for `vmap` (`vmap.len()` components), `chans` = `(cin, ci0, k)`
 /// the chunk of input channels, `v` the chunk's transforms of `registers` (1 or 2) registers
-/// `v_len` apart, `m` the blocks' `M` of each register, `m_len` apart.
+/// `v_len` apart, `m` the blocks' `M` of each register, `m_len` apart. Consecutive blocks of
+/// one width go through [`accumulate`] together, so that each component of `V` is
+/// fetched once for them all (0.98 of the `paper` and `compact` forward passes at one
+/// thread against one block after another, docs/DESIGN.md).
 ///
 /// # Safety
 /// As for [`accumulate`], for every block.
@@ -248,21 +258,41 @@ unsafe fn accumulate_blocks(
     use super::direct::dispatch_block;
     let products = vmap.len();
     let first = ci0 == 0;
-    for (start, cb) in blocks {
+    // The blocks of a run of one width through [`accumulate`] together (`channel_blocks`
+    // gives at most two runs, the wider blocks first).
+    let run = |(start, cb, count): (usize, usize, usize)| {
         let u = u.add(start * cin * products);
         let mb = m.add(start * products * 16);
         if registers == 2 {
             let (v1, m1) = (v.add(v_len), mb.add(m_len));
             dispatch_block!(
                 cb,
-                accumulate::<_, 2>([v, v1], u, cin, ci0, k, [mb, m1], first, vmap)
+                accumulate::<_, 2>(count, [v, v1], u, cin, ci0, k, [mb, m1], first, vmap)
             );
         } else {
             dispatch_block!(
                 cb,
-                accumulate::<_, 1>([v], u, cin, ci0, k, [mb], first, vmap)
+                accumulate::<_, 1>(count, [v], u, cin, ci0, k, [mb], first, vmap)
             );
         }
+    };
+    let mut current: Option<(usize, usize, usize)> = None;
+    for (start, cb) in blocks {
+        current = match current {
+            Some((first_start, width, count))
+                if width == cb && first_start + width * count == start =>
+            {
+                Some((first_start, width, count + 1))
+            }
+            Some(done) => {
+                run(done);
+                Some((start, cb, 1))
+            }
+            None => Some((start, cb, 1)),
+        };
+    }
+    if let Some(last) = current {
+        run(last);
     }
 }
 
@@ -1190,9 +1220,10 @@ mod tests {
     use super::*;
     use crate::kernels::direct::dispatch_block;
 
-    /// [`accumulate`] on two registers gives each of them the bits it gives the register
-    /// alone: overwriting (`first`) and adding onto earlier sums, a channel range starting
-    /// inside `Cin`, every block width, and a component map that reuses components.
+    /// [`accumulate`] on two registers and three blocks at once gives each register and block
+    /// the bits it gets alone (one register, one block): overwriting (`first`) and adding
+    /// onto earlier sums, a channel range starting inside `Cin`, every block width, and a
+    /// component map that reuses components.
     #[cfg(target_arch = "x86_64")]
     #[test]
     fn accumulate_on_two_registers_equals_each_alone() {
@@ -1200,7 +1231,7 @@ mod tests {
             eprintln!("skipped: no AVX-512 on this CPU");
             return;
         }
-        let (cin, ci0, k) = (21usize, 5usize, 13usize);
+        let (cin, ci0, k, blocks) = (21usize, 5usize, 13usize, 3usize);
         let vmap = SUBPIXEL_VMAP;
         let values = |seed: u32, len: usize| -> Vec<f32> {
             (0..len as u32)
@@ -1208,50 +1239,51 @@ mod tests {
                 .collect()
         };
         for cb in 1..=12 {
-            let u = values(1, vmap.len() * cin * cb);
+            let (u_block, m_block) = (vmap.len() * cin * cb, vmap.len() * cb * 16);
+            let u = values(1, blocks * u_block);
             let v: Vec<Vec<f32>> = (0..2)
                 .map(|r| values(2 + r, SUBPIXEL_INPUTS * k * 16))
                 .collect();
-            let start: Vec<Vec<f32>> = (0..2)
-                .map(|r| values(4 + r, vmap.len() * cb * 16))
-                .collect();
+            let start: Vec<Vec<f32>> = (0..2).map(|r| values(4 + r, blocks * m_block)).collect();
             for first in [true, false] {
                 let mut alone = start.clone();
                 let mut pair = start.clone();
-                {
-                    // SAFETY: the CPU has AVX-512F (checked above); the buffers have the sizes
-                    // `accumulate` needs for `cb`, `cin`, `k` and `vmap`.
-                    unsafe {
-                        for (r, m) in alone.iter_mut().enumerate() {
+                // SAFETY: the CPU has AVX-512F (checked above); the buffers have the sizes
+                // `accumulate` needs for `blocks` blocks of `cb`, `cin`, `k` and `vmap`.
+                unsafe {
+                    for (r, m) in alone.iter_mut().enumerate() {
+                        for b in 0..blocks {
                             dispatch_block!(
                                 cb,
                                 accumulate::<_, 1>(
+                                    1,
                                     [v[r].as_ptr()],
-                                    u.as_ptr(),
+                                    u.as_ptr().add(b * u_block),
                                     cin,
                                     ci0,
                                     k,
-                                    [m.as_mut_ptr()],
+                                    [m.as_mut_ptr().add(b * m_block)],
                                     first,
                                     &vmap
                                 )
                             );
                         }
-                        let (m0, m1) = pair.split_at_mut(1);
-                        dispatch_block!(
-                            cb,
-                            accumulate::<_, 2>(
-                                [v[0].as_ptr(), v[1].as_ptr()],
-                                u.as_ptr(),
-                                cin,
-                                ci0,
-                                k,
-                                [m0[0].as_mut_ptr(), m1[0].as_mut_ptr()],
-                                first,
-                                &vmap
-                            )
-                        );
                     }
+                    let (m0, m1) = pair.split_at_mut(1);
+                    dispatch_block!(
+                        cb,
+                        accumulate::<_, 2>(
+                            blocks,
+                            [v[0].as_ptr(), v[1].as_ptr()],
+                            u.as_ptr(),
+                            cin,
+                            ci0,
+                            k,
+                            [m0[0].as_mut_ptr(), m1[0].as_mut_ptr()],
+                            first,
+                            &vmap
+                        )
+                    );
                 }
                 for r in 0..2 {
                     let same = alone[r]
