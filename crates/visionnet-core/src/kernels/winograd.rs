@@ -27,7 +27,9 @@
 //! Vectorised over 16 tiles of a tile row: the four input columns of 16 consecutive tiles are
 //! deinterleaved from the input rows in registers. Input channels go in chunks, so that their
 //! `V` stays close while it is multiplied; two registers of tiles are multiplied together, so
-//! that each weight loaded (a broadcast of `U`) serves 32 tiles.
+//! that each weight loaded (a broadcast of `U`) serves 32 tiles; and each component goes
+//! through all the output-channel blocks of one width before the next, so that its `V` is
+//! read from L1 by all but the first block.
 
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
