@@ -29,7 +29,9 @@ impl PredictionNetwork {
         let c = config.enc_width;
         let interaction = config.has_interaction();
         Ok(Self {
-            encode_p: Encoder::load(&vars.pp("encode_p"), config.t_obs, c)?,
+            // Its OGMs are one agent's track: computed only where the track changes the maps.
+            encode_p: Encoder::load(&vars.pp("encode_p"), config.t_obs, c)?
+                .with_background(config.grid, config.grid)?,
             mask_net: interaction
                 .then(|| MaskNet::load(&vars.pp("f_c"), config))
                 .transpose()?,

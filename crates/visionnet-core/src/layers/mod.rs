@@ -5,6 +5,7 @@
 pub mod decoder;
 pub mod encoder;
 pub mod knet;
+mod region;
 
 pub use decoder::Decoder;
 pub use encoder::Encoder;
