@@ -196,6 +196,9 @@ impl Encoder {
         Ok(self)
     }
 
+    /// `[N, Cin, H, W]` → `[N, 4C, H/8, W/8]`. With [`Self::with_background`], an input of
+    /// that size whose non-zero cells lie in a rectangle of at most 40% of the
+    /// image is computed on crops around it (an all-zero one is the background's output).
     pub fn forward(&self, x: ArrayView4<f32>) -> Result<Array4<f32>> {
         match (self.plan(x), &self.background) {
             (Plan::Background, Some(bg)) => Ok(self.background_output(x.dim().0, bg)),
