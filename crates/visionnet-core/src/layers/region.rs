@@ -7,7 +7,7 @@
 //! kernel's window, and that part is computed on a crop of the input just large enough to
 //! hold its windows.
 
-use ndarray::{s, Array3, Array4, ArrayView4};
+use ndarray::{Array3, Array4, ArrayView4};
 
 /// The cells `y0..y1` x `x0..x1` of a map.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -67,21 +67,14 @@ impl Rect {
                 r.x1 = r.x1.max(last + 1);
             }
         };
-        match x.as_slice() {
-            Some(cells) if w > 0 => crate::kernels::wide(|| {
+        let x = x.as_standard_layout();
+        let cells = x.as_slice().expect("a standard-layout array");
+        if w > 0 {
+            crate::kernels::wide(|| {
                 for (i, row) in cells.chunks_exact(w).enumerate() {
                     take(i % h, row);
                 }
-            }),
-            _ => {
-                for image in x.outer_iter() {
-                    for plane in image.outer_iter() {
-                        for (y, row) in plane.outer_iter().enumerate() {
-                            take(y, &row.to_vec());
-                        }
-                    }
-                }
-            }
+            });
         }
         (r.y0 < r.y1).then_some(r)
     }
@@ -153,10 +146,11 @@ impl Rect {
 pub(crate) fn cut(x: ArrayView4<f32>, r: Rect) -> Array4<f32> {
     let (n, c, h, w) = x.dim();
     let shape = (n, c, r.height(), r.width());
-    let Some(cells) = x.as_slice() else {
-        let view = x.slice(s![.., .., r.y0..r.y1, r.x0..r.x1]);
-        return view.as_standard_layout().into_owned();
-    };
+    if h * w == 0 {
+        return Array4::zeros(shape);
+    }
+    let x = x.as_standard_layout();
+    let cells = x.as_slice().expect("a standard-layout array");
     let mut out = Vec::with_capacity(n * c * r.area());
     for plane in cells.chunks_exact(h * w) {
         for y in r.y0..r.y1 {
@@ -190,9 +184,14 @@ impl Patched<'_> {
             x0: r.x0.max(self.rect.x0),
             x1: r.x1.min(self.rect.x1).max(r.x0.max(self.rect.x0)),
         };
-        let (Some(bg), Some(patch)) = (self.background.as_slice(), self.patch.as_slice()) else {
-            return self.window_by_views(r, both);
-        };
+        let (bg, patch) = (
+            self.background.as_standard_layout(),
+            self.patch.as_standard_layout(),
+        );
+        let (bg, patch) = (
+            bg.as_slice().expect("a standard-layout array"),
+            patch.as_slice().expect("a standard-layout array"),
+        );
         // Row by row: the background's row, then the patch's part of it over it.
         let mut out = Vec::with_capacity(n * c * r.area());
         for image in 0..n {
@@ -221,31 +220,12 @@ impl Patched<'_> {
         }
         Array4::from_shape_vec((n, c, r.height(), r.width()), out).expect("the window's cells")
     }
-
-    /// [`Self::window`] through ndarray's views (maps not in standard layout).
-    fn window_by_views(&self, r: Rect, both: Rect) -> Array4<f32> {
-        let (n, c, _, _) = self.patch.dim();
-        let mut out = Array4::zeros((n, c, r.height(), r.width()));
-        let bg = self.background.slice(s![.., r.y0..r.y1, r.x0..r.x1]);
-        for mut image in out.outer_iter_mut() {
-            image.assign(&bg);
-        }
-        if both.y0 < both.y1 && both.x0 < both.x1 {
-            let (to, from) = (both.relative_to(&r), both.relative_to(&self.rect));
-            out.slice_mut(s![.., .., to.y0..to.y1, to.x0..to.x1])
-                .assign(
-                    &self
-                        .patch
-                        .slice(s![.., .., from.y0..from.y1, from.x0..from.x1]),
-                );
-        }
-        out
-    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use ndarray::s;
 
     /// Through a 3x3 conv, every output cell whose window meets the rectangle is in its
     /// image, and no other: checked cell by cell on small maps at both strides.
@@ -316,6 +296,58 @@ mod tests {
             x1: 8,
         };
         assert_eq!(Rect::nonzero(x.view()), Some(want));
+    }
+
+    /// Maps in other layouts (column-major, a strided view) give the same cuts, windows
+    /// and rectangles as their standard-layout copies.
+    #[test]
+    fn other_layouts_give_the_same_results() {
+        use ndarray::ShapeBuilder;
+        let values = |n: usize| {
+            (0..n)
+                .map(|i| ((i * 37) % 11) as f32 - 5.0)
+                .collect::<Vec<_>>()
+        };
+        let x = Array4::from_shape_vec((2, 3, 8, 10).f(), values(480)).unwrap();
+        let standard = x.as_standard_layout().into_owned();
+        let r = Rect {
+            y0: 1,
+            y1: 6,
+            x0: 2,
+            x1: 9,
+        };
+        assert_eq!(cut(x.view(), r), cut(standard.view(), r));
+        let strided = standard.slice(s![.., .., .., ..;2]);
+        assert_eq!(cut(strided, Rect::full(8, 5)), strided.to_owned());
+        let mut sparse = Array4::<f32>::zeros((2, 3, 8, 10).f());
+        sparse[[1, 2, 3, 4]] = 1.0;
+        let want = Some(Rect {
+            y0: 3,
+            y1: 4,
+            x0: 4,
+            x1: 5,
+        });
+        assert_eq!(Rect::nonzero(sparse.view()), want);
+        let background = Array3::from_shape_vec((3, 8, 10).f(), values(240)).unwrap();
+        let bg_standard = background.as_standard_layout().into_owned();
+        let patch = Array4::from_shape_vec((2, 3, 5, 7).f(), values(210)).unwrap();
+        let a = Patched {
+            background: &background,
+            patch: patch.clone(),
+            rect: r,
+        };
+        let b = Patched {
+            background: &bg_standard,
+            patch: patch.as_standard_layout().into_owned(),
+            rect: r,
+        };
+        let w = Rect {
+            y0: 0,
+            y1: 7,
+            x0: 1,
+            x1: 10,
+        };
+        assert_eq!(a.window(w), b.window(w));
     }
 
     #[test]
