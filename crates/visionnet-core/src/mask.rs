@@ -15,6 +15,7 @@ use crate::config::Config;
 use crate::error::Result;
 use crate::kernels::activation::sigmoid;
 use crate::kernels::conv::Conv2d;
+use crate::layers::region::Rect;
 use crate::layers::{conv, in_place, ConvSpec};
 use crate::weights::Vars;
 
@@ -264,28 +265,11 @@ fn grow((lo, hi): (usize, usize), by: usize, len: usize, min: usize) -> (usize, 
 
 /// Bounding box of the cells that are nonzero in any channel of `[C, H, W]`.
 fn nonzero_box(image: ArrayView3<f32>) -> Option<Window> {
-    let (_, h, w) = image.dim();
-    let mut rows = (usize::MAX, 0);
-    let mut cols = (usize::MAX, 0);
-    let nonzero = |v: &f32| v.to_bits() & 0x7fff_ffff != 0;
-    for plane in image.outer_iter() {
-        for y in 0..h {
-            let row = plane.row(y);
-            let row = row.as_slice().expect("standard layout");
-            // Most rows are empty: test the whole row branch-free before searching it.
-            if row.iter().fold(0u32, |a, v| a | v.to_bits()) & 0x7fff_ffff == 0 {
-                continue;
-            }
-            let first = row.iter().position(nonzero);
-            if let Some(first) = first {
-                let last = row.iter().rposition(nonzero);
-                let last = last.expect("a first nonzero implies a last");
-                rows = (rows.0.min(y), rows.1.max(y + 1));
-                cols = (cols.0.min(first), cols.1.max(last + 1));
-            }
-        }
-    }
-    (rows.1 > 0 && w > 0).then_some(Window { rows, cols })
+    let r = Rect::nonzero(image.insert_axis(Axis(0)))?;
+    Some(Window {
+        rows: (r.y0, r.y1),
+        cols: (r.x0, r.x1),
+    })
 }
 
 #[cfg(test)]

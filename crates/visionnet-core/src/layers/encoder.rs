@@ -184,8 +184,9 @@ impl Encoder {
         let zeros = Array4::zeros((1, self.cin, h, w));
         let stem = self.stem.forward_with(zeros.view(), true)?;
         let block1 = self.block1.background(stem.view())?;
-        let input2 = block1.out.view().insert_axis(Axis(0)).to_owned();
-        let block2 = self.block2.background(input2.view())?;
+        let block2 = self
+            .block2
+            .background(block1.out.view().insert_axis(Axis(0)))?;
         self.background = Some(Background {
             h,
             w,

@@ -5,7 +5,7 @@
 pub mod decoder;
 pub mod encoder;
 pub mod knet;
-mod region;
+pub(crate) mod region;
 
 pub use decoder::Decoder;
 pub use encoder::Encoder;

@@ -131,6 +131,17 @@ impl Rect {
         }
     }
 
+    /// The cells in both `self` and `other`; `None` if there are none.
+    fn intersect(&self, other: &Rect) -> Option<Self> {
+        let r = Self {
+            y0: self.y0.max(other.y0),
+            y1: self.y1.min(other.y1),
+            x0: self.x0.max(other.x0),
+            x1: self.x1.min(other.x1),
+        };
+        (r.y0 < r.y1 && r.x0 < r.x1).then_some(r)
+    }
+
     /// `self` in the coordinates of `within` (which holds it).
     fn relative_to(&self, within: &Rect) -> Self {
         Self {
@@ -178,12 +189,7 @@ impl Patched<'_> {
     pub fn window(&self, r: Rect) -> Array4<f32> {
         let (n, c, ph, pw) = self.patch.dim();
         let (_, h, w) = self.background.dim();
-        let both = Rect {
-            y0: r.y0.max(self.rect.y0),
-            y1: r.y1.min(self.rect.y1).max(r.y0.max(self.rect.y0)),
-            x0: r.x0.max(self.rect.x0),
-            x1: r.x1.min(self.rect.x1).max(r.x0.max(self.rect.x0)),
-        };
+        let both = r.intersect(&self.rect);
         let (bg, patch) = (
             self.background.as_standard_layout(),
             self.patch.as_standard_layout(),
@@ -207,7 +213,7 @@ impl Patched<'_> {
                         out.extend_from_slice(&plane[y * w + r.x0..y * w + r.x1]);
                     }
                 }
-                if both.x0 < both.x1 {
+                if let Some(both) = both {
                     let rw = r.width();
                     for y in both.y0..both.y1 {
                         let py = y - self.rect.y0;
