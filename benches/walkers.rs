@@ -38,7 +38,7 @@ pub fn walkers(config: &Config, n: usize, seed: u64) -> Vec<AgentHistory> {
                 })
                 .collect();
             AgentHistory {
-                id: id as i64,
+                id: (id as i64).into(),
                 positions,
                 width: config.width,
             }

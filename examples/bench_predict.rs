@@ -167,7 +167,7 @@ fn load_inputs(bytes: &[u8]) -> Result<(NetworkInputs, Vec<AgentHistory>)> {
         .collect();
     let agents = (0..ps[0])
         .map(|i| AgentHistory {
-            id: i as i64,
+            id: (i as i64).into(),
             positions: (0..ps[1])
                 .map(|t| [pos[(i * ps[1] + t) * 2], pos[(i * ps[1] + t) * 2 + 1]])
                 .collect(),

@@ -113,7 +113,7 @@ fn set_dt_is_the_dt_predict_uses() {
         VisionNet::from_file(&root.join("weights/visionnet-compact.safetensors")).unwrap();
     let agents: Vec<AgentHistory> = (0..3)
         .map(|a| AgentHistory {
-            id: a,
+            id: a.into(),
             positions: (0..8)
                 .map(|t| {
                     [

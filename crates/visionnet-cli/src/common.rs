@@ -1,5 +1,5 @@
-//! What the subcommands share: the failure type and its exit code, weights loading, the
-//! default data folder, the thread pool, atomic output.
+//! What the subcommands share: the failure type and its exit code, weights loading, atomic
+//! output.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -51,61 +51,74 @@ pub fn load_model(path: Option<&Path>) -> Result<VisionNet, Failure> {
     }
 }
 
-/// The default data folder: `$VISIONNET_DATA`, else `../shared/data/eth_ucy` from the current
-/// directory or any of its ancestors, else from the executable's folders upwards.
-pub fn default_data_dir() -> Option<PathBuf> {
-    if let Some(dir) = std::env::var_os("VISIONNET_DATA") {
-        return Some(PathBuf::from(dir));
+/// Checks that `path` can be an output file: its folder exists and it is not a folder.
+/// Run before the work, so that a bad `--out` fails at once (exit code 2).
+pub fn check_output_path(path: &Path) -> Result<(), Failure> {
+    let dir = folder_of(path);
+    if !dir.is_dir() {
+        return Err(Failure::input(anyhow::anyhow!(
+            "{}: cannot write: the folder {} does not exist",
+            path.display(),
+            dir.display()
+        )));
     }
-    let rel = Path::new("shared").join("data").join("eth_ucy");
-    let mut starts = Vec::new();
-    if let Ok(cwd) = std::env::current_dir() {
-        starts.push(cwd);
+    if path.is_dir() {
+        return Err(Failure::input(anyhow::anyhow!(
+            "{}: cannot write: it is a folder",
+            path.display()
+        )));
     }
-    if let Ok(exe) = std::env::current_exe() {
-        starts.push(exe);
+    Ok(())
+}
+
+fn folder_of(path: &Path) -> PathBuf {
+    match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
     }
-    for start in starts {
-        for dir in start.ancestors() {
-            for candidate in [dir.join(&rel), dir.join("..").join(&rel)] {
-                if candidate.is_dir() {
-                    return Some(candidate);
-                }
-            }
-        }
-    }
-    None
 }
 
 /// Writes `bytes` to `path` through a temporary file in the same folder, then renames it,
 /// so that a reader never sees a half-written file and a failure leaves `path` as it was
-/// (the temporary file is removed).
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
-    use anyhow::Context;
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
-        _ => PathBuf::from("."),
+/// (the temporary file is removed). Errors name `path`; one that comes from the path itself
+/// (a missing folder, no permission) is bad input (exit code 2).
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), Failure> {
+    use std::io::ErrorKind;
+    check_output_path(path)?;
+    let dir = folder_of(path);
+    let Some(name) = path.file_name() else {
+        return Err(Failure::input(anyhow::anyhow!(
+            "{}: not a file name",
+            path.display()
+        )));
     };
-    let name = path
-        .file_name()
-        .with_context(|| format!("{}: not a file name", path.display()))?;
     let tmp = dir.join(format!(
         ".{}.tmp{}",
         name.to_string_lossy(),
         std::process::id()
     ));
-    let result = (|| -> anyhow::Result<()> {
-        let mut file = std::fs::File::create(&tmp)
-            .with_context(|| format!("{}: cannot create", tmp.display()))?;
+    let fail = |what: &str, e: std::io::Error| {
+        let bad_path = matches!(
+            e.kind(),
+            ErrorKind::NotFound | ErrorKind::PermissionDenied
+        );
+        let error = anyhow::anyhow!("{}: {what}: {e}", path.display());
+        if bad_path {
+            Failure::input(error)
+        } else {
+            Failure::from(error)
+        }
+    };
+    let result = (|| -> Result<(), Failure> {
+        let mut file = std::fs::File::create(&tmp).map_err(|e| fail("cannot create", e))?;
         // A replaced file keeps its permissions.
         if let Ok(meta) = std::fs::metadata(path) {
             let _ = file.set_permissions(meta.permissions());
         }
         file.write_all(bytes)
             .and_then(|()| file.sync_all())
-            .with_context(|| format!("{}: cannot write", tmp.display()))?;
-        std::fs::rename(&tmp, path)
-            .with_context(|| format!("{}: cannot rename into place", path.display()))
+            .map_err(|e| fail("cannot write", e))?;
+        std::fs::rename(&tmp, path).map_err(|e| fail("cannot rename into place", e))
     })();
     if result.is_err() {
         let _ = std::fs::remove_file(&tmp);

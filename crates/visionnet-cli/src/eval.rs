@@ -7,7 +7,11 @@ use visionnet_core::evaluate::{evaluate_split, list_folds, EvalOptions, FoldRepo
 use visionnet_core::views::ViewAverage;
 use visionnet_core::Config;
 
-use crate::common::{default_data_dir, load_model, Failure, InputContext};
+use crate::common::{load_model, Failure, InputContext};
+use visionnet_core::data::default_data_dir;
+
+/// The folds of the ETH/UCY leave-one-out protocol (data/eth_ucy).
+const ETH_UCY_FOLDS: [&str; 5] = ["eth", "hotel", "univ", "zara1", "zara2"];
 use crate::{EvalArgs, ModelKind};
 
 pub fn run(args: &EvalArgs) -> Result<(), Failure> {
@@ -15,8 +19,9 @@ pub fn run(args: &EvalArgs) -> Result<(), Failure> {
         Some(d) => d.clone(),
         None => default_data_dir().ok_or_else(|| {
             Failure::input(anyhow!(
-                "no data folder: pass --data DIR or set VISIONNET_DATA \
-                 (../shared/data/eth_ucy was not found)"
+                "no data folder: pass --data DIR or set VISIONNET_DATA (the project's \
+                 data/eth_ucy was not found from the current directory, nor at {})",
+                visionnet_core::data::location::PROJECT_DATA
             ))
         })?,
     };
@@ -38,6 +43,18 @@ pub fn run(args: &EvalArgs) -> Result<(), Failure> {
         return Err(Failure::input(anyhow!(
             "--weights applies to --model visionnet only"
         )));
+    }
+    if args.model == ModelKind::Visionnet
+        && args.weights.is_none()
+        && ETH_UCY_FOLDS.contains(&args.fold.as_str())
+    {
+        eprintln!(
+            "visionnet: warning: the built-in model was trained on the train files of every \
+             ETH/UCY fold, which hold parts of {fold}'s scene, and selected on their val files; \
+             its score on {fold} is not a held-out result. Score the fold's own model with \
+             --weights weights/visionnet-compact-{fold}.safetensors",
+            fold = args.fold
+        );
     }
     let pool = visionnet_core::threads::build_pool(args.threads).bad_input()?;
     let network;

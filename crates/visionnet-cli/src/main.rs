@@ -31,6 +31,10 @@ of the file. Coordinates must be finite with |x|, |y| <= 1e7 m. Agents not seen 
 observed frames are skipped with a note on stderr. With --out, a failed run leaves FILE as it
 was.
 
+Time: the model observes 8 steps (3.2 s) and predicts 12 (4.8 s) of 0.4 s (2.5 Hz). Without
+--fps, consecutive frame ids are taken as 0.4 s apart; --fps F (or a `timestamp` column in
+seconds) resamples the input to that step.
+
 Weights: without --weights the built-in `visionnet-compact` weights are used
 (weights/visionnet-compact.safetensors, compiled into this binary): the general model,
 trained on the distinct train files of all ETH/UCY folds and selected on their val files;
@@ -73,8 +77,7 @@ pub enum ModelKind {
 #[derive(clap::Args, Debug)]
 pub struct EvalArgs {
     /// Data folder holding one folder per fold, each with test/ tracks files. Default:
-    /// $VISIONNET_DATA, else ../shared/data/eth_ucy searched from the current directory and
-    /// from the executable's folders upwards.
+    /// $VISIONNET_DATA, else the ETH/UCY folds shipped in the project's data/eth_ucy.
     #[arg(long, value_name = "DIR")]
     pub data: Option<PathBuf>,
     /// Fold to evaluate (a folder of DIR, e.g. eth, hotel, univ, zara1, zara2).
@@ -134,8 +137,9 @@ pub enum Format {
 
 #[derive(clap::Args, Debug)]
 pub struct PredictArgs {
-    /// Tracks file: CSV with header `frame,agent_id,x,y[,width][,type]`, or ETH/UCY
-    /// `frame ped x y` (whitespace); `-` reads standard input.
+    /// Tracks file: CSV with header `frame,agent_id,x,y[,width][,type][,timestamp]` (any
+    /// order), or ETH/UCY `frame ped x y` (whitespace); `-` reads standard input. Agent ids
+    /// are any token (`ped_1`, a UUID, `12`).
     #[arg(value_name = "TRACKS")]
     pub tracks: PathBuf,
     /// Observe the T_obs frames ending at this frame id (default: the last T_obs frames).
@@ -144,7 +148,8 @@ pub struct PredictArgs {
     /// Weights file (default: the built-in weights).
     #[arg(long, value_name = "W")]
     pub weights: Option<PathBuf>,
-    /// Output format: CSV rows `frame,agent_id,x,y`, or JSON.
+    /// Output format: CSV rows `frame,agent_id,x,y` (and `timestamp` when the input has
+    /// one), or JSON.
     #[arg(long, value_enum, default_value = "csv")]
     pub format: Format,
     /// Write to FILE (atomically: a temporary file in the same folder, then renamed)
@@ -154,10 +159,16 @@ pub struct PredictArgs {
     /// Worker threads (default: $RAYON_NUM_THREADS, else all CPUs).
     #[arg(long, value_name = "N")]
     pub threads: Option<usize>,
-    /// Seconds between consecutive frames of the input (default: the model's dt, 0.4 s
-    /// for ETH/UCY at 2.5 Hz). Used for speeds and accelerations.
-    #[arg(long, value_name = "S")]
-    pub dt: Option<f64>,
+    /// Frames per second of the input: frame ids count frames at FPS Hz (ETH/UCY: 25, its
+    /// ids stepping by 10). Every agent's track is resampled to the model's step of 0.4 s
+    /// (every k-th frame when FPS * 0.4 is a whole number k, linear interpolation between
+    /// the two nearest rows otherwise; a note on stderr says which), and the predictions come
+    /// out at that step with frame ids on the input's clock. A file whose rows are further
+    /// apart than 0.4 s is refused. Without --fps, consecutive frame ids are taken as 0.4 s
+    /// apart, unless the file has a `timestamp` column (seconds), which is resampled the same
+    /// way.
+    #[arg(long, value_name = "FPS")]
+    pub fps: Option<f64>,
     /// Also predict the scene mirrored (y -> -y) and average the two predictions, the
     /// mirrored one mirrored back (as `eval --mirror`; twice the work). --render draws the
     /// averaged positions over the maps of the direct pass.

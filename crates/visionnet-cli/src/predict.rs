@@ -4,25 +4,30 @@ use std::fmt::Write as _;
 
 use anyhow::{anyhow, Context};
 use visionnet_core::data::{
-    most_common_step, observation, read_frames_path, FrameSpan, Observation, Tracks,
+    most_common_step, observation, read_frames_path, resample, AgentId, Clock, FrameSpan,
+    Observation, Resampled, Tracks,
 };
 use visionnet_core::decode::decode_world;
 use visionnet_core::scene::build_inputs;
 
-use crate::common::{load_model, write_atomic, Failure, InputContext};
+use crate::common::{check_output_path, load_model, write_atomic, Failure, InputContext};
 use crate::render::{render_target, RenderTarget};
 use crate::{Format, PredictArgs};
 use visionnet_core::evaluate::Prediction;
 use visionnet_core::views::ViewAverage;
 
 pub fn run(args: &PredictArgs) -> Result<(), Failure> {
-    let mut model = load_model(args.weights.as_deref())?;
-    if let Some(dt) = args.dt {
-        // The views below predict through the model, so it carries the run's dt.
-        model.set_dt(dt).map_err(|_| {
-            Failure::input(anyhow!("--dt {dt}: must be a positive number of seconds"))
-        })?;
+    if let Some(path) = &args.out {
+        check_output_path(path)?;
     }
+    if let Some(fps) = args.fps {
+        if !(fps.is_finite() && fps > 0.0) {
+            return Err(Failure::input(anyhow!(
+                "--fps {fps}: must be a positive number of frames per second"
+            )));
+        }
+    }
+    let model = load_model(args.weights.as_deref())?;
     let config = model.config().clone();
     let pool = visionnet_core::threads::build_pool(args.threads).bad_input()?;
     // With neither view asked for, `average` returns the direct prediction as it is.
@@ -30,27 +35,56 @@ pub fn run(args: &PredictArgs) -> Result<(), Failure> {
         .map_err(|_| crate::eval::turn_standing_error(args.turn_standing))?;
     let t_future = config.t_future();
     // Streamed: only the observed frames (and, for --render's ground truth, the frames after
-    // them) are kept, so memory does not grow with the file.
-    let span = FrameSpan {
-        before: config.t_obs,
-        after: if args.render.is_some() && args.at.is_some() {
-            t_future
-        } else {
-            0
-        },
-        at: args.at,
+    // them) are kept, so memory does not grow with the file. A file to resample is kept
+    // whole (read_frames keeps a file with timestamps whole by itself).
+    let span = if args.fps.is_some() {
+        FrameSpan::ALL
+    } else {
+        FrameSpan {
+            before: config.t_obs,
+            after: if args.render.is_some() && args.at.is_some() {
+                t_future
+            } else {
+                0
+            },
+            at: args.at,
+        }
     };
     let (tracks, _) = read_frames_path(&args.tracks, span).bad_input()?;
-    let obs = observation(&tracks, config.t_obs, args.at, config.width).bad_input()?;
-    let frame_step = most_common_step(&obs.frames);
-    if obs.frames.windows(2).any(|w| w[1] - w[0] != frame_step) {
+    let timestamps = tracks.points.first().is_some_and(|p| p.timestamp.is_some());
+    let clock = match (args.fps, timestamps) {
+        (Some(fps), ts) => {
+            if ts {
+                eprintln!(
+                    "visionnet: note: --fps {fps} given: the timestamp column is not used"
+                );
+            }
+            Some(Clock::Fps(fps))
+        }
+        (None, true) => Some(Clock::Timestamps),
+        (None, false) => None,
+    };
+    let resampled = match clock {
+        Some(clock) => {
+            let r = resample(&tracks, clock, config.dt, args.at).bad_input()?;
+            eprintln!("visionnet: note: {}", r.describe());
+            Some(r)
+        }
+        None => None,
+    };
+    let tracks = resampled.as_ref().map_or(tracks, |r| r.tracks.clone());
+    let at = resampled.as_ref().map_or(args.at, |r| Some(r.anchor));
+    let obs = observation(&tracks, config.t_obs, at, config.width).bad_input()?;
+    let clock = Timeline::new(&obs, resampled.as_ref(), t_future, config.dt);
+    if resampled.is_none() && obs.frames.windows(2).any(|w| w[1] - w[0] != clock.int_step) {
         let ids: Vec<String> = obs.frames.iter().map(|f| f.to_string()).collect();
         eprintln!(
             "visionnet: note: observed frame ids {} are unevenly spaced; they are taken as \
-             consecutive steps of {} s, and predicted ids continue with the most common step {}",
+             consecutive steps of {} s, and predicted ids continue with the most common step {} \
+             (--fps resamples by frame rate instead)",
             ids.join(", "),
             config.dt,
-            frame_step
+            clock.int_step
         );
     }
     if !obs.skipped.is_empty() {
@@ -59,8 +93,8 @@ pub fn run(args: &PredictArgs) -> Result<(), Failure> {
             "visionnet: note: skipped agent(s) {} (not seen in all {} observed frames {}..={})",
             ids.join(", "),
             config.t_obs,
-            obs.frames[0],
-            obs.frames[config.t_obs - 1]
+            clock.observed[0].text(),
+            clock.observed[config.t_obs - 1].text()
         );
     }
     let (scene, outputs, positions) = pool
@@ -75,21 +109,19 @@ pub fn run(args: &PredictArgs) -> Result<(), Failure> {
         })
         .map_err(|e| Failure::from(anyhow::Error::new(e).context("prediction failed")))?;
 
-    let last = *obs.frames.last().expect("t_obs >= 2 frames");
-    let future_frames: Vec<i64> = (1..=t_future as i64)
-        .map(|k| last + k * frame_step)
-        .collect();
     let text = match args.format {
-        Format::Csv => csv(&obs, &future_frames, &positions),
-        Format::Json => json(&tracks, &obs, frame_step, &future_frames, &positions)?,
+        Format::Csv => csv(&obs, &clock, &positions),
+        Format::Json => json(&tracks, &obs, &clock, resampled.as_ref(), &positions)?,
     };
     // Images first, output last: a run that fails leaves --out as it was.
     if let Some(dir) = &args.render {
         std::fs::create_dir_all(dir)
-            .with_context(|| format!("{}: cannot create", dir.display()))?;
+            .with_context(|| format!("{}: cannot create", dir.display()))
+            .bad_input()?;
         let end = obs.start + config.t_obs;
+        let mut names = std::collections::HashSet::new();
         for (i, agent) in obs.agents.iter().enumerate() {
-            let truth = ground_truth(&tracks, agent.id, end, &future_frames);
+            let truth = ground_truth(&tracks, &agent.id, end, &clock.future_ids());
             let target = RenderTarget {
                 config: &config,
                 index: i,
@@ -100,8 +132,15 @@ pub fn run(args: &PredictArgs) -> Result<(), Failure> {
                 outputs: &outputs,
             };
             let png = render_target(&target)?;
-            let path = dir.join(format!("agent_{}.png", agent.id));
-            write_atomic(&path, &png)?;
+            // Distinct ids can share a safe stem (`a/b`, `a_b`): number the later ones.
+            let stem = agent.id.file_stem();
+            let mut name = format!("agent_{stem}.png");
+            let mut k = 2;
+            while !names.insert(name.clone()) {
+                name = format!("agent_{stem}~{k}.png");
+                k += 1;
+            }
+            write_atomic(&dir.join(name), &png)?;
         }
         eprintln!(
             "visionnet: note: wrote {} image(s) to {}",
@@ -128,9 +167,103 @@ pub fn run(args: &PredictArgs) -> Result<(), Failure> {
     Ok(())
 }
 
+/// A frame on the input's clock: its id (which falls between two frames when the input was
+/// resampled at a rate that is not a whole number of frames) and, for an input with
+/// timestamps, its time in seconds.
+#[derive(Debug, Clone, Copy)]
+struct ClockFrame {
+    frame: f64,
+    timestamp: Option<f64>,
+}
+
+impl ClockFrame {
+    /// The id as text: an integer when whole, else to a thousandth of a frame.
+    fn text(&self) -> String {
+        if (self.frame - self.frame.round()).abs() < 1e-6 {
+            format!("{}", self.frame.round() as i64)
+        } else {
+            let s = format!("{:.3}", self.frame);
+            s.trim_end_matches('0').to_string()
+        }
+    }
+
+    /// The id as JSON: an integer when whole.
+    fn json(&self) -> serde_json::Value {
+        if (self.frame - self.frame.round()).abs() < 1e-6 {
+            serde_json::json!(self.frame.round() as i64)
+        } else {
+            serde_json::json!((self.frame * 1000.0).round() / 1000.0)
+        }
+    }
+}
+
+/// The observed and predicted frames on the input's clock.
+struct Timeline {
+    observed: Vec<ClockFrame>,
+    future: Vec<ClockFrame>,
+    /// The most common step of the observed frame ids (without resampling), for messages.
+    int_step: i64,
+    /// Input frames a model step spans.
+    step: f64,
+}
+
+impl Timeline {
+    fn new(obs: &Observation, resampled: Option<&Resampled>, t_future: usize, dt: f64) -> Self {
+        let int_step = most_common_step(&obs.frames);
+        match resampled {
+            None => {
+                let at = |frame: i64| ClockFrame {
+                    frame: frame as f64,
+                    timestamp: None,
+                };
+                let last = *obs.frames.last().expect("t_obs >= 2 frames");
+                Self {
+                    observed: obs.frames.iter().map(|&f| at(f)).collect(),
+                    future: (1..=t_future as i64)
+                        .map(|k| at(last + k * int_step))
+                        .collect(),
+                    int_step,
+                    step: int_step as f64,
+                }
+            }
+            Some(r) => {
+                let stamped = matches!(r.clock, Clock::Timestamps);
+                let at = |(frame, time): (f64, f64)| ClockFrame {
+                    frame,
+                    timestamp: stamped.then_some(time),
+                };
+                Self {
+                    observed: obs
+                        .frames
+                        .iter()
+                        .map(|&f| at(r.clock_of(f).expect("observed frames are samples")))
+                        .collect(),
+                    future: r.following(t_future).into_iter().map(at).collect(),
+                    int_step,
+                    step: r.frame_at(dt) - r.frame_at(0.0),
+                }
+            }
+        }
+    }
+
+    /// The future frames' ids rounded to whole frames (the ids of resampled rows).
+    fn future_ids(&self) -> Vec<i64> {
+        self.future.iter().map(|f| f.frame.round() as i64).collect()
+    }
+
+    fn stamped(&self) -> bool {
+        self.future.first().is_some_and(|f| f.timestamp.is_some())
+    }
+}
+
 /// The agent's positions in the frames that follow the observation, when the file has them
 /// all with the expected ids.
-fn ground_truth(tracks: &Tracks, agent: i64, end: usize, frames: &[i64]) -> Option<Vec<[f64; 2]>> {
+fn ground_truth(
+    tracks: &Tracks,
+    agent: &AgentId,
+    end: usize,
+    frames: &[i64],
+) -> Option<Vec<[f64; 2]>> {
     let range = end..end + frames.len();
     if range.end > tracks.frames.len() || tracks.frames[range.clone()] != *frames {
         return None;
@@ -138,17 +271,23 @@ fn ground_truth(tracks: &Tracks, agent: i64, end: usize, frames: &[i64]) -> Opti
     tracks.positions(agent, range)
 }
 
-fn csv(obs: &Observation, frames: &[i64], positions: &[Vec<[f64; 2]>]) -> String {
-    let mut rows: Vec<(i64, i64, [f64; 2])> = Vec::new();
-    for (agent, track) in obs.agents.iter().zip(positions) {
-        for (&frame, &p) in frames.iter().zip(track) {
-            rows.push((frame, agent.id, p));
+fn csv(obs: &Observation, clock: &Timeline, positions: &[Vec<[f64; 2]>]) -> String {
+    let stamped = clock.stamped();
+    let mut text = String::from(if stamped {
+        "frame,agent_id,x,y,timestamp\n"
+    } else {
+        "frame,agent_id,x,y\n"
+    });
+    // Step by step, agents in id order within a step.
+    for (k, frame) in clock.future.iter().enumerate() {
+        for (agent, track) in obs.agents.iter().zip(positions) {
+            let p = track[k];
+            let _ = write!(text, "{},{},{:.4},{:.4}", frame.text(), agent.id, p[0], p[1]);
+            if let Some(t) = frame.timestamp {
+                let _ = write!(text, ",{t:.6}");
+            }
+            text.push('\n');
         }
-    }
-    rows.sort_by_key(|&(f, a, _)| (f, a));
-    let mut text = String::from("frame,agent_id,x,y\n");
-    for (f, a, p) in rows {
-        let _ = writeln!(text, "{f},{a},{:.4},{:.4}", p[0], p[1]);
     }
     text
 }
@@ -156,8 +295,8 @@ fn csv(obs: &Observation, frames: &[i64], positions: &[Vec<[f64; 2]>]) -> String
 fn json(
     tracks: &Tracks,
     obs: &Observation,
-    frame_step: i64,
-    frames: &[i64],
+    clock: &Timeline,
+    resampled: Option<&Resampled>,
     positions: &[Vec<[f64; 2]>],
 ) -> Result<String, Failure> {
     let agents: Vec<serde_json::Value> = obs
@@ -172,14 +311,22 @@ fn json(
             })
         })
         .collect();
-    let value = serde_json::json!({
+    let frames = |f: &[ClockFrame]| f.iter().map(ClockFrame::json).collect::<Vec<_>>();
+    let mut value = serde_json::json!({
         "source": tracks.name,
-        "frame_step": frame_step,
-        "observed_frames": obs.frames,
-        "predicted_frames": frames,
+        "frame_step": ClockFrame { frame: clock.step, timestamp: None }.json(),
+        "observed_frames": frames(&clock.observed),
+        "predicted_frames": frames(&clock.future),
         "skipped": obs.skipped,
         "agents": agents,
     });
+    if clock.stamped() {
+        let times: Vec<f64> = clock.future.iter().filter_map(|f| f.timestamp).collect();
+        value["predicted_timestamps"] = serde_json::json!(times);
+    }
+    if let Some(r) = resampled {
+        value["resampling"] = serde_json::json!(r.describe());
+    }
     let mut text = serde_json::to_string_pretty(&value).map_err(anyhow::Error::from)?;
     text.push('\n');
     Ok(text)

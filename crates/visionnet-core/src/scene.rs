@@ -10,6 +10,7 @@ use ndarray::{Array2, Array3, Array4};
 use rayon::prelude::*;
 
 use crate::config::Config;
+use crate::data::AgentId;
 use crate::error::{Error, Result};
 use crate::frame::{Grid, TargetFrame};
 use crate::inputs::{GroundTruth, NetworkInputs};
@@ -20,7 +21,7 @@ use crate::raster::{draw_basic_dis, draw_noise_dis, draw_ogm};
 #[derive(Debug, Clone, PartialEq)]
 pub struct AgentHistory {
     /// Agent id from the tracks file.
-    pub id: i64,
+    pub id: AgentId,
     /// `T_obs` world positions, oldest first.
     pub positions: Vec<[f64; 2]>,
     /// Width in metres (B-DIS).
@@ -245,7 +246,7 @@ pub(crate) mod tests {
     /// An agent walking a straight line: 8 positions from `start`, `step` apart.
     pub(crate) fn line(id: i64, start: [f64; 2], step: [f64; 2]) -> AgentHistory {
         AgentHistory {
-            id,
+            id: id.into(),
             positions: (0..8)
                 .map(|t| [start[0] + step[0] * t as f64, start[1] + step[1] * t as f64])
                 .collect(),

@@ -1,9 +1,11 @@
 //! Conversions between Python arguments and engine values. Every array argument goes through
 //! [`FloatArray::extract`] or [`index_array`], which check, in this order, that it is a numpy
-//! array, its dtype, its shape, that it is not empty, C-contiguous and finite, and raise a
-//! `ValueError` that says what was expected ("history: expected a float array of shape
-//! [N, 8, 2], got shape (3, 7, 2)"). Outputs leave as owned ndarrays moved into numpy
-//! (`into_pyarray`), without a copy.
+//! array, its dtype, its shape, that it is not empty and finite, and raise a `ValueError` that
+//! says what was expected ("history: expected a float array of shape [N, 8, 2], got shape
+//! (3, 7, 2)"). Any memory layout is accepted (a strided view such as `pos[:, :8]` is copied
+//! into standard order where the engine needs it). Positions are held to the CLI's bound
+//! (`|x|, |y| <= 1e7` m, [`MAX_ABS_COORDINATE`]). Outputs leave as owned ndarrays moved into
+//! numpy (`into_pyarray`), without a copy.
 
 use ndarray::{Array1, Array3, ArrayViewD, CowArray, IxDyn};
 use numpy::{
@@ -11,6 +13,7 @@ use numpy::{
 };
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyString};
+use visionnet_core::data::MAX_ABS_COORDINATE;
 use visionnet_core::scene::AgentHistory;
 use visionnet_core::Config;
 
@@ -66,7 +69,7 @@ fn type_name(obj: &Bound<'_, PyAny>) -> String {
         .unwrap_or_else(|_| "an unknown type".into())
 }
 
-/// Checks that `obj` is a numpy array of the expected shape, non-empty and C-contiguous;
+/// Checks that `obj` is a numpy array of the expected shape and non-empty;
 /// `kind` names the dtype family in messages ("float", "int64").
 fn checked_array<'a, 'py>(
     obj: &'a Bound<'py, PyAny>,
@@ -113,14 +116,25 @@ fn checked_array<'a, 'py>(
             py_shape(shape)
         )));
     }
-    if !array.is_c_contiguous() {
-        return Err(value_error(format!(
-            "{name}: expected a C-contiguous array, got a strided view of shape {} \
-             (pass numpy.ascontiguousarray({name}))",
-            py_shape(shape)
-        )));
-    }
     Ok(array)
+}
+
+/// `view` itself when it is in standard (C) layout, else a copy in standard layout.
+fn standard<T: Clone>(view: ArrayViewD<'_, T>) -> CowArray<'_, T, IxDyn> {
+    if view.is_standard_layout() {
+        CowArray::from(view)
+    } else {
+        CowArray::from(view.as_standard_layout().into_owned())
+    }
+}
+
+/// `array` in standard (C) layout (a transposed input maps to a transposed array).
+fn standard_owned<T: Clone>(array: ndarray::ArrayD<T>) -> CowArray<'static, T, IxDyn> {
+    if array.is_standard_layout() {
+        CowArray::from(array)
+    } else {
+        CowArray::from(array.as_standard_layout().into_owned())
+    }
 }
 
 fn unravel(mut flat: usize, shape: &[usize]) -> String {
@@ -133,8 +147,8 @@ fn unravel(mut flat: usize, shape: &[usize]) -> String {
 }
 
 fn check_finite<T: Copy + Into<f64>>(name: &str, view: &ArrayViewD<'_, T>) -> PyResult<()> {
-    let values = view.as_slice().expect("checked C-contiguous");
-    match values.iter().position(|&v| !v.into().is_finite()) {
+    // In logical (row-major) order whatever the layout, so the index is the one numpy shows.
+    match view.iter().position(|&v| !v.into().is_finite()) {
         None => Ok(()),
         Some(k) => Err(value_error(format!(
             "{name}: contains NaN or infinity (at index {})",
@@ -195,32 +209,48 @@ impl<'py> FloatArray<'py> {
         }
     }
 
-    /// The values as float64: a view for float64 input, a converted copy for float32.
+    /// The values as float64 in standard layout: a view for contiguous float64 input, a
+    /// copy otherwise.
     pub fn to_f64(&self) -> CowArray<'_, f64, IxDyn> {
         match self {
-            FloatArray::F64(a) => CowArray::from(a.as_array()),
-            FloatArray::F32(a) => CowArray::from(a.as_array().mapv(f64::from)),
+            FloatArray::F64(a) => standard(a.as_array()),
+            FloatArray::F32(a) => standard_owned(a.as_array().mapv(f64::from)),
         }
     }
 
-    /// The values as float32: a view for float32 input, a converted copy for float64.
+    /// The values as float32 in standard layout: a view for contiguous float32 input, a
+    /// copy otherwise.
     pub fn to_f32(&self) -> CowArray<'_, f32, IxDyn> {
         match self {
-            FloatArray::F32(a) => CowArray::from(a.as_array()),
-            FloatArray::F64(a) => CowArray::from(a.as_array().mapv(|v| v as f32)),
+            FloatArray::F32(a) => standard(a.as_array()),
+            FloatArray::F64(a) => standard_owned(a.as_array().mapv(|v| v as f32)),
+        }
+    }
+
+    /// Fails unless every value is within the CLI's coordinate bound (positions in metres).
+    pub fn check_coordinates(&self, name: &str) -> PyResult<()> {
+        let values = self.to_f64();
+        match values.iter().position(|v| v.abs() > MAX_ABS_COORDINATE) {
+            None => Ok(()),
+            Some(k) => Err(value_error(format!(
+                "{name}: {} at index {} is out of range (|x|, |y| <= {MAX_ABS_COORDINATE:e} m)",
+                values.iter().nth(k).expect("found above"),
+                unravel(k, values.shape())
+            ))),
         }
     }
 }
 
+/// The values of an int64 or int32 array in logical order, whatever its layout.
 fn int_values(array: &Bound<'_, PyUntypedArray>, name: &str) -> PyResult<Vec<i64>> {
+    let borrow_error = |e: numpy::BorrowError| value_error(format!("{name}: {e}"));
     if let Ok(a) = array.cast::<PyArrayDyn<i64>>() {
-        a.to_vec().map_err(|e| value_error(format!("{name}: {e}")))
+        let r = a.try_readonly().map_err(borrow_error)?;
+        Ok(r.as_array().iter().copied().collect())
     } else {
         let a = array.cast::<PyArrayDyn<i32>>().expect("dtype checked");
-        let v = a
-            .to_vec()
-            .map_err(|e| value_error(format!("{name}: {e}")))?;
-        Ok(v.into_iter().map(i64::from).collect())
+        let r = a.try_readonly().map_err(borrow_error)?;
+        Ok(r.as_array().iter().map(|&v| i64::from(v)).collect())
     }
 }
 
@@ -320,6 +350,7 @@ pub fn histories(
         "history",
         &[Dim::Any("N"), Dim::Is(config.t_obs), Dim::Is(2)],
     )?;
+    array.check_coordinates("history")?;
     let tracks = tracks_of(&array);
     let widths = widths(widths_arg, tracks.len(), config.width)?;
     Ok(tracks
@@ -327,7 +358,7 @@ pub fn histories(
         .zip(widths)
         .enumerate()
         .map(|(id, (positions, width))| AgentHistory {
-            id: id as i64,
+            id: (id as i64).into(),
             positions,
             width,
         })
@@ -345,6 +376,7 @@ pub fn futures(
         "future",
         &[Dim::Is(n), Dim::Is(config.t_future()), Dim::Is(2)],
     )?;
+    array.check_coordinates("future")?;
     Ok(tracks_of(&array))
 }
 

@@ -9,7 +9,8 @@ use pyo3::exceptions::PyKeyError;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList, PyMapping};
 use visionnet_core::data::{
-    parse_tracks, read_tracks_path, windows as cut_windows, Tracks as CoreTracks,
+    parse_tracks, read_tracks_path, resample, windows as cut_windows, AgentId, Clock,
+    Tracks as CoreTracks,
 };
 
 use crate::convert::{positions_array, py_shape, Dim, FloatArray};
@@ -24,6 +25,62 @@ const KEYS: [&str; 5] = ["frame", "agent_id", "x", "y", "width"];
 #[pyclass(frozen, module = "visionnet_py")]
 pub struct Tracks {
     tracks: CoreTracks,
+    /// What resampling did, when the file was resampled.
+    resampling: Option<String>,
+}
+
+/// Agent ids as numpy: int64 when every id is an integer, else an array of str.
+fn ids_to_py<'py, 'a>(
+    py: Python<'py>,
+    ids: impl ExactSizeIterator<Item = &'a AgentId> + Clone,
+) -> PyResult<Bound<'py, PyAny>> {
+    let numbers: Option<Vec<i64>> = ids.clone().map(AgentId::as_number).collect();
+    match numbers {
+        Some(n) => Ok(Array1::from(n).into_pyarray(py).into_any()),
+        None => {
+            let text: Vec<String> = ids.map(|id| id.to_string()).collect();
+            py.import("numpy")?.call_method1("array", (text,))
+        }
+    }
+}
+
+/// Agent ids from Python: an int64/int32 array, or any sequence of str and int (a numpy
+/// array of str, a list). Text ids must be tokens a tracks file can hold.
+fn ids_from_py(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<String>> {
+    if let Ok(ints) = crate::convert::int_column(obj, name) {
+        return Ok(ints.into_iter().map(|v| v.to_string()).collect());
+    }
+    let items = obj.try_iter().map_err(|_| {
+        value_error(format!(
+            "{name}: expected an int64 array or a sequence of str, got {}",
+            obj.get_type().name().map(|n| n.to_string()).unwrap_or_default()
+        ))
+    })?;
+    let mut out = Vec::new();
+    for (k, item) in items.enumerate() {
+        let item = item?;
+        let token = if let Ok(v) = item.extract::<i64>() {
+            v.to_string()
+        } else if let Ok(t) = item.extract::<String>() {
+            t
+        } else {
+            return Err(value_error(format!(
+                "{name}: expected str or int ids, got {} at index {k}",
+                item.get_type().name().map(|n| n.to_string()).unwrap_or_default()
+            )));
+        };
+        if token.is_empty()
+            || token.trim() != token
+            || token.contains([',', '"', '\n', '\r'])
+        {
+            return Err(value_error(format!(
+                "{name}: {token:?} at index {k} is not an id (a non-empty token without commas, \
+                 quotes, line breaks or surrounding spaces)"
+            )));
+        }
+        out.push(token);
+    }
+    Ok(out)
 }
 
 #[pymethods]
@@ -41,11 +98,16 @@ impl Tracks {
         v.into_pyarray(py).into_any()
     }
 
-    /// Agent id of every row, int64 `[R]`.
+    /// Agent id of every row, `[R]`: int64 when every id is an integer, else str.
     #[getter]
-    fn agent_id<'py>(&self, py: Python<'py>) -> Bound<'py, PyAny> {
-        let v: Array1<i64> = self.tracks.points.iter().map(|p| p.agent_id).collect();
-        v.into_pyarray(py).into_any()
+    fn agent_id<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        ids_to_py(py, self.tracks.points.iter().map(|p| &p.agent_id))
+    }
+
+    /// What resampling did (`read_tracks(..., fps=)` or a timestamp column), else None.
+    #[getter]
+    fn resampling(&self) -> Option<String> {
+        self.resampling.clone()
     }
 
     /// x in metres, float64 `[R]`.
@@ -107,7 +169,7 @@ impl Tracks {
     fn __getitem__<'py>(&self, py: Python<'py>, key: &str) -> PyResult<Bound<'py, PyAny>> {
         match key {
             "frame" => Ok(self.frame(py)),
-            "agent_id" => Ok(self.agent_id(py)),
+            "agent_id" => self.agent_id(py),
             "x" => Ok(self.x(py)),
             "y" => Ok(self.y(py)),
             "width" => Ok(self.width(py)),
@@ -143,16 +205,41 @@ impl Tracks {
     }
 }
 
-/// Reads a tracks file (CSV with a header, or ETH/UCY `frame ped x y`).
+/// Reads a tracks file (CSV with a header, or ETH/UCY `frame ped x y`). With `fps` (the
+/// frame rate the frame ids count) or a `timestamp` column, the rows are resampled to the
+/// model's step `dt` (default: the built-in model's, 0.4 s), as `visionnet predict --fps`.
 #[pyfunction]
-pub fn read_tracks(py: Python<'_>, path: PathBuf) -> PyResult<Tracks> {
+#[pyo3(signature = (path, fps=None, dt=None))]
+pub fn read_tracks(
+    py: Python<'_>,
+    path: PathBuf,
+    fps: Option<f64>,
+    dt: Option<f64>,
+) -> PyResult<Tracks> {
     if path.as_os_str() == "-" {
         return Err(value_error(
             "path: reading standard input is not supported from Python",
         ));
     }
-    let tracks = py.detach(|| read_tracks_path(&path)).py_err()?;
-    Ok(Tracks { tracks })
+    let dt = match dt {
+        Some(dt) => dt,
+        None => crate::model::builtin_config()?.dt,
+    };
+    let (tracks, resampling) = py
+        .detach(|| -> visionnet_core::Result<_> {
+            let tracks = read_tracks_path(&path)?;
+            let stamped = tracks.points.first().is_some_and(|p| p.timestamp.is_some());
+            let clock = match (fps, stamped) {
+                (Some(fps), _) => Clock::Fps(fps),
+                (None, true) => Clock::Timestamps,
+                (None, false) => return Ok((tracks, None)),
+            };
+            let r = resample(&tracks, clock, dt, None)?;
+            let what = r.describe();
+            Ok((r.tracks, Some(what)))
+        })
+        .py_err()?;
+    Ok(Tracks { tracks, resampling })
 }
 
 /// Builds core tracks from a mapping of columns (`frame`, `agent_id`, `x`, `y`, optional
@@ -177,7 +264,7 @@ fn tracks_from_mapping(mapping: &Bound<'_, PyMapping>) -> PyResult<CoreTracks> {
     let agent_obj = required("agent_id")?;
     let frame = crate::convert::int_column(&frame_obj, "tracks['frame']")?;
     let r = frame.len();
-    let agent = crate::convert::int_column(&agent_obj, "tracks['agent_id']")?;
+    let agent = ids_from_py(&agent_obj, "tracks['agent_id']")?;
     if agent.len() != r {
         return Err(value_error(format!(
             "tracks['agent_id']: expected shape ({r},) like tracks['frame'], got shape {}",
@@ -260,7 +347,7 @@ pub fn windows<'py>(
     for w in cut {
         let dict = PyDict::new(py);
         dict.set_item("frames", Array1::from(w.frames).into_pyarray(py))?;
-        dict.set_item("agent_ids", Array1::from(w.agent_ids).into_pyarray(py))?;
+        dict.set_item("agent_ids", ids_to_py(py, w.agent_ids.iter())?)?;
         dict.set_item(
             "positions",
             positions_array(&w.positions, t_pred).into_pyarray(py),

@@ -162,6 +162,26 @@ pub enum Scorer<'a> {
     Linear,
 }
 
+/// The data folder (default: the ETH/UCY folds shipped with the project, see
+/// `visionnet_core::data::default_data_dir`) and the fold, which is required.
+pub fn data_and_fold<'a>(
+    data_dir: Option<PathBuf>,
+    fold: Option<&'a str>,
+) -> PyResult<(PathBuf, &'a str)> {
+    let fold = fold.ok_or_else(|| value_error("fold: required (e.g. fold=\"zara1\")"))?;
+    let data = match data_dir {
+        Some(d) => d,
+        None => visionnet_core::data::default_data_dir().ok_or_else(|| {
+            value_error(format!(
+                "data_dir: not given, and no default: set VISIONNET_DATA, or run from a \
+                 checkout of the project (its data/eth_ucy was not found at {})",
+                visionnet_core::data::location::PROJECT_DATA
+            ))
+        })?,
+    };
+    Ok((data, fold))
+}
+
 /// Evaluates on `DIR/FOLD/SPLIT/` and returns the report as JSON (the `--json` of the CLI).
 pub fn evaluate_with(
     scorer: &Scorer<'_>,
@@ -195,12 +215,12 @@ pub fn evaluate_with(
 /// `mirror` and `turn_standing` average over test-time views (`eval --mirror`,
 /// `--turn-standing`).
 #[pyfunction]
-#[pyo3(signature = (data_dir, fold, model="visionnet", weights=None, split="test", stride=1, threads=None, mirror=false, turn_standing=None))]
+#[pyo3(signature = (data_dir=None, fold=None, model="visionnet", weights=None, split="test", stride=1, threads=None, mirror=false, turn_standing=None))]
 #[allow(clippy::too_many_arguments)]
 pub fn evaluate<'py>(
     py: Python<'py>,
-    data_dir: PathBuf,
-    fold: &str,
+    data_dir: Option<PathBuf>,
+    fold: Option<&str>,
     model: &str,
     weights: Option<PathBuf>,
     split: &str,
@@ -209,6 +229,7 @@ pub fn evaluate<'py>(
     mirror: bool,
     turn_standing: Option<f64>,
 ) -> PyResult<Bound<'py, PyAny>> {
+    let (data_dir, fold) = data_and_fold(data_dir, fold)?;
     let views = Views {
         mirror,
         turn_standing,

@@ -288,18 +288,19 @@ impl Model {
     /// ADE/FDE/MSE of this model on a fold's split, as `visionnet eval --json` reports them;
     /// `mirror` and `turn_standing` average over test-time views (`eval --mirror`,
     /// `--turn-standing`).
-    #[pyo3(signature = (data_dir, fold, split="test", stride=1, mirror=false, turn_standing=None))]
+    #[pyo3(signature = (data_dir=None, fold=None, split="test", stride=1, mirror=false, turn_standing=None))]
     #[allow(clippy::too_many_arguments)] // the Python signature, keyword by keyword
     fn evaluate<'py>(
         &self,
         py: Python<'py>,
-        data_dir: PathBuf,
-        fold: &str,
+        data_dir: Option<PathBuf>,
+        fold: Option<&str>,
         split: &str,
         stride: usize,
         mirror: bool,
         turn_standing: Option<f64>,
     ) -> PyResult<Bound<'py, PyAny>> {
+        let (data_dir, fold) = crate::functions::data_and_fold(data_dir, fold)?;
         let views = Views {
             mirror,
             turn_standing,

@@ -3,14 +3,19 @@
 //! Two formats, told apart by the first non-blank, non-comment line:
 //!
 //! - CSV with a header naming the columns `frame`, `agent_id`, `x`, `y` (required) and
-//!   `width` (metres), `type` (free text) (optional), in any order;
+//!   `width` (metres), `type` (free text), `timestamp` (seconds) (optional), in any order;
 //! - the ETH/UCY whitespace format `frame ped x y` (tabs or spaces, no header); frame and
 //!   pedestrian ids may be written as floats such as `780.0`.
+//!
+//! Agent ids are any non-empty token ([`AgentId`]: `ped_1`, a UUID, `12`). A `timestamp`
+//! column gives every row's time, which [`super::resample`] uses to bring the rows to the
+//! model's step.
 //!
 //! Blank lines and lines starting with `#` are skipped; a UTF-8 byte-order mark and `\r\n`
 //! line ends are accepted. Rows may come in any order; they are sorted by (frame, agent).
 //! Every malformed row is an [`Error::Csv`] naming the file, the line and the column: a wrong
-//! number of fields, a non-number, NaN or infinity, a non-integer id, a coordinate beyond
+//! number of fields, a non-number, NaN or infinity, a non-integer frame id, an empty agent
+//! id, a coordinate beyond
 //! [`MAX_ABS_COORDINATE`], a width outside `(0, MAX_WIDTH]`, bytes that are not UTF-8, a line
 //! longer than [`MAX_LINE_BYTES`], a duplicate (frame, agent).
 //!
@@ -23,6 +28,7 @@ use std::collections::{BTreeMap, HashMap};
 use std::io::{BufRead, BufReader, Read};
 use std::path::Path;
 
+use super::agent_id::AgentId;
 use crate::error::{Error, Result};
 
 /// Largest accepted `|x|` or `|y|`, metres (10 000 km: room for UTM coordinates). Beyond it
@@ -33,7 +39,7 @@ pub const MAX_ABS_COORDINATE: f64 = 1.0e7;
 /// Largest accepted agent width, metres.
 pub const MAX_WIDTH: f64 = 100.0;
 
-/// Largest accepted `|frame|` or `|agent_id|`: ids are exact integers in `f64` up to here.
+/// Largest accepted `|frame|`: frame ids are exact integers in `f64` up to here.
 pub const MAX_ABS_ID: f64 = 9.0e15;
 
 /// Longest accepted line, bytes (newline excluded); a longer one is an error, so a file
@@ -44,7 +50,7 @@ pub const MAX_LINE_BYTES: usize = 64 * 1024;
 #[derive(Debug, Clone, PartialEq)]
 pub struct TrackPoint {
     pub frame: i64,
-    pub agent_id: i64,
+    pub agent_id: AgentId,
     /// Metres in the world plane.
     pub x: f64,
     pub y: f64,
@@ -52,6 +58,8 @@ pub struct TrackPoint {
     pub width: Option<f64>,
     /// Agent type, when the file gives one.
     pub kind: Option<String>,
+    /// Seconds, when the file has a `timestamp` column.
+    pub timestamp: Option<f64>,
 }
 
 /// The rows of one tracks file, sorted by (frame, agent).
@@ -69,7 +77,7 @@ pub struct Tracks {
     pub frame_step: i64,
 }
 
-fn duplicate(name: &str, agent: i64, frame: i64, first: usize, second: usize) -> Error {
+fn duplicate(name: &str, agent: &AgentId, frame: i64, first: usize, second: usize) -> Error {
     Error::Csv {
         file: name.to_string(),
         line: second.max(first),
@@ -86,12 +94,14 @@ impl Tracks {
     /// naming both lines.
     pub fn from_rows(name: &str, rows: Vec<(usize, TrackPoint)>) -> Result<Self> {
         let mut rows = rows;
-        rows.sort_by_key(|(line, p)| (p.frame, p.agent_id, *line));
+        rows.sort_by(|(la, a), (lb, b)| {
+            (a.frame, &a.agent_id, la).cmp(&(b.frame, &b.agent_id, lb))
+        });
         for pair in rows.windows(2) {
             let (l0, a) = &pair[0];
             let (l1, b) = &pair[1];
             if a.frame == b.frame && a.agent_id == b.agent_id {
-                return Err(duplicate(name, a.agent_id, a.frame, *l0, *l1));
+                return Err(duplicate(name, &a.agent_id, a.frame, *l0, *l1));
             }
         }
         let points: Vec<TrackPoint> = rows.into_iter().map(|(_, p)| p).collect();
@@ -126,15 +136,15 @@ impl Tracks {
     }
 
     /// The row of `agent` in the `k`-th unique frame.
-    pub fn point(&self, k: usize, agent: i64) -> Option<&TrackPoint> {
+    pub fn point(&self, k: usize, agent: &AgentId) -> Option<&TrackPoint> {
         let rows = self.frame_points(k);
-        rows.binary_search_by_key(&agent, |p| p.agent_id)
+        rows.binary_search_by(|p| p.agent_id.cmp(agent))
             .ok()
             .map(|i| &rows[i])
     }
 
     /// Positions of `agent` in the unique frames `range`, or `None` when it misses one.
-    pub fn positions(&self, agent: i64, range: std::ops::Range<usize>) -> Option<Vec<[f64; 2]>> {
+    pub fn positions(&self, agent: &AgentId, range: std::ops::Range<usize>) -> Option<Vec<[f64; 2]>> {
         if range.end > self.frames.len() {
             return None;
         }
@@ -185,12 +195,7 @@ pub fn read_tracks_path(path: &Path) -> Result<Tracks> {
 /// Reads a whole tracks file from any reader; `name` appears in error messages. The same
 /// checks, in the same order, as [`read_frames`], which keeps only some frames.
 pub fn read_tracks<R: Read>(reader: R, name: &str) -> Result<Tracks> {
-    let all = FrameSpan {
-        before: usize::MAX,
-        after: 0,
-        at: None,
-    };
-    read_frames(BufReader::new(reader), name, all).map(|(tracks, _)| tracks)
+    read_frames(BufReader::new(reader), name, FrameSpan::ALL).map(|(tracks, _)| tracks)
 }
 
 /// Parses the text of a tracks file; `name` appears in error messages.
@@ -206,6 +211,7 @@ enum Column {
     Y,
     Width,
     Kind,
+    Timestamp,
 }
 
 impl Column {
@@ -217,6 +223,7 @@ impl Column {
             Column::Y => "y",
             Column::Width => "width",
             Column::Kind => "type",
+            Column::Timestamp => "timestamp",
         }
     }
 }
@@ -277,6 +284,13 @@ impl<R: BufRead> TrackRows<R> {
     /// Whether the file began with a header line.
     pub fn has_header(&self) -> bool {
         self.header
+    }
+
+    /// Whether the file has a `timestamp` column (known once the first row is read).
+    pub fn has_timestamps(&self) -> bool {
+        self.layout
+            .as_ref()
+            .is_some_and(|l| l.columns.contains(&Column::Timestamp))
     }
 
     /// The error for a file that yielded no row: `no rows`, or `header but no rows`.
@@ -381,10 +395,12 @@ impl<R: BufRead> TrackRows<R> {
                 "y" => Column::Y,
                 "width" => Column::Width,
                 "type" => Column::Kind,
+                "timestamp" | "time" => Column::Timestamp,
                 other => {
                     return Err(self.fail(
                         if other.is_empty() { "header" } else { other },
-                        "unknown column (expected frame, agent_id, x, y, width, type)".into(),
+                        "unknown column (expected frame, agent_id, x, y, width, type, timestamp)"
+                            .into(),
                     ))
                 }
             };
@@ -423,11 +439,12 @@ impl<R: BufRead> TrackRows<R> {
         }
         let mut point = TrackPoint {
             frame: 0,
-            agent_id: 0,
+            agent_id: AgentId::Number(0),
             x: 0.0,
             y: 0.0,
             width: None,
             kind: None,
+            timestamp: None,
         };
         for (&col, &field) in layout.columns.iter().zip(&fields) {
             let number = || -> Result<f64> {
@@ -444,7 +461,7 @@ impl<R: BufRead> TrackRows<R> {
                 if v.fract() != 0.0 || v.abs() > MAX_ABS_ID {
                     return Err(self.fail(
                         col.name(),
-                        format!("`{field}` is not an integer id (|id| <= {MAX_ABS_ID:e})"),
+                        format!("`{field}` is not an integer frame id (|id| <= {MAX_ABS_ID:e})"),
                     ));
                 }
                 Ok(v as i64)
@@ -464,7 +481,11 @@ impl<R: BufRead> TrackRows<R> {
             };
             match col {
                 Column::Frame => point.frame = integer()?,
-                Column::Agent => point.agent_id = integer()?,
+                Column::Agent => {
+                    point.agent_id = AgentId::parse(field)
+                        .ok_or_else(|| self.fail("agent_id", "empty agent id".into()))?
+                }
+                Column::Timestamp => point.timestamp = Some(number()?),
                 Column::X => point.x = coordinate()?,
                 Column::Y => point.y = coordinate()?,
                 Column::Width => {
@@ -553,6 +574,15 @@ pub struct FrameSpan {
     pub at: Option<i64>,
 }
 
+impl FrameSpan {
+    /// Every frame of the file.
+    pub const ALL: FrameSpan = FrameSpan {
+        before: usize::MAX,
+        after: 0,
+        at: None,
+    };
+}
+
 type FrameRows = BTreeMap<i64, Vec<(usize, TrackPoint)>>;
 
 /// Keeps, from a stream of rows in any order, only the rows of the frames of a
@@ -573,7 +603,7 @@ pub struct FrameCollector {
     peak: usize,
     rows_seen: usize,
     run_frame: Option<i64>,
-    run_agents: HashMap<i64, usize>,
+    run_agents: HashMap<AgentId, usize>,
 }
 
 impl FrameCollector {
@@ -598,10 +628,10 @@ impl FrameCollector {
             self.run_frame = Some(point.frame);
             self.run_agents.clear();
         }
-        if let Some(first) = self.run_agents.insert(point.agent_id, line) {
+        if let Some(first) = self.run_agents.insert(point.agent_id.clone(), line) {
             return Err(duplicate(
                 &self.name,
-                point.agent_id,
+                &point.agent_id,
                 point.frame,
                 first,
                 line,
@@ -669,21 +699,31 @@ pub struct StreamStats {
 }
 
 /// Streams a tracks file and keeps the frames of `span` only (see [`FrameCollector`]).
-/// Fails on the first malformed row, and on an empty file.
+/// Fails on the first malformed row, and on an empty file. A file with a `timestamp` column
+/// is kept whole: its rows are brought to the model's step by time ([`super::resample`]), so
+/// which of them a prediction needs is known only then.
 pub fn read_frames<R: BufRead>(
     reader: R,
     name: &str,
     span: FrameSpan,
 ) -> Result<(Tracks, StreamStats)> {
     let mut rows = TrackRows::new(reader, name);
-    let mut collector = FrameCollector::new(name, span);
-    for row in rows.by_ref() {
+    let mut collector: Option<FrameCollector> = None;
+    while let Some(row) = rows.next() {
         let (line, point) = row?;
-        collector.push(line, point)?;
+        // The layout is known once the first row is read.
+        let span = if rows.has_timestamps() {
+            FrameSpan::ALL
+        } else {
+            span
+        };
+        collector
+            .get_or_insert_with(|| FrameCollector::new(name, span))
+            .push(line, point)?;
     }
-    if collector.rows_seen() == 0 {
+    let Some(collector) = collector else {
         return Err(rows.no_rows_error());
-    }
+    };
     let stats = StreamStats {
         rows_read: collector.rows_seen(),
         peak_rows_held: collector.peak_rows(),
@@ -724,12 +764,12 @@ mod tests {
         assert_eq!(t.frames, vec![780, 790]);
         assert_eq!(t.frame_step, 10);
         assert_eq!(t.points.len(), 3);
-        assert_eq!(t.point(0, 2).unwrap().x, 1.0);
+        assert_eq!(t.point(0, &2.into()).unwrap().x, 1.0);
         assert_eq!(
-            t.positions(1, 0..2).unwrap(),
+            t.positions(&1.into(), 0..2).unwrap(),
             vec![[8.46, 3.59], [9.57, 3.79]]
         );
-        assert!(t.positions(2, 0..2).is_none());
+        assert!(t.positions(&2.into(), 0..2).is_none());
     }
 
     #[test]
@@ -740,10 +780,40 @@ mod tests {
         )
         .unwrap();
         assert_eq!(t.frames, vec![10, 20]);
-        let p = t.point(0, 7).unwrap();
+        let p = t.point(0, &7.into()).unwrap();
         assert_eq!((p.x, p.y, p.width), (3.0, 4.0, Some(1.8)));
         assert_eq!(p.kind.as_deref(), Some("car"));
-        assert_eq!(t.point(0, 8).unwrap().width, None);
+        assert_eq!(t.point(0, &8.into()).unwrap().width, None);
+    }
+
+    #[test]
+    fn agent_ids_are_tokens() {
+        let t = parse_tracks(
+            "frame,agent_id,x,y\n1,ped_2,0,0\n1,10,1,0\n1,2.0,2,0\n2,ped_2,0,1\n1,\"b 7\",3,0\n",
+            "f",
+        )
+        .unwrap();
+        let shown: Vec<String> = t.frame_points(0).iter().map(|p| p.agent_id.to_string()).collect();
+        assert_eq!(shown, ["2", "10", "b 7", "ped_2"]);
+        assert_eq!(
+            t.positions(&AgentId::parse("ped_2").unwrap(), 0..2),
+            Some(vec![[0.0, 0.0], [0.0, 1.0]])
+        );
+        assert_eq!(
+            err("frame,agent_id,x,y\n1,,3,4\n"),
+            "t.csv:2: agent_id: empty agent id"
+        );
+        let dup = err("1 ped 0 0\n1 ped 1 1\n");
+        assert!(dup.contains("agent ped appears twice in frame 1"), "{dup}");
+    }
+
+    #[test]
+    fn timestamp_column_is_read() {
+        let t = parse_tracks("frame,agent_id,x,y,timestamp\n3,a,0,0,1.25\n", "f").unwrap();
+        assert_eq!(t.points[0].timestamp, Some(1.25));
+        assert!(err("frame,agent_id,x,y,timestamp\n3,a,0,0,x\n").starts_with("t.csv:2: timestamp:"));
+        let mut rows = TrackRows::new(&b"frame,agent_id,x,y,time\n1,1,0,0,0\n"[..], "r");
+        assert!(rows.next().unwrap().is_ok() && rows.has_timestamps());
     }
 
     #[test]
@@ -792,7 +862,11 @@ mod tests {
     #[test]
     fn unsorted_rows_are_sorted() {
         let t = parse_tracks("20 2 0 0\n10 2 1 1\n10 1 2 2\n", "f").unwrap();
-        let keys: Vec<_> = t.points.iter().map(|p| (p.frame, p.agent_id)).collect();
+        let keys: Vec<_> = t
+            .points
+            .iter()
+            .map(|p| (p.frame, p.agent_id.as_number().unwrap()))
+            .collect();
         assert_eq!(keys, vec![(10, 1), (10, 2), (20, 2)]);
     }
 

@@ -5,6 +5,7 @@
 //! only with at least 2 agents, and each agent is a target in turn. At predict time only the
 //! `t_obs` observed frames are needed: see [`observation`].
 
+use super::agent_id::AgentId;
 use super::tracks::Tracks;
 use crate::error::{Error, Result};
 use crate::scene::AgentHistory;
@@ -17,7 +18,7 @@ pub struct Window {
     /// The `t_pred` frame ids.
     pub frames: Vec<i64>,
     /// Agent ids, increasing.
-    pub agent_ids: Vec<i64>,
+    pub agent_ids: Vec<AgentId>,
     /// Agent widths in metres (the file's, else `default_width`).
     pub widths: Vec<f64>,
     /// `positions[a][t]`: world position of agent `a` at step `t`.
@@ -31,8 +32,8 @@ impl Window {
             .iter()
             .zip(&self.widths)
             .zip(&self.positions)
-            .map(|((&id, &width), p)| AgentHistory {
-                id,
+            .map(|((id, &width), p)| AgentHistory {
+                id: id.clone(),
                 positions: p[..t_obs].to_vec(),
                 width,
             })
@@ -46,7 +47,7 @@ impl Window {
 }
 
 /// Width of `agent` in the `k`-th frame, else the default.
-fn width_at(tracks: &Tracks, k: usize, agent: i64, default_width: f64) -> f64 {
+fn width_at(tracks: &Tracks, k: usize, agent: &AgentId, default_width: f64) -> f64 {
     tracks
         .point(k, agent)
         .and_then(|p| p.width)
@@ -66,8 +67,8 @@ pub fn windows(tracks: &Tracks, t_pred: usize, stride: usize, default_width: f64
         let mut agent_ids = Vec::new();
         let mut positions = Vec::new();
         for p in tracks.frame_points(start) {
-            if let Some(track) = tracks.positions(p.agent_id, start..start + t_pred) {
-                agent_ids.push(p.agent_id);
+            if let Some(track) = tracks.positions(&p.agent_id, start..start + t_pred) {
+                agent_ids.push(p.agent_id.clone());
                 positions.push(track);
             }
         }
@@ -76,7 +77,7 @@ pub fn windows(tracks: &Tracks, t_pred: usize, stride: usize, default_width: f64
         }
         let widths = agent_ids
             .iter()
-            .map(|&a| width_at(tracks, start + t_pred - 1, a, default_width))
+            .map(|a| width_at(tracks, start + t_pred - 1, a, default_width))
             .collect();
         out.push(Window {
             start,
@@ -100,7 +101,7 @@ pub struct Observation {
     /// The agents seen in every observed frame, increasing id.
     pub agents: Vec<AgentHistory>,
     /// Agents seen in some but not all observed frames, skipped.
-    pub skipped: Vec<i64>,
+    pub skipped: Vec<AgentId>,
 }
 
 /// The observation of the `t_obs` unique frames ending at frame id `at` (the last `t_obs`
@@ -133,8 +134,8 @@ pub fn observation(
         )));
     }
     let start = end - t_obs;
-    let mut ids: Vec<i64> = (start..end)
-        .flat_map(|k| tracks.frame_points(k).iter().map(|p| p.agent_id))
+    let mut ids: Vec<&AgentId> = (start..end)
+        .flat_map(|k| tracks.frame_points(k).iter().map(|p| &p.agent_id))
         .collect();
     ids.sort_unstable();
     ids.dedup();
@@ -143,11 +144,11 @@ pub fn observation(
     for id in ids {
         match tracks.positions(id, start..end) {
             Some(positions) => agents.push(AgentHistory {
-                id,
+                id: id.clone(),
                 positions,
                 width: width_at(tracks, end - 1, id, default_width),
             }),
-            None => skipped.push(id),
+            None => skipped.push(id.clone()),
         }
     }
     if agents.is_empty() {
@@ -171,6 +172,10 @@ mod tests {
     use super::*;
     use crate::data::parse_tracks;
 
+    fn ids(n: &[i64]) -> Vec<AgentId> {
+        n.iter().map(|&n| AgentId::Number(n)).collect()
+    }
+
     fn demo() -> Tracks {
         // agent 1 in frames 0..25, agent 2 in 0..20, agent 3 in 5..25
         let mut text = String::new();
@@ -193,8 +198,8 @@ mod tests {
         // start 0: agents 1, 2; starts 1..4: only agent 1 (2 leaves, 3 not yet); start 5: 1, 3.
         let starts: Vec<_> = w.iter().map(|w| w.start).collect();
         assert_eq!(starts, vec![0, 5]);
-        assert_eq!(w[0].agent_ids, vec![1, 2]);
-        assert_eq!(w[1].agent_ids, vec![1, 3]);
+        assert_eq!(w[0].agent_ids, ids(&[1, 2]));
+        assert_eq!(w[1].agent_ids, ids(&[1, 3]));
         assert_eq!(w[1].frames[0], 50);
         assert_eq!(w[0].histories(8)[1].positions[7], [7.0, 1.0]);
         assert_eq!(w[0].futures(8)[0][0], [8.0, 0.0]);
@@ -208,13 +213,13 @@ mod tests {
         let o = observation(&t, 8, None, 0.5).unwrap();
         assert_eq!(o.frames[0], 170);
         assert_eq!(
-            o.agents.iter().map(|a| a.id).collect::<Vec<_>>(),
-            vec![1, 3]
+            o.agents.iter().map(|a| a.id.clone()).collect::<Vec<_>>(),
+            ids(&[1, 3])
         );
-        assert_eq!(o.skipped, vec![2]);
+        assert_eq!(o.skipped, ids(&[2]));
         let o = observation(&t, 8, Some(70), 0.5).unwrap();
         assert_eq!(o.agents.len(), 2);
-        assert_eq!(o.skipped, vec![3]);
+        assert_eq!(o.skipped, ids(&[3]));
         assert!(observation(&t, 8, Some(60), 0.5).is_err());
         assert!(observation(&t, 8, Some(65), 0.5).is_err());
     }
