@@ -119,6 +119,44 @@ fn render_writes_one_png_per_target() {
     );
     let png = std::fs::read(dir.path().join("agent_2.png")).unwrap();
     assert_eq!(&png[1..4], b"PNG");
+
+    // Observed early enough that the file holds the 12 frames after it: a ground-truth row
+    // below the predicted and filtered-GDAS rows, so a taller page than without it.
+    let with_truth = tempfile::tempdir().unwrap();
+    let (code, _, err) = run(bin()
+        .arg("predict")
+        .arg(data.join("zara1/test/crowds_zara01.txt"))
+        .args(["--at", "100", "--render"])
+        .arg(with_truth.path()));
+    assert_eq!(code, 0, "{err}");
+    let (w, h) = png_size(&dir.path().join("agent_2.png"));
+    let (w_truth, h_truth) = png_size(&with_truth.path().join("agent_3.png"));
+    assert_eq!(w, w_truth);
+    assert!(h_truth > h, "{h_truth} <= {h}");
+}
+
+/// Width and height of a PNG file, checking that it decodes.
+fn png_size(path: &std::path::Path) -> (u32, u32) {
+    let file = std::io::BufReader::new(std::fs::File::open(path).unwrap());
+    let mut reader = png::Decoder::new(file).read_info().unwrap();
+    let mut buf = vec![0; reader.output_buffer_size().unwrap()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    (info.width, info.height)
+}
+
+#[test]
+fn render_draws_the_example() {
+    let dir = tempfile::tempdir().unwrap();
+    let (code, _, err) = run(bin()
+        .arg("predict")
+        .arg(example())
+        .arg("--render")
+        .arg(dir.path()));
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 11);
+    let (w, h) = png_size(&dir.path().join("agent_80.png"));
+    assert!((1400..=1600).contains(&w), "{w}");
+    assert!(h > 1000, "{h}");
 }
 
 #[test]
