@@ -31,7 +31,7 @@ def main() -> None:
     ap.add_argument("weights")
     ap.add_argument("fold", help="eth, hotel, univ, zara1, zara2 or general")
     ap.add_argument("split", choices=["train", "val", "test"])
-    ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data" / "eth_ucy")
+    ap.add_argument("--data", type=Path, default=REPO / "data" / "eth_ucy")
     ap.add_argument("--stride", type=int, default=1)
     args = ap.parse_args()
     model = vp.Model(args.weights)

@@ -27,7 +27,7 @@ def main() -> None:
     ap.add_argument("weights")
     ap.add_argument("fold", help="eth, hotel, univ, zara1, zara2 or general")
     ap.add_argument("split", choices=["train", "val", "test"])
-    ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data" / "eth_ucy")
+    ap.add_argument("--data", type=Path, default=REPO / "data" / "eth_ucy")
     ap.add_argument("--stride", type=int, default=40, help="window stride (default 40)")
     ap.add_argument("--targets", type=int, default=64, help="targets in the batch (default 64)")
     args = ap.parse_args()

@@ -1,25 +1,25 @@
-//! The data pipeline on the real ETH/UCY folds (`../shared/data/eth_ucy`, see its README):
+//! The data pipeline on the real ETH/UCY folds (`data/eth_ucy`, see its README):
 //! window and target counts of the Social-GAN protocol per fold and split, and the
-//! constant-velocity and linear baselines on each fold's test split. Skipped, with a printed
-//! reason, when the data folder is absent.
+//! constant-velocity and linear baselines on each fold's test split. The folds ship with the
+//! project: a missing data folder is a failure.
 
 use std::path::PathBuf;
 
 use visionnet_suite::baselines::{ConstantVelocity, Linear};
+use visionnet_suite::data::location::PROJECT_DATA;
 use visionnet_suite::data::{read_tracks_path, windows};
 use visionnet_suite::evaluate::{evaluate_fold, list_folds, split_files, EvalOptions, Predictor};
 
-fn data_dir() -> Option<PathBuf> {
-    let dir = PathBuf::from(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../shared/data/eth_ucy"
-    ));
-    if dir.is_dir() {
-        Some(dir)
-    } else {
-        eprintln!("skipped: {} is absent", dir.display());
-        None
-    }
+/// The project's copy of the folds (`data/eth_ucy`). It is part of the repository, so a
+/// missing folder fails the tests rather than skipping them.
+fn data_dir() -> PathBuf {
+    let dir = PathBuf::from(PROJECT_DATA);
+    assert!(
+        dir.join("zara1").join("test").is_dir(),
+        "the ETH/UCY folds are missing from {} (data/eth_ucy is part of the repository)",
+        dir.display()
+    );
+    dir
 }
 
 /// The table of `eth_ucy/README.md`: (fold, [(windows, targets); train, val, test]).
@@ -33,7 +33,7 @@ const COUNTS: [(&str, [(usize, usize); 3]); 5] = [
 
 #[test]
 fn window_and_target_counts_match_the_readme() {
-    let Some(dir) = data_dir() else { return };
+    let dir = data_dir();
     assert_eq!(
         list_folds(&dir).unwrap(),
         COUNTS
@@ -65,7 +65,7 @@ fn window_and_target_counts_match_the_readme() {
 /// Prints the baselines per fold (`cargo test --test pipeline -- --nocapture`).
 #[test]
 fn baselines_on_every_test_split() {
-    let Some(dir) = data_dir() else { return };
+    let dir = data_dir();
     let options = EvalOptions::default();
     println!(
         "{:<8} {:>14} {:>14}",

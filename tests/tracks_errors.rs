@@ -62,12 +62,9 @@ fn malformed_rows() {
     );
     fails(
         &csv(&["1.5,2,0,0"]),
-        "t.csv:2: frame: `1.5` is not an integer id (|id| <= 9e15)",
+        "t.csv:2: frame: `1.5` is not an integer frame id (|id| <= 9e15)",
     );
-    fails(
-        &csv(&["1,1e20,0,0"]),
-        "t.csv:2: agent_id: `1e20` is not an integer id (|id| <= 9e15)",
-    );
+    fails(&csv(&["1,,0,0"]), "t.csv:2: agent_id: empty agent id");
 }
 
 #[test]
@@ -78,7 +75,7 @@ fn header_columns() {
     );
     fails(
         b"frame,agent_id,x,y,speed\n",
-        "t.csv:1: speed: unknown column (expected frame, agent_id, x, y, width, type)",
+        "t.csv:1: speed: unknown column (expected frame, agent_id, x, y, width, type, timestamp)",
     );
     fails(b"frame,agent_id,x,y,y\n", "t.csv:1: y: column named twice");
     fails(
@@ -160,7 +157,11 @@ fn documented_successes() {
     let (w, s) = (w.unwrap(), s.unwrap());
     assert_eq!(w.frames, vec![10, 20, 30]);
     assert_eq!(w.points, s.points);
-    let keys: Vec<_> = w.points.iter().map(|p| (p.frame, p.agent_id.as_number().unwrap())).collect();
+    let keys: Vec<_> = w
+        .points
+        .iter()
+        .map(|p| (p.frame, p.agent_id.as_number().unwrap()))
+        .collect();
     assert_eq!(keys, [(10, 1), (10, 2), (20, 1), (20, 2), (30, 1), (30, 2)]);
     // Coordinates up to the bound are kept exactly.
     let (w, _) = both(&csv(&["1,1,10000000,-10000000"]));
@@ -188,7 +189,10 @@ fn gaps_and_uneven_steps() {
     assert_eq!(s.frames, vec![10, 20, 30, 50, 60, 70, 80, 90]);
     let obs = observation(&s, 8, None, 0.5).unwrap();
     assert_eq!(obs.frames, s.frames);
-    assert_eq!(obs.agents.iter().map(|a| a.id.clone()).collect::<Vec<_>>(), [1]);
+    assert_eq!(
+        obs.agents.iter().map(|a| a.id.clone()).collect::<Vec<_>>(),
+        [1]
+    );
     assert_eq!(obs.skipped, [2, 3]);
     let obs_whole = observation(&w, 8, None, 0.5).unwrap();
     assert_eq!(obs_whole.agents, obs.agents);

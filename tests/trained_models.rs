@@ -2,7 +2,7 @@
 //!
 //! `tests/fixtures/hotel_slice/hotel/test/biwi_hotel_last_quarter.txt` is the last quarter of
 //! the frames of the hotel fold's `test/` scene (frame ids 13380 to 18060, 295 targets), cut
-//! from `../shared/data/eth_ucy/hotel/test/biwi_hotel.txt`. On the whole test scene the hotel
+//! from `data/eth_ucy/hotel/test/biwi_hotel.txt`. On the whole test scene the hotel
 //! model's ADE is below constant velocity's and its FDE above (README, Table I); of the four
 //! quarters of the scene this is the one where it is better on both, and the test checks that
 //! it stays so: a real forward pass of the shipped weights through the evaluator, against the
@@ -47,11 +47,8 @@ fn predicting_some_targets_matches_predicting_all() {
     use visionnet_suite::views::ViewAverage;
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let model = VisionNet::from_file(&root.join("weights/visionnet-compact.safetensors")).unwrap();
-    let file = root.join("../shared/data/eth_ucy/zara1/test/crowds_zara01.txt");
-    if !file.is_file() {
-        eprintln!("skipped: {} is absent", file.display());
-        return;
-    }
+    let file = root.join("data/eth_ucy/zara1/test/crowds_zara01.txt");
+    assert!(file.is_file(), "{} is missing", file.display());
     let config = model.config().clone();
     let views = ViewAverage::new(&model, true, Some(0.1), config.dt).unwrap();
     let tracks = read_tracks_path(&file).unwrap();

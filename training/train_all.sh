@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Trains the shipped models with the recipes they were shipped with (README, Training): the
+# Trains the shipped models with the recipes they were shipped with (docs/training.md): the
 # general model (all folds' distinct train files, selected on their val files) and one per
 # ETH/UCY fold, `compact` preset, window stride 4, Adam 1e-3, batch 16. Every run checkpoints
 # every few minutes; run this script again to go on where it stopped (--resume).

@@ -128,7 +128,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("weights", type=Path, help="weights file to score and update in place")
     ap.add_argument("--fold", required=True, help="eth, hotel, univ, zara1, zara2 or general")
-    ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data" / "eth_ucy")
+    ap.add_argument("--data", type=Path, default=REPO / "data" / "eth_ucy")
     ap.add_argument("--split", default="val", help="split that decides (default val; never test)")
     ap.add_argument("--stride", type=int, default=1, help="frames between window starts (default 1)")
     ap.add_argument("--candidates", default=",".join(map(str, CANDIDATES)), help="odd windows to try")

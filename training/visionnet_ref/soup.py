@@ -115,7 +115,7 @@ def main(argv=None) -> int:
     ap.add_argument("weights", nargs="+", type=Path, help="two or more weights files of one run")
     ap.add_argument("--fold", required=True, help="eth, hotel, univ, zara1, zara2 or general (whose val/ decides)")
     ap.add_argument("--out", type=Path, required=True, help="where the average is written if it wins")
-    ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data" / "eth_ucy")
+    ap.add_argument("--data", type=Path, default=REPO / "data" / "eth_ucy")
     ap.add_argument("--val-stride", type=int, default=10, help="frames between val windows (default 10)")
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--force", action="store_true", help="write the average even where an input scores lower")

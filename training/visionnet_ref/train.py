@@ -43,7 +43,7 @@ PAUSED = 75  # exit status of a run paused by --max-minutes (EX_TEMPFAIL: run ag
 
 def parse_args(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data" / "eth_ucy")
+    ap.add_argument("--data", type=Path, default=REPO / "data" / "eth_ucy")
     ap.add_argument("--fold", required=True, help="eth, hotel, univ, zara1, zara2 or general")
     ap.add_argument("--preset", default="compact", choices=["compact", "paper"])
     ap.add_argument("--epochs", type=float, default=1.0, help="may be fractional")

@@ -98,10 +98,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), Failure> {
         std::process::id()
     ));
     let fail = |what: &str, e: std::io::Error| {
-        let bad_path = matches!(
-            e.kind(),
-            ErrorKind::NotFound | ErrorKind::PermissionDenied
-        );
+        let bad_path = matches!(e.kind(), ErrorKind::NotFound | ErrorKind::PermissionDenied);
         let error = anyhow::anyhow!("{}: {what}: {e}", path.display());
         if bad_path {
             Failure::input(error)

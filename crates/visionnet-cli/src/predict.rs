@@ -20,6 +20,12 @@ pub fn run(args: &PredictArgs) -> Result<(), Failure> {
     if let Some(path) = &args.out {
         check_output_path(path)?;
     }
+    if let Some(dir) = args.render.as_ref().filter(|d| d.exists() && !d.is_dir()) {
+        return Err(Failure::input(anyhow!(
+            "--render {}: not a folder",
+            dir.display()
+        )));
+    }
     if let Some(fps) = args.fps {
         if !(fps.is_finite() && fps > 0.0) {
             return Err(Failure::input(anyhow!(
@@ -55,9 +61,7 @@ pub fn run(args: &PredictArgs) -> Result<(), Failure> {
     let clock = match (args.fps, timestamps) {
         (Some(fps), ts) => {
             if ts {
-                eprintln!(
-                    "visionnet: note: --fps {fps} given: the timestamp column is not used"
-                );
+                eprintln!("visionnet: note: --fps {fps} given: the timestamp column is not used");
             }
             Some(Clock::Fps(fps))
         }
@@ -177,19 +181,25 @@ struct ClockFrame {
 }
 
 impl ClockFrame {
+    /// Whether the id is a whole frame, to the thousandth of a frame it is written to (a
+    /// frame id fitted to timestamps is off by the timestamps' rounding).
+    fn whole(&self) -> bool {
+        (self.frame - self.frame.round()).abs() < 5e-4
+    }
+
     /// The id as text: an integer when whole, else to a thousandth of a frame.
     fn text(&self) -> String {
-        if (self.frame - self.frame.round()).abs() < 1e-6 {
+        if self.whole() {
             format!("{}", self.frame.round() as i64)
         } else {
             let s = format!("{:.3}", self.frame);
-            s.trim_end_matches('0').to_string()
+            s.trim_end_matches('0').trim_end_matches('.').to_string()
         }
     }
 
     /// The id as JSON: an integer when whole.
     fn json(&self) -> serde_json::Value {
-        if (self.frame - self.frame.round()).abs() < 1e-6 {
+        if self.whole() {
             serde_json::json!(self.frame.round() as i64)
         } else {
             serde_json::json!((self.frame * 1000.0).round() / 1000.0)
@@ -282,7 +292,14 @@ fn csv(obs: &Observation, clock: &Timeline, positions: &[Vec<[f64; 2]>]) -> Stri
     for (k, frame) in clock.future.iter().enumerate() {
         for (agent, track) in obs.agents.iter().zip(positions) {
             let p = track[k];
-            let _ = write!(text, "{},{},{:.4},{:.4}", frame.text(), agent.id, p[0], p[1]);
+            let _ = write!(
+                text,
+                "{},{},{:.4},{:.4}",
+                frame.text(),
+                agent.id,
+                p[0],
+                p[1]
+            );
             if let Some(t) = frame.timestamp {
                 let _ = write!(text, ",{t:.6}");
             }

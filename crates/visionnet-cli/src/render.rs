@@ -891,7 +891,7 @@ mod tests {
 
     fn line(id: i64, start: [f64; 2], step: [f64; 2]) -> AgentHistory {
         AgentHistory {
-            id,
+            id: id.into(),
             positions: (0..8)
                 .map(|k| [start[0] + step[0] * k as f64, start[1] + step[1] * k as f64])
                 .collect(),

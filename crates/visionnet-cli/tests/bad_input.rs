@@ -77,12 +77,9 @@ fn malformed_rows_name_file_line_and_column() {
     );
     fails_with(
         &with_row("8.5,1,0,0"),
-        "t.csv:26: frame: `8.5` is not an integer id",
+        "t.csv:26: frame: `8.5` is not an integer frame id",
     );
-    fails_with(
-        &with_row("80,x1,0,0"),
-        "t.csv:26: agent_id: `x1` is not a number",
-    );
+    fails_with(&with_row("80,,0,0"), "t.csv:26: agent_id: empty agent id");
     fails_with(
         &with_row("30,2,9,9"),
         "t.csv:26: agent_id: agent 2 appears twice in frame 30 (also on line 12)",
@@ -114,7 +111,7 @@ fn header_problems() {
     );
     fails_with(
         format!("frame,agent_id,x,y,speed\n{rows}\n").as_bytes(),
-        "t.csv:1: speed: unknown column (expected frame, agent_id, x, y, width, type)",
+        "t.csv:1: speed: unknown column (expected frame, agent_id, x, y, width, type, timestamp)",
     );
     fails_with(b"frame,agent_id,x,x,y\n", "t.csv:1: x: column named twice");
     fails_with(b"frame,agent_id,x,y\n", "t.csv: header but no rows");
@@ -435,9 +432,9 @@ fn a_failed_run_leaves_an_existing_out_file_untouched() {
             vec![example.clone().into(), "--weights".into(), weights.into()],
         ),
         (2, vec![example.clone().into(), "--at".into(), "1".into()]),
-        // Fails while rendering, after the prediction is made: still nothing written.
+        // A --render path that is a file: a bad path, and still nothing written.
         (
-            1,
+            2,
             vec![example.clone().into(), "--render".into(), not_a_dir.into()],
         ),
     ];
@@ -461,12 +458,13 @@ fn a_failed_run_leaves_an_existing_out_file_untouched() {
     assert_eq!(text.lines().count(), 1 + 11 * 12);
     assert_eq!(folder_names(dir.path()).len(), 4);
 
-    // An --out in a missing folder is a write failure (1), and creates nothing.
+    // An --out in a missing folder is a bad path (2), named as given, and creates nothing.
     let (code, _, err) = run(bin()
         .arg("predict")
         .arg(&example)
         .arg("--out")
         .arg(dir.path().join("no/such/dir/p.csv")));
-    assert_eq!(code, 1, "{err}");
-    assert!(err.contains("cannot create"), "{err}");
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("no/such/dir/p.csv: cannot write"), "{err}");
+    assert_eq!(folder_names(dir.path()).len(), 4);
 }

@@ -10,14 +10,15 @@ fn example() -> PathBuf {
     repo().join("examples/zara_crossing.csv")
 }
 
-fn eth_ucy() -> Option<PathBuf> {
-    let dir = repo().join("../shared/data/eth_ucy");
-    if dir.is_dir() {
-        Some(dir)
-    } else {
-        eprintln!("skipped: {} is absent", dir.display());
-        None
-    }
+/// The project's ETH/UCY folds; they ship with the repository, so their absence fails.
+fn eth_ucy() -> PathBuf {
+    let dir = repo().join("data/eth_ucy");
+    assert!(
+        dir.join("zara1/test").is_dir(),
+        "the ETH/UCY folds are missing from {} (data/eth_ucy is part of the repository)",
+        dir.display()
+    );
+    dir
 }
 
 #[test]
@@ -100,7 +101,7 @@ fn predict_reads_stdin_and_notes_skipped_agents() {
 
 #[test]
 fn render_writes_one_png_per_target() {
-    let Some(data) = eth_ucy() else { return };
+    let data = eth_ucy();
     let dir = tempfile::tempdir().unwrap();
     let (code, _, err) = run(bin()
         .arg("predict")
@@ -178,8 +179,14 @@ fn bad_input_exits_with_2() {
 
     let (code, _, err) = run(bin().arg("predict").arg(example()).args(["--at", "5300"]));
     assert_eq!(code, 2, "{err}");
-    let (code, _, _) = run(bin().arg("predict").arg(example()).args(["--dt", "-1"]));
-    assert_eq!(code, 2);
+    for fps in ["-1", "0", "nan"] {
+        let (code, _, err) = run(bin()
+            .arg("predict")
+            .arg(example())
+            .arg(format!("--fps={fps}")));
+        assert_eq!(code, 2, "--fps {fps}: {err}");
+        assert!(err.contains("--fps"), "{err}");
+    }
     let (code, _, _) = run(bin()
         .arg("predict")
         .arg(example())
@@ -197,7 +204,7 @@ fn bad_input_exits_with_2() {
 
 #[test]
 fn eval_baseline_table_and_json() {
-    let Some(data) = eth_ucy() else { return };
+    let data = eth_ucy();
     let (code, out, err) = run(bin()
         .args(["eval", "--fold", "eth", "--model", "cv", "--data"])
         .arg(&data));
@@ -217,7 +224,7 @@ fn eval_baseline_table_and_json() {
 
 #[test]
 fn eval_split_stride_and_views() {
-    let Some(data) = eth_ucy() else { return };
+    let data = eth_ucy();
     let report = |extra: &[&str]| {
         let (code, out, err) = run(bin()
             .args(["eval", "--fold", "hotel", "--json", "--data"])

@@ -2,7 +2,7 @@
 //!
 //! The VisionNet engine (Zhu, Qian, Ren and Xia, "VisionNet: A Drivable-space-based
 //! Interactive Motion Prediction Network for Autonomous Driving"), following the model
-//! contract in `SPEC.md`:
+//! contract in `docs/SPEC.md`:
 //!
 //! | paper | module |
 //! |---|---|

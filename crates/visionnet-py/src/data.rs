@@ -53,7 +53,10 @@ fn ids_from_py(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<String>> {
     let items = obj.try_iter().map_err(|_| {
         value_error(format!(
             "{name}: expected an int64 array or a sequence of str, got {}",
-            obj.get_type().name().map(|n| n.to_string()).unwrap_or_default()
+            obj.get_type()
+                .name()
+                .map(|n| n.to_string())
+                .unwrap_or_default()
         ))
     })?;
     let mut out = Vec::new();
@@ -66,13 +69,13 @@ fn ids_from_py(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<String>> {
         } else {
             return Err(value_error(format!(
                 "{name}: expected str or int ids, got {} at index {k}",
-                item.get_type().name().map(|n| n.to_string()).unwrap_or_default()
+                item.get_type()
+                    .name()
+                    .map(|n| n.to_string())
+                    .unwrap_or_default()
             )));
         };
-        if token.is_empty()
-            || token.trim() != token
-            || token.contains([',', '"', '\n', '\r'])
-        {
+        if token.is_empty() || token.trim() != token || token.contains([',', '"', '\n', '\r']) {
             return Err(value_error(format!(
                 "{name}: {token:?} at index {k} is not an id (a non-empty token without commas, \
                  quotes, line breaks or surrounding spaces)"

@@ -164,10 +164,7 @@ pub enum Scorer<'a> {
 
 /// The data folder (default: the ETH/UCY folds shipped with the project, see
 /// `visionnet_core::data::default_data_dir`) and the fold, which is required.
-pub fn data_and_fold<'a>(
-    data_dir: Option<PathBuf>,
-    fold: Option<&'a str>,
-) -> PyResult<(PathBuf, &'a str)> {
+pub fn data_and_fold(data_dir: Option<PathBuf>, fold: Option<&str>) -> PyResult<(PathBuf, &str)> {
     let fold = fold.ok_or_else(|| value_error("fold: required (e.g. fold=\"zara1\")"))?;
     let data = match data_dir {
         Some(d) => d,

@@ -1,5 +1,6 @@
-"""Shared fixtures of the visionnet_py suite: paths of the repository, the CLI binary and the
-ETH/UCY data (tests that need them skip with a reason when absent), and small scenes."""
+"""Shared fixtures of the visionnet_py suite: paths of the repository, the CLI binary (tests
+that need it skip with a reason when it is not built), the ETH/UCY data shipped in
+data/eth_ucy (a test that needs it fails when it is missing), and small scenes."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ import visionnet_py as vn
 
 REPO = Path(__file__).resolve().parents[3]
 FIXTURES = REPO / "tests" / "fixtures"
-DATA = Path(os.environ.get("VISIONNET_DATA", REPO.parent / "shared" / "data" / "eth_ucy"))
+DATA = REPO / "data" / "eth_ucy"
 
 
 def straight_scene(n: int, seed: int = 0, t_obs: int = 8, t_future: int = 0) -> np.ndarray:
@@ -60,5 +61,5 @@ def cli() -> Path:
 @pytest.fixture(scope="session")
 def data_dir() -> Path:
     if not (DATA / "zara1" / "test").is_dir():
-        pytest.skip(f"ETH/UCY data not found at {DATA} (set VISIONNET_DATA)")
+        pytest.fail(f"ETH/UCY data missing from {DATA} (data/eth_ucy is part of the repository)")
     return DATA

@@ -124,3 +124,61 @@ def test_evaluate_network_smoke(data_dir: Path, model: vn.Model) -> None:
     assert np.isfinite([overall["ade"], overall["fde"], overall["mse"]]).all()
     same = vn.evaluate(data_dir, "zara1", stride=200, threads=1)
     assert same["overall"] == overall
+
+
+def test_text_agent_ids(tmp_path: Path) -> None:
+    path = tmp_path / "named.csv"
+    lines = ["frame,agent_id,x,y"]
+    names = ["ped_1", "4f3c2a8e-1b9d-4c7e-9a0f-2d6b5e8c1a7f", "Biker_12"]
+    for f in range(20):
+        for k, name in enumerate(names):
+            lines.append(f"{f * 10},{name},{0.4 * f},{k}")
+    path.write_text("\n".join(lines) + "\n")
+    tracks = vn.read_tracks(path)
+    assert tracks.agent_id.dtype.kind == "U"
+    assert sorted(set(tracks.agent_id)) == sorted(names)
+    w = vn.windows(tracks)[0]
+    assert list(w["agent_ids"]) == sorted(names)
+    # Dicts of columns take str ids (a numpy array or a list) and give the same windows.
+    d = tracks.to_dict()
+    for ids in (d["agent_id"], list(d["agent_id"])):
+        d2 = dict(d, agent_id=ids)
+        assert list(vn.windows(d2)[0]["agent_ids"]) == sorted(names)
+    # Integer ids stay int64; mixed ids come back as str.
+    d3 = dict(d, agent_id=[7 if a == "ped_1" else a for a in d["agent_id"]])
+    assert list(vn.windows(d3)[0]["agent_ids"]) == ["7", *sorted(names[1:])]
+    with pytest.raises(ValueError, match="is not an id"):
+        vn.windows(dict(d, agent_id=["a,b"] * len(d["x"])))
+    with pytest.raises(ValueError, match="expected str or int ids"):
+        vn.windows(dict(d, agent_id=[1.5] * len(d["x"])))
+
+
+def test_read_tracks_resamples_like_the_cli(tmp_path: Path) -> None:
+    # 10 Hz rows of straight walkers, frame ids counting 10 Hz frames.
+    path = tmp_path / "fast.csv"
+    lines = ["frame,agent_id,x,y"]
+    for f in range(81):
+        for a in range(2):
+            lines.append(f"{f},{a},{0.1 * f},{a + 0.05 * f}")
+    path.write_text("\n".join(lines) + "\n")
+    raw = vn.read_tracks(path)
+    assert raw.resampling is None and raw.frame_step == 1
+    tracks = vn.read_tracks(path, fps=10)
+    assert "every 4th frame" in tracks.resampling
+    np.testing.assert_array_equal(tracks.frames, np.arange(0, 81, 4))
+    np.testing.assert_allclose(tracks.x[::2], 0.4 * np.arange(21))
+    odd = vn.read_tracks(path, fps=12)
+    assert "interpolated" in odd.resampling
+    assert odd.frames[-1] == 80
+    with pytest.raises(ValueError, match="more than the model's step"):
+        vn.read_tracks(path, fps=1)
+    with pytest.raises(ValueError, match="fps"):
+        vn.read_tracks(path, fps=0)
+
+
+def test_evaluate_defaults_to_the_shipped_data(data_dir: Path) -> None:
+    report = vn.evaluate(fold="zara1", model="cv")["overall"]
+    assert report["targets"] == 2253
+    assert round(report["ade"], 3) == 0.431 and round(report["fde"], 3) == 0.960
+    with pytest.raises(ValueError, match="fold: required"):
+        vn.evaluate(model="cv")

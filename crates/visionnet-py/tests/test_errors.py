@@ -45,12 +45,36 @@ def test_nan(model: vn.Model, history: np.ndarray) -> None:
         vn.rasterize(history)
 
 
-def test_non_contiguous(model: vn.Model) -> None:
-    strided = straight_scene(6)[::2]
-    with pytest.raises(ValueError, match="history: expected a C-contiguous array"):
-        model.predict(strided)
-    with pytest.raises(ValueError, match="C-contiguous"):
-        model.forward(np.asfortranarray(straight_scene(3)))
+def test_any_layout_is_accepted(model: vn.Model) -> None:
+    # Strided views, Fortran order and negative strides predict as their contiguous copies.
+    long = straight_scene(6, t_future=12)
+    views = {
+        "every other agent": straight_scene(6)[::2],
+        "the first 8 steps": long[:, :8],
+        "Fortran order": np.asfortranarray(straight_scene(3)),
+        "reversed agents": straight_scene(4)[::-1],
+        "float32 view": long.astype(np.float32)[:, :8],
+    }
+    for name, view in views.items():
+        assert not view.flags.c_contiguous or name == "float32 view", name
+        expected = model.predict(np.ascontiguousarray(view))
+        np.testing.assert_array_equal(model.predict(view), expected, err_msg=name)
+    out = model.forward(views["Fortran order"])
+    np.testing.assert_array_equal(
+        out["logits"], model.forward(np.ascontiguousarray(views["Fortran order"]))["logits"]
+    )
+
+
+def test_coordinates_beyond_the_cli_bound(model: vn.Model) -> None:
+    history = straight_scene(3)
+    history[2, 5, 1] = 1e30
+    expected = "history: 1000000000000000000000000000000 at index (2, 5, 1) is out of range"
+    with pytest.raises(ValueError, match=re.escape(expected)):
+        model.predict(history)
+    with pytest.raises(ValueError, match="out of range"):
+        vn.rasterize(history)
+    history[2, 5, 1] = 9.9e6  # within the bound, as in the CLI
+    assert model.predict(history).shape == (3, 12, 2)
 
 
 def test_empty(model: vn.Model) -> None:

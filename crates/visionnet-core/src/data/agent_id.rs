@@ -126,7 +126,7 @@ mod tests {
 
     #[test]
     fn integers_sort_by_value_before_text() {
-        let mut ids = vec![id("b"), id("10"), id("2"), id("a"), id("-1")];
+        let mut ids = [id("b"), id("10"), id("2"), id("a"), id("-1")];
         ids.sort();
         let shown: Vec<String> = ids.iter().map(|i| i.to_string()).collect();
         assert_eq!(shown, ["-1", "2", "10", "a", "b"]);
@@ -142,7 +142,7 @@ mod tests {
 
     #[test]
     fn json_keeps_numbers_as_numbers() {
-        let v = serde_json::to_string(&vec![id("3"), id("ped_1")]).unwrap();
+        let v = serde_json::to_string(&[id("3"), id("ped_1")]).unwrap();
         assert_eq!(v, r#"[3,"ped_1"]"#);
     }
 }

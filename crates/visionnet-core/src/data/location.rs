@@ -19,9 +19,7 @@ pub fn default_data_dir() -> Option<PathBuf> {
         }
     }
     let built = Path::new(PROJECT_DATA);
-    built.is_dir().then(|| {
-        built
-            .canonicalize()
-            .unwrap_or_else(|_| built.to_path_buf())
-    })
+    built
+        .is_dir()
+        .then(|| built.canonicalize().unwrap_or_else(|_| built.to_path_buf()))
 }

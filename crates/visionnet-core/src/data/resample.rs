@@ -103,7 +103,10 @@ impl Resampled {
                 n + self.exact
             ),
         };
-        format!("{source} resampled to the model's step of {} s: {how}", self.dt)
+        format!(
+            "{source} resampled to the model's step of {} s: {how}",
+            self.dt
+        )
     }
 }
 
@@ -191,7 +194,10 @@ pub fn resample(tracks: &Tracks, clock: Clock, dt: f64, anchor: Option<i64>) -> 
     if let Some(step) = step {
         if step > dt + TIME_EPS {
             let detail = match clock {
-                Clock::Fps(fps) => format!(" (a step of {} frame ids at {fps} fps)", seconds(step * fps)),
+                Clock::Fps(fps) => format!(
+                    " (a step of {} frame ids at {fps} fps)",
+                    seconds(step * fps)
+                ),
                 Clock::Timestamps => String::new(),
             };
             return Err(fail(format!(
@@ -248,7 +254,10 @@ pub fn resample(tracks: &Tracks, clock: Clock, dt: f64, anchor: Option<i64>) -> 
             let exact_frame = offset + rate * t;
             let frame = exact_frame.round();
             if frame.abs() > super::tracks::MAX_ABS_ID {
-                return Err(fail(format!("frame id {frame} at {} s is out of range", seconds(t))));
+                return Err(fail(format!(
+                    "frame id {frame} at {} s is out of range",
+                    seconds(t)
+                )));
             }
             let frame = frame as i64;
             let (_, at) = *clock_of.entry(frame).or_insert((exact_frame, t));
@@ -380,7 +389,10 @@ mod tests {
         let e = resample(&scene(2.0, 4.0), Clock::Fps(2.0), 0.4, None)
             .unwrap_err()
             .to_string();
-        assert!(e.contains("0.5 s apart (a step of 1 frame ids at 2 fps)"), "{e}");
+        assert!(
+            e.contains("0.5 s apart (a step of 1 frame ids at 2 fps)"),
+            "{e}"
+        );
         assert!(e.contains("model's step of 0.4 s"), "{e}");
         assert!(resample(&scene(10.0, 1.0), Clock::Fps(0.0), 0.4, None).is_err());
         assert!(resample(&scene(10.0, 1.0), Clock::Fps(f64::NAN), 0.4, None).is_err());

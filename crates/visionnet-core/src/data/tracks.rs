@@ -144,7 +144,11 @@ impl Tracks {
     }
 
     /// Positions of `agent` in the unique frames `range`, or `None` when it misses one.
-    pub fn positions(&self, agent: &AgentId, range: std::ops::Range<usize>) -> Option<Vec<[f64; 2]>> {
+    pub fn positions(
+        &self,
+        agent: &AgentId,
+        range: std::ops::Range<usize>,
+    ) -> Option<Vec<[f64; 2]>> {
         if range.end > self.frames.len() {
             return None;
         }
@@ -388,22 +392,21 @@ impl<R: BufRead> TrackRows<R> {
         }
         let mut cols = Vec::new();
         for field in &fields {
-            let col = match field.to_ascii_lowercase().as_str() {
-                "frame" | "frame_id" => Column::Frame,
-                "agent_id" | "agent" | "id" | "ped" | "ped_id" => Column::Agent,
-                "x" => Column::X,
-                "y" => Column::Y,
-                "width" => Column::Width,
-                "type" => Column::Kind,
-                "timestamp" | "time" => Column::Timestamp,
-                other => {
-                    return Err(self.fail(
+            let col =
+                match field.to_ascii_lowercase().as_str() {
+                    "frame" | "frame_id" => Column::Frame,
+                    "agent_id" | "agent" | "id" | "ped" | "ped_id" => Column::Agent,
+                    "x" => Column::X,
+                    "y" => Column::Y,
+                    "width" => Column::Width,
+                    "type" => Column::Kind,
+                    "timestamp" | "time" => Column::Timestamp,
+                    other => return Err(self.fail(
                         if other.is_empty() { "header" } else { other },
                         "unknown column (expected frame, agent_id, x, y, width, type, timestamp)"
                             .into(),
-                    ))
-                }
-            };
+                    )),
+                };
             if cols.contains(&col) {
                 return Err(self.fail(field, "column named twice".into()));
             }
@@ -793,7 +796,11 @@ mod tests {
             "f",
         )
         .unwrap();
-        let shown: Vec<String> = t.frame_points(0).iter().map(|p| p.agent_id.to_string()).collect();
+        let shown: Vec<String> = t
+            .frame_points(0)
+            .iter()
+            .map(|p| p.agent_id.to_string())
+            .collect();
         assert_eq!(shown, ["2", "10", "b 7", "ped_2"]);
         assert_eq!(
             t.positions(&AgentId::parse("ped_2").unwrap(), 0..2),

@@ -2,9 +2,10 @@
 
 Shapes: ``N`` agents (each a target), ``T_obs`` observed steps (8), ``T`` future steps (12),
 ``H = W = grid`` cells, ``P`` (target, agent) pairs inside a target's grid. Every array
-argument must be a C-contiguous numpy array of the stated dtype and shape, non-empty and
-finite; otherwise a ``ValueError`` says what was expected. A missing file raises
-``OSError`` (``FileNotFoundError``). Heavy work runs with the GIL released.
+argument must be a numpy array of the stated dtype and shape (any memory layout: strided
+views such as ``pos[:, :8]`` are copied where needed), non-empty and finite, positions within
+the CLI's bound ``|x|, |y| <= 1e7`` m; otherwise a ``ValueError`` says what was expected.
+A missing file raises ``OSError`` (``FileNotFoundError``). Heavy work runs with the GIL released.
 """
 
 import os
@@ -130,14 +131,15 @@ class Model:
         """
     def evaluate(
         self,
-        data_dir: PathLike,
-        fold: str,
+        data_dir: PathLike | None = None,
+        fold: str | None = None,
         split: str = "test",
         stride: int = 1,
         mirror: bool = False,
         turn_standing: float | None = None,
     ) -> dict[str, Any]:
-        """ADE/FDE/MSE of this model on ``data_dir/fold/split/``; see :func:`evaluate`."""
+        """ADE/FDE/MSE of this model on ``data_dir/fold/split/``; see :func:`evaluate`
+        (``data_dir`` defaults to the shipped ``data/eth_ucy``; ``fold`` is required)."""
 
 ConfigLike = str | Model | Mapping[str, Any] | None
 
@@ -153,8 +155,13 @@ class Tracks:
     def frame(self) -> npt.NDArray[np.int64]:
         """Frame id of every row ``[R]``."""
     @property
-    def agent_id(self) -> npt.NDArray[np.int64]:
-        """Agent id of every row ``[R]``."""
+    def agent_id(self) -> npt.NDArray[np.int64] | npt.NDArray[np.str_]:
+        """Agent id of every row ``[R]``: int64 when every id of the file is an integer
+        (``1.0`` reads as 1), else str, each id exactly as the file gives it."""
+    @property
+    def resampling(self) -> str | None:
+        """What resampling to the model's step did (``read_tracks(..., fps=)`` or a
+        ``timestamp`` column), else ``None``."""
     @property
     def x(self) -> npt.NDArray[np.float64]:
         """x in metres ``[R]``."""
@@ -180,13 +187,20 @@ class Tracks:
     def __contains__(self, key: str) -> bool: ...
     def __len__(self) -> int: ...
 
-def read_tracks(path: PathLike) -> Tracks:
-    """Reads a tracks file.
+def read_tracks(path: PathLike, fps: float | None = None, dt: float | None = None) -> Tracks:
+    """Reads a tracks file, as ``visionnet predict`` does.
 
     Args:
         path: A CSV file with a header naming ``frame``, ``agent_id``, ``x``, ``y`` (and
-            optionally ``width``, ``type``), or an ETH/UCY file ``frame ped x y``
-            (whitespace-separated, no header).
+            optionally ``width``, ``type``, ``timestamp`` in seconds), or an ETH/UCY file
+            ``frame ped x y`` (whitespace-separated, no header). Agent ids are any token.
+        fps: The frame rate the frame ids count (``predict --fps``). Given, or when the file
+            has a ``timestamp`` column, every agent's track is resampled to the model's step
+            ``dt``: every k-th frame where ``fps * dt`` is a whole number, linear interpolation
+            between the two nearest rows otherwise (see :attr:`Tracks.resampling`); frame ids
+            stay on the input's clock, rounded to whole frames. A file whose rows are further
+            apart than ``dt`` is refused.
+        dt: The step to resample to, seconds (default: the built-in model's, 0.4).
 
     Returns:
         The rows, sorted by (frame, agent).
@@ -210,14 +224,16 @@ def windows(
 
     Args:
         tracks: What :func:`read_tracks` returns, or a dict of 1-d arrays ``frame``,
-            ``agent_id``, ``x``, ``y`` and optionally ``width`` (NaN: not given).
+            ``agent_id`` (int64, or str: an array or a list), ``x``, ``y`` and optionally
+            ``width`` (NaN: not given).
         t_obs: Observed steps (checked: ``0 < t_obs < t_pred``).
         t_pred: Frames per window.
         stride: Frames between window starts.
         default_width: Width for agents whose file gives none.
 
     Returns:
-        One dict per window: ``frames`` int64 ``[t_pred]``, ``agent_ids`` int64 ``[A]``,
+        One dict per window: ``frames`` int64 ``[t_pred]``, ``agent_ids`` ``[A]`` (int64 when
+        every id is an integer, else str),
         ``positions`` float64 ``[A, t_pred, 2]``, ``widths`` float64 ``[A]``.
     """
 
@@ -265,8 +281,8 @@ def decode(
     """
 
 def evaluate(
-    data_dir: PathLike,
-    fold: str,
+    data_dir: PathLike | None = None,
+    fold: str | None = None,
     model: Literal["visionnet", "cv", "linear"] = "visionnet",
     weights: PathLike | None = None,
     split: str = "test",
@@ -278,8 +294,10 @@ def evaluate(
     """ADE/FDE/MSE of a predictor on ``data_dir/fold/split/`` (as ``visionnet eval --json``).
 
     Args:
-        data_dir: Folder with one folder per fold, each holding ``train``/``val``/``test``.
-        fold: Fold name, e.g. ``"zara1"``.
+        data_dir: Folder with one folder per fold, each holding ``train``/``val``/``test``
+            (default: ``$VISIONNET_DATA``, else the ETH/UCY folds shipped in the project's
+            ``data/eth_ucy``).
+        fold: Fold name, e.g. ``"zara1"`` (required).
         model: ``"visionnet"`` (the network), ``"cv"`` (constant velocity) or ``"linear"``.
         weights: Weights file for ``"visionnet"`` (default: the built-in weights).
         split: ``"test"``, ``"val"`` or ``"train"``.
