@@ -21,6 +21,14 @@ cargo clippy --workspace --all-targets -- -D warnings
 step "cargo test"
 cargo test --workspace
 
+# The kernels run at the highest instruction-set level the CPU has (avx512, avx2, portable);
+# VISIONNET_ISA caps it, so the parity tests run at every level this machine supports, with
+# the same tolerances (a level above the CPU's runs at the CPU's).
+for isa in portable avx2 avx512; do
+    step "parity tests at VISIONNET_ISA=$isa"
+    VISIONNET_ISA=$isa cargo test -p visionnet-suite --test kernels --test network_parity --test trained_models
+done
+
 if [ -f crates/visionnet-py/pyproject.toml ]; then
     step "python environment (.venv)"
     [ -x .venv/bin/python ] || python3 -m venv .venv

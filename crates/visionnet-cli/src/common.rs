@@ -51,6 +51,17 @@ pub fn load_model(path: Option<&Path>) -> Result<VisionNet, Failure> {
     }
 }
 
+/// Writes `text` to standard output; a closed pipe (`| head`) is not an error worth a message.
+pub fn print_stdout(text: &str) -> Result<(), Failure> {
+    let mut out = std::io::stdout().lock();
+    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(anyhow::Error::new(e)
+            .context("writing standard output")
+            .into()),
+        _ => Ok(()),
+    }
+}
+
 /// Checks that `path` can be an output file: its folder exists and it is not a folder.
 /// Run before the work, so that a bad `--out` fails at once (exit code 2).
 pub fn check_output_path(path: &Path) -> Result<(), Failure> {

@@ -7,7 +7,9 @@ use visionnet_core::evaluate::{evaluate_split, list_folds, EvalOptions, FoldRepo
 use visionnet_core::views::ViewAverage;
 use visionnet_core::Config;
 
-use crate::common::{load_model, Failure, InputContext};
+use std::fmt::Write as _;
+
+use crate::common::{load_model, print_stdout, Failure, InputContext};
 use visionnet_core::data::default_data_dir;
 
 /// The folds of the ETH/UCY leave-one-out protocol (data/eth_ucy).
@@ -103,26 +105,32 @@ pub fn run(args: &EvalArgs) -> Result<(), Failure> {
         pool.install(|| evaluate_split(predictor, &data, &args.fold, split, &options, &progress));
     bar.finish_and_clear();
     let report = report.bad_input()?;
-    if args.json {
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&report).map_err(anyhow::Error::from)?
-        );
+    let text = if args.json {
+        let mut t = serde_json::to_string_pretty(&report).map_err(anyhow::Error::from)?;
+        t.push('\n');
+        t
     } else {
-        print_table(&report);
-    }
-    Ok(())
+        table(&report)
+    };
+    print_stdout(&text)
 }
 
-fn print_table(report: &FoldReport) {
-    println!("{} on {}/{}", report.predictor, report.fold, report.split);
-    println!(
+fn table(report: &FoldReport) -> String {
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "{} on {}/{}",
+        report.predictor, report.fold, report.split
+    );
+    let _ = writeln!(
+        out,
         "{:<24} {:>8} {:>8} {:>8} {:>8} {:>10}",
         "file", "windows", "targets", "ADE", "FDE", "MSE"
     );
-    let row = |r: &visionnet_core::evaluate::FileReport| {
+    let mut row = |r: &visionnet_core::evaluate::FileReport| {
         let mse = r.mse.map_or("-".to_string(), |m| format!("{m:.3e}"));
-        println!(
+        let _ = writeln!(
+            out,
             "{:<24} {:>8} {:>8} {:>8.3} {:>8.3} {:>10}",
             r.file, r.windows, r.targets, r.ade, r.fde, mse
         );
@@ -131,6 +139,7 @@ fn print_table(report: &FoldReport) {
         row(r);
     }
     row(&report.overall);
+    out
 }
 
 /// The error for a `--turn-standing` that is not a positive speed (the only setting of the

@@ -1,9 +1,29 @@
 //! `visionnet info`: what a weights file holds.
 
-use crate::common::{load_model, Failure};
+use visionnet_core::kernels::isa;
+
+use std::fmt::Write as _;
+
+use crate::common::{load_model, print_stdout, Failure};
+
+/// `avx2 (the CPU's level; VISIONNET_ISA unset)`, or what capped it.
+fn kernels_line() -> String {
+    let (level, cpu) = (isa::level(), isa::detected());
+    let asked = match isa::requested().ok().flatten() {
+        None => format!("{} unset", isa::ENV),
+        Some(a) if a > cpu => format!("{}={a}, above the CPU's", isa::ENV),
+        Some(a) => format!("{}={a}", isa::ENV),
+    };
+    if level == cpu {
+        format!("{level} (the CPU's level; {asked})")
+    } else {
+        format!("{level} (the CPU supports {cpu}; {asked})")
+    }
+}
 use crate::InfoArgs;
 
 pub fn run(args: &InfoArgs) -> Result<(), Failure> {
+    let mut out = String::new();
     let model = load_model(args.weights.as_deref())?;
     let config = model.config();
     let counts = model.parameter_counts();
@@ -27,36 +47,45 @@ pub fn run(args: &InfoArgs) -> Result<(), Failure> {
             "parameters": parameters,
             "parameters_total": total,
             "training": model.training(),
+            "kernels": {
+                "level": isa::level().name(),
+                "cpu": isa::detected().name(),
+                "requested": isa::requested().ok().flatten().map(|i| i.name()),
+            },
         });
-        println!(
+        let _ = writeln!(
+            out,
             "{}",
             serde_json::to_string_pretty(&value).map_err(anyhow::Error::from)?
         );
-        return Ok(());
+        return print_stdout(&out);
     }
-    println!("weights         {source}");
-    println!("preset          {}", config.preset);
-    println!("format_version  {}", model.format_version());
-    println!("config");
+    let _ = writeln!(out, "weights         {source}");
+    let _ = writeln!(out, "preset          {}", config.preset);
+    let _ = writeln!(out, "format_version  {}", model.format_version());
+    let _ = writeln!(out, "kernels         {}", kernels_line());
+    let _ = writeln!(out, "config");
     let value = serde_json::to_value(config).map_err(anyhow::Error::from)?;
     if let Some(map) = value.as_object() {
         for (k, v) in map {
-            println!("  {k:<14} {v}");
+            let _ = writeln!(out, "  {k:<14} {v}");
         }
     }
-    println!("parameters");
+    let _ = writeln!(out, "parameters");
     for (name, n) in &counts {
-        println!("  {name:<14} {n}");
+        let _ = writeln!(out, "  {name:<14} {n}");
     }
-    println!("  {:<14} {total}", "total");
-    println!("training");
+    let _ = writeln!(out, "  {:<14} {total}", "total");
+    let _ = writeln!(out, "training");
     match model.training().as_object() {
         Some(map) if !map.is_empty() => {
             for (k, v) in map {
-                println!("  {k:<14} {v}");
+                let _ = writeln!(out, "  {k:<14} {v}");
             }
         }
-        _ => println!("  {}", model.training()),
+        _ => {
+            let _ = writeln!(out, "  {}", model.training());
+        }
     }
-    Ok(())
+    print_stdout(&out)
 }

@@ -35,6 +35,10 @@ Time: the model observes 8 steps (3.2 s) and predicts 12 (4.8 s) of 0.4 s (2.5 H
 --fps, consecutive frame ids are taken as 0.4 s apart; --fps F (or a `timestamp` column in
 seconds) resamples the input to that step.
 
+Kernels: the highest instruction-set level the CPU supports (avx512, avx2, portable), or a
+lower one named by VISIONNET_ISA; `visionnet info` names the level in use. Outputs agree
+across levels to the parity tolerances, and are identical at any thread count.
+
 Weights: without --weights the built-in `visionnet-compact` weights are used
 (weights/visionnet-compact.safetensors, compiled into this binary): the general model,
 trained on the distinct train files of all ETH/UCY folds and selected on their val files;
@@ -221,6 +225,10 @@ fn message(error: &anyhow::Error) -> String {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    if let Err(e) = visionnet_core::kernels::isa::requested() {
+        eprintln!("visionnet: error: {e}");
+        return ExitCode::from(2);
+    }
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(failure) => {

@@ -375,3 +375,29 @@ fn help_documents_exit_codes_and_built_in_weights() {
         "{out}"
     );
 }
+
+#[test]
+fn visionnet_isa_caps_the_kernel_level() {
+    let level = |isa: Option<&str>| {
+        let mut cmd = bin();
+        cmd.args(["info", "--json"]);
+        match isa {
+            Some(v) => cmd.env("VISIONNET_ISA", v),
+            None => cmd.env_remove("VISIONNET_ISA"),
+        };
+        let (code, out, err) = run(&mut cmd);
+        assert_eq!(code, 0, "{err}");
+        let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+        v["kernels"].clone()
+    };
+    let cpu = level(None)["cpu"].as_str().unwrap().to_string();
+    assert_eq!(level(None)["level"], cpu.as_str());
+    assert_eq!(level(Some("portable"))["level"], "portable");
+    assert_eq!(level(Some("portable"))["requested"], "portable");
+    // Never above the CPU's level.
+    let top = level(Some("avx512"));
+    assert_eq!(top["level"], cpu.as_str());
+    let (code, _, err) = run(bin().arg("info").env("VISIONNET_ISA", "sse9"));
+    assert_eq!(code, 2);
+    assert!(err.contains("VISIONNET_ISA=sse9: not a level"), "{err}");
+}

@@ -646,6 +646,19 @@ impl DrivingSpaceTerms<'_> {
                 return unsafe { wide(self, start, dst) };
             }
         }
+        #[cfg(target_arch = "x86_64")]
+        {
+            /// [`body`] compiled for AVX2 with FMA (8 lanes, `mul_add` one instruction): the
+            /// same operations, so the same bits.
+            #[target_feature(enable = "avx2,fma")]
+            unsafe fn wide256(t: &DrivingSpaceTerms, start: usize, dst: &mut [f32]) {
+                body(t, start, dst)
+            }
+            if crate::kernels::isa::level() >= crate::kernels::Isa::Avx2 {
+                // SAFETY: the CPU has the features `wide256` was compiled for.
+                return unsafe { wide256(self, start, dst) };
+            }
+        }
         body(self, start, dst)
     }
 }

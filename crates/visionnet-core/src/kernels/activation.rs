@@ -3,9 +3,9 @@
 //! `ln(1 + exp(x))`). Long slices are split into fixed chunks over rayon.
 //!
 //! `exp` and `ln` are branch-free Cephes-style polynomials (within 2 ulp of libm over the
-//! ranges used here) so that the loops vectorise; on AVX-512 machines they run through a
-//! `target_feature` copy of the same code, with the same results (`mul_add` is a fused
-//! multiply-add on both paths).
+//! ranges used here) so that the loops vectorise; they run inside the `target_feature` frame
+//! of the kernels' level ([`crate::kernels::wide`]: AVX-512 or AVX2 with FMA), with the same
+//! results at every level (`mul_add` is a fused multiply-add on all of them).
 
 use rayon::prelude::*;
 
@@ -216,26 +216,12 @@ fn apply(x: &mut [f32], f: fn(&mut [f32])) {
     }
 }
 
-/// Expands to a slice loop and, on x86-64 with AVX-512, a `target_feature` copy of it.
+/// Expands to a slice loop run in the `target_feature` frame of the kernels' level
+/// ([`crate::kernels::wide`]).
 macro_rules! vectorised {
     ($name:ident, $scalar:ident) => {
         fn $name(x: &mut [f32]) {
-            #[inline(always)]
-            fn body(x: &mut [f32]) {
-                x.iter_mut().for_each(|v| *v = $scalar(*v));
-            }
-            #[cfg(target_arch = "x86_64")]
-            {
-                #[target_feature(enable = "avx512f,avx512dq,avx512vl,fma")]
-                unsafe fn wide(x: &mut [f32]) {
-                    body(x)
-                }
-                if crate::kernels::has_avx512() {
-                    // SAFETY: the CPU has the features `wide` was compiled for.
-                    return unsafe { wide(x) };
-                }
-            }
-            body(x)
+            crate::kernels::wide(|| x.iter_mut().for_each(|v| *v = $scalar(*v)));
         }
     };
 }
@@ -261,7 +247,7 @@ fn sigmoid_slice(x: &mut [f32]) {
         // SAFETY: the CPU has AVX-512F.
         return unsafe { wide(x) };
     }
-    x.iter_mut().for_each(|v| *v = sigmoid1(*v));
+    crate::kernels::wide(|| x.iter_mut().for_each(|v| *v = sigmoid1(*v)));
 }
 
 /// `dst[i] = sigmoid(src[i])` (the bits of [`sigmoid`]), every element of `dst` written;
@@ -292,9 +278,11 @@ pub fn sigmoid_into(src: &[f32], dst: &mut [std::mem::MaybeUninit<f32>]) {
         // SAFETY: the CPU has AVX-512F; the lengths are equal.
         return unsafe { wide(src, dst) };
     }
-    for (d, &v) in dst.iter_mut().zip(src) {
-        d.write(sigmoid1(v));
-    }
+    crate::kernels::wide(|| {
+        for (d, &v) in dst.iter_mut().zip(src) {
+            d.write(sigmoid1(v));
+        }
+    });
 }
 
 /// `max(x, 0)`; NaN stays NaN, as in torch.

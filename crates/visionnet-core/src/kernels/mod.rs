@@ -12,6 +12,7 @@ pub mod conv;
 pub mod deconv;
 pub(crate) mod direct;
 pub mod gemm;
+pub mod isa;
 pub mod linear;
 pub mod pool;
 pub(crate) mod winograd;
@@ -23,6 +24,7 @@ pub use batchnorm::fold_batchnorm;
 pub use conv::Conv2d;
 pub use deconv::ConvTranspose2d;
 pub use gemm::sgemm;
+pub use isa::Isa;
 pub use linear::Linear;
 pub use pool::max_over_agents;
 
@@ -67,17 +69,11 @@ pub(crate) fn valid_range(
     (lo, (hi as usize).max(lo))
 }
 
-/// Whether the CPU runs the AVX-512 copies of the elementwise loops (checked once).
+/// Whether the kernels run at the AVX-512 level ([`isa::level`]): the hand-written 16-lane
+/// kernels and the AVX-512 copies of the elementwise loops.
 #[cfg(target_arch = "x86_64")]
 pub(crate) fn has_avx512() -> bool {
-    use std::sync::OnceLock;
-    static HAS: OnceLock<bool> = OnceLock::new();
-    *HAS.get_or_init(|| {
-        is_x86_feature_detected!("avx512f")
-            && is_x86_feature_detected!("avx512dq")
-            && is_x86_feature_detected!("avx512vl")
-            && is_x86_feature_detected!("fma")
-    })
+    isa::level() == Isa::Avx512
 }
 
 /// Whether the direct AVX-512 convolution kernels can run (always `false` off x86-64).
@@ -92,19 +88,27 @@ pub(crate) fn has_avx512_direct() -> bool {
     }
 }
 
-/// Runs `f` inside an AVX-512 `target_feature` frame when the CPU has it, so that the
-/// (inlined) loops of `f` vectorise with 16 lanes; the arithmetic is the same either way.
+/// Runs `f` inside a `target_feature` frame of the level the kernels run at, so that the
+/// (inlined) loops of `f` vectorise with 16 lanes (AVX-512) or 8 (AVX2), and `mul_add` is one
+/// fused instruction rather than a call; the arithmetic is the same at every level.
 #[inline(always)]
 pub(crate) fn wide<R>(f: impl FnOnce() -> R) -> R {
     #[cfg(target_arch = "x86_64")]
     {
         #[target_feature(enable = "avx512f,avx512dq,avx512vl,fma")]
-        unsafe fn frame<R>(f: impl FnOnce() -> R) -> R {
+        unsafe fn frame512<R>(f: impl FnOnce() -> R) -> R {
             f()
         }
-        if has_avx512() {
-            // SAFETY: the CPU has the features `frame` was compiled for.
-            return unsafe { frame(f) };
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn frame256<R>(f: impl FnOnce() -> R) -> R {
+            f()
+        }
+        match isa::level() {
+            // SAFETY: the CPU has the features each frame was compiled for (`isa::level`
+            // never exceeds what the CPU supports).
+            Isa::Avx512 => return unsafe { frame512(f) },
+            Isa::Avx2 => return unsafe { frame256(f) },
+            Isa::Portable => {}
         }
     }
     f()
