@@ -3,7 +3,9 @@
 use anyhow::anyhow;
 use indicatif::{ProgressBar, ProgressStyle};
 use visionnet_core::baselines::{ConstantVelocity, Linear};
-use visionnet_core::evaluate::{evaluate_split, list_folds, EvalOptions, FoldReport, Predictor};
+use visionnet_core::evaluate::{
+    evaluate_split, list_folds, seen_scenes, split_files, EvalOptions, FoldReport, Predictor,
+};
 use visionnet_core::views::ViewAverage;
 use visionnet_core::Config;
 
@@ -46,23 +48,36 @@ pub fn run(args: &EvalArgs) -> Result<(), Failure> {
             "--weights applies to --model visionnet only"
         )));
     }
-    if args.model == ModelKind::Visionnet
-        && args.weights.is_none()
-        && ETH_UCY_FOLDS.contains(&args.fold.as_str())
-    {
-        eprintln!(
-            "visionnet: warning: the built-in model was trained on the train files of every \
-             ETH/UCY fold, which hold parts of {fold}'s scene, and selected on their val files; \
-             its score on {fold} is not a held-out result. Score the fold's own model with \
-             --weights weights/visionnet-compact-{fold}.safetensors",
-            fold = args.fold
-        );
-    }
     let pool = visionnet_core::threads::build_pool(args.threads).bad_input()?;
     let network;
     let (predictor, options, dt): (&dyn Predictor, EvalOptions, f64) = match args.model {
         ModelKind::Visionnet => {
             network = load_model(args.weights.as_deref())?;
+            let files = split_files(&data, &args.fold, split).bad_input()?;
+            let seen = seen_scenes(network.training(), &files);
+            if !seen.is_empty() {
+                eprintln!(
+                    "visionnet: warning: {} was trained on part of {} (its training metadata \
+                     lists the scene's train or val file): this score on {}/{split} is not a \
+                     held-out result{}",
+                    args.weights
+                        .as_ref()
+                        .map_or("the built-in model".to_string(), |w| w
+                            .display()
+                            .to_string()),
+                    seen.join(", "),
+                    args.fold,
+                    if ETH_UCY_FOLDS.contains(&args.fold.as_str()) {
+                        format!(
+                            "; score the fold's own model with \
+                             --weights weights/visionnet-compact-{}.safetensors",
+                            args.fold
+                        )
+                    } else {
+                        String::new()
+                    }
+                );
+            }
             let options = EvalOptions::from_config(network.config());
             (&network, options, network.config().dt)
         }

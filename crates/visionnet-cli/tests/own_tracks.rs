@@ -257,7 +257,7 @@ fn eval_warns_when_the_built_in_model_has_seen_the_fold() {
     let (code, _, err) = run(bin().args(["eval", "--fold", "eth", "--stride", "50"]));
     assert_eq!(code, 0, "{err}");
     assert!(
-        err.contains("warning: the built-in model was trained"),
+        err.contains("warning: the built-in model was trained on part of biwi_eth"),
         "{err}"
     );
     assert!(err.contains("visionnet-compact-eth.safetensors"), "{err}");

@@ -147,6 +147,39 @@ pub fn list_folds(dir: &Path) -> Result<Vec<String>> {
     Ok(folds)
 }
 
+/// The scene of a tracks file: its stem without a `_train` or `_val` suffix
+/// (`crowds_zara01_train.txt` and `crowds_zara01.txt` are both `crowds_zara01`).
+fn scene_of(file: &str) -> &str {
+    let stem = file.rsplit_once('.').map_or(file, |(stem, _)| stem);
+    stem.strip_suffix("_train")
+        .or_else(|| stem.strip_suffix("_val"))
+        .unwrap_or(stem)
+}
+
+/// The scenes of `files` that a model saw in training: those of the `train_files` and
+/// `val_files` of its training metadata (a weights file's `training`). A score on such a
+/// scene is not a held-out result (the ETH/UCY folds split each scene's recording into train,
+/// val and test parts, so a model trained on every fold's train files has seen part of every
+/// test scene).
+pub fn seen_scenes(training: &serde_json::Value, files: &[PathBuf]) -> Vec<String> {
+    let trained: std::collections::BTreeSet<&str> = ["train_files", "val_files"]
+        .iter()
+        .filter_map(|key| training.get(key)?.as_array())
+        .flatten()
+        .filter_map(|f| f.as_str())
+        .map(scene_of)
+        .collect();
+    let mut seen: Vec<String> = files
+        .iter()
+        .filter_map(|p| p.file_name()?.to_str())
+        .map(scene_of)
+        .filter(|scene| trained.contains(scene))
+        .map(str::to_string)
+        .collect();
+    seen.dedup();
+    seen
+}
+
 /// The tracks files of `DIR/FOLD/SPLIT/`, sorted by name (hidden files skipped).
 pub fn split_files(dir: &Path, fold: &str, split: &str) -> Result<Vec<PathBuf>> {
     let folder = dir.join(fold).join(split);
@@ -317,6 +350,25 @@ mod tests {
     use super::*;
     use crate::baselines::{ConstantVelocity, Linear};
     use std::cell::Cell;
+
+    #[test]
+    fn seen_scenes_come_from_the_training_metadata() {
+        let training = serde_json::json!({
+            "train_files": ["crowds_zara01_train.txt", "biwi_eth_train.txt"],
+            "val_files": ["students001_val.txt"],
+        });
+        let files = |names: &[&str]| names.iter().map(PathBuf::from).collect::<Vec<_>>();
+        assert_eq!(
+            seen_scenes(&training, &files(&["d/zara1/test/crowds_zara01.txt"])),
+            ["crowds_zara01"]
+        );
+        assert_eq!(
+            seen_scenes(&training, &files(&["students001.txt", "students003.txt"])),
+            ["students001"]
+        );
+        assert!(seen_scenes(&training, &files(&["crowds_zara02.txt"])).is_empty());
+        assert!(seen_scenes(&serde_json::json!({}), &files(&["biwi_eth.txt"])).is_empty());
+    }
 
     #[test]
     fn straight_walkers_score_zero() {

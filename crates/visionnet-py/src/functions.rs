@@ -8,7 +8,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use visionnet_core::baselines::{ConstantVelocity, Linear};
 use visionnet_core::decode::decode_world;
-use visionnet_core::evaluate::{evaluate_split, EvalOptions, Predictor};
+use visionnet_core::evaluate::{evaluate_split, seen_scenes, split_files, EvalOptions, Predictor};
 use visionnet_core::frame::TargetFrame;
 use visionnet_core::inputs::NetworkInputs;
 use visionnet_core::metrics::ErrorSums;
@@ -179,7 +179,8 @@ pub fn data_and_fold(data_dir: Option<PathBuf>, fold: Option<&str>) -> PyResult<
     Ok((data, fold))
 }
 
-/// Evaluates on `DIR/FOLD/SPLIT/` and returns the report as JSON (the `--json` of the CLI).
+/// Evaluates on `DIR/FOLD/SPLIT/` and returns the report as JSON (the `--json` of the CLI),
+/// with the scenes of the split the network saw in training ([`seen_scenes`]).
 pub fn evaluate_with(
     scorer: &Scorer<'_>,
     data_dir: &Path,
@@ -187,7 +188,7 @@ pub fn evaluate_with(
     split: &str,
     stride: usize,
     views: Views,
-) -> visionnet_core::Result<String> {
+) -> visionnet_core::Result<(String, Vec<String>)> {
     if stride == 0 {
         return Err(Error::invalid("stride", "must be at least 1"));
     }
@@ -205,7 +206,35 @@ pub fn evaluate_with(
         },
     )?;
     let report = evaluate_split(&averaged, data_dir, fold, split, &options, &|_, _| {})?;
-    Ok(serde_json::to_string(&report).expect("a FoldReport always serialises"))
+    let seen = match scorer {
+        Scorer::Network(net) => seen_scenes(net.training(), &split_files(data_dir, fold, split)?),
+        _ => Vec::new(),
+    };
+    Ok((
+        serde_json::to_string(&report).expect("a FoldReport always serialises"),
+        seen,
+    ))
+}
+
+/// The report of [`evaluate_with`] as a Python object, after a `UserWarning` when the network
+/// saw some of the scenes it was scored on (as `visionnet eval` warns).
+pub fn report_to_py<'py>(
+    py: Python<'py>,
+    (report, seen): (String, Vec<String>),
+    fold: &str,
+    split: &str,
+) -> PyResult<Bound<'py, PyAny>> {
+    if !seen.is_empty() {
+        let message = format!(
+            "the model was trained on part of {} (its training metadata lists the scene's \
+             train or val file): this score on {fold}/{split} is not a held-out result",
+            seen.join(", ")
+        );
+        let message = std::ffi::CString::new(message).expect("no NUL in file names");
+        let category = py.get_type::<pyo3::exceptions::PyUserWarning>();
+        PyErr::warn(py, category.as_any(), &message, 1)?;
+    }
+    json_to_py(py, &report)
 }
 
 /// ADE/FDE/MSE of a predictor on a fold's split (the numbers of `visionnet eval --json`);
@@ -268,7 +297,7 @@ pub fn evaluate<'py>(
             })
         })
         .py_err()?;
-    json_to_py(py, &report)
+    report_to_py(py, report, fold, split)
 }
 
 /// `(ADE, FDE)` of predicted against true positions, both `[N, T, 2]`.

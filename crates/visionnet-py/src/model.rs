@@ -311,6 +311,6 @@ impl Model {
                 evaluate_with(&scorer, &data_dir, fold, split, stride, views)
             })
             .py_err()?;
-        json_to_py(py, &report)
+        crate::functions::report_to_py(py, report, fold, split)
     }
 }

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
 import visionnet_py as vn
+
+WEIGHTS = Path(__file__).resolve().parents[3] / "weights"
 
 
 def write_walkers(path: Path, frames: int = 25, agents: int = 3, width: bool = False) -> Path:
@@ -174,6 +177,16 @@ def test_read_tracks_resamples_like_the_cli(tmp_path: Path) -> None:
         vn.read_tracks(path, fps=1)
     with pytest.raises(ValueError, match="fps"):
         vn.read_tracks(path, fps=0)
+
+
+def test_evaluate_warns_when_the_model_saw_the_scene(data_dir: Path) -> None:
+    with pytest.warns(UserWarning, match="trained on part of biwi_eth"):
+        vn.evaluate(fold="eth", stride=50)
+    fold_model = vn.Model(WEIGHTS / "visionnet-compact-eth.safetensors")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        fold_model.evaluate(fold="eth", stride=50)
+        vn.evaluate(fold="eth", model="cv", stride=50)
 
 
 def test_evaluate_defaults_to_the_shipped_data(data_dir: Path) -> None:
