@@ -27,7 +27,7 @@ Exit codes:
      was wrong`), weights file (naming the tensor or metadata key), or option
 
 Tracks are streamed: `predict` keeps only the observed frames in memory, whatever the size
-of the file. Coordinates must be finite with |x|, |y| <= 1e7 m. Agents not seen in all
+of the file (a file read with --fps, or with a `timestamp` column, is kept whole). Coordinates must be finite with |x|, |y| <= 1e7 m. Agents not seen in all
 observed frames are skipped with a note on stderr. With --out, a failed run leaves FILE as it
 was.
 
@@ -182,9 +182,9 @@ pub struct PredictArgs {
     /// their frame, as `eval --turn-standing`.
     #[arg(long, value_name = "SPEED")]
     pub turn_standing: Option<f64>,
-    /// Write one PNG per target into DIR: observed track and predictions (top), predicted
-    /// OGMs every other step, filtered GDAS M_c*D, and the ground truth when the file holds
-    /// the future frames.
+    /// Write one labelled PNG per target into DIR (`agent_<id>.png`): the scene in metres in
+    /// the target's frame with a legend, the predicted OGMs every other step, the filtered
+    /// GDAS M_c*D, and the ground truth when the file holds the future frames (--at).
     #[arg(long, value_name = "DIR")]
     pub render: Option<PathBuf>,
 }
