@@ -59,6 +59,9 @@ pub struct Conv2d {
     /// For the direct 1x1 case at stride 2 (the BasicBlock's shortcut): its weights for the
     /// shortcut of [`super::winograd::Shortcut`].
     winograd_s2_shortcut: Option<Vec<f32>>,
+    /// For 3x3 / stride 1 / padding 1, one group, at the AVX2 level: the weights packed for
+    /// [`super::direct_avx2`] (in place of im2col and the GEMM).
+    direct_avx2: Option<Vec<f32>>,
 }
 
 /// Narrowest image the direct 3x3 kernel takes (below, half its lanes would idle and the
@@ -134,6 +137,16 @@ impl Conv2d {
                 .then(|| super::winograd_s2::pack(&weight, cout, cin));
         let winograd_s2_shortcut = (direct.is_some() && stride == 2 && kh == 1)
             .then(|| super::winograd_s2::pack_shortcut(&weight, cout, cin));
+        #[cfg(target_arch = "x86_64")]
+        let direct_avx2 = (groups == 1
+            && kh == 3
+            && kw == 3
+            && stride == 1
+            && padding == 1
+            && super::isa::level() == super::Isa::Avx2)
+            .then(|| super::direct_avx2::pack(&weight, cout, cin));
+        #[cfg(not(target_arch = "x86_64"))]
+        let direct_avx2 = None;
         Ok(Conv2d {
             name: name.to_string(),
             weight,
@@ -142,6 +155,7 @@ impl Conv2d {
             winograd_f4,
             winograd_s2,
             winograd_s2_shortcut,
+            direct_avx2,
             bias: bias.map(|b| b.to_vec()),
             cin,
             cout,
@@ -692,6 +706,27 @@ impl Conv2d {
         ho: usize,
         wo: usize,
     ) {
+        #[cfg(target_arch = "x86_64")]
+        if let Some(packed) = &self.direct_avx2 {
+            debug_assert_eq!((ho, wo), (h, w));
+            // SAFETY: `direct_avx2` is built only at the AVX2 level (AVX2 and FMA present),
+            // packed for this layer's `cout` and `cin`; `x` holds `n` `[cin, h, w]` images and
+            // `out` their `[cout, h, w]` outputs (3x3, stride 1, padding 1 keeps the size).
+            unsafe {
+                super::direct_avx2::conv3x3(
+                    packed,
+                    self.bias.as_deref(),
+                    x,
+                    n,
+                    self.cin,
+                    self.cout,
+                    h,
+                    w,
+                    out,
+                )
+            };
+            return;
+        }
         if !out.is_empty() {
             match self.path {
                 Path::Depthwise => self.forward_depthwise(x, h, w, out, ho, wo),

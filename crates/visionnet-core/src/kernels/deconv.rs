@@ -39,7 +39,14 @@ pub struct ConvTranspose2d {
     /// [`WINOGRAD_MIN_COUT`] outputs: the four sub-pixel kernels in the Winograd domain
     /// ([`super::winograd::pack_subpixel_winograd`]).
     subpixel_winograd: Option<Vec<f32>>,
+    /// For ConvTranspose(4, 2, 1) at the AVX2 level: the four sub-pixel kernels packed for
+    /// [`super::direct_avx2::subpixel`], with each tap's input offset `(dy, dx)`.
+    subpixel_avx2: Option<SubpixelAvx2>,
 }
+
+/// The four sub-pixel kernels packed for [`super::direct_avx2::subpixel`] and each tap's
+/// input offset `(dy, dx)`, per output parity.
+type SubpixelAvx2 = ([Vec<f32>; 4], [[(isize, isize); 4]; 4]);
 
 /// Fewest input channels for the Winograd sub-pixel path.
 const WINOGRAD_MIN_CIN: usize = 16;
@@ -120,8 +127,37 @@ impl ConvTranspose2d {
                         &SUBPIXEL_TAPS,
                     )
                 });
+        #[cfg(target_arch = "x86_64")]
+        let subpixel_avx2 =
+            (subpixel.is_some() && super::isa::level() == super::Isa::Avx2).then(|| {
+                let tap = |parity: usize, t: usize| {
+                    let (a, b) = (parity / 2, parity % 2);
+                    (SUBPIXEL_TAPS[a][t / 2], SUBPIXEL_TAPS[b][t % 2])
+                };
+                let packed = std::array::from_fn(|parity| {
+                    super::direct_avx2::pack_taps(
+                        |co, ci, t| {
+                            let ((_, ky), (_, kx)) = tap(parity, t);
+                            weight[[ci, co, ky, kx]]
+                        },
+                        cout,
+                        cin,
+                        4,
+                    )
+                });
+                let offsets = std::array::from_fn(|parity| {
+                    std::array::from_fn(|t| {
+                        let ((dy, _), (dx, _)) = tap(parity, t);
+                        (dy, dx)
+                    })
+                });
+                (packed, offsets)
+            });
+        #[cfg(not(target_arch = "x86_64"))]
+        let subpixel_avx2 = None;
         Ok(ConvTranspose2d {
             name: name.to_string(),
+            subpixel_avx2,
             subpixel,
             subpixel_direct,
             subpixel_winograd,
@@ -256,6 +292,32 @@ impl ConvTranspose2d {
         #[cfg(target_arch = "x86_64")]
         if let Some(packed) = &self.subpixel_direct {
             let out = self.forward_subpixel_direct(packed, x, n, h, w, relu);
+            return Array4::from_shape_vec((n, self.cout, ho, wo), out)
+                .map_err(|e| Error::invalid(&self.name, e.to_string()));
+        }
+        #[cfg(target_arch = "x86_64")]
+        if let Some((packed, offsets)) = &self.subpixel_avx2 {
+            let mut out = vec![0.0f32; n * self.cout * ho * wo];
+            // SAFETY: `subpixel_avx2` is built only at the AVX2 level (AVX2 and FMA present),
+            // packed for this layer's `cout` and `cin`; `x` holds `n` `[cin, h, w]` images and
+            // `out` their `[cout, 2h, 2w]` outputs.
+            unsafe {
+                super::direct_avx2::subpixel(
+                    packed,
+                    offsets,
+                    self.bias.as_deref(),
+                    x,
+                    n,
+                    self.cin,
+                    self.cout,
+                    h,
+                    w,
+                    &mut out,
+                )
+            };
+            if relu {
+                super::activation::relu(&mut out);
+            }
             return Array4::from_shape_vec((n, self.cout, ho, wo), out)
                 .map_err(|e| Error::invalid(&self.name, e.to_string()));
         }

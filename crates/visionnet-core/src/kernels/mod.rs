@@ -11,6 +11,8 @@ pub mod batchnorm;
 pub mod conv;
 pub mod deconv;
 pub(crate) mod direct;
+#[cfg(target_arch = "x86_64")]
+pub(crate) mod direct_avx2;
 pub mod gemm;
 pub mod isa;
 pub mod linear;

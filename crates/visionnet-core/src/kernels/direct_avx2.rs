@@ -1,0 +1,349 @@
+//! Direct convolutions at the AVX2 level: the 3x3 convolution (stride 1, padding 1, one
+//! group) and the four 2x2 sub-pixel convolutions of ConvTranspose(4, 2, 1).
+//!
+//! On CPUs without AVX-512 these layers would otherwise go through im2col and the GEMM, which
+//! copies every input once per tap and, with few output channels (the decoders' last conv has
+//! 12), fills the GEMM's 16-row tiles poorly. Here each output row is computed in registers:
+//! blocks of [`CB`] output channels times 16 pixels (two 8-lane vectors), summed over input
+//! channels and taps as `acc += x[ci][y + dy][x + dx ..] * w[co][ci][tap]` (one broadcast
+//! weight, two fused multiply-adds), from a copy of each image padded with one zero row and
+//! column on each side, so that the border needs no branch. Outputs are the same sums as the
+//! other paths up to their order (the parity tests bound the difference).
+
+use rayon::prelude::*;
+
+/// Output channels a register block holds.
+pub(crate) const CB: usize = 6;
+
+/// Pixels a register block holds (two 8-lane vectors).
+const PX: usize = 16;
+
+/// The taps of the 3x3 convolution as offsets into the padded image, in weight order.
+const TAPS_3X3: [(usize, usize); 9] = [
+    (0, 0),
+    (0, 1),
+    (0, 2),
+    (1, 0),
+    (1, 1),
+    (1, 2),
+    (2, 0),
+    (2, 1),
+    (2, 2),
+];
+
+/// Weights `get(co, ci, tap)` packed as, per block of [`CB`] output channels,
+/// `[cin][tap][CB]` (a short last block padded with zeros), so that a tap's weights for the
+/// block are contiguous.
+pub(crate) fn pack_taps(
+    get: impl Fn(usize, usize, usize) -> f32,
+    cout: usize,
+    cin: usize,
+    taps: usize,
+) -> Vec<f32> {
+    let blocks = cout.div_ceil(CB);
+    let mut out = vec![0.0f32; blocks * cin * taps * CB];
+    for co in 0..cout {
+        let (b, c) = (co / CB, co % CB);
+        for ci in 0..cin {
+            for t in 0..taps {
+                out[((b * cin + ci) * taps + t) * CB + c] = get(co, ci, t);
+            }
+        }
+    }
+    out
+}
+
+/// The 3x3 weights `[cout, cin, 3, 3]` packed for [`conv3x3`].
+pub(crate) fn pack(weight: &[f32], cout: usize, cin: usize) -> Vec<f32> {
+    pack_taps(|co, ci, t| weight[(co * cin + ci) * 9 + t], cout, cin, 9)
+}
+
+/// Each of the `n` `[cin, h, w]` images of `x` with one zero row and column on each side and
+/// its rows widened to whole 16-pixel blocks: `[cin][h + 2][wp]`, `wp` returned.
+fn padded_images(x: &[f32], n: usize, cin: usize, h: usize, w: usize) -> (Vec<Vec<f32>>, usize) {
+    let wp = w.div_ceil(PX) * PX + 2;
+    let hp = h + 2;
+    let images = (0..n)
+        .into_par_iter()
+        .map(|img| {
+            let mut p = vec![0.0f32; cin * hp * wp];
+            for ci in 0..cin {
+                for y in 0..h {
+                    let src = &x[((img * cin + ci) * h + y) * w..][..w];
+                    p[(ci * hp + y + 1) * wp + 1..][..w].copy_from_slice(src);
+                }
+            }
+            p
+        })
+        .collect();
+    (images, wp)
+}
+
+/// `out` `[n, cout, h, w]` = the 3x3 convolution (stride 1, padding 1) of `x`
+/// `[n, cin, h, w]` with the weights of [`pack`] and `bias`; one task per (image, channel
+/// block, row), so the result does not depend on the number of threads.
+///
+/// # Safety
+/// The CPU must have AVX2 and FMA; `packed` must come from [`pack`] for `cout` and `cin`;
+/// `x` must hold `n * cin * h * w` values and `out` `n * cout * h * w`.
+#[allow(clippy::too_many_arguments)]
+pub(crate) unsafe fn conv3x3(
+    packed: &[f32],
+    bias: Option<&[f32]>,
+    x: &[f32],
+    n: usize,
+    cin: usize,
+    cout: usize,
+    h: usize,
+    w: usize,
+    out: &mut [f32],
+) {
+    debug_assert_eq!(x.len(), n * cin * h * w);
+    debug_assert_eq!(out.len(), n * cout * h * w);
+    let (padded, wp) = padded_images(x, n, cin, h, w);
+    let blocks = cout.div_ceil(CB);
+    let dst = super::SharedMut(out.as_mut_ptr());
+    (0..n * blocks * h).into_par_iter().for_each(|task| {
+        let (img, rest) = (task / (blocks * h), task % (blocks * h));
+        let (block, y) = (rest / h, rest % h);
+        let image_out = dst.get().add(img * cout * h * w);
+        let row = Row {
+            packed,
+            taps: &TAPS_3X3,
+            bias,
+            padded: &padded[img],
+            cin,
+            cout,
+            hp: h + 2,
+            wp,
+            block,
+            y,
+            w,
+        };
+        // SAFETY: the CPU has AVX2 and FMA (the caller's contract); this task alone writes
+        // row `y` of the block's channels of image `img`, inside `out`.
+        unsafe {
+            row.run(|co, x0, values: &[f32]| {
+                let at = image_out.add((co * h + y) * w + x0);
+                std::ptr::copy_nonoverlapping(values.as_ptr(), at, values.len());
+            })
+        }
+    });
+}
+
+/// `out` `[n, cout, 2h, 2w]` = ConvTranspose(4, 2, 1) of `x` `[n, cin, h, w]` as its four
+/// 2x2 sub-pixel convolutions: `packed[parity]` from [`pack_taps`] with 4 taps, output pixel
+/// `(2m + a, 2j + b)` of parity `2a + b` reading the input at `(m + dy, j + dx)` for the
+/// taps' `offsets[parity]` (each -1, 0 or 1). One task per (image, parity, channel block,
+/// input row).
+///
+/// # Safety
+/// As [`conv3x3`]; `out` must hold `n * cout * 4 * h * w` values.
+#[allow(clippy::too_many_arguments)]
+pub(crate) unsafe fn subpixel(
+    packed: &[Vec<f32>; 4],
+    offsets: &[[(isize, isize); 4]; 4],
+    bias: Option<&[f32]>,
+    x: &[f32],
+    n: usize,
+    cin: usize,
+    cout: usize,
+    h: usize,
+    w: usize,
+    out: &mut [f32],
+) {
+    debug_assert_eq!(x.len(), n * cin * h * w);
+    debug_assert_eq!(out.len(), n * cout * 4 * h * w);
+    let (padded, wp) = padded_images(x, n, cin, h, w);
+    let taps: [[(usize, usize); 4]; 4] = std::array::from_fn(|p| {
+        std::array::from_fn(|t| {
+            let (dy, dx) = offsets[p][t];
+            ((dy + 1) as usize, (dx + 1) as usize)
+        })
+    });
+    let blocks = cout.div_ceil(CB);
+    let (ho, wo) = (2 * h, 2 * w);
+    let dst = super::SharedMut(out.as_mut_ptr());
+    (0..n * 4 * blocks * h).into_par_iter().for_each(|task| {
+        let (img, rest) = (task / (4 * blocks * h), task % (4 * blocks * h));
+        let (parity, rest) = (rest / (blocks * h), rest % (blocks * h));
+        let (block, m) = (rest / h, rest % h);
+        let (a, b) = (parity / 2, parity % 2);
+        let image_out = dst.get().add(img * cout * ho * wo);
+        let row = Row {
+            packed: &packed[parity],
+            taps: &taps[parity],
+            bias,
+            padded: &padded[img],
+            cin,
+            cout,
+            hp: h + 2,
+            wp,
+            block,
+            y: m,
+            w,
+        };
+        // SAFETY: the CPU has AVX2 and FMA; this task alone writes the pixels of parity
+        // (a, b) in output row 2m + a of the block's channels of image `img`, inside `out`.
+        unsafe {
+            row.run(|co, x0, values: &[f32]| {
+                let at = image_out.add((co * ho + 2 * m + a) * wo + 2 * x0 + b);
+                for (j, &v) in values.iter().enumerate() {
+                    *at.add(2 * j) = v;
+                }
+            })
+        }
+    });
+}
+
+/// One output row of one channel block.
+struct Row<'a> {
+    packed: &'a [f32],
+    /// Offsets into the padded image, in packed weight order.
+    taps: &'a [(usize, usize)],
+    bias: Option<&'a [f32]>,
+    padded: &'a [f32],
+    cin: usize,
+    cout: usize,
+    hp: usize,
+    wp: usize,
+    block: usize,
+    y: usize,
+    w: usize,
+}
+
+impl Row<'_> {
+    /// Computes the row, 16 pixels at a time, handing each channel's values to
+    /// `store(co, x0, values)` (`values` the pixels `x0..` that exist).
+    ///
+    /// # Safety
+    /// AVX2 and FMA; the padded image as [`padded_images`] makes it, `y + 2 < hp`.
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn run(&self, mut store: impl FnMut(usize, usize, &[f32])) {
+        use std::arch::x86_64::*;
+        let ntaps = self.taps.len();
+        let weights = self.packed.as_ptr().add(self.block * self.cin * ntaps * CB);
+        let c0 = self.block * CB;
+        let valid = (self.cout - c0).min(CB);
+        let start: [f32; CB] = std::array::from_fn(|c| match self.bias {
+            Some(b) if c < valid => b[c0 + c],
+            _ => 0.0,
+        });
+        let mut x0 = 0;
+        while x0 < self.w {
+            let mut acc: [[__m256; 2]; CB] = std::array::from_fn(|c| [_mm256_set1_ps(start[c]); 2]);
+            for ci in 0..self.cin {
+                let base = self
+                    .padded
+                    .as_ptr()
+                    .add(ci * self.hp * self.wp + self.y * self.wp + x0);
+                let wt = weights.add(ci * ntaps * CB);
+                for (t, &(dy, dx)) in self.taps.iter().enumerate() {
+                    let r = base.add(dy * self.wp + dx);
+                    let i0 = _mm256_loadu_ps(r);
+                    let i1 = _mm256_loadu_ps(r.add(8));
+                    let tap = wt.add(t * CB);
+                    for (c, a) in acc.iter_mut().enumerate() {
+                        let wv = _mm256_broadcast_ss(&*tap.add(c));
+                        a[0] = _mm256_fmadd_ps(i0, wv, a[0]);
+                        a[1] = _mm256_fmadd_ps(i1, wv, a[1]);
+                    }
+                }
+            }
+            let len = (self.w - x0).min(PX);
+            let mut values = [0.0f32; PX];
+            for (c, a) in acc.iter().enumerate().take(valid) {
+                _mm256_storeu_ps(values.as_mut_ptr(), a[0]);
+                _mm256_storeu_ps(values.as_mut_ptr().add(8), a[1]);
+                store(c0 + c, x0, &values[..len]);
+            }
+            x0 += PX;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The textbook convolution, in f64.
+    #[allow(clippy::too_many_arguments)]
+    fn naive(
+        w8: &[f32],
+        b: &[f32],
+        x: &[f32],
+        n: usize,
+        cin: usize,
+        cout: usize,
+        h: usize,
+        w: usize,
+    ) -> Vec<f64> {
+        let mut out = vec![0.0f64; n * cout * h * w];
+        for img in 0..n {
+            for co in 0..cout {
+                for y in 0..h {
+                    for xo in 0..w {
+                        let mut s = b[co] as f64;
+                        for ci in 0..cin {
+                            for ky in 0..3 {
+                                for kx in 0..3 {
+                                    let (yy, xx) = (y + ky, xo + kx);
+                                    if yy >= 1 && yy <= h && xx >= 1 && xx <= w {
+                                        let v = x[((img * cin + ci) * h + yy - 1) * w + xx - 1];
+                                        let k = w8[((co * cin + ci) * 3 + ky) * 3 + kx];
+                                        s += v as f64 * k as f64;
+                                    }
+                                }
+                            }
+                        }
+                        out[((img * cout + co) * h + y) * w + xo] = s;
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn matches_the_textbook_convolution_on_awkward_shapes() {
+        if !(is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma")) {
+            eprintln!("skipped: the CPU has no AVX2 and FMA");
+            return;
+        }
+        // (n, cin, cout, h, w): widths below, at and past one 16-pixel block, a short last
+        // channel block, one row.
+        for (n, cin, cout, h, w) in [
+            (2, 3, 7, 5, 9),
+            (1, 4, 12, 16, 16),
+            (1, 2, 13, 3, 37),
+            (3, 1, 1, 1, 1),
+        ] {
+            let value = |k: usize| ((k * 7919 % 1013) as f32 / 1013.0) - 0.5;
+            let weight: Vec<f32> = (0..cout * cin * 9).map(value).collect();
+            let bias: Vec<f32> = (0..cout).map(|k| value(k + 5)).collect();
+            let x: Vec<f32> = (0..n * cin * h * w).map(|k| value(k + 11)).collect();
+            let mut out = vec![f32::NAN; n * cout * h * w];
+            // SAFETY: AVX2 and FMA checked above; the lengths are the function's.
+            unsafe {
+                conv3x3(
+                    &pack(&weight, cout, cin),
+                    Some(&bias),
+                    &x,
+                    n,
+                    cin,
+                    cout,
+                    h,
+                    w,
+                    &mut out,
+                )
+            };
+            let want = naive(&weight, &bias, &x, n, cin, cout, h, w);
+            for (k, (&g, &e)) in out.iter().zip(&want).enumerate() {
+                assert!(
+                    (g as f64 - e).abs() < 1e-5,
+                    "{n} {cin} {cout} {h} {w}: [{k}] {g} vs {e}"
+                );
+            }
+        }
+    }
+}
