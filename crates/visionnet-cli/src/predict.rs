@@ -10,7 +10,9 @@ use visionnet_core::data::{
 use visionnet_core::decode::decode_world;
 use visionnet_core::scene::build_inputs;
 
-use crate::common::{check_output_path, load_model, write_atomic, Failure, InputContext};
+use crate::common::{
+    check_output_path, load_model, print_stdout, write_atomic, Failure, InputContext,
+};
 use crate::render::{render_target, RenderTarget};
 use crate::{Format, PredictArgs};
 use visionnet_core::evaluate::Prediction;
@@ -154,18 +156,7 @@ pub fn run(args: &PredictArgs) -> Result<(), Failure> {
     }
     match &args.out {
         Some(path) => write_atomic(path, text.as_bytes())?,
-        None => {
-            use std::io::Write;
-            let mut out = std::io::stdout().lock();
-            // A closed pipe (`| head`) is not an error worth a message.
-            if let Err(e) = out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
-                if e.kind() != std::io::ErrorKind::BrokenPipe {
-                    return Err(anyhow::Error::new(e)
-                        .context("writing standard output")
-                        .into());
-                }
-            }
-        }
+        None => print_stdout(&text)?,
     }
 
     Ok(())

@@ -45,8 +45,8 @@ pub struct ConvTranspose2d {
 }
 
 /// The four sub-pixel kernels packed for [`super::direct_avx2::subpixel`] and each tap's
-/// input offset `(dy, dx)`, per output parity.
-type SubpixelAvx2 = ([Vec<f32>; 4], [[(isize, isize); 4]; 4]);
+/// offset into the padded input, per output parity.
+type SubpixelAvx2 = ([Vec<f32>; 4], [[(usize, usize); 4]; 4]);
 
 /// Fewest input channels for the Winograd sub-pixel path.
 const WINOGRAD_MIN_CIN: usize = 16;
@@ -145,13 +145,14 @@ impl ConvTranspose2d {
                         4,
                     )
                 });
-                let offsets = std::array::from_fn(|parity| {
+                let taps = std::array::from_fn(|parity| {
                     std::array::from_fn(|t| {
                         let ((dy, _), (dx, _)) = tap(parity, t);
-                        (dy, dx)
+                        use super::direct_avx2::padded_offset;
+                        (padded_offset(dy), padded_offset(dx))
                     })
                 });
-                (packed, offsets)
+                (packed, taps)
             });
         #[cfg(not(target_arch = "x86_64"))]
         let subpixel_avx2 = None;
@@ -296,7 +297,7 @@ impl ConvTranspose2d {
                 .map_err(|e| Error::invalid(&self.name, e.to_string()));
         }
         #[cfg(target_arch = "x86_64")]
-        if let Some((packed, offsets)) = &self.subpixel_avx2 {
+        if let Some((packed, taps)) = &self.subpixel_avx2 {
             let mut out = vec![0.0f32; n * self.cout * ho * wo];
             // SAFETY: `subpixel_avx2` is built only at the AVX2 level (AVX2 and FMA present),
             // packed for this layer's `cout` and `cin`; `x` holds `n` `[cin, h, w]` images and
@@ -304,7 +305,7 @@ impl ConvTranspose2d {
             unsafe {
                 super::direct_avx2::subpixel(
                     packed,
-                    offsets,
+                    taps,
                     self.bias.as_deref(),
                     x,
                     n,

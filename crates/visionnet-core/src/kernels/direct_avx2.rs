@@ -80,8 +80,7 @@ fn padded_images(x: &[f32], n: usize, cin: usize, h: usize, w: usize) -> (Vec<Ve
 }
 
 /// `out` `[n, cout, h, w]` = the 3x3 convolution (stride 1, padding 1) of `x`
-/// `[n, cin, h, w]` with the weights of [`pack`] and `bias`; one task per (image, channel
-/// block, row), so the result does not depend on the number of threads.
+/// `[n, cin, h, w]` with the weights of [`pack`] and `bias`.
 ///
 /// # Safety
 /// The CPU must have AVX2 and FMA; `packed` must come from [`pack`] for `cout` and `cin`;
@@ -98,18 +97,120 @@ pub(crate) unsafe fn conv3x3(
     w: usize,
     out: &mut [f32],
 ) {
-    debug_assert_eq!(x.len(), n * cin * h * w);
     debug_assert_eq!(out.len(), n * cout * h * w);
+    let dst = super::SharedMut(out.as_mut_ptr());
+    let kernels = [(packed, &TAPS_3X3[..])];
+    // SAFETY: the caller's contract; output row `y` of channel `co` of image `img` is
+    // `[(img * cout + co) * h + y] * w ..` inside `out`, written by its task alone.
+    unsafe {
+        drive(
+            &kernels,
+            bias,
+            x,
+            n,
+            cin,
+            cout,
+            h,
+            w,
+            |img, _, co, y, x0, values| {
+                let at = dst.get().add(((img * cout + co) * h + y) * w + x0);
+                std::ptr::copy_nonoverlapping(values.as_ptr(), at, values.len());
+            },
+        )
+    }
+}
+
+/// `out` `[n, cout, 2h, 2w]` = ConvTranspose(4, 2, 1) of `x` `[n, cin, h, w]` as its four
+/// 2x2 sub-pixel convolutions: `packed[parity]` from [`pack_taps`] with 4 taps, output pixel
+/// `(2m + a, 2j + b)` of parity `2a + b` reading the padded input at `(m, j) + taps[parity]`
+/// ([`padded_offset`] of each tap's shift -1, 0 or 1).
+///
+/// # Safety
+/// As [`conv3x3`]; `out` must hold `n * cout * 4 * h * w` values.
+#[allow(clippy::too_many_arguments)]
+pub(crate) unsafe fn subpixel(
+    packed: &[Vec<f32>; 4],
+    taps: &[[(usize, usize); 4]; 4],
+    bias: Option<&[f32]>,
+    x: &[f32],
+    n: usize,
+    cin: usize,
+    cout: usize,
+    h: usize,
+    w: usize,
+    out: &mut [f32],
+) {
+    debug_assert_eq!(out.len(), n * cout * 4 * h * w);
+    let (ho, wo) = (2 * h, 2 * w);
+    let dst = super::SharedMut(out.as_mut_ptr());
+    let kernels: [Kernel<'_>; 4] = std::array::from_fn(|p| (packed[p].as_slice(), &taps[p][..]));
+    // SAFETY: the caller's contract; the pixels of parity (a, b) in output row 2m + a of
+    // channel `co` of image `img` are inside `out` and written by their task alone.
+    unsafe {
+        drive(
+            &kernels,
+            bias,
+            x,
+            n,
+            cin,
+            cout,
+            h,
+            w,
+            |img, parity, co, m, x0, values| {
+                let (a, b) = (parity / 2, parity % 2);
+                let at = dst
+                    .get()
+                    .add(((img * cout + co) * ho + 2 * m + a) * wo + 2 * x0 + b);
+                for (j, &v) in values.iter().enumerate() {
+                    *at.add(2 * j) = v;
+                }
+            },
+        )
+    }
+}
+
+/// One kernel of [`drive`]: weights packed by [`pack_taps`] and their taps' offsets into the
+/// padded image, in packed order.
+type Kernel<'a> = (&'a [f32], &'a [(usize, usize)]);
+
+/// The offset into a padded image ([`padded_images`]) of an input shift of -1, 0 or 1.
+pub(crate) fn padded_offset(shift: isize) -> usize {
+    debug_assert!((-1..=1).contains(&shift));
+    (shift + 1) as usize
+}
+
+/// Every output row of every kernel of `kernels` (packed weights and their taps, all for
+/// `cout` and `cin`) on the `n` images of `x`, one task per (image, kernel, channel block,
+/// row), so the result does not depend on the number of threads; each row's values go to
+/// `store(img, kernel, co, y, x0, values)`.
+///
+/// # Safety
+/// AVX2 and FMA; `x` must hold `n * cin * h * w` values; `store` must write each
+/// (img, kernel, co, y, x0) to its own place.
+#[allow(clippy::too_many_arguments)]
+unsafe fn drive(
+    kernels: &[Kernel<'_>],
+    bias: Option<&[f32]>,
+    x: &[f32],
+    n: usize,
+    cin: usize,
+    cout: usize,
+    h: usize,
+    w: usize,
+    store: impl Fn(usize, usize, usize, usize, usize, &[f32]) + Sync,
+) {
+    debug_assert_eq!(x.len(), n * cin * h * w);
     let (padded, wp) = padded_images(x, n, cin, h, w);
     let blocks = cout.div_ceil(CB);
-    let dst = super::SharedMut(out.as_mut_ptr());
-    (0..n * blocks * h).into_par_iter().for_each(|task| {
-        let (img, rest) = (task / (blocks * h), task % (blocks * h));
+    let per_image = kernels.len() * blocks * h;
+    (0..n * per_image).into_par_iter().for_each(|task| {
+        let (img, rest) = (task / per_image, task % per_image);
+        let (kernel, rest) = (rest / (blocks * h), rest % (blocks * h));
         let (block, y) = (rest / h, rest % h);
-        let image_out = dst.get().add(img * cout * h * w);
+        let (packed, taps) = kernels[kernel];
         let row = Row {
             packed,
-            taps: &TAPS_3X3,
+            taps,
             bias,
             padded: &padded[img],
             cin,
@@ -120,79 +221,8 @@ pub(crate) unsafe fn conv3x3(
             y,
             w,
         };
-        // SAFETY: the CPU has AVX2 and FMA (the caller's contract); this task alone writes
-        // row `y` of the block's channels of image `img`, inside `out`.
-        unsafe {
-            row.run(|co, x0, values: &[f32]| {
-                let at = image_out.add((co * h + y) * w + x0);
-                std::ptr::copy_nonoverlapping(values.as_ptr(), at, values.len());
-            })
-        }
-    });
-}
-
-/// `out` `[n, cout, 2h, 2w]` = ConvTranspose(4, 2, 1) of `x` `[n, cin, h, w]` as its four
-/// 2x2 sub-pixel convolutions: `packed[parity]` from [`pack_taps`] with 4 taps, output pixel
-/// `(2m + a, 2j + b)` of parity `2a + b` reading the input at `(m + dy, j + dx)` for the
-/// taps' `offsets[parity]` (each -1, 0 or 1). One task per (image, parity, channel block,
-/// input row).
-///
-/// # Safety
-/// As [`conv3x3`]; `out` must hold `n * cout * 4 * h * w` values.
-#[allow(clippy::too_many_arguments)]
-pub(crate) unsafe fn subpixel(
-    packed: &[Vec<f32>; 4],
-    offsets: &[[(isize, isize); 4]; 4],
-    bias: Option<&[f32]>,
-    x: &[f32],
-    n: usize,
-    cin: usize,
-    cout: usize,
-    h: usize,
-    w: usize,
-    out: &mut [f32],
-) {
-    debug_assert_eq!(x.len(), n * cin * h * w);
-    debug_assert_eq!(out.len(), n * cout * 4 * h * w);
-    let (padded, wp) = padded_images(x, n, cin, h, w);
-    let taps: [[(usize, usize); 4]; 4] = std::array::from_fn(|p| {
-        std::array::from_fn(|t| {
-            let (dy, dx) = offsets[p][t];
-            ((dy + 1) as usize, (dx + 1) as usize)
-        })
-    });
-    let blocks = cout.div_ceil(CB);
-    let (ho, wo) = (2 * h, 2 * w);
-    let dst = super::SharedMut(out.as_mut_ptr());
-    (0..n * 4 * blocks * h).into_par_iter().for_each(|task| {
-        let (img, rest) = (task / (4 * blocks * h), task % (4 * blocks * h));
-        let (parity, rest) = (rest / (blocks * h), rest % (blocks * h));
-        let (block, m) = (rest / h, rest % h);
-        let (a, b) = (parity / 2, parity % 2);
-        let image_out = dst.get().add(img * cout * ho * wo);
-        let row = Row {
-            packed: &packed[parity],
-            taps: &taps[parity],
-            bias,
-            padded: &padded[img],
-            cin,
-            cout,
-            hp: h + 2,
-            wp,
-            block,
-            y: m,
-            w,
-        };
-        // SAFETY: the CPU has AVX2 and FMA; this task alone writes the pixels of parity
-        // (a, b) in output row 2m + a of the block's channels of image `img`, inside `out`.
-        unsafe {
-            row.run(|co, x0, values: &[f32]| {
-                let at = image_out.add((co * ho + 2 * m + a) * wo + 2 * x0 + b);
-                for (j, &v) in values.iter().enumerate() {
-                    *at.add(2 * j) = v;
-                }
-            })
-        }
+        // SAFETY: the CPU has AVX2 and FMA (the caller's contract); `y + 2 < hp`.
+        unsafe { row.run(|co, x0, values| store(img, kernel, co, y, x0, values)) }
     });
 }
 
