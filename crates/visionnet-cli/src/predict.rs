@@ -58,8 +58,8 @@ pub fn run(args: &PredictArgs) -> Result<(), Failure> {
             at: args.at,
         }
     };
-    let (tracks, _) = read_frames_path(&args.tracks, span).bad_input()?;
-    let timestamps = tracks.points.first().is_some_and(|p| p.timestamp.is_some());
+    let (read, _) = read_frames_path(&args.tracks, span).bad_input()?;
+    let timestamps = read.points.first().is_some_and(|p| p.timestamp.is_some());
     let clock = match (args.fps, timestamps) {
         (Some(fps), ts) => {
             if ts {
@@ -72,15 +72,16 @@ pub fn run(args: &PredictArgs) -> Result<(), Failure> {
     };
     let resampled = match clock {
         Some(clock) => {
-            let r = resample(&tracks, clock, config.dt, args.at).bad_input()?;
+            let r = resample(&read, clock, config.dt, args.at).bad_input()?;
             eprintln!("visionnet: note: {}", r.describe());
             Some(r)
         }
         None => None,
     };
-    let tracks = resampled.as_ref().map_or(tracks, |r| r.tracks.clone());
+    // The rows predicted from: the resampled ones where the input was resampled.
+    let tracks: &Tracks = resampled.as_ref().map_or(&read, |r| &r.tracks);
     let at = resampled.as_ref().map_or(args.at, |r| Some(r.anchor));
-    let obs = observation(&tracks, config.t_obs, at, config.width).bad_input()?;
+    let obs = observation(tracks, config.t_obs, at, config.width).bad_input()?;
     let clock = Timeline::new(&obs, resampled.as_ref(), t_future, config.dt);
     if resampled.is_none() && obs.frames.windows(2).any(|w| w[1] - w[0] != clock.int_step) {
         let ids: Vec<String> = obs.frames.iter().map(|f| f.to_string()).collect();
@@ -117,7 +118,7 @@ pub fn run(args: &PredictArgs) -> Result<(), Failure> {
 
     let text = match args.format {
         Format::Csv => csv(&obs, &clock, &positions),
-        Format::Json => json(&tracks, &obs, &clock, resampled.as_ref(), &positions)?,
+        Format::Json => json(tracks, &obs, &clock, resampled.as_ref(), &positions)?,
     };
     // Images first, output last: a run that fails leaves --out as it was.
     if let Some(dir) = &args.render {
@@ -127,7 +128,7 @@ pub fn run(args: &PredictArgs) -> Result<(), Failure> {
         let end = obs.start + config.t_obs;
         let mut names = std::collections::HashSet::new();
         for (i, agent) in obs.agents.iter().enumerate() {
-            let truth = ground_truth(&tracks, &agent.id, end, &clock.future_ids());
+            let truth = ground_truth(tracks, &agent.id, end, &clock.future_ids());
             let target = RenderTarget {
                 config: &config,
                 index: i,
