@@ -39,8 +39,6 @@ pub enum Clock {
 pub struct Resampled {
     /// The rows at the sample times; frame ids are the input's, rounded to whole frames.
     pub tracks: Tracks,
-    /// The input's frame id of each of `tracks.frames`, exactly.
-    pub frames: Vec<f64>,
     /// The time of each of `tracks.frames`, seconds.
     pub times: Vec<f64>,
     /// The model's step, seconds.
@@ -82,7 +80,7 @@ impl Resampled {
     /// The exact input frame id and time of the unique frame `frame` of `tracks`.
     pub fn clock_of(&self, frame: i64) -> Option<(f64, f64)> {
         let k = self.tracks.frame_index(frame)?;
-        Some((self.frames[k], self.times[k]))
+        Some((self.frame_at(self.times[k]), self.times[k]))
     }
 
     /// One line saying what was done, for a note on stderr.
@@ -227,7 +225,8 @@ pub fn resample(tracks: &Tracks, clock: Clock, dt: f64, anchor: Option<i64>) -> 
     };
 
     let mut rows = Vec::new();
-    let mut clock_of: BTreeMap<i64, (f64, f64)> = BTreeMap::new();
+    // The sample time of each resampled frame id.
+    let mut time_of_frame: BTreeMap<i64, f64> = BTreeMap::new();
     let (mut exact, mut interpolated) = (0, 0);
     for rows_of in by_agent.values() {
         let (first, last) = (rows_of[0].0, rows_of[rows_of.len() - 1].0);
@@ -260,7 +259,7 @@ pub fn resample(tracks: &Tracks, clock: Clock, dt: f64, anchor: Option<i64>) -> 
                 )));
             }
             let frame = frame as i64;
-            let (_, at) = *clock_of.entry(frame).or_insert((exact_frame, t));
+            let at = *time_of_frame.entry(frame).or_insert(t);
             if (at - t).abs() > TIME_EPS {
                 return Err(fail(format!(
                     "the frame ids do not advance with the time: {} s and {} s both fall on \
@@ -287,14 +286,13 @@ pub fn resample(tracks: &Tracks, clock: Clock, dt: f64, anchor: Option<i64>) -> 
         return Err(fail("no row falls on the model's step".into()));
     }
     let tracks = Tracks::from_rows(&tracks.name, rows)?;
-    let (frames, times): (Vec<f64>, Vec<f64>) = tracks.frames.iter().map(|f| clock_of[f]).unzip();
+    let times: Vec<f64> = tracks.frames.iter().map(|f| time_of_frame[f]).collect();
     let anchor = tracks.frames[times
         .iter()
         .position(|&t| (t - anchor_time).abs() <= TIME_EPS)
         .expect("the anchor frame's rows are samples")];
     Ok(Resampled {
         tracks,
-        frames,
         times,
         dt,
         clock,
@@ -362,7 +360,7 @@ mod tests {
         assert!(r.interpolated > 0);
         let k = r.tracks.frames.len() - 1;
         assert_eq!(r.tracks.frames[k], 48);
-        assert!((r.frames[k - 1] - 43.2).abs() < 1e-9);
+        assert!((r.clock_of(r.tracks.frames[k - 1]).unwrap().0 - 43.2).abs() < 1e-9);
         assert_eq!(r.tracks.frames[k - 1], 43);
         // Linear motion is reproduced exactly.
         for (j, &f) in r.tracks.frames.iter().enumerate() {
