@@ -90,6 +90,7 @@ impl Case {
                 .f32("valid")
                 .into_dimensionality::<ndarray::Ix2>()
                 .unwrap(),
+            ogm_d: None,
         }
     }
 }

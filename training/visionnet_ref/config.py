@@ -5,7 +5,8 @@ from __future__ import annotations
 import dataclasses
 import json
 
-FORMAT_VERSION = 2  # 2: `decode_centre` (files of version 1 decode at the argmax)
+FORMAT_VERSION = 3  # 2: `decode_centre` (files of version 1 decode at the argmax);
+# 3: `future_frame`, `future_anchor` (files before it predict in the target frame)
 
 
 @dataclasses.dataclass
@@ -29,6 +30,12 @@ class Config:
     # Where the decoder's window is centred: "argmax" (SPEC §7 as written, and what version 1
     # files without the key get) or "mean" (on its own expectation; docs/DESIGN.md).
     decode_centre: str = "mean"
+    # The frame of the predicted maps: "target" (SPEC §3, what files before version 3 get) or
+    # "constant_velocity" (step t's map moved on by t times the last observed step, so a map
+    # peaked on its origin is the constant-velocity prediction; docs/DESIGN.md).
+    future_frame: str = "target"
+    # Fraction of the predicted maps' grid behind their origin (None: `anchor`).
+    future_anchor: float | None = None
 
     @property
     def t_future(self) -> int:
@@ -48,6 +55,8 @@ class Config:
         d = json.loads(text)
         d["dec_widths"] = tuple(d["dec_widths"])
         d.setdefault("decode_centre", "argmax")
+        d.setdefault("future_frame", "target")
+        d.setdefault("future_anchor", None)
         return cls(**d)
 
 

@@ -41,6 +41,8 @@ def _select_targets(r: dict, keep: np.ndarray) -> dict:
         "self_pair": row_remap[r["self_pair"][keep]],
         "ogm_gt": r["ogm_gt"][keep],
         "valid": r["valid"][keep],
+        # The future OGMs in the target frame for L_d, where the predicted maps are elsewhere.
+        **({"ogm_gt_d": r["ogm_gt_d"][keep]} if "ogm_gt_d" in r else {}),
     }
 
 
@@ -52,8 +54,10 @@ def _concat(parts: list[dict]) -> dict[str, torch.Tensor]:
         self_pair.append(part["self_pair"] + p_off)
         n_off += len(part["ogm"])
         p_off += len(part["features"])
-    batch = {k: torch.from_numpy(np.concatenate([p[k] for p in parts])) for k in
-             ("ogm", "features", "basic_dis", "noise_dis", "ogm_gt", "valid")}
+    keys = ["ogm", "features", "basic_dis", "noise_dis", "ogm_gt", "valid"]
+    if "ogm_gt_d" in parts[0]:
+        keys.append("ogm_gt_d")
+    batch = {k: torch.from_numpy(np.concatenate([p[k] for p in parts])) for k in keys}
     batch["pair_target"] = torch.from_numpy(np.concatenate(pair_target))
     batch["self_pair"] = torch.from_numpy(np.concatenate(self_pair))
     return batch

@@ -54,7 +54,8 @@ def score_windows(
             out = model.forward(history, win["widths"])
             for k, c in keys:
                 pred = vp.decode(out["logits"], out["origin"], out["heading"],
-                                 config={**cfg, "decode_window": k, "decode_centre": c})
+                                 config={**cfg, "decode_window": k, "decode_centre": c},
+                                 advance=out.get("advance"))
                 errors[(k, c)].append(np.linalg.norm(pred - pos[:, t_obs:], axis=-1))
     scores = {}
     for k, parts in errors.items():

@@ -47,12 +47,14 @@ def soft_argmax_loss(logits, ogm_gt, valid, cell_m: float):
     return (valid * d).sum() / valid.sum().clamp_min(1.0)
 
 
-def losses(out: dict, ogm_gt, valid, cfg, lambda_sa: float = 0.0) -> dict:
+def losses(out: dict, ogm_gt, valid, cfg, lambda_sa: float = 0.0, ogm_gt_d=None) -> dict:
     """All four losses of SPEC §6 and the training objective `total = L + lambda_ce L_ce`
-    (`+ lambda_sa L_sa` when `lambda_sa > 0`)."""
+    (`+ lambda_sa L_sa` when `lambda_sa > 0`). `ogm_gt` is in the frame of the predicted maps;
+    `ogm_gt_d`, where given, the same OGMs in the target frame on the observed grid, which is
+    what `L_d` compares with the GDAS (`rasterize`'s `ogm_gt_d`; None: `ogm_gt` is that)."""
     l_r = reconstruction_loss(out["ogm"], ogm_gt, valid)
     if "gdas" in out:
-        l_d = interactive_loss(ogm_gt, out["mask"], out["gdas"], valid)
+        l_d = interactive_loss(ogm_gt if ogm_gt_d is None else ogm_gt_d, out["mask"], out["gdas"], valid)
     else:
         l_d = torch.zeros((), dtype=ogm_gt.dtype, device=ogm_gt.device)
     l_total = cfg.alpha * l_r + cfg.beta * l_d

@@ -58,6 +58,13 @@ def parse_args(argv=None):
     ap.add_argument("--lambda-ce", type=float, default=1.0)
     ap.add_argument("--lambda-sa", type=float, default=0.0,
                     help="weight of the training-only soft-argmax displacement term L_sa (metres)")
+    ap.add_argument("--future-frame", default="target", choices=["target", "constant_velocity"],
+                    help="frame of the predicted maps: the target frame (SPEC §3) or moved on by the "
+                         "last observed step each future step, so the network learns the deviation "
+                         "from constant velocity")
+    ap.add_argument("--future-anchor", type=float, default=None,
+                    help="fraction of the predicted maps' grid behind their origin (default: the "
+                         "preset's anchor; 0.5 centres it)")
     ap.add_argument("--no-basic-dis", action="store_true")
     ap.add_argument("--no-noise-dis", action="store_true")
     ap.add_argument("--flip", action="store_true", help="mirror half the batches (y -> -y)")
@@ -118,7 +125,8 @@ def main(argv=None) -> int:
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     cfg = preset(args.preset, alpha=args.alpha, beta=args.beta, lambda_ce=args.lambda_ce,
-                 use_basic_dis=not args.no_basic_dis, use_noise_dis=not args.no_noise_dis)
+                 use_basic_dis=not args.no_basic_dis, use_noise_dis=not args.no_noise_dis,
+                 future_frame=args.future_frame, future_anchor=args.future_anchor)
     config = json.loads(cfg.to_json())
     run_dir = args.run_dir or REPO / "training" / "runs" / f"{args.preset}-{args.fold}"
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -235,7 +243,8 @@ def main(argv=None) -> int:
                     g["lr"] = lr
             out = model(batch["ogm"], batch["features"], batch["basic_dis"], batch["noise_dis"],
                         batch["pair_target"], batch["self_pair"])
-            loss = losses(out, batch["ogm_gt"], batch["valid"], cfg, args.lambda_sa)
+            loss = losses(out, batch["ogm_gt"], batch["valid"], cfg, args.lambda_sa,
+                          ogm_gt_d=batch.get("ogm_gt_d"))
             opt.zero_grad(set_to_none=True)
             loss["total"].backward()
             opt.step()

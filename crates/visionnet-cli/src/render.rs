@@ -21,6 +21,7 @@ use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
+use visionnet_core::config::FutureFrame;
 use visionnet_core::frame::{Grid, TargetFrame};
 use visionnet_core::model::Outputs;
 use visionnet_core::scene::{build_ground_truth, AgentHistory};
@@ -265,6 +266,9 @@ struct MapRow {
     maps: Vec<Array2<f32>>,
     /// Mark the predicted position on each panel.
     mark_prediction: bool,
+    /// The maps are those of `Decode_p` and its ground truth: each step's in its own map frame
+    /// on the predicted maps' grid (`future_frame`, `future_anchor`), not the target frame.
+    predicted_frame: bool,
 }
 
 /// Draws one target's PNG.
@@ -297,9 +301,10 @@ fn map_rows(t: &RenderTarget, steps: &[usize]) -> anyhow::Result<Vec<MapRow>> {
             .collect()
     };
     let mut rows = vec![MapRow {
-        title: "predicted OGM  σ(logits)".into(),
+        title: format!("predicted OGM  σ(logits){}", moved_note(t.config)),
         maps: pick(t.outputs.ogm.slice(s![t.index, .., .., ..])),
         mark_prediction: true,
+        predicted_frame: true,
     }];
     if let (Some(d), Some(m)) = (&t.outputs.gdas, &t.outputs.mask) {
         let d = d.slice(s![t.index, .., .., ..]);
@@ -309,18 +314,28 @@ fn map_rows(t: &RenderTarget, steps: &[usize]) -> anyhow::Result<Vec<MapRow>> {
             title: "filtered GDAS  M_c · D".into(),
             maps: pick(filtered.view()),
             mark_prediction: false,
+            predicted_frame: false,
         });
     }
     if let Some(truth) = t.truth {
         let gt = build_ground_truth(t.config, std::slice::from_ref(t.frame), &[truth.to_vec()])
             .context("ground-truth maps")?;
         rows.push(MapRow {
-            title: "ground-truth OGM".into(),
+            title: format!("ground-truth OGM{}", moved_note(t.config)),
             maps: pick(gt.ogm.slice(s![0, .., .., ..])),
             mark_prediction: false,
+            predicted_frame: true,
         });
     }
     Ok(rows)
+}
+
+/// What a row of predicted maps is relative to, where not the target frame.
+fn moved_note(config: &Config) -> &'static str {
+    match config.future_frame {
+        FutureFrame::Target => "",
+        FutureFrame::ConstantVelocity => ", relative to constant velocity (+: its position)",
+    }
 }
 
 fn encode_png(w: u32, h: u32, rgb: &[u8]) -> anyhow::Result<Vec<u8>> {
@@ -753,6 +768,13 @@ fn draw_map_row(
 
     let panel_top = top + ROW_TITLE_H + PANEL_TITLE_H;
     let s = layout.panel;
+    // Decode_p's maps lie on their own grid, step k's map moved on by k advances.
+    let future_grid = Grid::future(t.config);
+    let grid = if row.predicted_frame {
+        &future_grid
+    } else {
+        grid
+    };
     let cell_box = Bounds::of_grid(grid);
     for (c, (&k, map)) in steps.iter().zip(&row.maps).enumerate() {
         let left = layout.panel_left(c);
@@ -770,6 +792,12 @@ fn draw_map_row(
         plot.draw(&Cross::new((0.0, 0.0), 4, WHITE.stroke_width(1)))?;
         if row.mark_prediction {
             if let Some(&q) = local_pred.get(k) {
+                let o = t.frame.future_origin(k);
+                let q = if row.predicted_frame {
+                    [q[0] - o[0], q[1] - o[1]]
+                } else {
+                    q
+                };
                 let p = uv(q);
                 if cell_box.contains(p) {
                     plot.draw(&Circle::new(p, 7, WHITE.stroke_width(3)))?;

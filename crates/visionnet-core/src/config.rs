@@ -7,8 +7,10 @@ use crate::error::{Error, Result};
 
 /// Version of the weights-file contract this engine writes and reads (`format_version`
 /// metadata). Version 2 added `decode_centre`; version 1 files (without it) are read too and
-/// decode with the window centred on the argmax cell, as SPEC §7 has it.
-pub const FORMAT_VERSION: u32 = 2;
+/// decode with the window centred on the argmax cell, as SPEC §7 has it. Version 3 added
+/// `future_frame` and `future_anchor`; files without them predict in the target frame on the
+/// observed grid, as before.
+pub const FORMAT_VERSION: u32 = 3;
 
 /// The oldest `format_version` this engine reads.
 pub const OLDEST_FORMAT_VERSION: u32 = 1;
@@ -24,6 +26,21 @@ pub enum DecodeCentre {
     /// moved to the expectation it gives until it stops moving (cells cut by the window's
     /// edge count by the fraction inside). Unbiased for a blob centred anywhere in a cell.
     Mean,
+}
+
+/// The frame `Decode_p`'s maps of future step `t` are drawn in (config `future_frame`;
+/// docs/DESIGN.md, "Future maps anchored on constant velocity").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FutureFrame {
+    /// The target frame itself (SPEC §3; what files without the key get).
+    #[default]
+    Target,
+    /// The target frame moved by `t` times the last observed step `p_T - p_{T-1}`: the origin
+    /// of step `t`'s map is where constant velocity puts the target, so a map peaked on its
+    /// origin decodes to exactly the constant-velocity prediction and the network learns the
+    /// deviation from it. The GDAS `D`, the mask `M_c` and `L_d` stay in the target frame.
+    ConstantVelocity,
 }
 
 /// Hyper-parameters of one VisionNet model.
@@ -65,6 +82,14 @@ pub struct Config {
     /// Where that window is centred (absent in version 1 files: `argmax`).
     #[serde(default)]
     pub decode_centre: DecodeCentre,
+    /// The frame of the predicted maps (absent before version 3: `target`).
+    #[serde(default)]
+    pub future_frame: FutureFrame,
+    /// Fraction of the predicted maps' grid behind their origin along the heading (absent
+    /// before version 3, or `null`: the same as `anchor`). Their cells are those of the observed
+    /// grid; only the placement along x may differ (a centred 0.5 suits deviations).
+    #[serde(default)]
+    pub future_anchor: Option<f64>,
 }
 
 impl Config {
@@ -99,6 +124,8 @@ impl Config {
             lambda_ce: 1.0,
             decode_window: 7,
             decode_centre: DecodeCentre::Mean,
+            future_frame: FutureFrame::Target,
+            future_anchor: None,
         }
     }
 
@@ -121,6 +148,11 @@ impl Config {
     /// Cell side in metres.
     pub fn cell_m(&self) -> f64 {
         self.extent_m / self.grid as f64
+    }
+
+    /// The anchor of the predicted maps' grid (`future_anchor`, else `anchor`).
+    pub fn future_anchor(&self) -> f64 {
+        self.future_anchor.unwrap_or(self.anchor)
     }
 
     /// Whether the interaction network exists (either DIS term is on).
@@ -171,6 +203,11 @@ impl Config {
         if !(0.0..1.0).contains(&self.anchor) {
             return fail(format!("anchor = {} must lie in [0, 1)", self.anchor));
         }
+        if let Some(a) = self.future_anchor {
+            if !(0.0..1.0).contains(&a) {
+                return fail(format!("future_anchor = {a} must lie in [0, 1)"));
+            }
+        }
         if !(self.width.is_finite() && self.width > 0.0) {
             return fail(format!("width = {} must be positive", self.width));
         }
@@ -218,6 +255,29 @@ mod tests {
         v["decode_centre"] = "middle".into();
         let err = Config::from_json(&v.to_string()).unwrap_err().to_string();
         assert!(err.contains("middle"), "{err}");
+    }
+
+    #[test]
+    fn a_config_without_the_future_keys_predicts_in_the_target_frame() {
+        let mut v: serde_json::Value = serde_json::from_str(&Config::compact().to_json()).unwrap();
+        let o = v.as_object_mut().unwrap();
+        o.remove("future_frame");
+        o.remove("future_anchor");
+        let c = Config::from_json(&v.to_string()).unwrap();
+        assert_eq!(c.future_frame, FutureFrame::Target);
+        assert_eq!(c.future_anchor(), c.anchor);
+        v["future_frame"] = "constant_velocity".into();
+        v["future_anchor"] = 0.5.into();
+        let c = Config::from_json(&v.to_string()).unwrap();
+        assert_eq!(c.future_frame, FutureFrame::ConstantVelocity);
+        assert_eq!(c.future_anchor(), 0.5);
+        v["future_anchor"] = 1.0.into();
+        let err = Config::from_json(&v.to_string()).unwrap_err().to_string();
+        assert!(err.contains("future_anchor"), "{err}");
+        v["future_anchor"] = 0.5.into();
+        v["future_frame"] = "cv".into();
+        let err = Config::from_json(&v.to_string()).unwrap_err().to_string();
+        assert!(err.contains("cv"), "{err}");
     }
 
     #[test]

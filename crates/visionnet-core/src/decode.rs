@@ -148,9 +148,10 @@ fn recentre(
     m
 }
 
-/// Decodes logits `[N, T, H, W]` into target-frame positions `[N, T, 2]`.
+/// Decodes logits `[N, T, H, W]` into positions `[N, T, 2]` in each step's map coordinates
+/// (the target frame unless the config's `future_frame` moves them).
 pub fn decode_positions(config: &Config, logits: ArrayView4<f32>) -> Array3<f64> {
-    let grid = Grid::new(config);
+    let grid = Grid::future(config);
     let (n, t, _, _) = logits.dim();
     let mut out = Array3::<f64>::zeros((n, t, 2));
     for i in 0..n {
@@ -168,7 +169,8 @@ pub fn decode_positions(config: &Config, logits: ArrayView4<f32>) -> Array3<f64>
     out
 }
 
-/// Decodes logits `[N, T, H, W]` and maps each target's positions to the world.
+/// Decodes logits `[N, T, H, W]` and maps each target's positions to the world (through each
+/// step's map frame, [`TargetFrame::future_to_world`]).
 pub fn decode_world(
     config: &Config,
     logits: ArrayView4<f32>,
@@ -188,7 +190,7 @@ pub fn decode_world(
         .enumerate()
         .map(|(i, f)| {
             (0..t)
-                .map(|s| f.to_world([local[[i, s, 0]], local[[i, s, 1]]]))
+                .map(|s| f.future_to_world(s, [local[[i, s, 0]], local[[i, s, 1]]]))
                 .collect()
         })
         .collect())

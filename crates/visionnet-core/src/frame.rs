@@ -5,16 +5,25 @@
 //! `c = E / grid` covering `x in [-anchor E, (1 - anchor) E)`, `y in [-E/2, E/2)`; row `h`
 //! follows x and column `w` follows y: `h = floor((x - x_min) / c)` (Eq. 1) and a cell's
 //! centre is `x_min + (h + 0.5) c` (Eq. 2).
+//!
+//! The predicted maps of future step `t` may be drawn in a frame moved from the target frame
+//! by `t` times a fixed local step ([`TargetFrame::advance`], config `future_frame`), on a grid
+//! placed by `future_anchor` ([`Grid::future`]).
 
 use crate::config::Config;
 
-/// A rigid frame: rotation by `heading` and translation to `origin`.
+/// A rigid frame: rotation by `heading` and translation to `origin`; and the local step by
+/// which the frame of each future step's map moves on.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TargetFrame {
     /// World position of the origin.
     pub origin: [f64; 2],
     /// World heading of the local x axis, radians.
     pub heading: f64,
+    /// Local displacement per future step of the predicted maps' origin: the map of future
+    /// step `s` (0-based) has its origin at `(s + 1) * advance`. Zero for maps in the target
+    /// frame; the last observed step for maps anchored on constant velocity.
+    pub advance: [f64; 2],
     cos: f64,
     sin: f64,
 }
@@ -24,9 +33,34 @@ impl TargetFrame {
         Self {
             origin,
             heading,
+            advance: [0.0, 0.0],
             cos: heading.cos(),
             sin: heading.sin(),
         }
+    }
+
+    /// The same frame, its future maps moving on by `advance` (local metres) a step.
+    pub fn with_advance(self, advance: [f64; 2]) -> Self {
+        Self { advance, ..self }
+    }
+
+    /// Origin of future step `s`'s map (0-based), local metres.
+    pub fn future_origin(&self, s: usize) -> [f64; 2] {
+        let k = (s + 1) as f64;
+        [k * self.advance[0], k * self.advance[1]]
+    }
+
+    /// World position to the coordinates of future step `s`'s map.
+    pub fn future_to_local(&self, s: usize, p: [f64; 2]) -> [f64; 2] {
+        let q = self.to_local(p);
+        let o = self.future_origin(s);
+        [q[0] - o[0], q[1] - o[1]]
+    }
+
+    /// Coordinates of future step `s`'s map to the world.
+    pub fn future_to_world(&self, s: usize, q: [f64; 2]) -> [f64; 2] {
+        let o = self.future_origin(s);
+        self.to_world([q[0] + o[0], q[1] + o[1]])
     }
 
     /// World position to local.
@@ -67,11 +101,22 @@ pub struct Grid {
 }
 
 impl Grid {
+    /// The grid of the observed rasters (and of the GDAS and the mask).
     pub fn new(config: &Config) -> Self {
+        Self::anchored(config, config.anchor)
+    }
+
+    /// The grid of the predicted maps and their ground truth: the same cells, placed by
+    /// `future_anchor` (equal to [`Grid::new`] where the config leaves it out).
+    pub fn future(config: &Config) -> Self {
+        Self::anchored(config, config.future_anchor())
+    }
+
+    fn anchored(config: &Config, anchor: f64) -> Self {
         Self {
             size: config.grid,
             cell: config.cell_m(),
-            x_min: -config.anchor * config.extent_m,
+            x_min: -anchor * config.extent_m,
             y_min: -0.5 * config.extent_m,
         }
     }
@@ -173,6 +218,22 @@ mod tests {
         assert_eq!(g.index_range(-0.1, 0.1, 0.0), 0..0);
         assert_eq!(g.index_range(0.0, 0.25, 0.0), 0..1);
         assert_eq!(g.index_range(-100.0, 100.0, 0.0), 0..64);
+    }
+
+    #[test]
+    fn future_maps_move_on_by_the_advance() {
+        let f = TargetFrame::new([1.0, 1.0], std::f64::consts::FRAC_PI_2).with_advance([0.5, 0.1]);
+        // Step s = 2 (the third) has its origin at 3 * advance, local.
+        let p = f.to_world([1.5, 0.3]);
+        let q = f.future_to_local(2, p);
+        assert!(q[0].abs() < 1e-12 && q[1].abs() < 1e-12, "{q:?}");
+        let back = f.future_to_world(2, [0.25, -0.5]);
+        let want = f.to_world([1.75, -0.2]);
+        assert!((back[0] - want[0]).abs() < 1e-12 && (back[1] - want[1]).abs() < 1e-12);
+        let mut c = Config::compact();
+        assert_eq!(Grid::future(&c), Grid::new(&c));
+        c.future_anchor = Some(0.5);
+        assert_eq!(Grid::future(&c).x_min, -8.0);
     }
 
     #[test]

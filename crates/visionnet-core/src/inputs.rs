@@ -31,10 +31,21 @@ pub struct NetworkInputs {
 /// Ground truth for the losses of SPEC §6.
 #[derive(Debug, Clone)]
 pub struct GroundTruth {
-    /// Future OGMs `O_gt`: `[N, T, H, W]`.
+    /// Future OGMs `O_gt`: `[N, T, H, W]`, in the frame of the predicted maps (`L_r`, `L_ce`).
     pub ogm: Array4<f32>,
     /// Range indicator of Eq. 22 per target and future step: `[N, T]`, 1 or 0.
     pub valid: Array2<f32>,
+    /// The same OGMs in the target frame on the observed grid, for `L_d` (Eq. 23), where the
+    /// predicted maps are drawn elsewhere (config `future_frame`, `future_anchor`); `None`:
+    /// `ogm` is that already.
+    pub ogm_d: Option<Array4<f32>>,
+}
+
+impl GroundTruth {
+    /// The OGMs `L_d` compares with the GDAS: in the target frame on the observed grid.
+    pub fn ogm_for_gdas(&self) -> &Array4<f32> {
+        self.ogm_d.as_ref().unwrap_or(&self.ogm)
+    }
 }
 
 impl NetworkInputs {

@@ -139,7 +139,9 @@ pub fn losses(config: &Config, outputs: &Outputs, truth: &GroundTruth) -> Result
     let valid = truth.valid.view();
     let l_r = reconstruction_loss(outputs.ogm.view(), truth.ogm.view(), valid)?;
     let l_d = match (&outputs.mask, &outputs.gdas) {
-        (Some(m), Some(d)) => interactive_loss(truth.ogm.view(), m.view(), d.view(), valid)?,
+        (Some(m), Some(d)) => {
+            interactive_loss(truth.ogm_for_gdas().view(), m.view(), d.view(), valid)?
+        }
         _ => 0.0,
     };
     let l = config.alpha * l_r + config.beta * l_d;
@@ -151,4 +153,56 @@ pub fn losses(config: &Config, outputs: &Outputs, truth: &GroundTruth) -> Result
         l_ce,
         total: l + config.lambda_ce * l_ce,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ndarray::{Array2, Array4};
+
+    /// Where the predicted maps are moved (`future_frame`), `L_r` and `L_ce` read `ogm` and
+    /// `L_d` reads the target-frame copy `ogm_d`.
+    #[test]
+    fn l_d_reads_the_target_frame_copy() {
+        let shape = (2, 3, 8, 8);
+        let ramp = |k: f32| {
+            Array4::from_shape_fn(shape, |(i, t, h, w)| {
+                k * ((i + 2 * t + 3 * h + 5 * w) % 7) as f32 / 7.0
+            })
+        };
+        let outputs = Outputs {
+            logits: ramp(1.0),
+            ogm: ramp(1.0).mapv(|v| 1.0 / (1.0 + (-v).exp())),
+            gdas: Some(ramp(-1.0)),
+            mask: Some(ramp(0.5)),
+        };
+        let valid = Array2::from_elem((2, 3), 1.0f32);
+        let mut config = Config::compact();
+        config.grid = 8;
+        let (moved, target) = (ramp(0.3), ramp(0.9));
+        let plain = GroundTruth {
+            ogm: moved.clone(),
+            valid: valid.clone(),
+            ogm_d: None,
+        };
+        let split = GroundTruth {
+            ogm: moved,
+            valid: valid.clone(),
+            ogm_d: Some(target.clone()),
+        };
+        let only_target = GroundTruth {
+            ogm: target,
+            valid,
+            ogm_d: None,
+        };
+        let (a, b, c) = (
+            losses(&config, &outputs, &plain).unwrap(),
+            losses(&config, &outputs, &split).unwrap(),
+            losses(&config, &outputs, &only_target).unwrap(),
+        );
+        assert_eq!(a.l_r, b.l_r);
+        assert_eq!(a.l_ce, b.l_ce);
+        assert_eq!(b.l_d, c.l_d);
+        assert_ne!(a.l_d, b.l_d);
+    }
 }

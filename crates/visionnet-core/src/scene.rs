@@ -9,7 +9,7 @@
 use ndarray::{Array2, Array3, Array4};
 use rayon::prelude::*;
 
-use crate::config::Config;
+use crate::config::{Config, FutureFrame};
 use crate::data::AgentId;
 use crate::error::{Error, Result};
 use crate::frame::{Grid, TargetFrame};
@@ -109,7 +109,21 @@ pub fn build_inputs_for(
         .collect();
     let frames: Vec<TargetFrame> = targets
         .iter()
-        .map(|&i| TargetFrame::new(agents[i].positions[t_obs - 1], states[i][t_obs - 1].theta))
+        .map(|&i| {
+            let p = &agents[i].positions;
+            let frame = TargetFrame::new(p[t_obs - 1], states[i][t_obs - 1].theta);
+            match config.future_frame {
+                FutureFrame::Target => frame,
+                // The last observed step in the target frame (along x whenever the target
+                // moved at least 1e-3 m in it): step t's map is centred on p_T + t (p_T - p_{T-1}),
+                // the constant-velocity prediction.
+                FutureFrame::ConstantVelocity => {
+                    // p_{T-1} in the frame whose origin is p_T: minus the last step.
+                    let back = frame.to_local(p[t_obs - 2]);
+                    frame.with_advance([-back[0], -back[1]])
+                }
+            }
+        })
         .collect();
 
     // Pairs (target, agent) after the range filter; `i` counts targets, `j` agents.
@@ -197,8 +211,11 @@ pub fn build_inputs_for(
     })
 }
 
-/// The ground truth of SPEC §6: future OGMs `O_gt` `[N, T, H, W]` in each target's frame and
-/// the range indicator `valid` `[N, T]` (1 where the ground-truth position lies in the grid).
+/// The ground truth of SPEC §6: future OGMs `O_gt` `[N, T, H, W]` in the frame and on the grid
+/// of each target's predicted maps ([`TargetFrame::future_to_local`], [`Grid::future`]), the
+/// range indicator `valid` `[N, T]` (1 where the ground-truth position lies in that grid), and,
+/// where the predicted maps are not in the target frame on the observed grid, the same OGMs there
+/// for `L_d` (Eq. 23 compares them with the GDAS, which stays in the target frame).
 pub fn build_ground_truth(
     config: &Config,
     frames: &[TargetFrame],
@@ -219,7 +236,7 @@ pub fn build_ground_truth(
             ));
         }
     }
-    let grid = Grid::new(config);
+    let grid = Grid::future(config);
     let n_cells = grid.size * grid.size;
     let n = frames.len();
     let mut ogm = Array4::<f32>::zeros((n, t, grid.size, grid.size));
@@ -231,12 +248,29 @@ pub fn build_ground_truth(
         .zip(frames.par_iter().zip(futures.par_iter()))
         .for_each(|((out, ok), (frame, future))| {
             for (s, &pos) in future.iter().enumerate() {
-                let q = frame.to_local(pos);
+                let q = frame.future_to_local(s, pos);
                 draw_ogm(&grid, &mut out[s * n_cells..(s + 1) * n_cells], q);
                 ok[s] = if grid.contains(q) { 1.0 } else { 0.0 };
             }
         });
-    Ok(GroundTruth { ogm, valid })
+    let moved = config.future_frame != FutureFrame::Target || grid != Grid::new(config);
+    let ogm_d = moved.then(|| {
+        let grid = Grid::new(config);
+        let mut ogm_d = Array4::<f32>::zeros((n, t, grid.size, grid.size));
+        ogm_d
+            .as_slice_mut()
+            .expect("contiguous")
+            .par_chunks_mut(t * n_cells)
+            .zip(frames.par_iter().zip(futures.par_iter()))
+            .for_each(|(out, (frame, future))| {
+                for (s, &pos) in future.iter().enumerate() {
+                    let q = frame.to_local(pos);
+                    draw_ogm(&grid, &mut out[s * n_cells..(s + 1) * n_cells], q);
+                }
+            });
+        ogm_d
+    });
+    Ok(GroundTruth { ogm, valid, ogm_d })
 }
 
 #[cfg(test)]
@@ -360,6 +394,57 @@ pub(crate) mod tests {
         assert_eq!(valid[11], 0.0); // x = 12 m is past (1 - anchor) E = 12 m
         assert!(gt.ogm[[0, 0, 20, 32]] > 0.7);
         assert!(build_ground_truth(&config, &frames, &[vec![]]).is_err());
+    }
+
+    #[test]
+    fn maps_anchored_on_constant_velocity_put_a_straight_walker_at_their_origin() {
+        use crate::decode::decode_world;
+        let mut config = Config::compact();
+        config.future_frame = FutureFrame::ConstantVelocity;
+        config.future_anchor = Some(0.5);
+        let step = [0.3, -0.2];
+        let agents = vec![line(1, [2.0, 1.0], step), line(2, [0.0, 3.0], [0.0, 0.0])];
+        let s = build_inputs(&config, &agents).unwrap();
+        // The mover's maps move on by its last step (along local x); the stander's stay put.
+        let a = s.frames[0].advance;
+        assert!(
+            (a[0] - 0.3f64.hypot(0.2)).abs() < 1e-9 && a[1].abs() < 1e-9,
+            "{a:?}"
+        );
+        assert_eq!(s.frames[1].advance, [0.0, 0.0]);
+        let t = config.t_future();
+        let future = |p: [f64; 2], d: [f64; 2]| -> Vec<[f64; 2]> {
+            (1..=t)
+                .map(|k| [p[0] + d[0] * k as f64, p[1] + d[1] * k as f64])
+                .collect()
+        };
+        let last = agents[0].positions[7];
+        let cv = future(last, step);
+        let futures = vec![cv.clone(), future(agents[1].positions[7], [0.0, 0.0])];
+        let gt = build_ground_truth(&config, &s.frames, &futures).unwrap();
+        // Constant velocity is the origin of every step's map: the corner of cells 31/32 on a
+        // centred grid; every step is in range, however far the walker has gone.
+        assert!(gt.valid.iter().all(|&v| v == 1.0));
+        for k in 0..t {
+            for i in 0..2 {
+                assert!(gt.ogm[[i, k, 31, 31]] > 0.7 && gt.ogm[[i, k, 32, 32]] > 0.7);
+            }
+        }
+        // L_d's copy is the target frame on the observed grid, as without the option.
+        let still: Vec<TargetFrame> = s.frames.iter().map(|f| f.with_advance([0.0; 2])).collect();
+        let plain = build_ground_truth(&Config::compact(), &still, &futures).unwrap();
+        assert!(plain.ogm_d.is_none());
+        assert_eq!(gt.ogm_d.as_ref().unwrap(), &plain.ogm);
+        // Maps peaked on their origin decode to exactly the constant-velocity prediction.
+        let logits = gt.ogm.mapv(|v| (v + 1e-12).ln());
+        let world = decode_world(&config, logits.view(), &s.frames).unwrap();
+        for (k, p) in cv.iter().enumerate() {
+            let q = world[0][k];
+            assert!(
+                (q[0] - p[0]).hypot(q[1] - p[1]) < 1e-3,
+                "step {k}: {q:?} vs {p:?}"
+            );
+        }
     }
 
     #[test]

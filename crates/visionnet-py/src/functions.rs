@@ -7,6 +7,7 @@ use numpy::IntoPyArray;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use visionnet_core::baselines::{ConstantVelocity, Linear};
+use visionnet_core::config::FutureFrame;
 use visionnet_core::decode::decode_world;
 use visionnet_core::evaluate::{evaluate_split, seen_scenes, split_files, EvalOptions, Predictor};
 use visionnet_core::frame::TargetFrame;
@@ -45,17 +46,23 @@ pub fn inputs_to_dict(
     Ok(())
 }
 
-/// Adds `origin` `[N, 2]` and `heading` `[N]` of the target frames to `dict`.
+/// Adds `origin` `[N, 2]`, `heading` `[N]` and `advance` `[N, 2]` of the target frames to
+/// `dict` (`advance`: the local step by which each future step's map moves on; zeros for maps
+/// in the target frame).
 pub fn frames_to_py(dict: &Bound<'_, PyDict>, frames: &[TargetFrame]) -> PyResult<()> {
     let py = dict.py();
     let mut origin = Array2::<f64>::zeros((frames.len(), 2));
+    let mut advance = Array2::<f64>::zeros((frames.len(), 2));
     for (i, f) in frames.iter().enumerate() {
         origin[[i, 0]] = f.origin[0];
         origin[[i, 1]] = f.origin[1];
+        advance[[i, 0]] = f.advance[0];
+        advance[[i, 1]] = f.advance[1];
     }
     let heading: Array1<f64> = frames.iter().map(|f| f.heading).collect();
     dict.set_item("origin", origin.into_pyarray(py))?;
     dict.set_item("heading", heading.into_pyarray(py))?;
+    dict.set_item("advance", advance.into_pyarray(py))?;
     Ok(())
 }
 
@@ -92,20 +99,26 @@ pub fn rasterize<'py>(
     if let Some(truth) = truth {
         dict.set_item("ogm_gt", truth.ogm.into_pyarray(py))?;
         dict.set_item("valid", truth.valid.into_pyarray(py))?;
+        if let Some(ogm_d) = truth.ogm_d {
+            dict.set_item("ogm_gt_d", ogm_d.into_pyarray(py))?;
+        }
     }
     Ok(dict)
 }
 
 /// Decodes logits `[N, T, H, W]` into world positions `[N, T, 2]` (SPEC §7, with the config's
-/// `decode_window` and `decode_centre`).
+/// `decode_window`, `decode_centre`, `future_anchor`). `advance` `[N, 2]` (from `rasterize` or
+/// `Model.forward`) moves each future step's map on by that local step; it is required for a
+/// config with `future_frame = "constant_velocity"` and must be zero (or left out) otherwise.
 #[pyfunction]
-#[pyo3(signature = (logits, origin, heading, config=None))]
+#[pyo3(signature = (logits, origin, heading, config=None, advance=None))]
 pub fn decode<'py>(
     py: Python<'py>,
     logits: &Bound<'py, PyAny>,
     origin: &Bound<'py, PyAny>,
     heading: &Bound<'py, PyAny>,
     config: Option<&Bound<'py, PyAny>>,
+    advance: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Bound<'py, PyAny>> {
     let config = config_from_py(config)?;
     let g = config.grid;
@@ -127,8 +140,36 @@ pub fn decode<'py>(
     let heading = FloatArray::extract(heading, "heading", &[Dim::Is(n)])?
         .to_f64()
         .into_owned();
+    let advance = match advance.filter(|a| !a.is_none()) {
+        Some(a) => Some(
+            FloatArray::extract(a, "advance", &[Dim::Is(n), Dim::Is(2)])?
+                .to_f64()
+                .into_owned(),
+        ),
+        None if config.future_frame == FutureFrame::ConstantVelocity => {
+            return Err(value_error(
+                "advance: required, the config's future_frame is constant_velocity \
+                 (pass the `advance` of rasterize or Model.forward)",
+            ))
+        }
+        None => None,
+    };
+    if let Some(a) = &advance {
+        // (`FloatArray::extract` has refused NaN and infinity, naming the index.)
+        if config.future_frame == FutureFrame::Target && a.iter().any(|&v| v != 0.0) {
+            return Err(value_error(
+                "advance: must be zero, the config's future_frame is target",
+            ));
+        }
+    }
     let frames: Vec<TargetFrame> = (0..n)
-        .map(|i| TargetFrame::new([origin[[i, 0]], origin[[i, 1]]], heading[[i]]))
+        .map(|i| {
+            let f = TargetFrame::new([origin[[i, 0]], origin[[i, 1]]], heading[[i]]);
+            match &advance {
+                Some(a) => f.with_advance([a[[i, 0]], a[[i, 1]]]),
+                None => f,
+            }
+        })
         .collect();
     let positions = py
         .detach(|| decode_world(&config, logits.view(), &frames))

@@ -93,6 +93,25 @@ def test_rasterize_matches_forward(model: vn.Model) -> None:
     assert vn.rasterize(history, config=model)["ogm"].shape == (3, 8, 64, 64)
 
 
+def test_maps_anchored_on_constant_velocity_round_trip() -> None:
+    """With `future_frame = "constant_velocity"` a straight walker's ground-truth maps peak on
+    their origin, `ogm_gt_d` keeps the target-frame maps of the default, and decoding the ground
+    truth with the returned `advance` gives the future back."""
+    track = straight_scene(3, seed=6, t_future=12)
+    history, future = track[:, :8].copy(), track[:, 8:].copy()
+    cv = {"future_frame": "constant_velocity", "future_anchor": 0.5}
+    r = vn.rasterize(history, future, config=cv)
+    plain = vn.rasterize(history, future)
+    assert "ogm_gt_d" not in plain and np.all(plain["advance"] == 0.0)
+    np.testing.assert_array_equal(r["ogm_gt_d"], plain["ogm_gt"])
+    np.testing.assert_allclose(np.linalg.norm(r["advance"], axis=1), 0.52, atol=1e-9)
+    assert np.all(r["ogm_gt"][:, :, [31, 32]][:, :, :, [31, 32]] > 0.7)
+    assert np.all(r["valid"] == 1.0)
+    logits = np.log(r["ogm_gt"] + 1e-12).astype(np.float32)
+    back = vn.decode(logits, r["origin"], r["heading"], config=cv, advance=r["advance"])
+    np.testing.assert_allclose(back, future, atol=1e-3)
+
+
 def test_loss(model: vn.Model) -> None:
     track = straight_scene(3, seed=5, t_future=12)
     losses = model.loss(track[:, :8].copy(), track[:, 8:].copy())

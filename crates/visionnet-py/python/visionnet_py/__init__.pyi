@@ -256,8 +256,13 @@ def rasterize(
     Returns:
         ``ogm`` ``[N, T_obs, H, W]``, ``features`` ``[P, T_obs, 6]``, ``basic_dis``,
         ``noise_dis`` ``[P, T_obs, H, W]`` (float32), ``pair_target`` ``[P]``,
-        ``self_pair`` ``[N]`` (int64), ``origin`` ``[N, 2]``, ``heading`` ``[N]``; with
-        ``future``, also ``ogm_gt`` ``[N, T, H, W]`` and ``valid`` ``[N, T]`` (float32).
+        ``self_pair`` ``[N]`` (int64), ``origin`` ``[N, 2]``, ``heading`` ``[N]``,
+        ``advance`` ``[N, 2]`` (float64: the local step by which each future step's map moves
+        on; zeros unless ``future_frame = "constant_velocity"``); with ``future``, also
+        ``ogm_gt`` ``[N, T, H, W]`` (in the predicted maps' frame) and ``valid`` ``[N, T]``
+        (float32), and, where the predicted maps are not in the target frame on the observed
+        grid, ``ogm_gt_d`` ``[N, T, H, W]``: the same OGMs there, which ``L_d`` compares with
+        the GDAS.
     """
 
 def decode(
@@ -265,16 +270,21 @@ def decode(
     origin: FloatArray,
     heading: FloatArray,
     config: ConfigLike = None,
+    advance: FloatArray | None = None,
 ) -> npt.NDArray[np.float64]:
     """Decodes logits into world positions (SPEC §7: argmax, then a soft-argmax window of
     ``decode_window`` cells, centred on the argmax cell or, with ``decode_centre = "mean"``,
-    moved onto its own expectation).
+    moved onto its own expectation; on the grid placed by ``future_anchor``).
 
     Args:
         logits: ``Decode_p`` logits ``[N, T, H, W]`` (before the sigmoid).
         origin: Target-frame origins ``[N, 2]`` (world metres).
         heading: Target-frame headings ``[N]`` (radians).
         config: As for :func:`rasterize`.
+        advance: ``[N, 2]``, the ``advance`` of :func:`rasterize` or :meth:`Model.forward`:
+            step ``s``'s map (0-based) has its origin at ``(s + 1) * advance`` in the target
+            frame. Required where ``future_frame = "constant_velocity"``; zero or ``None``
+            otherwise.
 
     Returns:
         World positions ``[N, T, 2]``, float64.
