@@ -23,6 +23,7 @@ import os
 import sys
 import tempfile
 import time
+import warnings
 from pathlib import Path
 
 import torch
@@ -96,8 +97,12 @@ def validate(model: VisionNet, run_dir: Path, val_dir: tuple[Path, str], stride:
         path = Path(tmp.name)
     try:
         export(model, path, training)
-        report = vp.evaluate(str(val_dir[0]), val_dir[1], model="visionnet", weights=str(path), stride=stride,
-                             threads=threads)
+        # The val files are cut from the training scenes by construction: the evaluator's
+        # "not a held-out result" warning is expected here and would only repeat every time.
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            report = vp.evaluate(str(val_dir[0]), val_dir[1], model="visionnet", weights=str(path),
+                                 stride=stride, threads=threads)
     finally:
         path.unlink(missing_ok=True)
     return report["overall"]

@@ -657,6 +657,14 @@ fn draw_side(
         short(extent, 2),
         last_shown
     ));
+    if t.config.future_frame == FutureFrame::ConstantVelocity {
+        notes.push(
+            "This model draws its predicted maps (and their ground truth) relative to constant \
+             velocity: each step's map is moved on by the last observed step, so its × is where \
+             constant velocity puts the agent, and a blob off it is the predicted deviation."
+                .into(),
+        );
+    }
     let style = at(text(17.0).color(&MUTED), HPos::Left, VPos::Top);
     for note in &notes {
         for line in wrap(root, note, &style, width)? {

@@ -121,12 +121,14 @@ def test_decode_checks() -> None:
         vn.decode(logits, np.zeros((3, 2)), np.zeros(2))
     with pytest.raises(ValueError, match="advance: must be zero"):
         vn.decode(logits, np.zeros((2, 2)), np.zeros(2), advance=np.ones((2, 2)))
-    with pytest.raises(ValueError, match=re.escape("advance: expected a float array of shape [2, 2]")):
+    wrong_shape = "advance: expected a float array of shape [2, 2]"
+    with pytest.raises(ValueError, match=re.escape(wrong_shape)):
         vn.decode(logits, np.zeros((2, 2)), np.zeros(2), advance=np.zeros(2))
     cv = {"future_frame": "constant_velocity"}
     with pytest.raises(ValueError, match="advance: required"):
         vn.decode(logits, np.zeros((2, 2)), np.zeros(2), config=cv)
-    with pytest.raises(ValueError, match=re.escape("advance: contains NaN or infinity (at index (0, 0))")):
+    nan = "advance: contains NaN or infinity (at index (0, 0))"
+    with pytest.raises(ValueError, match=re.escape(nan)):
         vn.decode(logits, np.zeros((2, 2)), np.zeros(2), config=cv, advance=np.full((2, 2), np.nan))
 
 

@@ -61,6 +61,36 @@ def test_scale_multiplies_speeds_within_its_range() -> None:
     assert all(abs(math.log(f)) > 0 for f in seen)
 
 
+def test_maps_anchored_on_constant_velocity_in_the_reference() -> None:
+    """Config files before format_version 3 read as the target frame; with
+    `future_frame = "constant_velocity"` a batch carries the target-frame copy `ogm_gt_d`, which
+    is what `L_d` reads, while `L_r` and `L_ce` read the moved `ogm_gt`."""
+    from visionnet_ref.config import Config
+    from visionnet_ref.losses import losses
+
+    old = json.loads(preset("compact").to_json())
+    del old["future_frame"], old["future_anchor"]
+    cfg = Config.from_json(json.dumps(old))
+    assert cfg.future_frame == "target" and cfg.future_anchor is None
+    moved = preset("compact", future_frame="constant_velocity", future_anchor=0.5)
+    assert Config.from_json(moved.to_json()) == moved
+    wins = windows(2)
+    (_, _, plain), = list(Batches(wins, config(), batch=6, seed=0).epoch(0))
+    (_, _, batch), = list(Batches(wins, json.loads(moved.to_json()), batch=6, seed=0).epoch(0))
+    assert "ogm_gt_d" not in plain
+    assert torch.equal(batch["ogm_gt_d"], plain["ogm_gt"])
+    assert not torch.equal(batch["ogm_gt"], plain["ogm_gt"])
+    gen = torch.Generator().manual_seed(0)
+    n, t, g = batch["ogm_gt"].shape[:3]
+    out = {k: torch.rand(n, t, g, g, generator=gen) for k in ("ogm", "logits", "gdas", "mask")}
+    split = losses(out, batch["ogm_gt"], batch["valid"], moved, ogm_gt_d=batch["ogm_gt_d"])
+    only_moved = losses(out, batch["ogm_gt"], batch["valid"], moved)
+    only_target = losses(out, batch["ogm_gt_d"], batch["valid"], moved)
+    assert torch.equal(split["l_r"], only_moved["l_r"])
+    assert torch.equal(split["l_ce"], only_moved["l_ce"])
+    assert torch.equal(split["l_d"], only_target["l_d"])
+
+
 def test_checkpoint_export_takes_the_average(tmp_path) -> None:
     from visionnet_ref.export import export, export_checkpoint
     from visionnet_ref.model import VisionNet
