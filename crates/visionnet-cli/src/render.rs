@@ -799,10 +799,9 @@ fn draw_map_row(
         draw_cells(plot, grid, map.view(), lo, hi_scale)?;
         plot.draw(&Cross::new((0.0, 0.0), 4, WHITE.stroke_width(1)))?;
         if row.mark_prediction {
-            if let Some(&q) = local_pred.get(k) {
-                let o = t.frame.future_origin(k);
+            if let (Some(&q), Some(&world)) = (local_pred.get(k), t.predicted.get(k)) {
                 let q = if row.predicted_frame {
-                    [q[0] - o[0], q[1] - o[1]]
+                    t.frame.future_to_local(k, world)
                 } else {
                     q
                 };

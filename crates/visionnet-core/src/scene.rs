@@ -237,6 +237,24 @@ pub fn build_ground_truth(
         }
     }
     let grid = Grid::future(config);
+    let (ogm, valid) = draw_futures(&grid, t, frames, futures, TargetFrame::future_to_local);
+    let moved = config.future_frame != FutureFrame::Target || grid != Grid::new(config);
+    let ogm_d = moved.then(|| {
+        let at_rest = |f: &TargetFrame, _s: usize, p: [f64; 2]| f.to_local(p);
+        draw_futures(&Grid::new(config), t, frames, futures, at_rest).0
+    });
+    Ok(GroundTruth { ogm, valid, ogm_d })
+}
+
+/// Future OGMs `[N, T, H, W]` on `grid`, future step `s` of target `i` drawn at
+/// `place(frames[i], s, world position)`, and the range indicator `[N, T]` on that grid.
+fn draw_futures(
+    grid: &Grid,
+    t: usize,
+    frames: &[TargetFrame],
+    futures: &[Vec<[f64; 2]>],
+    place: impl Fn(&TargetFrame, usize, [f64; 2]) -> [f64; 2] + Sync,
+) -> (Array4<f32>, Array2<f32>) {
     let n_cells = grid.size * grid.size;
     let n = frames.len();
     let mut ogm = Array4::<f32>::zeros((n, t, grid.size, grid.size));
@@ -248,29 +266,12 @@ pub fn build_ground_truth(
         .zip(frames.par_iter().zip(futures.par_iter()))
         .for_each(|((out, ok), (frame, future))| {
             for (s, &pos) in future.iter().enumerate() {
-                let q = frame.future_to_local(s, pos);
-                draw_ogm(&grid, &mut out[s * n_cells..(s + 1) * n_cells], q);
+                let q = place(frame, s, pos);
+                draw_ogm(grid, &mut out[s * n_cells..(s + 1) * n_cells], q);
                 ok[s] = if grid.contains(q) { 1.0 } else { 0.0 };
             }
         });
-    let moved = config.future_frame != FutureFrame::Target || grid != Grid::new(config);
-    let ogm_d = moved.then(|| {
-        let grid = Grid::new(config);
-        let mut ogm_d = Array4::<f32>::zeros((n, t, grid.size, grid.size));
-        ogm_d
-            .as_slice_mut()
-            .expect("contiguous")
-            .par_chunks_mut(t * n_cells)
-            .zip(frames.par_iter().zip(futures.par_iter()))
-            .for_each(|(out, (frame, future))| {
-                for (s, &pos) in future.iter().enumerate() {
-                    let q = frame.to_local(pos);
-                    draw_ogm(&grid, &mut out[s * n_cells..(s + 1) * n_cells], q);
-                }
-            });
-        ogm_d
-    });
-    Ok(GroundTruth { ogm, valid, ogm_d })
+    (ogm, valid)
 }
 
 #[cfg(test)]
