@@ -26,6 +26,7 @@ cargo test --workspace
 # the same tolerances (a level above the CPU's runs at the CPU's).
 for isa in portable avx2 avx512; do
     step "parity tests at VISIONNET_ISA=$isa"
+    VISIONNET_ISA=$isa cargo test -p visionnet-core --lib
     VISIONNET_ISA=$isa cargo test -p visionnet-suite --test kernels --test network_parity --test trained_models
 done
 

@@ -19,7 +19,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use crate::config::Config;
 use crate::error::{Error, Result};
 use crate::inputs::{has_nonfinite, NetworkInputs, Rasters};
-use crate::kernels::activation::{exp_in_range, ln_tabled, sigmoid1};
+use crate::kernels::activation::{exp_in_range, fused, ln_tabled, sigmoid1};
 use crate::kernels::conv::Conv2d;
 use crate::kernels::deconv::ConvTranspose2d;
 use crate::layers::{conv, ConvSpec, Decoder, Encoder, KNet};
@@ -505,7 +505,11 @@ impl DrivingSpaceTerms<'_> {
         /// AVX-512, [`wide`] takes the whole blocks instead (the same bits), this the cells
         /// past them.
         #[inline(always)]
-        fn block<const N: usize>(t: &DrivingSpaceTerms, at: usize, d: &mut [f32; N]) {
+        fn block<const N: usize, const F: bool>(
+            t: &DrivingSpaceTerms,
+            at: usize,
+            d: &mut [f32; N],
+        ) {
             let cells = at..at + N;
             let take = |a: &'_ [f32]| -> [f32; N] {
                 a[cells.clone()].try_into().expect("a block of N cells")
@@ -522,7 +526,7 @@ impl DrivingSpaceTerms<'_> {
                 if !all_zero(&b) {
                     for i in 0..N {
                         if b[i] != 0.0 {
-                            d[i] = sigmoid1(kb.at(at + i)) * b[i];
+                            d[i] = sigmoid1::<F>(kb.at(at + i)) * b[i];
                         }
                     }
                 }
@@ -531,27 +535,28 @@ impl DrivingSpaceTerms<'_> {
                 let (kn, cn, noise_dis) = (take(kn), take(cn), take(t.noise_dis));
                 note_nonfinite(&noise_dis);
                 if all_zero(&noise_dis) {
-                    let ln_floor = ln_tabled(DN_FLOOR);
+                    let ln_floor = ln_tabled::<F>(DN_FLOOR);
                     for i in 0..N {
-                        d[i] += noise_term(kn[i], cn[i], ln_floor);
+                        d[i] += noise_term::<F>(kn[i], cn[i], ln_floor);
                     }
                 } else {
                     for i in 0..N {
-                        d[i] += noise_term(kn[i], cn[i], ln_tabled(noise_dis[i].max(DN_FLOOR)));
+                        let ln_dn = ln_tabled::<F>(noise_dis[i].max(DN_FLOOR));
+                        d[i] += noise_term::<F>(kn[i], cn[i], ln_dn);
                     }
                 }
             }
         }
         #[inline(always)]
-        fn body(t: &DrivingSpaceTerms, start: usize, dst: &mut [f32]) {
+        fn body<const F: bool>(t: &DrivingSpaceTerms, start: usize, dst: &mut [f32]) {
             // Blocks of 16 lanes, then the cells past the last whole block one by one.
             let (blocks, rest) = dst.as_chunks_mut::<LANES>();
             let tail = start + blocks.len() * LANES;
             for (i, d) in blocks.iter_mut().enumerate() {
-                block::<LANES>(t, start + i * LANES, d);
+                block::<LANES, F>(t, start + i * LANES, d);
             }
             for (j, d) in rest.iter_mut().enumerate() {
-                block::<1>(t, tail + j, std::array::from_mut(d));
+                block::<1, F>(t, tail + j, std::array::from_mut(d));
             }
         }
         #[cfg(target_arch = "x86_64")]
@@ -587,7 +592,7 @@ impl DrivingSpaceTerms<'_> {
                             let mut lanes = [0.0f32; LANES];
                             for (l, v) in lanes.iter_mut().enumerate() {
                                 if db[l] != 0.0 {
-                                    *v = sigmoid1(kb.at(start + at + l)) * db[l];
+                                    *v = sigmoid1::<true>(kb.at(start + at + l)) * db[l];
                                 }
                             }
                             *a = _mm512_loadu_ps(lanes.as_ptr());
@@ -638,7 +643,7 @@ impl DrivingSpaceTerms<'_> {
                     t.nonfinite.store(true, Ordering::Relaxed);
                 }
                 for (j, d) in rest.iter_mut().enumerate() {
-                    block::<1>(t, end + j, std::array::from_mut(d));
+                    block::<1, true>(t, end + j, std::array::from_mut(d));
                 }
             }
             if crate::kernels::has_avx512() {
@@ -648,18 +653,101 @@ impl DrivingSpaceTerms<'_> {
         }
         #[cfg(target_arch = "x86_64")]
         {
-            /// [`body`] compiled for AVX2 with FMA (8 lanes, `mul_add` one instruction): the
-            /// same operations, so the same bits.
+            /// Cells per block at the AVX2 level (one register of 8 floats).
+            const LANES8: usize = 8;
+            /// [`group`] on 8-lane blocks with AVX2 and FMA: the same steps in the same
+            /// order, so the same bits; returns a mask of the blocks' lanes whose B-DIS or
+            /// N-DIS value is not finite.
             #[target_feature(enable = "avx2,fma")]
-            unsafe fn wide256(t: &DrivingSpaceTerms, start: usize, dst: &mut [f32]) {
-                body(t, start, dst)
+            #[inline]
+            unsafe fn group8<const G: usize>(
+                t: &DrivingSpaceTerms,
+                start: usize,
+                at: [usize; G],
+                out: [&mut [f32; LANES8]; G],
+            ) -> u32 {
+                use std::arch::x86_64::*;
+                let magnitude = _mm256_set1_epi32(0x7fff_ffff);
+                let exponent = _mm256_set1_epi32(0x7f80_0000);
+                // Lanes whose value has an all-ones exponent (NaN or infinity).
+                let nonfinite = |v: __m256i| {
+                    let e = _mm256_cmpeq_epi32(_mm256_and_si256(v, exponent), exponent);
+                    _mm256_movemask_ps(_mm256_castsi256_ps(e)) as u32
+                };
+                let mut seen: u32 = 0;
+                let mut acc = [_mm256_setzero_ps(); G];
+                if let Some(kb) = &t.basic_weight {
+                    for (a, &at) in acc.iter_mut().zip(&at) {
+                        let db = &t.basic_dis[start + at..start + at + LANES8];
+                        let b = _mm256_loadu_si256(db.as_ptr().cast());
+                        seen |= nonfinite(b);
+                        if _mm256_testz_si256(b, magnitude) == 0 {
+                            let mut lanes = [0.0f32; LANES8];
+                            for (l, v) in lanes.iter_mut().enumerate() {
+                                if db[l] != 0.0 {
+                                    *v = sigmoid1::<true>(kb.at(start + at + l)) * db[l];
+                                }
+                            }
+                            *a = _mm256_loadu_ps(lanes.as_ptr());
+                        }
+                    }
+                }
+                if let (Some(kn), Some(cn)) = (t.noise_weight, t.noise_exponent) {
+                    let dn = at.map(|at| {
+                        let dn = t.noise_dis[start + at..start + at + LANES8].as_ptr();
+                        let raw = _mm256_loadu_si256(dn.cast());
+                        seen |= nonfinite(raw);
+                        // `None`: the block's N-DIS is all zero (the floor's logarithm).
+                        (_mm256_testz_si256(raw, magnitude) == 0).then_some(dn)
+                    });
+                    let terms = noise_term_lanes8_n(
+                        at.map(|at| kn[start + at..start + at + LANES8].as_ptr()),
+                        at.map(|at| cn[start + at..start + at + LANES8].as_ptr()),
+                        dn,
+                    );
+                    for (a, term) in acc.iter_mut().zip(terms) {
+                        *a = _mm256_add_ps(*a, term);
+                    }
+                }
+                for (o, a) in out.into_iter().zip(acc) {
+                    _mm256_storeu_ps(o.as_mut_ptr(), a);
+                }
+                seen
+            }
+            /// [`body`] at the AVX2 level: whole 8-cell blocks in registers, four at a time,
+            /// the cells past them one by one (the same bits).
+            #[target_feature(enable = "avx2,fma")]
+            unsafe fn wide8(t: &DrivingSpaceTerms, start: usize, dst: &mut [f32]) {
+                const GROUP8: usize = 4;
+                let (blocks, rest) = dst.as_chunks_mut::<LANES8>();
+                let end = start + blocks.len() * LANES8;
+                let mut seen: u32 = 0;
+                let (groups, left) = blocks.as_chunks_mut::<GROUP8>();
+                let first = groups.len() * GROUP8 * LANES8;
+                for (g, chunk) in groups.iter_mut().enumerate() {
+                    let at = std::array::from_fn(|b| (GROUP8 * g + b) * LANES8);
+                    seen |= group8(t, start, at, chunk.each_mut());
+                }
+                for (r, b) in left.iter_mut().enumerate() {
+                    seen |= group8(t, start, [first + r * LANES8], [b]);
+                }
+                if seen != 0 {
+                    t.nonfinite.store(true, Ordering::Relaxed);
+                }
+                for (j, d) in rest.iter_mut().enumerate() {
+                    block::<1, true>(t, end + j, std::array::from_mut(d));
+                }
             }
             if crate::kernels::isa::level() >= crate::kernels::Isa::Avx2 {
-                // SAFETY: the CPU has the features `wide256` was compiled for.
-                return unsafe { wide256(self, start, dst) };
+                // SAFETY: the CPU has the features `wide8` was compiled for.
+                return unsafe { wide8(self, start, dst) };
             }
         }
-        body(self, start, dst)
+        if fused() {
+            body::<true>(self, start, dst)
+        } else {
+            body::<false>(self, start, dst)
+        }
     }
 }
 
@@ -675,16 +763,16 @@ impl DrivingSpaceTerms<'_> {
 /// `e^-k` is capped at `e^88` (`σ(k)` below 6e-39 off). [`noise_term_lanes_n`] gives the same
 /// bits on 16 cells; the test bounds the error against an f64 evaluation.
 #[inline(always)]
-fn noise_term(k: f32, c: f32, ln_dn: f32) -> f32 {
+fn noise_term<const F: bool>(k: f32, c: f32, ln_dn: f32) -> f32 {
     // `x.max(-87)` with NaN passing through, as `_mm512_max_ps(-87, x)`.
     let floor = |x: f32| if x < -87.0 { -87.0 } else { x };
-    let a = exp_in_range(floor(c).min(20.0));
+    let a = exp_in_range::<F>(floor(c).min(20.0));
     let u = 1.0 + a;
-    let sp = ln_tabled(u) + (a - (u - 1.0));
+    let sp = ln_tabled::<F>(u) + (a - (u - 1.0));
     let sp = if c > 20.0 { c } else { sp };
-    let power = exp_in_range(floor(sp * ln_dn));
+    let power = exp_in_range::<F>(floor(sp * ln_dn));
     let neg_k = -k;
-    let e_neg_k = exp_in_range(if neg_k > 88.0 { 88.0 } else { floor(neg_k) });
+    let e_neg_k = exp_in_range::<F>(if neg_k > 88.0 { 88.0 } else { floor(neg_k) });
     power / (1.0 + e_neg_k)
 }
 
@@ -709,7 +797,7 @@ unsafe fn noise_term_lanes_n<const N: usize>(
     let k = _mm512_set1_ps;
     let one = k(1.0);
     let ln_dn: [__m512; N] = if dn.iter().all(Option::is_none) {
-        [k(ln_tabled(DN_FLOOR)); N]
+        [k(ln_tabled::<true>(DN_FLOOR)); N]
     } else {
         // A block with `DN` all zero takes the floor's logarithm by the same function.
         ln_tabled_n(from_fn(|i| match dn[i] {
@@ -739,6 +827,51 @@ unsafe fn noise_term_lanes_n<const N: usize>(
     from_fn(|i| _mm512_div_ps(power[i], _mm512_add_ps(one, e_neg_k[i])))
 }
 
+/// [`noise_term`] on `N` blocks of 8 cells with AVX2 and FMA, step by step as
+/// [`noise_term_lanes_n`] (the same bits).
+///
+/// # Safety
+/// AVX2 and FMA must be available; the pointers must each hold 8 floats.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn noise_term_lanes8_n<const N: usize>(
+    kn: [*const f32; N],
+    cn: [*const f32; N],
+    dn: [Option<*const f32>; N],
+) -> [std::arch::x86_64::__m256; N] {
+    use crate::kernels::activation::lanes8::{exp_in_range_n, ln_tabled_n};
+    use std::arch::x86_64::*;
+    use std::array::from_fn;
+    let k = _mm256_set1_ps;
+    let one = k(1.0);
+    let ln_dn: [__m256; N] = if dn.iter().all(Option::is_none) {
+        [k(ln_tabled::<true>(DN_FLOOR)); N]
+    } else {
+        ln_tabled_n(from_fn(|i| match dn[i] {
+            None => k(DN_FLOOR),
+            Some(dn) => _mm256_max_ps(_mm256_loadu_ps(dn), k(DN_FLOOR)),
+        }))
+    };
+    // max / min return their second operand where either is NaN: NaN passes through.
+    let floor = |x: __m256| _mm256_max_ps(k(-87.0), x);
+    let c: [__m256; N] = from_fn(|i| _mm256_loadu_ps(cn[i]));
+    let a: [__m256; N] = exp_in_range_n(from_fn(|i| _mm256_min_ps(k(20.0), floor(c[i]))));
+    let u: [__m256; N] = from_fn(|i| _mm256_add_ps(one, a[i]));
+    let ln_u: [__m256; N] = ln_tabled_n(u);
+    let sp: [__m256; N] = from_fn(|i| {
+        let sp = _mm256_add_ps(ln_u[i], _mm256_sub_ps(a[i], _mm256_sub_ps(u[i], one)));
+        let above = _mm256_cmp_ps::<_CMP_GT_OQ>(c[i], k(20.0));
+        _mm256_blendv_ps(sp, c[i], above)
+    });
+    let power: [__m256; N] = exp_in_range_n(from_fn(|i| floor(_mm256_mul_ps(sp[i], ln_dn[i]))));
+    let e_neg_k: [__m256; N] = exp_in_range_n(from_fn(|i| {
+        let neg_k = _mm256_xor_ps(_mm256_loadu_ps(kn[i]), k(-0.0));
+        _mm256_min_ps(k(88.0), floor(neg_k))
+    }));
+    from_fn(|i| _mm256_div_ps(power[i], _mm256_add_ps(one, e_neg_k[i])))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -755,13 +888,15 @@ mod tests {
             for j in 0..400 {
                 let c = -40.0 + j as f32 * 0.17;
                 for dn in [0.0f32, 1e-9, 1e-6, 3e-4, 0.02, 0.3, 0.77, 1.0] {
-                    let ln_dn = ln_tabled(dn.max(DN_FLOOR));
-                    let got = noise_term(k, c, ln_dn) as f64;
+                    let ln_dn = ln_tabled::<true>(dn.max(DN_FLOOR));
+                    let got = noise_term::<true>(k, c, ln_dn) as f64;
+                    let ln_dn = ln_tabled::<false>(dn.max(DN_FLOOR));
+                    let plain = noise_term::<false>(k, c, ln_dn) as f64;
                     let (k, c, dnf) = (k as f64, c as f64, (dn as f64).max(DN_FLOOR as f64));
                     let sp = if c > 20.0 { c } else { c.exp().ln_1p() };
                     let want = dnf.powf(sp) / (1.0 + (-k).exp());
                     let scale = 2e-7 * (4.0 + (dnf.ln() * sp).abs());
-                    let err = (got - want).abs();
+                    let err = (got - want).abs().max((plain - want).abs());
                     if err > 1e-37 {
                         worst = worst.max(err / (want * scale));
                     }
@@ -803,7 +938,11 @@ mod tests {
                 terms.eval(row * w, &mut dst);
                 for (x, &got) in dst.iter().enumerate() {
                     let i = row * w + x;
-                    let want = noise_term(kn[i], cn[i], ln_tabled(dn[i].max(DN_FLOOR)));
+                    let want = if fused() {
+                        noise_term::<true>(kn[i], cn[i], ln_tabled::<true>(dn[i].max(DN_FLOOR)))
+                    } else {
+                        noise_term::<false>(kn[i], cn[i], ln_tabled::<false>(dn[i].max(DN_FLOOR)))
+                    };
                     assert_eq!(got.to_bits(), want.to_bits(), "w {w} row {row} cell {x}");
                 }
             }

@@ -4,13 +4,69 @@
 //!
 //! `exp` and `ln` are branch-free Cephes-style polynomials (within 2 ulp of libm over the
 //! ranges used here) so that the loops vectorise; they run inside the `target_feature` frame
-//! of the kernels' level ([`crate::kernels::wide`]: AVX-512 or AVX2 with FMA), with the same
-//! results at every level (`mul_add` is a fused multiply-add on all of them).
+//! of the kernels' level ([`crate::kernels::wide`]: AVX-512 or AVX2 with FMA). Each takes a
+//! `const F: bool`: with `F` its multiply-adds are fused (`mul_add`, one instruction inside
+//! such a frame, and in the baseline of targets with FMA such as aarch64), without it they
+//! are a multiply and an add, for the portable level on x86-64, where `mul_add` would be a
+//! call to `fmaf` per operation. [`fused`] says which the running level takes; the AVX2 and
+//! AVX-512 levels give the same bits, the portable level on x86-64 rounds the multiply-adds
+//! twice (within the parity tests' tolerances).
 
 use rayon::prelude::*;
 
 /// Elements per rayon task; shorter slices run on the calling thread.
 pub(crate) const CHUNK: usize = 1 << 15;
+
+/// Whether the math functions run fused at the kernels' level ([`isa::level`]): at AVX2 and
+/// AVX-512, and at the portable level where the build's target has FMA in its baseline.
+///
+/// [`isa::level`]: crate::kernels::isa::level
+#[inline]
+pub(crate) fn fused() -> bool {
+    cfg!(any(target_arch = "aarch64", target_feature = "fma"))
+        || crate::kernels::isa::level() >= crate::kernels::Isa::Avx2
+}
+
+/// 1.5 * 2^23: `(x + SHIFTER) - SHIFTER` is `x` rounded to the nearest integer (ties to
+/// even) for `|x| < 2^22`.
+const SHIFTER: f32 = 12_582_912.0;
+
+/// `x.round_ties_even()` for `|x| < 2^22`; without `F` (the portable level on x86-64, whose
+/// baseline has no rounding instruction) by [`SHIFTER`] rather than a call to `rintf`, the
+/// same value.
+#[inline(always)]
+fn round_ties_even<const F: bool>(x: f32) -> f32 {
+    if F {
+        x.round_ties_even()
+    } else {
+        (x + SHIFTER) - SHIFTER
+    }
+}
+
+/// `x.floor()` for `|x| < 2^22`, as [`round_ties_even`] (the same value).
+#[inline(always)]
+fn floor<const F: bool>(x: f32) -> f32 {
+    if F {
+        x.floor()
+    } else {
+        let r = round_ties_even::<F>(x);
+        if r > x {
+            r - 1.0
+        } else {
+            r
+        }
+    }
+}
+
+/// `a * b + c`: fused (one rounding) with `F`, else a multiply and an add.
+#[inline(always)]
+pub(crate) fn madd<const F: bool>(a: f32, b: f32, c: f32) -> f32 {
+    if F {
+        a.mul_add(b, c)
+    } else {
+        a * b + c
+    }
+}
 
 const LOG2E: f32 = std::f32::consts::LOG2_E;
 const LN2_HI: f32 = 0.693_359_4;
@@ -19,22 +75,21 @@ const LN2_LO: f32 = -2.121_944_4e-4;
 /// `e^x`: `x = n ln 2 + r`, `|r| <= ln 2 / 2`, degree-6 polynomial in `r`, times `2^n`.
 /// 0 below -87 (as the true value rounds to a denormal or 0), clamped at 88 above.
 #[inline(always)]
-pub(crate) fn exp(x: f32) -> f32 {
+pub(crate) fn exp<const F: bool>(x: f32) -> f32 {
     let underflow = x < -87.0;
     let x = x.clamp(-87.0, 88.0);
-    let n = x.mul_add(LOG2E, 0.5).floor();
-    let r = n.mul_add(-LN2_HI, x);
-    let r = n.mul_add(-LN2_LO, r);
+    let n = floor::<F>(madd::<F>(x, LOG2E, 0.5));
+    let r = madd::<F>(n, -LN2_HI, x);
+    let r = madd::<F>(n, -LN2_LO, r);
     let mut p = 1.987_569_1e-4f32;
-    p = p.mul_add(r, 1.398_199_9e-3);
-    p = p.mul_add(r, 8.333_452e-3);
-    p = p.mul_add(r, 4.166_579_6e-2);
-    p = p.mul_add(r, 1.666_666_5e-1);
-    p = p.mul_add(r, 0.5);
-    let y = p.mul_add(r * r, r) + 1.0;
+    p = madd::<F>(p, r, 1.398_199_9e-3);
+    p = madd::<F>(p, r, 8.333_452e-3);
+    p = madd::<F>(p, r, 4.166_579_6e-2);
+    p = madd::<F>(p, r, 1.666_666_5e-1);
+    p = madd::<F>(p, r, 0.5);
+    let y = madd::<F>(p, r * r, r) + 1.0;
     // 2^n from the bits of 1.5 * 2^23 + n (exact for |n| < 2^22): the same integer as
     // `n as i32`, without the saturating conversion that keeps LLVM from vectorising.
-    const SHIFTER: f32 = 12_582_912.0;
     let n_int = (n + SHIFTER).to_bits().wrapping_sub(SHIFTER.to_bits());
     let y = y * f32::from_bits(n_int.wrapping_add(127) << 23);
     if underflow {
@@ -47,7 +102,7 @@ pub(crate) fn exp(x: f32) -> f32 {
 /// `ln x` for positive normal `x`: `x = m 2^e`, `m` in `[sqrt(1/2), sqrt(2))`, degree-9
 /// polynomial in `m - 1`.
 #[inline(always)]
-pub(crate) fn ln(x: f32) -> f32 {
+pub(crate) fn ln<const F: bool>(x: f32) -> f32 {
     let bits = x.to_bits();
     let mut e = ((bits >> 23) & 0xff) as i32 - 126;
     let mut m = f32::from_bits((bits & 0x007f_ffff) | 0x3f00_0000); // [0.5, 1)
@@ -58,19 +113,19 @@ pub(crate) fn ln(x: f32) -> f32 {
     let x = m - 1.0;
     let z = x * x;
     let mut p = 7.037_683_6e-2f32;
-    p = p.mul_add(x, -1.151_461e-1);
-    p = p.mul_add(x, 1.167_699_9e-1);
-    p = p.mul_add(x, -1.242_014_1e-1);
-    p = p.mul_add(x, 1.424_932_3e-1);
-    p = p.mul_add(x, -1.666_805_8e-1);
-    p = p.mul_add(x, 2.000_071_4e-1);
-    p = p.mul_add(x, -2.499_999_4e-1);
-    p = p.mul_add(x, 0.333_333_3);
+    p = madd::<F>(p, x, -1.151_461e-1);
+    p = madd::<F>(p, x, 1.167_699_9e-1);
+    p = madd::<F>(p, x, -1.242_014_1e-1);
+    p = madd::<F>(p, x, 1.424_932_3e-1);
+    p = madd::<F>(p, x, -1.666_805_8e-1);
+    p = madd::<F>(p, x, 2.000_071_4e-1);
+    p = madd::<F>(p, x, -2.499_999_4e-1);
+    p = madd::<F>(p, x, 0.333_333_3);
     let e = e as f32;
     let mut y = p * x * z;
-    y = e.mul_add(LN2_LO, y);
-    y = z.mul_add(-0.5, y);
-    e.mul_add(LN2_HI, x + y)
+    y = madd::<F>(e, LN2_LO, y);
+    y = madd::<F>(z, -0.5, y);
+    madd::<F>(e, LN2_HI, x + y)
 }
 
 /// Mantissa intervals of [`ln_tabled`]: `[1 + j/32, 1 + (j+1)/32)`.
@@ -82,6 +137,29 @@ const LN_INV: [f32; LN_TABLE] = {
     let mut j = 0;
     while j < LN_TABLE {
         t[j] = (1.0 / (1.0 + (j as f64 + 0.5) / 32.0)) as f32;
+        j += 1;
+    }
+    t
+};
+
+/// `c_j = 1 + (j + 1/2) / 32`, exact in f32.
+const LN_CENTRE: [f32; LN_TABLE] = {
+    let mut t = [0.0f32; LN_TABLE];
+    let mut j = 0;
+    while j < LN_TABLE {
+        t[j] = (1.0 + (j as f64 + 0.5) / 32.0) as f32;
+        j += 1;
+    }
+    t
+};
+
+/// `c_j LN_INV[j] - 1` (exact in f64, then rounded): how far the rounded reciprocal is from
+/// `1 / c_j`, for [`ln_tabled`] without FMA.
+const LN_DELTA: [f32; LN_TABLE] = {
+    let mut t = [0.0f32; LN_TABLE];
+    let mut j = 0;
+    while j < LN_TABLE {
+        t[j] = (LN_CENTRE[j] as f64 * LN_INV[j] as f64 - 1.0) as f32;
         j += 1;
     }
     t
@@ -130,13 +208,13 @@ const LN_C: [f32; LN_TABLE] = [
 /// than [`exp`] (no clamp, no underflow test, a shorter polynomial); within 2 ulp of libm
 /// (test). Its 16-lane copy [`lanes::exp_in_range_n`] gives the same bits.
 #[inline(always)]
-pub(crate) fn exp_in_range(x: f32) -> f32 {
-    let n = (x * LOG2E).round_ties_even();
-    let r = n.mul_add(-LN2_HI, x);
-    let r = n.mul_add(-LN2_LO, r);
+pub(crate) fn exp_in_range<const F: bool>(x: f32) -> f32 {
+    let n = round_ties_even::<F>(x * LOG2E);
+    let r = madd::<F>(n, -LN2_HI, x);
+    let r = madd::<F>(n, -LN2_LO, r);
     let mut p = EXP6[0];
     for &c in &EXP6[1..] {
-        p = p.mul_add(r, c);
+        p = madd::<F>(p, r, c);
     }
     // 2^n from its bits: n is in [-126, 127] for x in [-87, 88].
     p * f32::from_bits(((n as i32 + 127) as u32) << 23)
@@ -160,37 +238,44 @@ const EXP6: [f32; 7] = [
 /// degree-9 polynomial and the mantissa's fold at `sqrt 2`); within 4e-8 absolute where
 /// `|ln x| <= 1/2`, 2 ulp elsewhere (test). Its 16-lane copy [`lanes::ln_tabled_n`] gives the same bits.
 #[inline(always)]
-pub(crate) fn ln_tabled(x: f32) -> f32 {
+pub(crate) fn ln_tabled<const F: bool>(x: f32) -> f32 {
     let bits = x.to_bits();
     let e = (((bits >> 23) & 0xff) as i32 - 127) as f32;
     let m = f32::from_bits((bits & 0x007f_ffff) | 0x3f80_0000);
     let j = ((bits >> 18) & 31) as usize;
-    let r = m.mul_add(LN_INV[j], -1.0);
+    let r = if F {
+        madd::<F>(m, LN_INV[j], -1.0)
+    } else {
+        // Without FMA, `m LN_INV[j]` rounded would cost up to 6e-8 in `r`: the same `r`
+        // from the exact `m - c_j`, a product of relative rounding error, and the constant
+        // `c_j LN_INV[j] - 1`.
+        madd::<F>(m - LN_CENTRE[j], LN_INV[j], LN_DELTA[j])
+    };
     let mut q = -0.25f32;
-    q = q.mul_add(r, 1.0 / 3.0);
-    q = q.mul_add(r, -0.5);
-    q = q.mul_add(r, 1.0);
-    let poly = e.mul_add(LN2_LO, q * r);
-    e.mul_add(LN2_HI, LN_C[j]) + poly
+    q = madd::<F>(q, r, 1.0 / 3.0);
+    q = madd::<F>(q, r, -0.5);
+    q = madd::<F>(q, r, 1.0);
+    let poly = madd::<F>(e, LN2_LO, q * r);
+    madd::<F>(e, LN2_HI, LN_C[j]) + poly
 }
 
 /// `ln(1 + y)` for `y` in `[0, 1]`, with the rounding of `1 + y` corrected.
 #[inline(always)]
-fn ln_1p(y: f32) -> f32 {
+fn ln_1p<const F: bool>(y: f32) -> f32 {
     let u = 1.0 + y;
     let c = y - (u - 1.0);
-    ln(u) + c / u
+    ln::<F>(u) + c / u
 }
 
 #[inline(always)]
-pub(crate) fn sigmoid1(v: f32) -> f32 {
-    1.0 / (1.0 + exp(-v))
+pub(crate) fn sigmoid1<const F: bool>(v: f32) -> f32 {
+    1.0 / (1.0 + exp::<F>(-v))
 }
 
 /// `ln(1 + e^v)` as `max(v, 0) + ln(1 + e^-|v|)`, or `v` above torch's threshold 20.
 #[inline(always)]
-pub(crate) fn softplus1(v: f32) -> f32 {
-    let s = v.max(0.0) + ln_1p(exp(-v.abs()));
+pub(crate) fn softplus1<const F: bool>(v: f32) -> f32 {
+    let s = v.max(0.0) + ln_1p::<F>(exp::<F>(-v.abs()));
     if v > 20.0 {
         v
     } else {
@@ -221,12 +306,19 @@ fn apply(x: &mut [f32], f: fn(&mut [f32])) {
 macro_rules! vectorised {
     ($name:ident, $scalar:ident) => {
         fn $name(x: &mut [f32]) {
-            crate::kernels::wide(|| x.iter_mut().for_each(|v| *v = $scalar(*v)));
+            if fused() {
+                crate::kernels::wide(|| x.iter_mut().for_each(|v| *v = $scalar::<true>(*v)));
+            } else {
+                x.iter_mut().for_each(|v| *v = $scalar::<false>(*v));
+            }
         }
     };
 }
 
-vectorised!(relu_slice, relu1);
+fn relu_slice(x: &mut [f32]) {
+    crate::kernels::wide(|| x.iter_mut().for_each(|v| *v = relu1(*v)));
+}
+
 vectorised!(softplus_slice, softplus1);
 
 /// `sigmoid1` over a slice: 16 lanes at a time through [`lanes::sigmoid`] on AVX-512 (the
@@ -242,12 +334,16 @@ fn sigmoid_slice(x: &mut [f32]) {
                 let v = _mm512_loadu_ps(b.as_ptr());
                 _mm512_storeu_ps(b.as_mut_ptr(), lanes::sigmoid(v));
             }
-            rest.iter_mut().for_each(|v| *v = sigmoid1(*v));
+            rest.iter_mut().for_each(|v| *v = sigmoid1::<true>(*v));
         }
         // SAFETY: the CPU has AVX-512F.
         return unsafe { wide(x) };
     }
-    crate::kernels::wide(|| x.iter_mut().for_each(|v| *v = sigmoid1(*v)));
+    if fused() {
+        crate::kernels::wide(|| x.iter_mut().for_each(|v| *v = sigmoid1::<true>(*v)));
+    } else {
+        x.iter_mut().for_each(|v| *v = sigmoid1::<false>(*v));
+    }
 }
 
 /// `dst[i] = sigmoid(src[i])` (the bits of [`sigmoid`]), every element of `dst` written;
@@ -272,17 +368,23 @@ pub fn sigmoid_into(src: &[f32], dst: &mut [std::mem::MaybeUninit<f32>]) {
                 _mm512_storeu_ps(dst.as_mut_ptr().add(i).cast(), lanes::sigmoid(v));
             }
             for (d, &v) in dst[whole..].iter_mut().zip(&src[whole..]) {
-                d.write(sigmoid1(v));
+                d.write(sigmoid1::<true>(v));
             }
         }
         // SAFETY: the CPU has AVX-512F; the lengths are equal.
         return unsafe { wide(src, dst) };
     }
-    crate::kernels::wide(|| {
+    if fused() {
+        crate::kernels::wide(|| {
+            for (d, &v) in dst.iter_mut().zip(src) {
+                d.write(sigmoid1::<true>(v));
+            }
+        });
+    } else {
         for (d, &v) in dst.iter_mut().zip(src) {
-            d.write(sigmoid1(v));
+            d.write(sigmoid1::<false>(v));
         }
-    });
+    }
 }
 
 /// `max(x, 0)`; NaN stays NaN, as in torch.
@@ -419,6 +521,88 @@ pub(crate) mod lanes {
     }
 }
 
+/// AVX2 + FMA copies of [`exp_in_range`] and [`ln_tabled`] on 8 lanes, for Eq. 14's pass at
+/// the AVX2 level: the same operations in the same order as the scalar functions, so the same
+/// bits (checked bit for bit). The table lookups are gathers; `2^n` is built from bits as in
+/// the scalar code.
+#[cfg(target_arch = "x86_64")]
+pub(crate) mod lanes8 {
+    use std::arch::x86_64::*;
+    use std::array::from_fn;
+
+    use super::{EXP6, LN2_HI, LN2_LO, LN_C, LN_INV, LOG2E};
+
+    /// [`super::exp_in_range`] of `N` registers of 8 lanes (`x` in `[-87, 88]`), each step
+    /// taken on all of them before the next, so that their dependency chains overlap.
+    ///
+    /// # Safety
+    /// AVX2 and FMA must be available.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    pub(crate) unsafe fn exp_in_range_n<const N: usize>(x: [__m256; N]) -> [__m256; N] {
+        let k = _mm256_set1_ps;
+        let n: [__m256; N] = from_fn(|i| {
+            _mm256_round_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(_mm256_mul_ps(
+                x[i],
+                k(LOG2E),
+            ))
+        });
+        let r: [__m256; N] = from_fn(|i| _mm256_fmadd_ps(n[i], k(-LN2_HI), x[i]));
+        let r: [__m256; N] = from_fn(|i| _mm256_fmadd_ps(n[i], k(-LN2_LO), r[i]));
+        let mut p = [k(EXP6[0]); N];
+        for &c in &EXP6[1..] {
+            p = from_fn(|i| _mm256_fmadd_ps(p[i], r[i], k(c)));
+        }
+        from_fn(|i| {
+            let bits = _mm256_slli_epi32::<23>(_mm256_add_epi32(
+                _mm256_cvtps_epi32(n[i]),
+                _mm256_set1_epi32(127),
+            ));
+            _mm256_mul_ps(p[i], _mm256_castsi256_ps(bits))
+        })
+    }
+
+    /// [`super::ln_tabled`] of `N` registers of 8 positive normal lanes, step by step as
+    /// [`exp_in_range_n`].
+    ///
+    /// # Safety
+    /// AVX2 and FMA must be available.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    pub(crate) unsafe fn ln_tabled_n<const N: usize>(x: [__m256; N]) -> [__m256; N] {
+        let k = _mm256_set1_ps;
+        let bits: [__m256i; N] = from_fn(|i| _mm256_castps_si256(x[i]));
+        let e: [__m256; N] = from_fn(|i| {
+            let biased =
+                _mm256_and_si256(_mm256_srli_epi32::<23>(bits[i]), _mm256_set1_epi32(0xff));
+            _mm256_cvtepi32_ps(_mm256_sub_epi32(biased, _mm256_set1_epi32(127)))
+        });
+        let m: [__m256; N] = from_fn(|i| {
+            _mm256_castsi256_ps(_mm256_or_si256(
+                _mm256_and_si256(bits[i], _mm256_set1_epi32(0x007f_ffff)),
+                _mm256_set1_epi32(0x3f80_0000),
+            ))
+        });
+        // The mantissa's top five bits index the tables.
+        let j: [__m256i; N] =
+            from_fn(|i| _mm256_and_si256(_mm256_srli_epi32::<18>(bits[i]), _mm256_set1_epi32(31)));
+        let r: [__m256; N] = from_fn(|i| {
+            let inv = _mm256_i32gather_ps::<4>(LN_INV.as_ptr(), j[i]);
+            _mm256_fmadd_ps(m[i], inv, k(-1.0))
+        });
+        let mut q = [k(-0.25); N];
+        for c in [1.0 / 3.0, -0.5, 1.0] {
+            q = from_fn(|i| _mm256_fmadd_ps(q[i], r[i], k(c)));
+        }
+        let poly: [__m256; N] =
+            from_fn(|i| _mm256_fmadd_ps(e[i], k(LN2_LO), _mm256_mul_ps(q[i], r[i])));
+        from_fn(|i| {
+            let c = _mm256_i32gather_ps::<4>(LN_C.as_ptr(), j[i]);
+            _mm256_add_ps(_mm256_fmadd_ps(e[i], k(LN2_HI), c), poly[i])
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -469,8 +653,8 @@ mod tests {
             -87.0, -86.999_99, -87.000_01, 88.0, 20.0, 20.000_002, 19.999_998, 0.0, -0.0,
         ]);
         wide_range.resize(wide_range.len().div_ceil(16) * 16, 1.0);
-        check("exp", &wide_range, exp, lanes::exp);
-        check("sigmoid", &wide_range, sigmoid1, lanes::sigmoid);
+        check("exp", &wide_range, exp::<true>, lanes::exp);
+        check("sigmoid", &wide_range, sigmoid1::<true>, lanes::sigmoid);
     }
 
     /// The shorter `exp` and the tabled `ln` against f64, and their 16-lane copies against
@@ -481,12 +665,20 @@ mod tests {
         let ulp = |x: f32| f32::from_bits(x.abs().to_bits() + 1) - x.abs();
         let mut xs: Vec<f32> = (0..175_000).map(|i| -87.0 + i as f32 * 1e-3).collect();
         xs.extend([-87.0, 88.0, 0.0, -0.0, 20.0, -13.815_511]);
-        let mut worst_exp = 0.0f64;
-        for &x in &xs {
-            let (got, want) = (exp_in_range(x) as f64, (x as f64).exp());
-            worst_exp = worst_exp.max((got - want).abs() / ulp(want as f32) as f64);
+        for (fused, exp_in_range) in [
+            (true, exp_in_range::<true> as fn(f32) -> f32),
+            (false, exp_in_range::<false>),
+        ] {
+            let mut worst_exp = 0.0f64;
+            for &x in &xs {
+                let (got, want) = (exp_in_range(x) as f64, (x as f64).exp());
+                worst_exp = worst_exp.max((got - want).abs() / ulp(want as f32) as f64);
+            }
+            assert!(
+                worst_exp <= 2.0,
+                "exp_in_range (fused {fused}): {worst_exp} ulp"
+            );
         }
-        assert!(worst_exp <= 2.0, "exp_in_range: {worst_exp} ulp");
         let mut ys: Vec<f32> = (0..200_000)
             .map(|i| (-125.9 + i as f32 * 253.0 / 200_000.0).exp2())
             .collect();
@@ -500,19 +692,24 @@ mod tests {
             ]);
         }
         ys.extend([1.0, 2.0, 0.5, 1e-6, f32::MIN_POSITIVE, f32::MAX]);
-        let (mut worst_abs, mut worst_ulp) = (0.0f64, 0.0f64);
-        for &y in &ys {
-            let (got, want) = (ln_tabled(y) as f64, (y as f64).ln());
-            if want.abs() > 0.5 {
-                worst_ulp = worst_ulp.max((got - want).abs() / ulp(want as f32) as f64);
-            } else {
-                worst_abs = worst_abs.max((got - want).abs());
+        for (fused, ln_tabled) in [
+            (true, ln_tabled::<true> as fn(f32) -> f32),
+            (false, ln_tabled::<false>),
+        ] {
+            let (mut worst_abs, mut worst_ulp) = (0.0f64, 0.0f64);
+            for &y in &ys {
+                let (got, want) = (ln_tabled(y) as f64, (y as f64).ln());
+                if want.abs() > 0.5 {
+                    worst_ulp = worst_ulp.max((got - want).abs() / ulp(want as f32) as f64);
+                } else {
+                    worst_abs = worst_abs.max((got - want).abs());
+                }
             }
+            assert!(
+                worst_abs <= 4e-8 && worst_ulp <= 2.0,
+                "ln_tabled (fused {fused}): {worst_abs:e}, {worst_ulp} ulp"
+            );
         }
-        assert!(
-            worst_abs <= 4e-8 && worst_ulp <= 2.0,
-            "ln_tabled: {worst_abs:e}, {worst_ulp} ulp"
-        );
         #[cfg(target_arch = "x86_64")]
         if crate::kernels::has_avx512() {
             // One register, and the last of three taken together.
@@ -521,15 +718,89 @@ mod tests {
             let exp3 = |v| unsafe { lanes::exp_in_range_n([v, v, v])[2] };
             let ln1 = |v| unsafe { lanes::ln_tabled_n([v])[0] };
             let ln3 = |v| unsafe { lanes::ln_tabled_n([v, v, v])[2] };
-            assert_lanes_match("exp_in_range", &xs, exp_in_range, exp1);
-            assert_lanes_match("exp_in_range, 3 at once", &xs, exp_in_range, exp3);
-            assert_lanes_match("ln_tabled", &ys, ln_tabled, ln1);
-            assert_lanes_match("ln_tabled, 3 at once", &ys, ln_tabled, ln3);
+            assert_lanes_match("exp_in_range", &xs, exp_in_range::<true>, exp1);
+            assert_lanes_match("exp_in_range, 3 at once", &xs, exp_in_range::<true>, exp3);
+            assert_lanes_match("ln_tabled", &ys, ln_tabled::<true>, ln1);
+            assert_lanes_match("ln_tabled, 3 at once", &ys, ln_tabled::<true>, ln3);
+        }
+        #[cfg(target_arch = "x86_64")]
+        if crate::kernels::isa::level() >= crate::kernels::Isa::Avx2 {
+            // SAFETY (the four closures): the level guarantees AVX2 and FMA.
+            let exp1 = |v| unsafe { lanes8::exp_in_range_n([v])[0] };
+            let exp3 = |v| unsafe { lanes8::exp_in_range_n([v, v, v])[2] };
+            let ln1 = |v| unsafe { lanes8::ln_tabled_n([v])[0] };
+            let ln3 = |v| unsafe { lanes8::ln_tabled_n([v, v, v])[2] };
+            assert_lanes8_match("exp_in_range (8 lanes)", &xs, exp_in_range::<true>, exp1);
+            assert_lanes8_match(
+                "exp_in_range (8 lanes), 3 at once",
+                &xs,
+                exp_in_range::<true>,
+                exp3,
+            );
+            assert_lanes8_match("ln_tabled (8 lanes)", &ys, ln_tabled::<true>, ln1);
+            assert_lanes8_match(
+                "ln_tabled (8 lanes), 3 at once",
+                &ys,
+                ln_tabled::<true>,
+                ln3,
+            );
+        }
+    }
+
+    /// `wide` (an 8-lane AVX2 copy) gives `scalar`'s bits on every value of `xs`, the last
+    /// register filled up with ones. AVX2 and FMA must be available.
+    #[cfg(target_arch = "x86_64")]
+    fn assert_lanes8_match(
+        name: &str,
+        xs: &[f32],
+        scalar: fn(f32) -> f32,
+        wide: impl Fn(std::arch::x86_64::__m256) -> std::arch::x86_64::__m256,
+    ) {
+        use std::arch::x86_64::*;
+        let mut xs = xs.to_vec();
+        xs.resize(xs.len().div_ceil(8) * 8, 1.0);
+        for chunk in xs.chunks_exact(8) {
+            let mut got = [0.0f32; 8];
+            // SAFETY: the caller checked AVX2; the buffers hold 8 floats.
+            unsafe {
+                _mm256_storeu_ps(got.as_mut_ptr(), wide(_mm256_loadu_ps(chunk.as_ptr())));
+            }
+            for (&x, &g) in chunk.iter().zip(&got) {
+                assert_eq!(g.to_bits(), scalar(x).to_bits(), "{name}({x:e})");
+            }
         }
     }
 
     #[test]
     fn exp_and_ln_match_libm() {
+        exp_and_ln_match_libm_with::<true>();
+        exp_and_ln_match_libm_with::<false>();
+    }
+
+    /// Without `F` the rounding helpers give the library's values on their whole range.
+    #[test]
+    fn the_unfused_roundings_equal_the_librarys() {
+        for i in -2_000_000..2_000_000 {
+            let x = i as f32 * 1.37e-4;
+            assert_eq!(floor::<false>(x), x.floor(), "floor({x})");
+            assert_eq!(
+                round_ties_even::<false>(x),
+                x.round_ties_even(),
+                "round({x})"
+            );
+        }
+        for x in [0.5f32, 1.5, 2.5, -0.5, -1.5, -2.5, 127.5, -126.5, 0.0, -0.0] {
+            assert_eq!(floor::<false>(x), x.floor(), "floor({x})");
+            assert_eq!(
+                round_ties_even::<false>(x),
+                x.round_ties_even(),
+                "round({x})"
+            );
+        }
+    }
+
+    fn exp_and_ln_match_libm_with<const F: bool>() {
+        let (exp, ln, softplus1, sigmoid1) = (exp::<F>, ln::<F>, softplus1::<F>, sigmoid1::<F>);
         let mut worst = (0.0f32, 0.0f32);
         for i in 0..200_000 {
             let x = -80.0 + i as f32 * 8e-4;
