@@ -5,6 +5,13 @@
 //!
 //! Every kernel splits its work by image, tile or channel (never by the number of threads),
 //! so outputs are bit-identical whatever the size of the rayon pool.
+//!
+//! Off x86-64 only the portable level exists: the x86 kernels' modules still compile there
+//! (their packing and geometry helpers are plain code), but nothing calls them.
+#![cfg_attr(
+    not(target_arch = "x86_64"),
+    allow(dead_code, unused_imports, unused_macros)
+)]
 
 pub mod activation;
 pub mod batchnorm;
@@ -72,22 +79,14 @@ pub(crate) fn valid_range(
 }
 
 /// Whether the kernels run at the AVX-512 level ([`isa::level`]): the hand-written 16-lane
-/// kernels and the AVX-512 copies of the elementwise loops.
-#[cfg(target_arch = "x86_64")]
+/// kernels and the AVX-512 copies of the elementwise loops (always `false` off x86-64).
 pub(crate) fn has_avx512() -> bool {
     isa::level() == Isa::Avx512
 }
 
-/// Whether the direct AVX-512 convolution kernels can run (always `false` off x86-64).
+/// Whether the direct AVX-512 convolution kernels can run: [`has_avx512`].
 pub(crate) fn has_avx512_direct() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        has_avx512()
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
+    has_avx512()
 }
 
 /// Runs `f` inside a `target_feature` frame of the level the kernels run at, so that the

@@ -34,7 +34,9 @@
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
 
-use super::direct::{channel_blocks, interleave, lane_mask, split_parity};
+use super::direct::channel_blocks;
+#[cfg(target_arch = "x86_64")]
+use super::direct::{interleave, lane_mask, split_parity};
 
 /// Transform components per tile (`4 x 4`).
 pub(crate) const COMPONENTS: usize = 16;
