@@ -210,15 +210,16 @@ def run_rss(cmd: list[str], env=None) -> tuple[dict | list, float]:
 PAUSE_S = 0.25
 
 
-def interleaved(cmds: list[list[str]], n: int) -> tuple[list[list[float]], list[float]]:
+def interleaved(cmds: list[list[str]], n: int, envs=None) -> tuple[list[list[float]], list[float]]:
     """Starts each `--serve` worker of `cmds` in turn (each warms up before the next starts),
     then asks each for one timed pass in turn, `n` times over, so that the three see the same
     stretch of the machine's speed pass by pass. Returns each worker's times (ms) and peak
-    RSS (MiB)."""
+    RSS (MiB). `envs[i]`, where given, is worker i's environment."""
     procs = []
+    envs = envs or [None] * len(cmds)
     try:
-        for cmd in cmds:
-            p = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1)
+        for cmd, env in zip(cmds, envs):
+            p = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1, env=env)
             if p.stdout.readline().strip() != "ready":
                 raise SystemExit(f"{' '.join(cmd)} did not start")
             procs.append(p)
@@ -297,6 +298,11 @@ def main() -> None:
                          "N timed passes each taken in turn (rust, torch, ort, rust, ...); "
                          "the speed-up is the median of the N per-turn ratios")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--isa", nargs="+", default=[None], choices=["avx512", "avx2", "portable"],
+                    help="the engine's instruction-set levels (VISIONNET_ISA), a row each; default the CPU's")
+    ap.add_argument("--peers-isa", choices=["avx2"],
+                    help="limit PyTorch to this level (ONEDNN_MAX_CPU_ISA, MKL_ENABLE_INSTRUCTIONS), for a "
+                         "fair AVX2 row on an AVX-512 machine")
     ap.add_argument("--no-build", action="store_true", help="use the already built timing program")
     ap.add_argument("--json", help="also write the rows to this file")
     ap.add_argument("--worker", choices=["torch", "ort", "export", "torch_sgemm"], help=argparse.SUPPRESS)
@@ -333,6 +339,19 @@ def main() -> None:
         print(f"# {max(1, args.rounds)} round(s) of rust, torch, ort per row; {args.warmup} untimed and "
               f"{args.iters} timed runs each")
     wu = str(args.warmup)
+    peers_env = None
+    if args.peers_isa:
+        peers_env = dict(os.environ, ONEDNN_MAX_CPU_ISA="AVX2", MKL_ENABLE_INSTRUCTIONS="AVX2")
+        print("# PyTorch limited to AVX2 (ONEDNN_MAX_CPU_ISA, MKL_ENABLE_INSTRUCTIONS); ONNX Runtime's MLAS "
+              "picks its kernels from the CPU and has no such switch")
+
+    def level_env(isa):
+        env = dict(os.environ)
+        env.pop("VISIONNET_ISA", None)
+        if isa:
+            env["VISIONNET_ISA"] = isa
+        return env
+
     peak = {}
     for th in args.threads:
         r, _ = run_rss([rust, "sgemm", str(th), "2048", "5"])
@@ -342,12 +361,12 @@ def main() -> None:
 
     rows = []
     header = (
-        "| preset | agents | pairs | threads | rust ms | rust scene ms | torch ms | ort ms | "
+        "| preset | agents | pairs | threads | level | rust ms | rust scene ms | torch ms | ort ms | "
         "speed-up vs best | rust GFLOP/s | % of sgemm peak | RSS MiB rust / torch / ort | max abs diff vs torch |"
     )
     print()
     print(header)
-    print("|" + "---|" * 13)
+    print("|" + "---|" * 14)
     for preset in args.preset:
         weights = str(ROOT / "tests" / "fixtures" / f"network_{preset}.weights.safetensors")
         for n in args.agents:
@@ -358,57 +377,69 @@ def main() -> None:
             flops = network_flops(preset, n, info["pairs"])
             for th in args.threads:
                 it = str(args.iters)
-                lr, lt, lo = (str(OUT / f"logits_{w}.bin") for w in ("rust", "torch", "ort"))
+                lt, lo = (str(OUT / f"logits_{w}.bin") for w in ("torch", "ort"))
+                levels = args.isa
+                lrs = [str(OUT / f"logits_rust_{isa or 'cpu'}.bin") for isa in levels]
+                envs = [level_env(isa) for isa in levels]
+                # Engine runs per level, torch, ORT.
                 runs = []
                 if args.interleave:
-                    cmds = [
-                        [rust, "serve", weights, inputs, str(th), wu, lr],
+                    cmds = [[rust, "serve", weights, inputs, str(th), wu, lr] for lr in lrs] + [
                         me + ["--worker", "torch", "--serve", "--weights", weights, "--inputs", inputs,
                               "--threads", str(th), "--logits", lt, "--warmup", wu],
                         me + ["--worker", "ort", "--serve", "--onnx", onnx, "--inputs", inputs,
                               "--threads", str(th), "--logits", lo, "--warmup", wu],
                     ]
-                    times, rss = interleaved(cmds, args.interleave)
-                    for rt, tt, ot in zip(*times):
-                        runs.append(({"median_ms": rt}, rss[0], tt, rss[1], ot, rss[2]))
+                    times, rss = interleaved(cmds, args.interleave, envs + [peers_env, peers_env])
+                    k = len(levels)
+                    for turn in zip(*times):
+                        runs.append(([{"median_ms": x} for x in turn[:k]], rss[:k], turn[k], rss[k],
+                                     turn[k + 1], rss[k + 1]))
                 else:
                     for _ in range(max(1, args.rounds)):
-                        r, r_rss = run_rss([rust, "time", weights, inputs, str(th), it, lr, wu])
+                        rs = [run_rss([rust, "time", weights, inputs, str(th), it, lr, wu], env=env)
+                              for lr, env in zip(lrs, envs)]
                         t, t_rss = run_rss(me + ["--worker", "torch", "--weights", weights, "--inputs", inputs,
-                                                 "--threads", str(th), "--iters", it, "--logits", lt, "--warmup", wu])
+                                                 "--threads", str(th), "--iters", it, "--logits", lt, "--warmup", wu],
+                                           env=peers_env)
                         o, o_rss = run_rss(me + ["--worker", "ort", "--onnx", onnx, "--inputs", inputs,
-                                                 "--threads", str(th), "--iters", it, "--logits", lo, "--warmup", wu])
-                        runs.append((r, r_rss, median(t["times_ms"]), t_rss, median(o["times_ms"]), o_rss))
+                                                 "--threads", str(th), "--iters", it, "--logits", lo, "--warmup", wu],
+                                           env=peers_env)
+                        runs.append(([r for r, _ in rs], [x for _, x in rs], median(t["times_ms"]), t_rss,
+                                     median(o["times_ms"]), o_rss))
                 ref = np.fromfile(lt, dtype=np.float32)
-                d_rust = float(np.abs(np.fromfile(lr, dtype=np.float32) - ref).max())
                 d_ort = float(np.abs(np.fromfile(lo, dtype=np.float32) - ref).max())
-                rust_ms = median([x[0]["median_ms"] for x in runs])
-                # `predict_scene` is timed by `bench_predict time` only (not in `--interleave`).
-                scene_ms = None if args.interleave else median([x[0]["scene_median_ms"] for x in runs])
                 t_ms, o_ms = median([x[2] for x in runs]), median([x[4] for x in runs])
-                r_rss, t_rss, o_rss = (max(x[i] for x in runs) for i in (1, 3, 5))
-                ratios = [min(x[2], x[4]) / x[0]["median_ms"] for x in runs]
-                speedup = median(ratios)
-                gflops = flops / (rust_ms * 1e-3) / 1e9
-                row = dict(preset=preset, agents=n, pairs=info["pairs"], threads=th, rust_ms=rust_ms,
-                           rust_scene_ms=scene_ms, torch_ms=t_ms, ort_ms=o_ms,
-                           speedup=speedup, rounds=len(runs), gflop=flops / 1e9, gflops=gflops,
-                           peak_gflops=peak[th], rss_mib=(r_rss, t_rss, o_rss), diff_rust=d_rust, diff_ort=d_ort,
-                           round_speedups=ratios,
-                           round_ms=[(x[0]["median_ms"], x[2], x[4]) for x in runs])
-                rows.append(row)
-                scene = "-" if scene_ms is None else f"{scene_ms:.1f}"
-                print(
-                    f"| {preset} | {n} | {info['pairs']} | {th} | {rust_ms:.1f} | {scene} | "
-                    f"{t_ms:.1f} | {o_ms:.1f} | {row['speedup']:.2f}x | {gflops:.1f} | "
-                    f"{100 * gflops / peak[th]:.0f}% | {r_rss:.0f} / {t_rss:.0f} / {o_rss:.0f} | "
-                    f"rust {d_rust:.1e}, ort {d_ort:.1e} |",
-                    flush=True,
-                )
+                t_rss, o_rss = (max(x[i] for x in runs) for i in (3, 5))
+                for li, isa in enumerate(levels):
+                    d_rust = float(np.abs(np.fromfile(lrs[li], dtype=np.float32) - ref).max())
+                    rust_ms = median([x[0][li]["median_ms"] for x in runs])
+                    # `predict_scene` is timed by `bench_predict time` only (not in `--interleave`).
+                    scene_ms = None if args.interleave else median([x[0][li]["scene_median_ms"] for x in runs])
+                    r_rss = max(x[1][li] for x in runs)
+                    ratios = [min(x[2], x[4]) / x[0][li]["median_ms"] for x in runs]
+                    speedup = median(ratios)
+                    gflops = flops / (rust_ms * 1e-3) / 1e9
+                    level = isa or "cpu"
+                    row = dict(preset=preset, agents=n, pairs=info["pairs"], threads=th, level=level,
+                               rust_ms=rust_ms, rust_scene_ms=scene_ms, torch_ms=t_ms, ort_ms=o_ms,
+                               speedup=speedup, rounds=len(runs), gflop=flops / 1e9, gflops=gflops,
+                               peak_gflops=peak[th], rss_mib=(r_rss, t_rss, o_rss), diff_rust=d_rust,
+                               diff_ort=d_ort, round_speedups=ratios,
+                               round_ms=[(x[0][li]["median_ms"], x[2], x[4]) for x in runs])
+                    rows.append(row)
+                    scene = "-" if scene_ms is None else f"{scene_ms:.1f}"
+                    print(
+                        f"| {preset} | {n} | {info['pairs']} | {th} | {level} | {rust_ms:.1f} | {scene} | "
+                        f"{t_ms:.1f} | {o_ms:.1f} | {row['speedup']:.2f}x | {gflops:.1f} | "
+                        f"{100 * gflops / peak[th]:.0f}% | {r_rss:.0f} / {t_rss:.0f} / {o_rss:.0f} | "
+                        f"rust {d_rust:.1e}, ort {d_ort:.1e} |",
+                        flush=True,
+                    )
     print()
     # Each round's figures, so that a median over few rounds can be read with its spread.
     for row in rows:
-        what = f"{row['preset']} {row['agents']} agents {row['threads']} thread(s)"
+        what = f"{row['preset']} {row['agents']} agents {row['threads']} thread(s) {row['level']}"
         if args.interleave:
             q = np.percentile(row["round_speedups"], [0, 25, 50, 75, 100])
             print(f"# turns of {what}: speed-up min {q[0]:.2f}x, quartiles {q[1]:.2f}x / {q[2]:.2f}x / "

@@ -99,7 +99,7 @@ pub(crate) unsafe fn conv3x3(
 ) {
     debug_assert_eq!(out.len(), n * cout * h * w);
     let dst = super::SharedMut(out.as_mut_ptr());
-    let kernels = [(packed, &TAPS_3X3[..])];
+    let kernels = [(packed, &TAPS_3X3)];
     // SAFETY: the caller's contract; output row `y` of channel `co` of image `img` is
     // `[(img * cout + co) * h + y] * w ..` inside `out`, written by its task alone.
     unsafe {
@@ -143,7 +143,7 @@ pub(crate) unsafe fn subpixel(
     debug_assert_eq!(out.len(), n * cout * 4 * h * w);
     let (ho, wo) = (2 * h, 2 * w);
     let dst = super::SharedMut(out.as_mut_ptr());
-    let kernels: [Kernel<'_>; 4] = std::array::from_fn(|p| (packed[p].as_slice(), &taps[p][..]));
+    let kernels: [Kernel<'_, 4>; 4] = std::array::from_fn(|p| (packed[p].as_slice(), &taps[p]));
     // SAFETY: the caller's contract; the pixels of parity (a, b) in output row 2m + a of
     // channel `co` of image `img` are inside `out` and written by their task alone.
     unsafe {
@@ -169,9 +169,9 @@ pub(crate) unsafe fn subpixel(
     }
 }
 
-/// One kernel of [`drive`]: weights packed by [`pack_taps`] and their taps' offsets into the
-/// padded image, in packed order.
-type Kernel<'a> = (&'a [f32], &'a [(usize, usize)]);
+/// One kernel of [`drive`]: weights packed by [`pack_taps`] and their `T` taps' offsets into
+/// the padded image, in packed order (`T` a constant, so that the tap loop unrolls).
+type Kernel<'a, const T: usize> = (&'a [f32], &'a [(usize, usize); T]);
 
 /// The offset into a padded image ([`padded_images`]) of an input shift of -1, 0 or 1.
 pub(crate) fn padded_offset(shift: isize) -> usize {
@@ -188,8 +188,8 @@ pub(crate) fn padded_offset(shift: isize) -> usize {
 /// AVX2 and FMA; `x` must hold `n * cin * h * w` values; `store` must write each
 /// (img, kernel, co, y, x0) to its own place.
 #[allow(clippy::too_many_arguments)]
-unsafe fn drive(
-    kernels: &[Kernel<'_>],
+unsafe fn drive<const T: usize>(
+    kernels: &[Kernel<'_, T>],
     bias: Option<&[f32]>,
     x: &[f32],
     n: usize,
@@ -227,10 +227,10 @@ unsafe fn drive(
 }
 
 /// One output row of one channel block.
-struct Row<'a> {
+struct Row<'a, const T: usize> {
     packed: &'a [f32],
     /// Offsets into the padded image, in packed weight order.
-    taps: &'a [(usize, usize)],
+    taps: &'a [(usize, usize); T],
     bias: Option<&'a [f32]>,
     padded: &'a [f32],
     cin: usize,
@@ -242,7 +242,7 @@ struct Row<'a> {
     w: usize,
 }
 
-impl Row<'_> {
+impl<const T: usize> Row<'_, T> {
     /// Computes the row, 16 pixels at a time, handing each channel's values to
     /// `store(co, x0, values)` (`values` the pixels `x0..` that exist).
     ///
@@ -251,7 +251,10 @@ impl Row<'_> {
     #[target_feature(enable = "avx2,fma")]
     unsafe fn run(&self, mut store: impl FnMut(usize, usize, &[f32])) {
         use std::arch::x86_64::*;
-        let ntaps = self.taps.len();
+        let ntaps = T;
+        // The taps' offsets from a row's start, made once a row.
+        let offsets: [usize; T] =
+            std::array::from_fn(|t| self.taps[t].0 * self.wp + self.taps[t].1);
         let weights = self.packed.as_ptr().add(self.block * self.cin * ntaps * CB);
         let c0 = self.block * CB;
         let valid = (self.cout - c0).min(CB);
@@ -268,8 +271,8 @@ impl Row<'_> {
                     .as_ptr()
                     .add(ci * self.hp * self.wp + self.y * self.wp + x0);
                 let wt = weights.add(ci * ntaps * CB);
-                for (t, &(dy, dx)) in self.taps.iter().enumerate() {
-                    let r = base.add(dy * self.wp + dx);
+                for (t, &offset) in offsets.iter().enumerate() {
+                    let r = base.add(offset);
                     let i0 = _mm256_loadu_ps(r);
                     let i1 = _mm256_loadu_ps(r.add(8));
                     let tap = wt.add(t * CB);
