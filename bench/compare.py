@@ -2,6 +2,12 @@
 
     python3 bench/compare.py --threads 1 2 --agents 10 50 --preset compact paper
     python3 bench/compare.py --threads 1 --agents 10 --interleave 60
+    python3 bench/compare.py --threads 1 2 --agents 10 --preset compact --isa avx2 portable --interleave 30
+
+`--isa` gives a row per instruction-set level of the engine (each level its own process,
+VISIONNET_ISA set, timed in the same rounds or turns as the peers); `--peers-isa avx2` sets
+ONEDNN_MAX_CPU_ISA and MKL_ENABLE_INSTRUCTIONS for the torch and ORT processes (PyTorch
+honours them; ONNX Runtime's MLAS picks its kernels from the CPU).
 
 For each preset (weights: tests/fixtures/network_<preset>.weights.safetensors, the parity
 fixtures) and each scene size, the Rust timing program (examples/bench_predict.rs) draws a

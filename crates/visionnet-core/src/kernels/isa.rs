@@ -3,10 +3,14 @@
 //! Three levels, each a superset of the one before:
 //!
 //! - [`Isa::Portable`]: the code the compiler makes for the build's target, no run-time
-//!   dispatch (any CPU the binary runs on);
+//!   dispatch (any CPU the binary runs on; the only level off x86-64, where aarch64's
+//!   baseline gives the loops NEON and fused multiply-adds). On x86-64 the math functions
+//!   take their unfused form there ([`crate::kernels::activation`]), so that no multiply-add
+//!   is a call to `fmaf`;
 //! - [`Isa::Avx2`]: x86-64-v3, AVX2 and FMA: the elementwise loops and the scalar fallbacks
 //!   run inside an `avx2,fma` frame, so they vectorise with 8 lanes and `mul_add` is one
-//!   instruction;
+//!   instruction; Eq. 14's pass on 8-lane blocks, and direct kernels for the 3x3
+//!   convolutions and the sub-pixel transposed convolutions ([`super::direct_avx2`]);
 //! - [`Isa::Avx512`]: AVX-512 F, DQ and VL with FMA: the hand-written 16-lane kernels (the
 //!   Winograd forms, the direct convolutions, Eq. 14's fused pass).
 //!
