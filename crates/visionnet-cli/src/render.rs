@@ -962,7 +962,7 @@ mod tests {
             line(8, [1.0, 2.0], [0.3, 0.0]),
             line(9, [50.0, 50.0], [0.0, 0.3]),
         ];
-        let frame = target_frame(&agents[0].positions, config.dt);
+        let frame = target_frame(&agents[0].positions, config.dt).expect("a track of 8 positions");
         let t_future = config.t_future();
         let predicted: Vec<[f64; 2]> = (1..=t_future)
             .map(|k| frame.to_world([0.4 * k as f64, 0.05 * k as f64]))
