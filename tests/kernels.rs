@@ -450,8 +450,8 @@ fn max_over_agents_matches_pytorch() -> Result<()> {
 }
 
 /// `Conv2d::forward_relu_max_onto`, one image at a time onto a target's map (Eq. 16 as each
-/// pair's `Dr` is made), against `forward_relu_max` of the target's images at once, bit for
-/// bit: on the Winograd paths (64 x 64 with F(4x4, 3x3), 20 x 40 with F(2x2, 3x3), a NaN)
+/// pair's `Dr` is made), against `max_over_agents` of the ReLU'd conv of the target's images,
+/// bit for bit: on the Winograd paths (64 x 64 with F(4x4, 3x3), 20 x 40 with F(2x2, 3x3), a NaN)
 /// and the general one (16 x 16), continuing from zeros, image by image and two at once;
 /// wrong sizes are errors naming the layer.
 #[test]
@@ -467,7 +467,8 @@ fn conv_relu_max_onto_continues_the_max_over_agents() -> Result<()> {
     for (n, (h, w)) in [(3, (64, 64)), (4, (20, 40)), (2, (16, 16))] {
         let mut x = arr4(17, (n, 8, h, w));
         x[[1, 2, 3, 4]] = f32::NAN;
-        let want = conv.forward_relu_max(x.view(), &vec![0; n], 1)?;
+        let maps = conv.forward_with(x.view(), true)?;
+        let want = max_over_agents(maps.view(), &vec![0; n], 1)?;
         let want: Vec<u32> = want.iter().map(|v| v.to_bits()).collect();
         let flat = x.as_slice().unwrap();
         let image = 8 * h * w;
@@ -493,44 +494,6 @@ fn conv_relu_max_onto_continues_the_max_over_agents() -> Result<()> {
     assert!(conv
         .forward_relu_max_onto(&x[1..], 64, 64, &mut vec![0.0; 8 * 64 * 64])
         .is_err());
-    Ok(())
-}
-
-/// `Conv2d::forward_relu_max` (Eq. 16's ReLU and max over agents taken as `C_p`'s outputs are
-/// made) against `max_over_agents` of the ReLU'd conv, bit for bit: groups of one, three
-/// and no images, a partial tile register (40 wide) and a NaN; out-of-order groups and a
-/// narrow image go the general way with the same result; bad groups are the pool's errors.
-#[test]
-fn conv_relu_max_equals_the_max_over_agents_of_the_conv() -> Result<()> {
-    let conv = Conv2d::new(
-        "c_p",
-        arr4(11, (8, 8, 3, 3)),
-        Some(Array1::from_vec(lcg(12, 8))),
-        1,
-        1,
-        1,
-    )?;
-    for (groups, count, hw) in [
-        (vec![0, 1, 1, 1, 3], 4, (20, 40)),
-        (vec![0, 0, 1, 2, 2, 2], 3, (64, 64)),
-        (vec![1, 0, 1, 0, 2], 3, (20, 40)),
-        (vec![0, 1, 1], 2, (16, 16)),
-    ] {
-        let mut x = arr4(13, (groups.len(), 8, hw.0, hw.1));
-        x[[1, 3, 5, 7]] = f32::NAN;
-        let want = max_over_agents(conv.forward_with(x.view(), true)?.view(), &groups, count)?;
-        let got = conv.forward_relu_max(x.view(), &groups, count)?;
-        assert_eq!(got.shape(), want.shape());
-        for (g, w) in got.iter().zip(&want) {
-            assert!(
-                g.to_bits() == w.to_bits(),
-                "groups {groups:?}: {g} against {w}"
-            );
-        }
-    }
-    let x = arr4(14, (3, 8, 20, 40));
-    assert!(conv.forward_relu_max(x.view(), &[0, 1], 2).is_err());
-    assert!(conv.forward_relu_max(x.view(), &[0, 1, 2], 2).is_err());
     Ok(())
 }
 

@@ -250,10 +250,13 @@ fn fusion_pair_by_pair_equals_c_p_on_the_stored_driving_spaces() {
             &nonfinite,
         )
         .unwrap();
-    let stored = net
-        .c_p()
-        .forward_relu_max(dr.view(), &inputs.pair_target, inputs.num_targets())
-        .unwrap();
+    let maps = net.c_p().forward_with(dr.view(), true).unwrap();
+    let stored = visionnet_core::kernels::max_over_agents(
+        maps.view(),
+        &inputs.pair_target,
+        inputs.num_targets(),
+    )
+    .unwrap();
     assert_eq!(fused.shape(), stored.shape());
     let bits = |a: &Array4<f32>| a.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
     assert!(bits(&fused) == bits(&stored), "fusion maps differ");

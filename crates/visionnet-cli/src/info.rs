@@ -28,6 +28,7 @@ pub fn run(args: &InfoArgs) -> Result<(), Failure> {
     let config = model.config();
     let counts = model.parameter_counts();
     let total: usize = counts.iter().map(|(_, n)| n).sum();
+    let plan = model.kernel_plan().map_err(anyhow::Error::from)?;
     let source = args
         .weights
         .as_ref()
@@ -51,6 +52,12 @@ pub fn run(args: &InfoArgs) -> Result<(), Failure> {
                 "level": isa::level().name(),
                 "cpu": isa::detected().name(),
                 "requested": isa::requested().ok().flatten().map(|i| i.name()),
+                "plan": plan.iter().map(|p| serde_json::json!({
+                    "layer": p.layer,
+                    "shape": p.shape,
+                    "input": [p.input.0, p.input.1],
+                    "algorithm": p.algorithm,
+                })).collect::<Vec<_>>(),
             },
         });
         let _ = writeln!(
@@ -86,6 +93,22 @@ pub fn run(args: &InfoArgs) -> Result<(), Failure> {
         _ => {
             let _ = writeln!(out, "  {}", model.training());
         }
+    }
+    let _ = writeln!(
+        out,
+        "kernel plan (at {}, on the {}-cell grid)",
+        isa::level(),
+        config.grid
+    );
+    let width = plan.iter().map(|p| p.layer.len()).max().unwrap_or(0);
+    let shape_width = plan.iter().map(|p| p.shape.len()).max().unwrap_or(0);
+    for p in &plan {
+        let input = format!("{}x{}", p.input.0, p.input.1);
+        let _ = writeln!(
+            out,
+            "  {:<width$}  {:<shape_width$}  {input:>7}  {}",
+            p.layer, p.shape, p.algorithm
+        );
     }
     print_stdout(&out)
 }

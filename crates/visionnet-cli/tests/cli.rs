@@ -376,6 +376,61 @@ fn help_documents_exit_codes_and_built_in_weights() {
     );
 }
 
+/// `visionnet info` prints the kernel plan: every conv and transposed conv of the built-in
+/// model with its input on the 64-cell grid and its algorithm, the portable rows only at the
+/// portable level, and the level's own rows above it.
+#[test]
+fn info_prints_the_kernel_plan_of_each_level() {
+    let plan = |isa: &str| {
+        let (code, out, err) = run(bin().args(["info", "--json"]).env("VISIONNET_ISA", isa));
+        assert_eq!(code, 0, "{err}");
+        let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+        (
+            v["kernels"]["level"].clone(),
+            v["kernels"]["plan"].as_array().unwrap().clone(),
+        )
+    };
+    let (_, portable) = plan("portable");
+    // 19 layers in the interaction network, 20 in the prediction network (compact).
+    assert_eq!(portable.len(), 39);
+    let row = |plan: &[serde_json::Value], layer: &str| {
+        plan.iter()
+            .find(|p| p["layer"] == layer)
+            .unwrap_or_else(|| panic!("{layer} missing"))
+            .clone()
+    };
+    let out = row(&portable, "prediction.decode_p.conv_out");
+    assert_eq!(out["input"], serde_json::json!([64, 64]));
+    assert_eq!(out["algorithm"], "im2col gemm");
+    assert_eq!(row(&portable, "interaction.h")["algorithm"], "depthwise");
+    assert_eq!(
+        row(&portable, "prediction.decode_p.deconv1")["input"],
+        serde_json::json!([8, 8])
+    );
+    for p in &portable {
+        let a = p["algorithm"].as_str().unwrap();
+        assert!(!a.contains("avx"), "{p}");
+    }
+    let (level, avx2) = plan("avx2");
+    if level == "avx2" {
+        let a = row(&avx2, "prediction.decode_p.conv_out")["algorithm"].clone();
+        assert_eq!(a, "direct avx2");
+    }
+    let (_, text_plan) = {
+        let (code, out, err) = run(bin().arg("info").env("VISIONNET_ISA", "portable"));
+        assert_eq!(code, 0, "{err}");
+        ((), out)
+    };
+    assert!(
+        text_plan.contains("kernel plan (at portable, on the 64-cell grid)"),
+        "{text_plan}"
+    );
+    assert!(
+        text_plan.contains("prediction.decode_p.conv_out"),
+        "{text_plan}"
+    );
+}
+
 #[test]
 fn visionnet_isa_caps_the_kernel_level() {
     let level = |isa: Option<&str>| {

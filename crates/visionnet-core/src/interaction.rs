@@ -88,6 +88,21 @@ impl InteractionNetwork {
         })
     }
 
+    /// The kernel plan of the network's layers on `grid x grid` rasters, onto `out`.
+    pub fn plan(&self, grid: usize, out: &mut Vec<crate::kernels::plan::LayerPlan>) -> Result<()> {
+        for knet in [&self.basic_weight, &self.noise_weight, &self.noise_exponent]
+            .into_iter()
+            .flatten()
+        {
+            knet.plan(out)?;
+        }
+        out.push(self.h.plan(grid, grid));
+        out.push(self.c_p.plan(grid, grid));
+        let (h, w) = self.encode_k.plan(grid, grid, out)?;
+        self.decode_k.plan(h, w, out)?;
+        Ok(())
+    }
+
     /// `C_p` of Eq. 16 (the 3x3 convolution whose ReLU'd outputs are maxed over a target's
     /// pairs).
     pub fn c_p(&self) -> &Conv2d {
@@ -195,8 +210,8 @@ impl InteractionNetwork {
     /// (Eq. 14 and `h`, [`Self::driving_spaces`]' per-pair work) into the task's buffer,
     /// then `C_p` with its ReLU and the running max onto the target's map
     /// ([`Conv2d::forward_relu_max_onto`]), while `Dr` is still in cache: the pairs' `Dr`
-    /// are never stored together. The same bits as `C_p`'s
-    /// [`Conv2d::forward_relu_max`] on the stored `Dr` (the max from zero, in pair order).
+    /// are never stored together. The same bits as `C_p` with its ReLU on the stored `Dr`,
+    /// then [`crate::kernels::max_over_agents`] (the max from zero, in pair order).
     fn fuse_chunk(
         &self,
         inputs: &NetworkInputs,

@@ -66,6 +66,14 @@ impl MaskNet {
         Ok(Self { conv1, conv2, ones })
     }
 
+    /// The kernel plan of the two layers on the whole grid, onto `out` (the windows look the
+    /// same table up at their sizes; without Winograd rows, the same bits at every size).
+    pub fn plan(&self, out: &mut Vec<crate::kernels::plan::LayerPlan>) {
+        let (_, grid, _) = self.ones.dim();
+        out.push(self.conv1.plan(grid, grid));
+        out.push(self.conv2.plan(grid, grid));
+    }
+
     fn dense(conv1: &Conv2d, conv2: &Conv2d, x: ArrayView4<f32>) -> Result<Array4<f32>> {
         let y = conv1.forward_with(x, true)?;
         let mut y = conv2.forward(y.view())?;

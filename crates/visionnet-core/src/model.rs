@@ -83,6 +83,18 @@ impl VisionNet {
         })
     }
 
+    /// The kernel plan: every convolution and transposed convolution of the model, its
+    /// input size on the grid of the weights file, and the algorithm it runs there at the
+    /// level the kernels run at ([`crate::kernels::plan`]), in the order of the networks.
+    pub fn kernel_plan(&self) -> Result<Vec<crate::kernels::plan::LayerPlan>> {
+        let mut out = Vec::new();
+        if let Some(interaction) = &self.interaction {
+            interaction.plan(self.config.grid, &mut out)?;
+        }
+        self.prediction.plan(self.config.grid, &mut out)?;
+        Ok(out)
+    }
+
     /// The model's hyper-parameters.
     pub fn config(&self) -> &Config {
         &self.config

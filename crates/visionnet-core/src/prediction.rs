@@ -49,6 +49,19 @@ impl PredictionNetwork {
         })
     }
 
+    /// The kernel plan of the network's layers on `grid x grid` rasters, onto `out`.
+    pub fn plan(&self, grid: usize, out: &mut Vec<crate::kernels::plan::LayerPlan>) -> Result<()> {
+        let (h, w) = self.encode_p.plan(grid, grid, out)?;
+        if let Some(f_c) = &self.mask_net {
+            f_c.plan(out);
+        }
+        if let Some(encode_c) = &self.encode_c {
+            encode_c.plan(grid, grid, out)?;
+        }
+        self.decode_p.plan(h, w, out)?;
+        Ok(())
+    }
+
     /// `M_c` of Eq. 19 `[N, T, H, W]` from the targets' own B-DIS and N-DIS: the rows
     /// `own_pairs` of the pairs' rasters `[P, T_obs, H, W]`.
     pub fn mask(

@@ -2,10 +2,12 @@
 //! `[Cout, Cin/groups, kh, kw]`, optional bias `[Cout]`, square stride and zero padding,
 //! output `[N, Cout, (H + 2p - kh)/s + 1, (W + 2p - kw)/s + 1]`.
 //!
-//! Three paths, chosen once at construction:
-//! - depthwise (`Cin/groups == Cout/groups == 1`): a direct kernel, one task per output plane;
-//! - 1x1, stride 1, no padding: one GEMM per (image, pixel tile) straight on the input;
-//! - otherwise: per (image, pixel tile) an im2col of the tile, then one GEMM per group.
+//! The algorithm for each input size comes from the kernel plan ([`super::plan::conv`]);
+//! the layer packs its weights at construction for every algorithm the plan can give its
+//! shape at the level the kernels run at, and each algorithm is a plain method here:
+//! the Winograd forms ([`super::winograd`]), the direct AVX-512 and AVX2 kernels, the
+//! depthwise kernel, the 1x1 GEMM straight on the input, and im2col of a pixel tile with one
+//! GEMM per group.
 //!
 //! Tiles have a fixed width derived from the layer's shape alone, so the result does not
 //! depend on the number of threads.
@@ -16,18 +18,12 @@ use ndarray::{Array1, Array4, ArrayView4};
 use rayon::prelude::*;
 
 use super::gemm::sgemm_raw;
-use super::{layer_input, valid_range, SharedMut};
+use super::plan::{ConvAlgorithm, ConvShape, ShortcutFusion};
+use super::{layer_input, valid_range, Isa, SharedMut};
 use crate::error::{Error, Result};
 
 /// Target size, in floats, of one im2col tile (about 512 KiB, inside L2).
 const IM2COL_TILE_FLOATS: usize = 1 << 17;
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Path {
-    Depthwise,
-    Pointwise,
-    Im2col,
-}
 
 /// A 2-D convolution with its weights packed once.
 #[derive(Debug, Clone)]
@@ -43,42 +39,47 @@ pub struct Conv2d {
     stride: usize,
     padding: usize,
     groups: usize,
-    path: Path,
-    /// For 3x3 / stride 1 or 2 / padding 1, and 1x1 / stride 2 / padding 0 (the BasicBlock's
-    /// shortcut), on an AVX-512 CPU: the weights packed for [`super::direct::conv3x3_rows`].
+    /// The shape the plan is looked up with.
+    shape: ConvShape,
+    /// The level the kernels run at ([`super::isa::level`]), when the layer was built.
+    level: Isa,
+    /// The weights packed for each algorithm of [`super::plan::conv_rows`] that needs its
+    /// own packing.
+    packed: Packings,
+}
+
+/// A convolution's weights in the layout of each algorithm that has one (the GEMM paths use
+/// `Conv2d::weight` as it is).
+#[derive(Debug, Clone, Default)]
+struct Packings {
+    /// [`ConvAlgorithm::DirectAvx512`]: [`super::direct::pack_conv`].
     direct: Option<Vec<f32>>,
-    /// For the direct case at stride 1 with at least [`WINOGRAD_MIN_CIN`] input channels:
-    /// the weights in the Winograd domain ([`super::winograd::pack_winograd`]).
-    winograd: Option<Vec<f32>>,
-    /// With `winograd`, the weights for F(4x4, 3x3) ([`super::winograd_f4::pack`]), used
-    /// on the images that form takes.
+    /// [`ConvAlgorithm::WinogradF2`]: [`super::winograd::pack_winograd`].
+    winograd_f2: Option<Vec<f32>>,
+    /// [`ConvAlgorithm::WinogradF4`]: [`super::winograd_f4::pack`].
     winograd_f4: Option<Vec<f32>>,
-    /// For the direct 3x3 case at stride 2 with at least [`WINOGRAD_MIN_CIN`] input
-    /// channels: the weights for [`super::winograd_s2`].
+    /// [`ConvAlgorithm::WinogradS2`]: [`super::winograd_s2::pack`].
     winograd_s2: Option<Vec<f32>>,
-    /// For the direct 1x1 case at stride 2 (the BasicBlock's shortcut): its weights for the
-    /// shortcut of [`super::winograd::Shortcut`].
+    /// A 1x1 stride-2 layer's weights for the shortcut of the stride-2 Winograd pass
+    /// ([`super::winograd::Shortcut`]), when the level has that pass.
     winograd_s2_shortcut: Option<Vec<f32>>,
-    /// For 3x3 / stride 1 / padding 1, one group, at the AVX2 level: the weights packed for
-    /// [`super::direct_avx2`] (in place of im2col and the GEMM).
+    /// [`ConvAlgorithm::DirectAvx2`]: `direct_avx2::pack`.
     direct_avx2: Option<Vec<f32>>,
 }
 
-/// Narrowest image the direct 3x3 kernel takes (below, half its lanes would idle and the
-/// GEMM path is faster).
-const DIRECT_MIN_WIDTH: usize = 16;
-
-/// Fewest input channels for the Winograd path: with fewer, its transforms cost more than
-/// the multiply-adds they save. At 8 (`C_p` of Eq. 16, 8 -> 8 at full resolution over every
-/// pair) it is already faster than the direct kernel: stage profiler, `compact`, 50 agents,
-/// one thread, `C_p` 13.5-14.4 ms against 16.8.
-const WINOGRAD_MIN_CIN: usize = 8;
-
-/// Fewest input channels for [`super::winograd_s2`]: the stems (8 or 12 channels) stay on
-/// the direct kernel, which skips the zero rows of the OGMs and was as fast on the others.
-const WINOGRAD_S2_MIN_CIN: usize = 16;
-
 impl Conv2d {
+    /// The same layer without the Winograd forms (whose arithmetic differs from the direct
+    /// kernels'), for a caller that needs the same bits at every input size: the masking
+    /// network's convs, run on crops and on whole maps.
+    pub fn without_winograd(mut self) -> Self {
+        self.shape.same_bits_at_every_size = true;
+        self.packed.winograd_f2 = None;
+        self.packed.winograd_f4 = None;
+        self.packed.winograd_s2 = None;
+        self.packed.winograd_s2_shortcut = None;
+        self
+    }
+
     /// Builds the layer; `name` (e.g. the PyTorch `state_dict` prefix) appears in every error.
     pub fn new(
         name: &str,
@@ -113,49 +114,47 @@ impl Conv2d {
             }
         }
         let cin = cin_g * groups;
-        let cout_g = cout / groups;
-        let path = if cin_g == 1 && cout_g == 1 {
-            Path::Depthwise
-        } else if kh == 1 && kw == 1 && stride == 1 && padding == 0 {
-            Path::Pointwise
-        } else {
-            Path::Im2col
+        let shape = ConvShape {
+            cin,
+            cout,
+            kernel: if kh == kw { kh } else { 0 },
+            stride,
+            padding,
+            groups,
+            same_bits_at_every_size: false,
         };
+        let level = super::isa::level();
         let weight: Vec<f32> = weight.as_standard_layout().iter().copied().collect();
-        let direct = (groups == 1
-            && ((kh == 3 && kw == 3 && (stride == 1 || stride == 2) && padding == 1)
-                || (kh == 1 && kw == 1 && stride == 2 && padding == 0))
-            && super::has_avx512_direct())
-        .then(|| super::direct::pack_conv(&weight, cout, cin, kh));
-        let winograd = (direct.is_some() && stride == 1 && cin >= WINOGRAD_MIN_CIN)
-            .then(|| super::winograd::pack_winograd(&weight, cout, cin));
-        let winograd_f4 = winograd
-            .is_some()
-            .then(|| super::winograd_f4::pack(&weight, cout, cin));
-        let winograd_s2 =
-            (direct.is_some() && stride == 2 && kh == 3 && cin >= WINOGRAD_S2_MIN_CIN)
-                .then(|| super::winograd_s2::pack(&weight, cout, cin));
-        let winograd_s2_shortcut = (direct.is_some() && stride == 2 && kh == 1)
-            .then(|| super::winograd_s2::pack_shortcut(&weight, cout, cin));
-        #[cfg(target_arch = "x86_64")]
-        let direct_avx2 = (groups == 1
-            && kh == 3
-            && kw == 3
-            && stride == 1
-            && padding == 1
-            && super::isa::level() == super::Isa::Avx2)
-            .then(|| super::direct_avx2::pack(&weight, cout, cin));
-        #[cfg(not(target_arch = "x86_64"))]
-        let direct_avx2 = None;
+        let mut packed = Packings::default();
+        for algorithm in super::plan::conv_rows(&shape, level) {
+            let w = &weight;
+            match algorithm {
+                ConvAlgorithm::DirectAvx512 => {
+                    packed.direct = Some(super::direct::pack_conv(w, cout, cin, kh));
+                    if shape.kernel == 1 && stride == 2 {
+                        packed.winograd_s2_shortcut =
+                            Some(super::winograd_s2::pack_shortcut(w, cout, cin));
+                    }
+                }
+                ConvAlgorithm::WinogradF2 => {
+                    packed.winograd_f2 = Some(super::winograd::pack_winograd(w, cout, cin))
+                }
+                ConvAlgorithm::WinogradF4 => {
+                    packed.winograd_f4 = Some(super::winograd_f4::pack(w, cout, cin))
+                }
+                ConvAlgorithm::WinogradS2 => {
+                    packed.winograd_s2 = Some(super::winograd_s2::pack(w, cout, cin))
+                }
+                #[cfg(target_arch = "x86_64")]
+                ConvAlgorithm::DirectAvx2 => {
+                    packed.direct_avx2 = Some(super::direct_avx2::pack(w, cout, cin))
+                }
+                _ => {}
+            }
+        }
         Ok(Conv2d {
             name: name.to_string(),
             weight,
-            direct,
-            winograd,
-            winograd_f4,
-            winograd_s2,
-            winograd_s2_shortcut,
-            direct_avx2,
             bias: bias.map(|b| b.to_vec()),
             cin,
             cout,
@@ -164,18 +163,10 @@ impl Conv2d {
             stride,
             padding,
             groups,
-            path,
+            shape,
+            level,
+            packed,
         })
-    }
-
-    /// The same layer without its Winograd path, for callers that need the same arithmetic
-    /// at every image size (the Winograd path takes only images 32 or more wide, or 8 or 16).
-    pub fn without_winograd(mut self) -> Self {
-        self.winograd = None;
-        self.winograd_f4 = None;
-        self.winograd_s2 = None;
-        self.winograd_s2_shortcut = None;
-        self
     }
 
     /// Input channels `Cin`.
@@ -186,6 +177,44 @@ impl Conv2d {
     /// Output channels `Cout`.
     pub fn out_channels(&self) -> usize {
         self.cout
+    }
+
+    /// The layer's name (its `state_dict` prefix).
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// The shape the kernel plan is looked up with.
+    pub fn shape(&self) -> &ConvShape {
+        &self.shape
+    }
+
+    /// The algorithm the layer runs on an `h x w` input ([`super::plan::conv`]).
+    pub fn algorithm(&self, h: usize, w: usize) -> ConvAlgorithm {
+        super::plan::conv(&self.shape, h, w, self.level)
+    }
+
+    /// The layer's line of a network's kernel plan, for an `h x w` input.
+    pub fn plan(&self, h: usize, w: usize) -> super::plan::LayerPlan {
+        super::plan::LayerPlan {
+            layer: self.name.clone(),
+            shape: format!(
+                "Conv({}x{}, {}, {}) {} -> {}{}",
+                self.kh,
+                self.kw,
+                self.stride,
+                self.padding,
+                self.cin,
+                self.cout,
+                if self.groups > 1 {
+                    format!(", groups {}", self.groups)
+                } else {
+                    String::new()
+                }
+            ),
+            input: (h, w),
+            algorithm: self.algorithm(h, w).name().to_string(),
+        }
     }
 
     /// Output spatial size for an `h x w` input, or an error when the input is too small.
@@ -215,16 +244,17 @@ impl Conv2d {
         self.forward_with(input, false)
     }
 
-    /// [`Self::forward`], followed by a ReLU when `relu` (fused into the store on the direct
-    /// path).
+    /// [`Self::forward`], followed by a ReLU when `relu` (fused into the store where the
+    /// algorithm can).
     pub fn forward_with(&self, input: ArrayView4<f32>, relu: bool) -> Result<Array4<f32>> {
         crate::stage!(
             format!("conv {}", self.name),
             self.forward_layer(input, relu)
         )
     }
+
     /// [`Self::forward_with`] into `dst` (`N * Cout * Ho * Wo` floats, every one written):
-    /// for a caller assembling a batch's array from passes. The Winograd path writes there
+    /// for a caller assembling a batch's array from passes. The Winograd forms write there
     /// directly; the others through their own array.
     pub fn forward_to(
         &self,
@@ -247,20 +277,16 @@ impl Conv2d {
                     ),
                 ));
             }
-            #[cfg(target_arch = "x86_64")]
-            {
-                let x = input
-                    .as_slice()
-                    .ok_or_else(|| Error::invalid(&self.name, "input is not contiguous"))?;
+            let x = self.contiguous(&input)?;
+            let algorithm = self.algorithm(h, w);
+            if algorithm.is_winograd() {
                 let (ptr, len) = (dst.as_mut_ptr().cast::<f32>(), dst.len());
                 let outputs = super::winograd::Outputs::EachInto { dst: ptr, len };
-                if self.winograd(x, n, h, w, relu, outputs).is_some() {
-                    return Ok(());
-                }
+                self.winograd(algorithm, x, n, h, w, relu, outputs, None);
+                return Ok(());
             }
-            let out = self.forward_layer(input.view(), relu)?;
-            let out = out.as_slice().expect("a fresh array is contiguous");
-            for (d, &v) in dst.iter_mut().zip(out) {
+            let out = self.run(algorithm, x, n, h, w, relu);
+            for (d, &v) in dst.iter_mut().zip(&out) {
                 d.write(v);
             }
             Ok(())
@@ -268,45 +294,13 @@ impl Conv2d {
         crate::stage!(format!("conv {}", self.name), run())
     }
 
-    /// Eq. 16's `max_g ReLU(conv(x_i))` over the images `i` of each group `g`
-    /// (`groups[i]`, `count` groups; a group without images gives zeros): the result of
-    /// [`super::pool::max_over_agents`] on [`Self::forward_with`]`(input, true)`, to the
-    /// bit. On the Winograd path with `groups` in order, the running max is taken as the
-    /// outputs are made, without the per-image maps.
-    pub fn forward_relu_max(
-        &self,
-        input: ArrayView4<f32>,
-        groups: &[usize],
-        count: usize,
-    ) -> Result<Array4<f32>> {
-        // The body as a closure, so that its early returns pass through the stage's timing.
-        let run = || -> Result<Array4<f32>> {
-            let input = layer_input(&self.name, self.cin, &input)?;
-            #[cfg(target_arch = "x86_64")]
-            {
-                let (n, _, h, w) = input.dim();
-                let x = input
-                    .as_slice()
-                    .ok_or_else(|| Error::invalid(&self.name, "input is not contiguous"))?;
-                let outputs = super::winograd::Outputs::MaxInto { groups, count };
-                if let Some(out) = self.winograd(x, n, h, w, true, outputs) {
-                    let (ho, wo) = self.output_size(h, w)?;
-                    return Array4::from_shape_vec((count, self.cout, ho, wo), out)
-                        .map_err(|e| Error::invalid(&self.name, e.to_string()));
-                }
-            }
-            let maps = self.forward_layer(input.view(), true)?;
-            super::pool::max_over_agents(maps.view(), groups, count)
-        };
-        crate::stage!(format!("conv {}", self.name), run())
-    }
-
     /// `dst = max(dst, ReLU(conv(x_i)))` elementwise for the images `x_i` of `x` (`[n, Cin,
-    /// h, w]`, contiguous) in turn, onto the caller's `dst` (`Cout * ho * wo` floats): one
-    /// group of [`Self::forward_relu_max`] continued from the values in `dst` (zeros at first),
-    /// so that Eq. 16's max can take a target's pairs as each is made. The same bits as
-    /// `forward_relu_max` over all the images at once (the Winograd path's running max, or
-    /// [`super::pool::max_over_agents`]' select, NaN propagating).
+    /// h, w]`, contiguous) in turn, onto the caller's `dst` (`Cout * ho * wo` floats): Eq.
+    /// 16's max over a target's pairs taken as each is made, continued from the values in
+    /// `dst` (zeros at first). Where the plan's algorithm can ([`super::plan::takes_running_max`])
+    /// the max is taken as the outputs are made, without the per-image maps; elsewhere the
+    /// maps are made, then maxed ([`super::pool::running_max_into`]). The same bits either
+    /// way, NaN propagating.
     pub fn forward_relu_max_onto(
         &self,
         x: &[f32],
@@ -332,20 +326,16 @@ impl Conv2d {
                 ));
             }
             let n = x.len() / image;
-            #[cfg(target_arch = "x86_64")]
-            {
+            let algorithm = self.algorithm(h, w);
+            if super::plan::takes_running_max(algorithm, w) {
                 let outputs = super::winograd::Outputs::MaxOnto {
                     dst: dst.as_mut_ptr(),
                     len: dst.len(),
                 };
-                if self.winograd(x, n, h, w, true, outputs).is_some() {
-                    return Ok(());
-                }
+                self.winograd(algorithm, x, n, h, w, true, outputs, None);
+                return Ok(());
             }
-            let input = ArrayView4::from_shape((n, self.cin, h, w), x)
-                .map_err(|e| Error::invalid(&self.name, e.to_string()))?;
-            let maps = self.forward_layer(input, true)?;
-            let maps = maps.as_slice().expect("built in standard layout");
+            let maps = self.run(algorithm, x, n, h, w, true);
             for map in maps.chunks_exact(dst.len()) {
                 super::pool::running_max_into(dst, map);
             }
@@ -354,27 +344,33 @@ impl Conv2d {
         crate::stage!(format!("conv {}", self.name), run())
     }
 
-    /// The Winograd path on the `n` contiguous `[cin, h, w]` images `x`, when the layer has
-    /// it: `None` without it, or for a shape (or grouping) the path does not take.
-    #[cfg(target_arch = "x86_64")]
-    fn winograd(
+    /// The input as one contiguous slice (`layer_input` gives standard layout).
+    fn contiguous<'a>(
         &self,
-        x: &[f32],
-        n: usize,
-        h: usize,
-        w: usize,
-        relu: bool,
-        outputs: super::winograd::Outputs,
-    ) -> Option<Vec<f32>> {
-        self.winograd_with(x, n, h, w, relu, outputs, None)
+        input: &'a ndarray::CowArray<'_, f32, ndarray::Ix4>,
+    ) -> Result<&'a [f32]> {
+        input
+            .as_slice()
+            .ok_or_else(|| Error::invalid(&self.name, "input is not contiguous"))
     }
 
-    /// [`Self::winograd`], with the BasicBlock's shortcut computed beside it where given
-    /// (stride 2 only).
-    #[cfg(target_arch = "x86_64")]
+    /// A packing the plan's algorithm needs: built at construction for every algorithm of
+    /// [`super::plan::conv_rows`], so present whenever the plan gives that algorithm.
+    fn packing<'a>(&self, packing: &'a Option<Vec<f32>>, algorithm: ConvAlgorithm) -> &'a [f32] {
+        packing.as_deref().unwrap_or_else(|| {
+            panic!(
+                "{}: no packing for {algorithm}, which the plan gave",
+                self.name
+            )
+        })
+    }
+
+    /// The Winograd form `algorithm` on the `n` contiguous `[cin, h, w]` images `x`, with
+    /// the BasicBlock's shortcut computed beside it where given (stride 2 only).
     #[allow(clippy::too_many_arguments)]
-    fn winograd_with(
+    fn winograd(
         &self,
+        algorithm: ConvAlgorithm,
         x: &[f32],
         n: usize,
         h: usize,
@@ -382,18 +378,20 @@ impl Conv2d {
         relu: bool,
         outputs: super::winograd::Outputs,
         shortcut: Option<super::winograd::Shortcut>,
-    ) -> Option<Vec<f32>> {
+    ) -> Vec<f32> {
         use super::winograd::Form;
-        let (form, packed) = if self.stride == 2 {
-            (Form::Conv3x3S2, self.winograd_s2.as_ref()?)
-        } else {
-            match &self.winograd_f4 {
-                Some(f4) if super::winograd_f4::takes(h, w, self.cin) => (Form::Conv3x3F4, f4),
-                _ => (Form::Conv3x3, self.winograd.as_ref()?),
-            }
+        let (form, packed) = match algorithm {
+            ConvAlgorithm::WinogradF2 => (Form::Conv3x3, &self.packed.winograd_f2),
+            ConvAlgorithm::WinogradF4 => (Form::Conv3x3F4, &self.packed.winograd_f4),
+            ConvAlgorithm::WinogradS2 => (Form::Conv3x3S2, &self.packed.winograd_s2),
+            _ => unreachable!("{algorithm} is not a Winograd form"),
         };
-        // SAFETY: AVX-512F was checked when `packed` was built, for this layer's `cin` and
-        // `cout`, in the packing of `form`; `x` is `n` contiguous `[cin, h, w]` images.
+        let packed = self.packing(packed, algorithm);
+        // SAFETY: the Winograd rows of the plan are AVX-512 rows (the CPU has it: the level
+        // never exceeds the CPU's), `packed` is the packing of `form` for this layer's `cin`
+        // and `cout`, and the plan gave `form` for this `h x w`, a size it takes; `x` is `n`
+        // contiguous `[cin, h, w]` images.
+        #[cfg(target_arch = "x86_64")]
         unsafe {
             super::winograd::forward(
                 form,
@@ -410,35 +408,90 @@ impl Conv2d {
                 shortcut,
             )
         }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            let _ = (form, packed, x, n, h, w, relu, outputs, shortcut);
+            unreachable!("the Winograd forms are AVX-512 rows of the plan")
+        }
     }
 
     fn forward_layer(&self, input: ArrayView4<f32>, relu: bool) -> Result<Array4<f32>> {
         let (n, _, h, w) = input.dim();
         let input = layer_input(&self.name, self.cin, &input)?;
         let (ho, wo) = self.output_size(h, w)?;
-        let x = input
-            .as_slice()
-            .ok_or_else(|| Error::invalid(&self.name, "input is not contiguous"))?;
-        #[cfg(target_arch = "x86_64")]
-        if let Some(out) = self.winograd(x, n, h, w, relu, super::winograd::Outputs::Each) {
-            return Array4::from_shape_vec((n, self.cout, ho, wo), out)
-                .map_err(|e| Error::invalid(&self.name, e.to_string()));
-        }
-        #[cfg(target_arch = "x86_64")]
-        if let Some(packed) = &self.direct {
-            if w >= DIRECT_MIN_WIDTH {
-                let out = self.forward_direct(packed, x, n, h, w, relu);
-                return Array4::from_shape_vec((n, self.cout, ho, wo), out)
-                    .map_err(|e| Error::invalid(&self.name, e.to_string()));
-            }
-        }
-        let mut out = vec![0.0f32; n * self.cout * ho * wo];
-        self.forward_into(x, n, h, w, &mut out, ho, wo);
-        if relu {
-            super::activation::relu(&mut out);
-        }
+        let x = self.contiguous(&input)?;
+        let out = self.run(self.algorithm(h, w), x, n, h, w, relu);
         Array4::from_shape_vec((n, self.cout, ho, wo), out)
             .map_err(|e| Error::invalid(&self.name, e.to_string()))
+    }
+
+    /// `algorithm` on the `n` contiguous `[cin, h, w]` images `x`: `[n, cout, ho, wo]`, with a
+    /// ReLU when `relu`.
+    fn run(
+        &self,
+        algorithm: ConvAlgorithm,
+        x: &[f32],
+        n: usize,
+        h: usize,
+        w: usize,
+        relu: bool,
+    ) -> Vec<f32> {
+        let (ho, wo) = self
+            .output_size(h, w)
+            .expect("the caller checked the input size");
+        match algorithm {
+            a if a.is_winograd() => {
+                self.winograd(a, x, n, h, w, relu, super::winograd::Outputs::Each, None)
+            }
+            #[cfg(target_arch = "x86_64")]
+            ConvAlgorithm::DirectAvx512 => {
+                let packed = self.packing(&self.packed.direct, algorithm);
+                self.forward_direct(packed, x, n, h, w, relu)
+            }
+            #[cfg(target_arch = "x86_64")]
+            ConvAlgorithm::DirectAvx2 => {
+                let packed = self.packing(&self.packed.direct_avx2, algorithm);
+                let mut out = vec![0.0f32; n * self.cout * ho * wo];
+                // SAFETY: the plan gives `DirectAvx2` only at the AVX2 level (AVX2 and FMA
+                // present), for 3x3, stride 1, padding 1, one group (the size kept), and
+                // `packed` is its packing for this layer's `cout` and `cin`; `x` holds `n`
+                // `[cin, h, w]` images and `out` their `[cout, h, w]` outputs.
+                unsafe {
+                    super::direct_avx2::conv3x3(
+                        packed,
+                        self.bias.as_deref(),
+                        x,
+                        n,
+                        self.cin,
+                        self.cout,
+                        h,
+                        w,
+                        &mut out,
+                    )
+                };
+                if relu {
+                    super::activation::relu(&mut out);
+                }
+                out
+            }
+            ConvAlgorithm::Depthwise | ConvAlgorithm::Pointwise | ConvAlgorithm::Im2col => {
+                let mut out = vec![0.0f32; n * self.cout * ho * wo];
+                if !out.is_empty() {
+                    if algorithm == ConvAlgorithm::Depthwise {
+                        self.forward_depthwise(x, h, w, &mut out, ho, wo);
+                    } else {
+                        let pointwise = algorithm == ConvAlgorithm::Pointwise;
+                        self.forward_gemm(x, n, h, w, &mut out, ho, wo, pointwise);
+                    }
+                }
+                if relu {
+                    super::activation::relu(&mut out);
+                }
+                out
+            }
+            #[allow(unreachable_patterns)]
+            _ => unreachable!("{algorithm}: an x86 row of the plan off x86"),
+        }
     }
 
     /// The direct AVX-512 kernel (3x3, or 1x1 at stride 2): one task per (image, band of
@@ -547,198 +600,124 @@ impl Conv2d {
     }
 
     /// `(self(x)` (with a ReLU when `relu`)`, shortcut(x))` for the BasicBlock's conv1 and
-    /// its 1x1 shortcut of the same stride on the same input: on the direct path both are
-    /// computed in the same tasks from the same packed input rows (the shortcut, a centre
-    /// tap of the 3x3 window, costs only its multiply-adds), else each on its own. The same
-    /// bits as the two forwards.
+    /// its 1x1 shortcut of the same stride on the same input, fused as the plan says
+    /// ([`super::plan::shortcut_fusion`]): in the stride-2 Winograd pass (the shortcut's
+    /// inputs are components of the tiles' input transform), in the direct kernel's tasks
+    /// from the same packed input rows (the shortcut, a centre tap of the 3x3 window, costs
+    /// only its multiply-adds), or each on its own. The same bits as the two forwards.
     pub fn forward_with_shortcut(
         &self,
         input: ArrayView4<f32>,
         relu: bool,
         shortcut: &Conv2d,
     ) -> Result<(Array4<f32>, Array4<f32>)> {
-        #[cfg(target_arch = "x86_64")]
-        if let Some(out) = self.winograd_with_shortcut(input, relu, shortcut)? {
-            return Ok(out);
-        }
-        #[cfg(target_arch = "x86_64")]
-        if let (Some(packed), Some(sc_packed)) = (&self.direct, &shortcut.direct) {
-            let (n, _, h, w) = input.dim();
-            // Both direct (so groups 1, the 1x1 at stride 2 and padding 0), the same stride
-            // and input channels: the same packed rows and output size.
-            let fused = self.kh == 3
-                && shortcut.kh == 1
-                && shortcut.cin == self.cin
-                && shortcut.stride == self.stride
-                && w >= DIRECT_MIN_WIDTH;
-            if fused {
-                return crate::stage!(
-                    format!("conv {} + {}", self.name, shortcut.name),
-                    self.forward_fused(input, relu, shortcut, packed, sc_packed, n, h, w)
-                );
-            }
-        }
-        Ok((self.forward_with(input, relu)?, shortcut.forward(input)?))
-    }
-
-    /// [`Self::forward_with_shortcut`] on [`super::winograd_s2`] with the shortcut beside it,
-    /// where both layers have that path and it takes the input; `None` otherwise.
-    #[cfg(target_arch = "x86_64")]
-    fn winograd_with_shortcut(
-        &self,
-        input: ArrayView4<f32>,
-        relu: bool,
-        shortcut: &Conv2d,
-    ) -> Result<Option<(Array4<f32>, Array4<f32>)>> {
         let (n, _, h, w) = input.dim();
-        let (Some(_), Some(sc_packed)) = (&self.winograd_s2, &shortcut.winograd_s2_shortcut) else {
-            return Ok(None);
-        };
-        if shortcut.cin != self.cin || !super::winograd_s2::takes(h, w, self.cin) {
-            return Ok(None);
+        let fusion = super::plan::shortcut_fusion(&self.shape, &shortcut.shape, h, w, self.level);
+        if fusion == ShortcutFusion::Apart {
+            return Ok((self.forward_with(input, relu)?, shortcut.forward(input)?));
         }
-        let run = || -> Result<Option<(Array4<f32>, Array4<f32>)>> {
+        let run = || -> Result<(Array4<f32>, Array4<f32>)> {
             let input = layer_input(&self.name, self.cin, &input)?;
-            let x = input
-                .as_slice()
-                .ok_or_else(|| Error::invalid(&self.name, "input is not contiguous"))?;
+            let x = self.contiguous(&input)?;
             let (ho, wo) = self.output_size(h, w)?;
             let sc_len = n * shortcut.cout * ho * wo;
             let mut sc_out: Vec<f32> = Vec::with_capacity(sc_len);
             let sc_zeros = vec![0.0f32; shortcut.cout];
-            let sc = super::winograd::Shortcut {
-                packed: sc_packed,
-                bias: shortcut.bias.as_deref().unwrap_or(&sc_zeros),
-                cout: shortcut.cout,
-                dst: super::SharedMut(sc_out.as_mut_ptr()),
+            let sc_bias = shortcut.bias.as_deref().unwrap_or(&sc_zeros);
+            let out = match fusion {
+                ShortcutFusion::Winograd => {
+                    let algorithm = ConvAlgorithm::WinogradS2;
+                    let sc = super::winograd::Shortcut {
+                        packed: shortcut.packing(&shortcut.packed.winograd_s2_shortcut, algorithm),
+                        bias: sc_bias,
+                        cout: shortcut.cout,
+                        dst: SharedMut(sc_out.as_mut_ptr()),
+                    };
+                    let outputs = super::winograd::Outputs::Each;
+                    self.winograd(algorithm, x, n, h, w, relu, outputs, Some(sc))
+                }
+                ShortcutFusion::Direct => {
+                    self.forward_fused(x, relu, shortcut, &mut sc_out, sc_bias, n, h, w)
+                }
+                ShortcutFusion::Apart => unreachable!("handled above"),
             };
-            let outputs = super::winograd::Outputs::Each;
-            let Some(out) = self.winograd_with(x, n, h, w, relu, outputs, Some(sc)) else {
-                return Ok(None);
-            };
-            // SAFETY: the Winograd pass wrote every one of the shortcut's outputs.
+            // SAFETY: both fused passes write every one of the shortcut's outputs.
             unsafe { sc_out.set_len(sc_len) };
-            let shape = (n, self.cout, ho, wo);
-            let sc_shape = (n, shortcut.cout, ho, wo);
-            Ok(Some((
-                Array4::from_shape_vec(shape, out)
+            Ok((
+                Array4::from_shape_vec((n, self.cout, ho, wo), out)
                     .map_err(|e| Error::invalid(&self.name, e.to_string()))?,
-                Array4::from_shape_vec(sc_shape, sc_out)
+                Array4::from_shape_vec((n, shortcut.cout, ho, wo), sc_out)
                     .map_err(|e| Error::invalid(&shortcut.name, e.to_string()))?,
-            )))
+            ))
         };
         crate::stage!(format!("conv {} + {}", self.name, shortcut.name), run())
     }
 
-    #[cfg(target_arch = "x86_64")]
+    /// [`ShortcutFusion::Direct`]: both layers on the direct AVX-512 kernel in the same
+    /// tasks, the shortcut's outputs into `sc_out`'s capacity (every one written).
     #[allow(clippy::too_many_arguments)]
     fn forward_fused(
         &self,
-        input: ArrayView4<f32>,
+        x: &[f32],
         relu: bool,
         shortcut: &Conv2d,
-        packed: &[f32],
-        sc_packed: &[f32],
+        sc_out: &mut Vec<f32>,
+        sc_bias: &[f32],
         n: usize,
         h: usize,
         w: usize,
-    ) -> Result<(Array4<f32>, Array4<f32>)> {
-        let input = layer_input(&self.name, self.cin, &input)?;
-        let x = input
-            .as_slice()
-            .ok_or_else(|| Error::invalid(&self.name, "input is not contiguous"))?;
-        let (ho, wo) = self.output_size(h, w)?;
-        let g = self.plane(h, w);
-        let sc_len = n * shortcut.cout * ho * wo;
-        let mut sc_out: Vec<f32> = Vec::with_capacity(sc_len);
-        let sc_dst = super::SharedMut(sc_out.as_mut_ptr());
-        let sc_zeros = vec![0.0f32; shortcut.cout];
-        let sc_bias = shortcut.bias.as_deref().unwrap_or(&sc_zeros);
-        // SAFETY: each task writes rows `rows` of image `img` of both layers for every
-        // channel block, so the tasks together write all outputs of both, each once; the CPU
-        // has AVX-512F (checked when the packings were built); both layers read the same
-        // packed rows (same input, stride and geometry, checked by the caller).
-        let out = unsafe {
-            let out = super::direct::run_bands(
-                x,
-                n,
-                g,
-                self.bias.as_deref(),
-                self.cout,
-                n * self.cout * ho * wo,
-                |img, rows, xs, row0, zero_rows, bias, dst| {
-                    let r = rows.clone();
-                    self.direct_rows(packed, g, img, r, xs, row0, zero_rows, bias, dst, relu);
-                    shortcut.direct_rows(
-                        sc_packed,
-                        g,
-                        img,
-                        rows,
-                        xs,
-                        row0,
-                        zero_rows,
-                        sc_bias.as_ptr(),
-                        sc_dst.get(),
-                        false,
-                    );
-                },
-            );
-            sc_out.set_len(sc_len);
-            out
-        };
-        let shape = |c| (n, c, ho, wo);
-        Ok((
-            Array4::from_shape_vec(shape(self.cout), out)
-                .map_err(|e| Error::invalid(&self.name, e.to_string()))?,
-            Array4::from_shape_vec(shape(shortcut.cout), sc_out)
-                .map_err(|e| Error::invalid(&shortcut.name, e.to_string()))?,
-        ))
-    }
-
-    #[allow(clippy::too_many_arguments)]
-    fn forward_into(
-        &self,
-        x: &[f32],
-        n: usize,
-        h: usize,
-        w: usize,
-        out: &mut [f32],
-        ho: usize,
-        wo: usize,
-    ) {
+    ) -> Vec<f32> {
         #[cfg(target_arch = "x86_64")]
-        if let Some(packed) = &self.direct_avx2 {
-            debug_assert_eq!((ho, wo), (h, w));
-            // SAFETY: `direct_avx2` is built only at the AVX2 level (AVX2 and FMA present),
-            // packed for this layer's `cout` and `cin`; `x` holds `n` `[cin, h, w]` images and
-            // `out` their `[cout, h, w]` outputs (3x3, stride 1, padding 1 keeps the size).
+        {
+            let algorithm = ConvAlgorithm::DirectAvx512;
+            let packed = self.packing(&self.packed.direct, algorithm);
+            let sc_packed = shortcut.packing(&shortcut.packed.direct, algorithm);
+            let g = self.plane(h, w);
+            let (ho, wo) = (g.out_h(), g.out_w());
+            let sc_dst = SharedMut(sc_out.as_mut_ptr());
+            // SAFETY: each task writes rows `rows` of image `img` of both layers for every
+            // channel block, so the tasks together write all outputs of both, each once; the
+            // plan gives the direct AVX-512 kernel only at that level; both layers read the
+            // same packed rows (same input, stride and geometry: `shortcut_fusion` checked).
             unsafe {
-                super::direct_avx2::conv3x3(
-                    packed,
-                    self.bias.as_deref(),
+                super::direct::run_bands(
                     x,
                     n,
-                    self.cin,
+                    g,
+                    self.bias.as_deref(),
                     self.cout,
-                    h,
-                    w,
-                    out,
+                    n * self.cout * ho * wo,
+                    |img, rows, xs, row0, zero_rows, bias, dst| {
+                        let r = rows.clone();
+                        self.direct_rows(packed, g, img, r, xs, row0, zero_rows, bias, dst, relu);
+                        shortcut.direct_rows(
+                            sc_packed,
+                            g,
+                            img,
+                            rows,
+                            xs,
+                            row0,
+                            zero_rows,
+                            sc_bias.as_ptr(),
+                            sc_dst.get(),
+                            false,
+                        );
+                    },
                 )
-            };
-            return;
-        }
-        if !out.is_empty() {
-            match self.path {
-                Path::Depthwise => self.forward_depthwise(x, h, w, out, ho, wo),
-                Path::Pointwise | Path::Im2col => self.forward_gemm(x, n, h, w, out, ho, wo),
             }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            let _ = (x, relu, shortcut, sc_out, sc_bias, n, h, w);
+            unreachable!("the direct AVX-512 kernel is an x86 row of the plan")
         }
     }
 
     /// Whether this is a depthwise convolution that keeps the image size (stride 1,
     /// `2 * padding + 1 == k`), the case [`Self::forward_depthwise_planes`] takes.
     pub fn is_same_size_depthwise(&self) -> bool {
-        self.path == Path::Depthwise
+        self.cin / self.groups == 1
+            && self.cout / self.groups == 1
             && self.stride == 1
             && self.kh == self.kw
             && 2 * self.padding + 1 == self.kh
@@ -921,8 +900,8 @@ impl Conv2d {
             });
     }
 
-    /// One task per (image, pixel tile): im2col (skipped on the 1x1 path), then a GEMM per
-    /// group into the tile's columns of the output.
+    /// One task per (image, pixel tile): im2col (skipped when `pointwise`, a 1x1 at stride 1),
+    /// then a GEMM per group into the tile's columns of the output.
     #[allow(clippy::too_many_arguments)]
     fn forward_gemm(
         &self,
@@ -933,6 +912,7 @@ impl Conv2d {
         out: &mut [f32],
         ho: usize,
         wo: usize,
+        pointwise: bool,
     ) {
         let cin_g = self.cin / self.groups;
         let cout_g = self.cout / self.groups;
@@ -943,16 +923,7 @@ impl Conv2d {
         let tiles = pixels.div_ceil(tile);
         let dst = SharedMut(out.as_mut_ptr());
         (0..n * tiles).into_par_iter().for_each_init(
-            || {
-                vec![
-                    0.0f32;
-                    if self.path == Path::Im2col {
-                        k * tile
-                    } else {
-                        0
-                    }
-                ]
-            },
+            || vec![0.0f32; if !pointwise { k * tile } else { 0 }],
             |cols, task| {
                 super::wide(
                     #[inline(always)]
@@ -963,7 +934,7 @@ impl Conv2d {
                         let image = &x[img * self.cin * h * w..(img + 1) * self.cin * h * w];
                         for g in 0..self.groups {
                             let group_in = &image[g * cin_g * h * w..(g + 1) * cin_g * h * w];
-                            let (b_ptr, b_rs) = if self.path == Path::Pointwise {
+                            let (b_ptr, b_rs) = if pointwise {
                                 (group_in[p0..].as_ptr(), (h * w) as isize)
                             } else {
                                 self.im2col(group_in, h, w, wo, p0, len, &mut cols[..k * len]);

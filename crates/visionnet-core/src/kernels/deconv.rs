@@ -11,7 +11,8 @@ use ndarray::{Array1, Array4, ArrayView4};
 use rayon::prelude::*;
 
 use super::gemm::sgemm_raw;
-use super::{layer_input, valid_range, SharedMut};
+use super::plan::{ConvTransposeAlgorithm, ConvTransposeShape};
+use super::{layer_input, valid_range, Isa, SharedMut};
 use crate::error::{Error, Result};
 
 /// GEMM rows per task (output channels x kh x kw), rounded to whole output channels.
@@ -30,33 +31,28 @@ pub struct ConvTranspose2d {
     kw: usize,
     stride: usize,
     padding: usize,
-    /// For ConvTranspose(4, 2, 1): per output parity `(a, b)`, the 2x2 sub-pixel convolution
-    /// `[Cout, Cin * 4]` (columns `(ci, ty, tx)`), the GEMM's left operand.
+    /// The shape the plan is looked up with.
+    shape: ConvTransposeShape,
+    /// The level the kernels run at ([`super::isa::level`]), when the layer was built.
+    level: Isa,
+    /// [`ConvTransposeAlgorithm::SubpixelGemm`]: per output parity `(a, b)`, the 2x2
+    /// sub-pixel convolution `[Cout, Cin * 4]` (columns `(ci, ty, tx)`), the GEMM's left
+    /// operand.
     subpixel: Option<[Vec<f32>; 4]>,
-    /// The same four 2x2 convolutions packed for [`super::direct::subpixel_rows`] (AVX-512).
+    /// [`ConvTransposeAlgorithm::SubpixelDirectAvx512`]: the four 2x2 convolutions packed
+    /// for [`super::direct::subpixel_rows`].
     subpixel_direct: Option<Vec<f32>>,
-    /// For the direct case with at least [`WINOGRAD_MIN_CIN`] inputs and
-    /// [`WINOGRAD_MIN_COUT`] outputs: the four sub-pixel kernels in the Winograd domain
-    /// ([`super::winograd::pack_subpixel_winograd`]).
+    /// [`ConvTransposeAlgorithm::SubpixelWinograd`]: the four sub-pixel kernels in the
+    /// Winograd domain ([`super::winograd::pack_subpixel_winograd`]).
     subpixel_winograd: Option<Vec<f32>>,
-    /// For ConvTranspose(4, 2, 1) at the AVX2 level: the four sub-pixel kernels packed for
-    /// [`super::direct_avx2::subpixel`], with each tap's input offset `(dy, dx)`.
+    /// [`ConvTransposeAlgorithm::SubpixelDirectAvx2`]: the four sub-pixel kernels packed for
+    /// `direct_avx2::subpixel`, with each tap's input offset `(dy, dx)`.
     subpixel_avx2: Option<SubpixelAvx2>,
 }
 
 /// The four sub-pixel kernels packed for [`super::direct_avx2::subpixel`] and each tap's
 /// offset into the padded input, per output parity.
 type SubpixelAvx2 = ([Vec<f32>; 4], [[(usize, usize); 4]; 4]);
-
-/// Fewest input channels for the Winograd sub-pixel path.
-const WINOGRAD_MIN_CIN: usize = 16;
-
-/// Fewest output channels for the Winograd sub-pixel path (with fewer, its input transform
-/// is a large share of the work). 16 takes the decoders' first ConvT (`4C` or `8C` → 16 on
-/// inputs `H/8` wide, the path's narrow form): stage profiler, 10 images, one thread, `paper`
-/// (16 wide) `Decode_p`'s 8.4-9.5 → 6.1-6.2 ms and `Decode_k`'s 4.3-4.8 → 3.2-3.3 against the
-/// direct kernel; `compact` (8 wide) the same time (1.37-1.42 against 1.38-1.42 ms).
-const WINOGRAD_MIN_COUT: usize = 16;
 
 /// Input taps of ConvTranspose(4, 2, 1) for output parity `a`: `(input offset, kernel index)`.
 /// `out[2m + a] += w[k] * x[m + offset]`, from `2 * iy - 1 + k = 2m + a`.
@@ -93,71 +89,81 @@ impl ConvTranspose2d {
         for ((ci, co, ky, kx), &v) in weight.indexed_iter() {
             weight_t[((co * kh + ky) * kw + kx) * cin + ci] = v;
         }
-        let subpixel = (stride == 2 && padding == 1 && kh == 4 && kw == 4).then(|| {
-            std::array::from_fn(|parity| {
-                let (a, b) = (parity / 2, parity % 2);
-                let mut wp = vec![0.0f32; cout * cin * 4];
-                for co in 0..cout {
-                    for ci in 0..cin {
-                        for (ty, &(_, ky)) in SUBPIXEL_TAPS[a].iter().enumerate() {
-                            for (tx, &(_, kx)) in SUBPIXEL_TAPS[b].iter().enumerate() {
-                                wp[co * cin * 4 + ci * 4 + ty * 2 + tx] = weight[[ci, co, ky, kx]];
+        let shape = ConvTransposeShape {
+            cin,
+            cout,
+            kernel: if kh == kw { kh } else { 0 },
+            stride,
+            padding,
+        };
+        let level = super::isa::level();
+        let (mut subpixel, mut subpixel_direct, mut subpixel_winograd) = (None, None, None);
+        let mut subpixel_avx2 = None;
+        let at = |ci, co, ky, kx| weight[[ci, co, ky, kx]];
+        for algorithm in super::plan::conv_transpose_rows(&shape, level) {
+            match algorithm {
+                ConvTransposeAlgorithm::SubpixelGemm => {
+                    subpixel = Some(std::array::from_fn(|parity| {
+                        let (a, b) = (parity / 2, parity % 2);
+                        let mut wp = vec![0.0f32; cout * cin * 4];
+                        for co in 0..cout {
+                            for ci in 0..cin {
+                                for (ty, &(_, ky)) in SUBPIXEL_TAPS[a].iter().enumerate() {
+                                    for (tx, &(_, kx)) in SUBPIXEL_TAPS[b].iter().enumerate() {
+                                        wp[co * cin * 4 + ci * 4 + ty * 2 + tx] =
+                                            at(ci, co, ky, kx);
+                                    }
+                                }
                             }
                         }
-                    }
+                        wp
+                    }))
                 }
-                wp
-            })
-        });
-        let subpixel_direct = (subpixel.is_some() && super::has_avx512_direct()).then(|| {
-            super::direct::pack_subpixel(
-                |ci, co, ky, kx| weight[[ci, co, ky, kx]],
-                cin,
-                cout,
-                &SUBPIXEL_TAPS,
-            )
-        });
-        let subpixel_winograd =
-            (subpixel_direct.is_some() && cin >= WINOGRAD_MIN_CIN && cout >= WINOGRAD_MIN_COUT)
-                .then(|| {
-                    super::winograd::pack_subpixel_winograd(
-                        |ci, co, ky, kx| weight[[ci, co, ky, kx]],
+                ConvTransposeAlgorithm::SubpixelDirectAvx512 => {
+                    subpixel_direct =
+                        Some(super::direct::pack_subpixel(at, cin, cout, &SUBPIXEL_TAPS))
+                }
+                ConvTransposeAlgorithm::SubpixelWinograd => {
+                    subpixel_winograd = Some(super::winograd::pack_subpixel_winograd(
+                        at,
                         cin,
                         cout,
                         &SUBPIXEL_TAPS,
-                    )
-                });
-        #[cfg(target_arch = "x86_64")]
-        let subpixel_avx2 =
-            (subpixel.is_some() && super::isa::level() == super::Isa::Avx2).then(|| {
-                let tap = |parity: usize, t: usize| {
-                    let (a, b) = (parity / 2, parity % 2);
-                    (SUBPIXEL_TAPS[a][t / 2], SUBPIXEL_TAPS[b][t % 2])
-                };
-                let packed = std::array::from_fn(|parity| {
-                    super::direct_avx2::pack_taps(
-                        |co, ci, t| {
-                            let ((_, ky), (_, kx)) = tap(parity, t);
-                            weight[[ci, co, ky, kx]]
-                        },
-                        cout,
-                        cin,
-                        4,
-                    )
-                });
-                let taps = std::array::from_fn(|parity| {
-                    std::array::from_fn(|t| {
-                        let ((dy, _), (dx, _)) = tap(parity, t);
-                        use super::direct_avx2::padded_offset;
-                        (padded_offset(dy), padded_offset(dx))
-                    })
-                });
-                (packed, taps)
-            });
-        #[cfg(not(target_arch = "x86_64"))]
-        let subpixel_avx2 = None;
+                    ))
+                }
+                #[cfg(target_arch = "x86_64")]
+                ConvTransposeAlgorithm::SubpixelDirectAvx2 => {
+                    let tap = |parity: usize, t: usize| {
+                        let (a, b) = (parity / 2, parity % 2);
+                        (SUBPIXEL_TAPS[a][t / 2], SUBPIXEL_TAPS[b][t % 2])
+                    };
+                    let packed = std::array::from_fn(|parity| {
+                        super::direct_avx2::pack_taps(
+                            |co, ci, t| {
+                                let ((_, ky), (_, kx)) = tap(parity, t);
+                                at(ci, co, ky, kx)
+                            },
+                            cout,
+                            cin,
+                            4,
+                        )
+                    });
+                    let taps = std::array::from_fn(|parity| {
+                        std::array::from_fn(|t| {
+                            let ((dy, _), (dx, _)) = tap(parity, t);
+                            use super::direct_avx2::padded_offset;
+                            (padded_offset(dy), padded_offset(dx))
+                        })
+                    });
+                    subpixel_avx2 = Some((packed, taps));
+                }
+                _ => {}
+            }
+        }
         Ok(ConvTranspose2d {
             name: name.to_string(),
+            shape,
+            level,
             subpixel_avx2,
             subpixel,
             subpixel_direct,
@@ -264,70 +270,132 @@ impl ConvTranspose2d {
         let x = input
             .as_slice()
             .ok_or_else(|| Error::invalid(&self.name, "input is not contiguous"))?;
-        #[cfg(target_arch = "x86_64")]
-        if let Some(packed) = &self.subpixel_winograd {
-            // SAFETY: AVX-512F was checked when `packed` was built, for this layer's `cin`
-            // and `cout`; `x` is `n` contiguous `[cin, h, w]` images. `None`: a shape the
-            // Winograd path does not take.
-            let out = unsafe {
-                super::winograd::forward(
-                    super::winograd::Form::Subpixel,
-                    packed,
-                    self.bias.as_deref(),
-                    x,
-                    n,
-                    self.cin,
-                    self.cout,
-                    h,
-                    w,
-                    relu,
-                    super::winograd::Outputs::Each,
-                    None,
-                )
-            };
-            if let Some(out) = out {
-                return Array4::from_shape_vec((n, self.cout, ho, wo), out)
-                    .map_err(|e| Error::invalid(&self.name, e.to_string()));
+        let out = self.run(self.algorithm(h, w), x, n, h, w, relu);
+        Array4::from_shape_vec((n, self.cout, ho, wo), out)
+            .map_err(|e| Error::invalid(&self.name, e.to_string()))
+    }
+
+    /// The algorithm the layer runs on an `h x w` input ([`super::plan::conv_transpose`]).
+    pub fn algorithm(&self, h: usize, w: usize) -> ConvTransposeAlgorithm {
+        super::plan::conv_transpose(&self.shape, h, w, self.level)
+    }
+
+    /// The layer's line of a network's kernel plan, for an `h x w` input.
+    pub fn plan(&self, h: usize, w: usize) -> super::plan::LayerPlan {
+        super::plan::LayerPlan {
+            layer: self.name.clone(),
+            shape: format!(
+                "ConvT({}x{}, {}, {}) {} -> {}",
+                self.kh, self.kw, self.stride, self.padding, self.cin, self.cout
+            ),
+            input: (h, w),
+            algorithm: self.algorithm(h, w).name().to_string(),
+        }
+    }
+
+    /// A packing the plan's algorithm needs: built at construction for every algorithm of
+    /// [`super::plan::conv_transpose_rows`], so present whenever the plan gives it.
+    fn packing<'a, T>(&self, packing: &'a Option<T>, algorithm: ConvTransposeAlgorithm) -> &'a T {
+        packing.as_ref().unwrap_or_else(|| {
+            panic!(
+                "{}: no packing for {algorithm}, which the plan gave",
+                self.name
+            )
+        })
+    }
+
+    /// `algorithm` on the `n` contiguous `[cin, h, w]` images `x`: `[n, cout, ho, wo]`, with
+    /// a ReLU when `relu`.
+    fn run(
+        &self,
+        algorithm: ConvTransposeAlgorithm,
+        x: &[f32],
+        n: usize,
+        h: usize,
+        w: usize,
+        relu: bool,
+    ) -> Vec<f32> {
+        let (ho, wo) = self
+            .output_size(h, w)
+            .expect("the caller checked the input size");
+        match algorithm {
+            #[cfg(target_arch = "x86_64")]
+            ConvTransposeAlgorithm::SubpixelWinograd => {
+                let packed = self.packing(&self.subpixel_winograd, algorithm);
+                // SAFETY: the plan gives the sub-pixel Winograd form only at the AVX-512
+                // level and on images it takes; `packed` is its packing for this layer's
+                // `cin` and `cout`; `x` is `n` contiguous `[cin, h, w]` images.
+                unsafe {
+                    super::winograd::forward(
+                        super::winograd::Form::Subpixel,
+                        packed,
+                        self.bias.as_deref(),
+                        x,
+                        n,
+                        self.cin,
+                        self.cout,
+                        h,
+                        w,
+                        relu,
+                        super::winograd::Outputs::Each,
+                        None,
+                    )
+                }
             }
-        }
-        #[cfg(target_arch = "x86_64")]
-        if let Some(packed) = &self.subpixel_direct {
-            let out = self.forward_subpixel_direct(packed, x, n, h, w, relu);
-            return Array4::from_shape_vec((n, self.cout, ho, wo), out)
-                .map_err(|e| Error::invalid(&self.name, e.to_string()));
-        }
-        #[cfg(target_arch = "x86_64")]
-        if let Some((packed, taps)) = &self.subpixel_avx2 {
-            let mut out = vec![0.0f32; n * self.cout * ho * wo];
-            // SAFETY: `subpixel_avx2` is built only at the AVX2 level (AVX2 and FMA present),
-            // packed for this layer's `cout` and `cin`; `x` holds `n` `[cin, h, w]` images and
-            // `out` their `[cout, 2h, 2w]` outputs.
-            unsafe {
-                super::direct_avx2::subpixel(
-                    packed,
-                    taps,
-                    self.bias.as_deref(),
-                    x,
-                    n,
-                    self.cin,
-                    self.cout,
-                    h,
-                    w,
-                    &mut out,
-                )
-            };
-            if relu {
-                super::activation::relu(&mut out);
+            #[cfg(target_arch = "x86_64")]
+            ConvTransposeAlgorithm::SubpixelDirectAvx512 => {
+                let packed = self.packing(&self.subpixel_direct, algorithm);
+                self.forward_subpixel_direct(packed, x, n, h, w, relu)
             }
-            return Array4::from_shape_vec((n, self.cout, ho, wo), out)
-                .map_err(|e| Error::invalid(&self.name, e.to_string()));
+            #[cfg(target_arch = "x86_64")]
+            ConvTransposeAlgorithm::SubpixelDirectAvx2 => {
+                let (packed, taps) = self.packing(&self.subpixel_avx2, algorithm);
+                let mut out = vec![0.0f32; n * self.cout * ho * wo];
+                // SAFETY: the plan gives this kernel only at the AVX2 level (AVX2 and FMA
+                // present), for ConvTranspose(4, 2, 1), packed for this layer's `cout` and
+                // `cin`; `x` holds `n` `[cin, h, w]` images and `out` their `[cout, 2h, 2w]`
+                // outputs.
+                unsafe {
+                    super::direct_avx2::subpixel(
+                        packed,
+                        taps,
+                        self.bias.as_deref(),
+                        x,
+                        n,
+                        self.cin,
+                        self.cout,
+                        h,
+                        w,
+                        &mut out,
+                    )
+                };
+                if relu {
+                    super::activation::relu(&mut out);
+                }
+                out
+            }
+            ConvTransposeAlgorithm::SubpixelGemm => {
+                let subpixel = self.packing(&self.subpixel, algorithm);
+                let mut out = vec![0.0f32; n * self.cout * ho * wo];
+                self.forward_subpixel(subpixel, x, n, h, w, &mut out, relu);
+                out
+            }
+            ConvTransposeAlgorithm::Col2im => self.forward_col2im(x, n, h, w, relu),
+            #[allow(unreachable_patterns)]
+            _ => unreachable!("{algorithm}: an x86 row of the plan off x86"),
         }
+    }
+
+    /// [`ConvTransposeAlgorithm::Col2im`]: per image, one GEMM `W^T x` in blocks of output
+    /// channels, then col2im into the output planes.
+    fn forward_col2im(&self, x: &[f32], n: usize, h: usize, w: usize, relu: bool) -> Vec<f32> {
+        let (ho, wo) = self
+            .output_size(h, w)
+            .expect("the caller checked the input size");
         let taps = self.kh * self.kw;
         let block = (ROWS_PER_TASK / taps).max(1);
         let mut out = vec![0.0f32; n * self.cout * ho * wo];
-        if let Some(subpixel) = &self.subpixel {
-            self.forward_subpixel(subpixel, x, n, h, w, &mut out, relu);
-        } else if !out.is_empty() {
+        if !out.is_empty() {
             out.par_chunks_mut(self.cout * ho * wo)
                 .zip(x.par_chunks(self.cin * h * w))
                 .for_each(|(image_out, image_in)| {
@@ -378,8 +446,7 @@ impl ConvTranspose2d {
                 super::activation::relu(&mut out);
             }
         }
-        Array4::from_shape_vec((n, self.cout, ho, wo), out)
-            .map_err(|e| Error::invalid(&self.name, e.to_string()))
+        out
     }
 
     /// ConvTranspose(4, 2, 1) with the direct AVX-512 sub-pixel kernel: one task per (image,
@@ -495,8 +562,10 @@ impl ConvTranspose2d {
                 &[out.len()],
             ));
         }
+        let algorithm = self.algorithm(h, w);
         #[cfg(target_arch = "x86_64")]
-        if let (Some(packed), None) = (&self.subpixel_direct, &self.subpixel_winograd) {
+        if algorithm == ConvTransposeAlgorithm::SubpixelDirectAvx512 {
+            let packed = self.packing(&self.subpixel_direct, algorithm);
             let g = self.subpixel_plane(h, w);
             let zeros;
             let bias = match &self.bias {
@@ -516,10 +585,7 @@ impl ConvTranspose2d {
             };
             return Ok(());
         }
-        let x = ArrayView4::from_shape((1, self.cin, h, w), image)
-            .map_err(|e| Error::invalid(&self.name, e.to_string()))?;
-        let y = self.forward_layer(x, relu)?;
-        out.copy_from_slice(y.as_slice().expect("built in standard layout"));
+        out.copy_from_slice(&self.run(algorithm, image, 1, h, w, relu));
         Ok(())
     }
 

@@ -23,6 +23,7 @@ pub(crate) mod direct_avx2;
 pub mod gemm;
 pub mod isa;
 pub mod linear;
+pub mod plan;
 pub mod pool;
 pub(crate) mod winograd;
 pub(crate) mod winograd_f4;
@@ -82,11 +83,6 @@ pub(crate) fn valid_range(
 /// kernels and the AVX-512 copies of the elementwise loops (always `false` off x86-64).
 pub(crate) fn has_avx512() -> bool {
     isa::level() == Isa::Avx512
-}
-
-/// Whether the direct AVX-512 convolution kernels can run: [`has_avx512`].
-pub(crate) fn has_avx512_direct() -> bool {
-    has_avx512()
 }
 
 /// Runs `f` inside a `target_feature` frame of the level the kernels run at, so that the

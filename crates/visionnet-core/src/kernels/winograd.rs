@@ -406,7 +406,7 @@ unsafe fn output_tile<const CB: usize>(
 // ---------------------------------------------------------------------------------------
 
 /// Narrow image widths the Winograd path takes.
-fn is_narrow(w: usize) -> bool {
+pub(crate) fn is_narrow(w: usize) -> bool {
     w == 8 || w == 16
 }
 
@@ -885,20 +885,17 @@ impl Form {
 
 /// Where [`forward`] puts each image's output.
 #[derive(Clone, Copy, Debug)]
-pub(crate) enum Outputs<'a> {
+pub(crate) enum Outputs {
     /// Image `i`'s output is output `i`.
     Each,
-    /// Eq. 16's fusion: output `g` is the running max, from zero and in image order, of the
-    /// outputs of the images `i` with `groups[i] == g` (`groups` non-decreasing, below
-    /// `count`); the max of [`super::pool::max_over_agents`], without the per-image maps.
-    MaxInto { groups: &'a [usize], count: usize },
     /// As [`Outputs::Each`], written into the caller's `len` floats at `dst` (every one
-    /// written; the returned vector is then empty); `None` unless `len` is the outputs' size.
+    /// written; the returned vector is then empty); `len` must be the outputs' size.
     EachInto { dst: *mut f32, len: usize },
-    /// One output: the running max, in image order, of the caller's `len` floats at `dst`
-    /// (initialised) and the outputs of every image, left at `dst` (the returned vector is
-    /// then empty); [`Outputs::MaxInto`] of one group, continued from the caller's values.
-    /// `None` unless `len` is one output's size, or where `MaxInto` would be `None`.
+    /// Eq. 16's fusion, one output: the running max, in image order, of the caller's `len`
+    /// floats at `dst` (initialised) and the ReLU'd outputs of every image, left at `dst`
+    /// (the returned vector is then empty), without the per-image maps; `len` must be one
+    /// output's size, and the form one the plan lets take it
+    /// ([`super::plan::takes_running_max`]).
     MaxOnto { dst: *mut f32, len: usize },
 }
 
@@ -922,7 +919,7 @@ pub(crate) struct Shortcut<'a> {
 const BAND_ROWS: usize = 16;
 
 /// Narrowest (even) image [`forward`] takes: 16 tiles of 2 columns per register.
-const MIN_WIDTH: usize = 32;
+pub(crate) const MIN_WIDTH: usize = 32;
 
 /// Runs `form` on `n` images `x` `[n, cin, h, w]` with the weights `packed` by
 /// [`pack_winograd`] or [`pack_subpixel_winograd`]: one task per (image, band of
@@ -930,13 +927,14 @@ const MIN_WIDTH: usize = 32;
 /// rows of a narrow image, or F(4x4, 3x3)'s [`super::winograd_f4::stacked`] rows) and chunk
 /// of input channels, one input transform shared by every channel block, and the registers
 /// of a band multiplied two at a time ([`accumulate`]; where a band is one register,
-/// [`Outputs::Each`] runs two images a task for it). `None` (nothing
-/// done) unless `h` and `w` are even and `w >= MIN_WIDTH`, or the form is F(2x2, 3x3) on an
-/// image 8 or 16 wide, and for F(4x4, 3x3) unless [`super::winograd_f4::takes`] the image:
-/// the caller then takes another path. [`Outputs::MaxInto`] (images at least `MIN_WIDTH`
-/// wide, F(4x4, 3x3) at least [`super::winograd_f4::MIN_WIDTH`], else `None`)
-/// runs one task per (group, band), the group's images in turn; [`Outputs::MaxOnto`] (the
-/// same widths) one task per band, every image in turn onto the caller's map.
+/// [`Outputs::Each`] runs two images a task for it). [`Outputs::MaxOnto`] runs one task per
+/// band, every image in turn onto the caller's map.
+///
+/// The kernel plan ([`super::plan`]) chooses the form for the image, so the image is one
+/// the form takes: even sides and `w >= MIN_WIDTH`, or 8 or 16 wide for F(2x2, 3x3) and the
+/// sub-pixel form, what [`super::winograd_f4::takes`] or [`super::winograd_s2::takes`] for
+/// theirs; the shortcut only beside the stride-2 form into [`Outputs::Each`]. A call outside
+/// them panics (the tiles would read and write outside the images).
 ///
 /// # Safety
 /// AVX-512F must be available; `x` must hold `n * cin * h * w` floats, `packed` the packing
@@ -956,22 +954,25 @@ pub(crate) unsafe fn forward(
     relu: bool,
     outputs: Outputs,
     shortcut: Option<Shortcut>,
-) -> Option<Vec<f32>> {
+) -> Vec<f32> {
     let narrow = matches!(form, Form::Conv3x3 | Form::Subpixel) && is_narrow(w);
     let f4 = form == Form::Conv3x3F4;
-    if !h.is_multiple_of(2) || !w.is_multiple_of(2) || (w < MIN_WIDTH && !narrow && !f4) {
-        return None;
-    }
-    if f4 && !super::winograd_f4::takes(h, w, cin) {
-        return None;
-    }
     let s2 = form == Form::Conv3x3S2;
-    if s2 && !super::winograd_s2::takes(h, w, cin) {
-        return None;
-    }
-    if shortcut.is_some() && !(s2 && matches!(outputs, Outputs::Each)) {
-        return None;
-    }
+    let takes = match form {
+        Form::Conv3x3 | Form::Subpixel => {
+            h.is_multiple_of(2) && w.is_multiple_of(2) && (w >= MIN_WIDTH || narrow)
+        }
+        Form::Conv3x3F4 => super::winograd_f4::takes(h, w, cin),
+        Form::Conv3x3S2 => super::winograd_s2::takes(h, w, cin),
+    };
+    assert!(
+        takes,
+        "{form:?} does not take a {h}x{w} image of {cin} channels"
+    );
+    assert!(
+        shortcut.is_none() || (s2 && matches!(outputs, Outputs::Each)),
+        "the shortcut runs beside the stride-2 form into its own outputs only"
+    );
     // Tile rows per register: `32 / w` on the narrow F(2x2, 3x3) images; F(4x4, 3x3) on 32 or
     // 16 columns, 2 or 4 (a band's 16 input rows are 4 tile rows, so only the last band's
     // last register may lack rows, which then lie outside the image); else 1.
@@ -989,24 +990,11 @@ pub(crate) unsafe fn forward(
         Outputs::Each | Outputs::EachInto { .. } => (false, (0..n).map(|i| i..i + 1).collect()),
         Outputs::MaxOnto { .. } => {
             let conv = matches!(form, Form::Conv3x3 | Form::Conv3x3F4);
-            if !conv || stacked > 1 {
-                return None;
-            }
+            assert!(
+                conv && stacked == 1,
+                "the running max is taken by the stride-1 forms at one tile row a register"
+            );
             (true, std::iter::once(0..n).collect())
-        }
-        Outputs::MaxInto { groups, count } => {
-            let ordered = groups.windows(2).all(|g| g[0] <= g[1]);
-            let conv = matches!(form, Form::Conv3x3 | Form::Conv3x3F4);
-            if !conv || stacked > 1 || groups.len() != n || !ordered {
-                return None;
-            }
-            if groups.last().is_some_and(|&g| g >= count) {
-                return None;
-            }
-            (
-                true,
-                super::pool::group_ranges(groups.iter().copied(), count),
-            )
         }
     };
     use super::direct::dispatch_block;
@@ -1033,13 +1021,11 @@ pub(crate) unsafe fn forward(
     let bands = h.div_ceil(BAND_ROWS);
     let len = sources.len() * cout * plane;
     let into = match outputs {
-        Outputs::EachInto { dst, len: given } | Outputs::MaxOnto { dst, len: given }
-            if given == len =>
-        {
+        Outputs::EachInto { dst, len: given } | Outputs::MaxOnto { dst, len: given } => {
+            assert_eq!(given, len, "the caller's outputs are not the outputs' size");
             Some(dst)
         }
-        Outputs::EachInto { .. } | Outputs::MaxOnto { .. } => return None,
-        _ => None,
+        Outputs::Each => None,
     };
     // The running max starts from zero (or from the caller's values); otherwise every
     // output is written once.
@@ -1216,7 +1202,7 @@ pub(crate) unsafe fn forward(
         // SAFETY: the tasks wrote every element of the `len` outputs (or `out` was zeroed).
         unsafe { out.set_len(len) };
     }
-    Some(out)
+    out
 }
 
 #[cfg(test)]

@@ -12,6 +12,7 @@ use crate::error::Result;
 use crate::kernels::activation;
 use crate::kernels::conv::Conv2d;
 use crate::kernels::deconv::ConvTranspose2d;
+use crate::kernels::plan::LayerPlan;
 use crate::layers::{conv, deconv4x2, ConvSpec};
 use crate::weights::Vars;
 
@@ -40,6 +41,18 @@ impl Decoder {
             ],
             conv_out: conv(vars, "conv_out", ConvSpec::new(w2, cout, 3, 1, 1), true)?,
         })
+    }
+
+    /// The kernel plan of the decoder's layers on an `h x w` input, onto `out`; the output
+    /// size.
+    pub fn plan(&self, h: usize, w: usize, out: &mut Vec<LayerPlan>) -> Result<(usize, usize)> {
+        let mut hw = (h, w);
+        for deconv in &self.deconvs {
+            out.push(deconv.plan(hw.0, hw.1));
+            hw = deconv.output_size(hw.0, hw.1)?;
+        }
+        out.push(self.conv_out.plan(hw.0, hw.1));
+        self.conv_out.output_size(hw.0, hw.1)
     }
 
     /// Logits `[N, T, H, W]`.

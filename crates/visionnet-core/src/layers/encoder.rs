@@ -12,6 +12,7 @@ use ndarray::{Array3, Array4, ArrayView4, Axis, Zip};
 
 use crate::error::{Error, Result};
 use crate::kernels::conv::Conv2d;
+use crate::kernels::plan::LayerPlan;
 use crate::layers::region::{cut, keep, Patched, Rect};
 use crate::layers::{conv_bn, ConvSpec};
 use crate::weights::Vars;
@@ -50,7 +51,7 @@ struct Background {
 
 /// How [`Encoder::forward`] computes an input.
 #[derive(Debug, PartialEq)]
-enum Plan {
+enum Route {
     /// Every layer on the whole input.
     Dense,
     /// All zero: the background's output.
@@ -88,6 +89,26 @@ impl BasicBlock {
 
     pub fn forward(&self, x: ArrayView4<f32>) -> Result<Array4<f32>> {
         Ok(self.forward_parts(x)?.2)
+    }
+
+    /// The kernel plan of the block's layers on an `h x w` input, onto `out`; the output size.
+    pub fn plan(&self, h: usize, w: usize, out: &mut Vec<LayerPlan>) -> Result<(usize, usize)> {
+        let fusion = crate::kernels::plan::shortcut_fusion(
+            self.conv1.shape(),
+            self.shortcut.shape(),
+            h,
+            w,
+            crate::kernels::isa::level(),
+        );
+        out.push(self.conv1.plan(h, w));
+        let mut shortcut = self.shortcut.plan(h, w);
+        if fusion != crate::kernels::plan::ShortcutFusion::Apart {
+            shortcut.algorithm = format!("in {}'s pass", self.conv1.name());
+        }
+        out.push(shortcut);
+        let (ho, wo) = self.conv1.output_size(h, w)?;
+        out.push(self.conv2.plan(ho, wo));
+        self.conv2.output_size(ho, wo)
     }
 
     /// conv1 (after its ReLU), the shortcut, and the block's output.
@@ -197,13 +218,22 @@ impl Encoder {
         Ok(self)
     }
 
+    /// The kernel plan of the encoder's layers on a dense `h x w` input, onto `out`; the
+    /// output size. (The sparse path's crops look the same table up at their own sizes.)
+    pub fn plan(&self, h: usize, w: usize, out: &mut Vec<LayerPlan>) -> Result<(usize, usize)> {
+        out.push(self.stem.plan(h, w));
+        let (h, w) = self.stem.output_size(h, w)?;
+        let (h, w) = self.block1.plan(h, w, out)?;
+        self.block2.plan(h, w, out)
+    }
+
     /// `[N, Cin, H, W]` → `[N, 4C, H/8, W/8]`. With [`Self::with_background`], an input of
     /// that size whose non-zero cells lie in a rectangle of at most 40% of the
     /// image is computed on crops around it (an all-zero one is the background's output).
     pub fn forward(&self, x: ArrayView4<f32>) -> Result<Array4<f32>> {
-        match (self.plan(x), &self.background) {
-            (Plan::Background, Some(bg)) => Ok(self.background_output(x.dim().0, bg)),
-            (Plan::Sparse(r), Some(bg)) => self.forward_sparse(x, r, bg),
+        match (self.route(x), &self.background) {
+            (Route::Background, Some(bg)) => Ok(self.background_output(x.dim().0, bg)),
+            (Route::Sparse(r), Some(bg)) => self.forward_sparse(x, r, bg),
             _ => {
                 let y = self.stem.forward_with(x, true)?;
                 let y = self.block1.forward(y.view())?;
@@ -213,18 +243,18 @@ impl Encoder {
     }
 
     /// How [`Self::forward`] computes `x`.
-    fn plan(&self, x: ArrayView4<f32>) -> Plan {
+    fn route(&self, x: ArrayView4<f32>) -> Route {
         let Some(bg) = &self.background else {
-            return Plan::Dense;
+            return Route::Dense;
         };
         let (n, cin, h, w) = x.dim();
         if n == 0 || cin != self.cin || (h, w) != (bg.h, bg.w) {
-            return Plan::Dense;
+            return Route::Dense;
         }
         match crate::stage!("encoder.nonzero", Rect::nonzero(x)) {
-            None => Plan::Background,
-            Some(r) if r.area() as f64 <= SPARSE_SHARE * (h * w) as f64 => Plan::Sparse(r),
-            Some(_) => Plan::Dense,
+            None => Route::Background,
+            Some(r) if r.area() as f64 <= SPARSE_SHARE * (h * w) as f64 => Route::Sparse(r),
+            Some(_) => Route::Dense,
         }
     }
 
@@ -326,11 +356,11 @@ mod tests {
             ];
             for (name, x, skips) in cases {
                 assert_eq!(
-                    sparse.plan(x.view()) != Plan::Dense,
+                    sparse.route(x.view()) != Route::Dense,
                     skips,
                     "{preset} {name}"
                 );
-                assert_eq!(dense.plan(x.view()), Plan::Dense);
+                assert_eq!(dense.route(x.view()), Route::Dense);
                 let want = dense.forward(x.view()).unwrap();
                 let got = sparse.forward(x.view()).unwrap();
                 assert_eq!(got.dim(), want.dim(), "{preset} {name}");

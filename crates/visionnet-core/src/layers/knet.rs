@@ -10,6 +10,7 @@ use crate::config::Config;
 use crate::error::{Error, Result};
 use crate::kernels::deconv::ConvTranspose2d;
 use crate::kernels::linear::Linear;
+use crate::kernels::plan::LayerPlan;
 use crate::layers::deconv4x2;
 use crate::weights::Vars;
 
@@ -62,6 +63,16 @@ impl KNet {
             .into_shape_with_order((p, 2 * self.t_obs, self.quarter, self.quarter))
             .map_err(|e| Error::invalid("k-net hidden", e.to_string()))?;
         self.deconv1.forward_with(hidden.view(), true)
+    }
+
+    /// The kernel plan of the transposed convolutions, onto `out` (the linear layer has one
+    /// kernel).
+    pub fn plan(&self, out: &mut Vec<LayerPlan>) -> Result<()> {
+        let q = self.quarter;
+        out.push(self.deconv1.plan(q, q));
+        let (h, w) = self.deconv1.output_size(q, q)?;
+        out.push(self.deconv2.plan(h, w));
+        Ok(())
     }
 
     /// The last layer, ConvT(4, 2, `T_obs`).
