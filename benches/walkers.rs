@@ -3,7 +3,7 @@
 //! per m² (Zara-like density), 0.8-1.6 m/s, gently turning; the plaza grows with the number
 //! of agents. Deterministic for a seed, with its own generator (no `rand`).
 use visionnet_core::config::Config;
-use visionnet_core::scene::AgentHistory;
+use visionnet_core::data::AgentHistory;
 
 /// A small deterministic generator.
 struct Lcg(u64);

@@ -30,10 +30,11 @@ use ndarray::{Array3, Array4};
 use rayon::prelude::*;
 use safetensors::{serialize, Dtype, SafeTensors};
 use visionnet_core::config::Config;
+use visionnet_core::data::AgentHistory;
 use visionnet_core::inputs::NetworkInputs;
 use visionnet_core::kernels::{sgemm, Conv2d, ConvTranspose2d};
 use visionnet_core::model::VisionNet;
-use visionnet_core::scene::{build_inputs, AgentHistory};
+use visionnet_core::scene::build_inputs;
 use visionnet_core::threads::build_pool;
 
 #[path = "../benches/walkers.rs"]

@@ -5,10 +5,11 @@
 
 use std::path::PathBuf;
 
-use visionnet_suite::baselines::{ConstantVelocity, Linear};
-use visionnet_suite::data::location::PROJECT_DATA;
-use visionnet_suite::data::{read_tracks_path, windows};
-use visionnet_suite::evaluate::{evaluate_fold, list_folds, split_files, EvalOptions, Predictor};
+use visionnet_core::baselines::{ConstantVelocity, Linear};
+use visionnet_core::data::location::PROJECT_DATA;
+use visionnet_core::data::{read_tracks_path, windows};
+use visionnet_core::evaluate::{evaluate_fold, list_folds, split_files, EvalOptions};
+use visionnet_core::predictor::Predictor;
 
 /// The project's copy of the folds (`data/eth_ucy`). It is part of the repository, so a
 /// missing folder fails the tests rather than skipping them.

@@ -10,9 +10,9 @@
 
 use std::path::Path;
 
-use visionnet_suite::baselines::ConstantVelocity;
-use visionnet_suite::evaluate::{evaluate_fold, EvalOptions};
-use visionnet_suite::model::VisionNet;
+use visionnet_core::baselines::ConstantVelocity;
+use visionnet_core::evaluate::{evaluate_fold, EvalOptions};
+use visionnet_core::model::VisionNet;
 
 #[test]
 fn hotel_model_beats_constant_velocity_on_a_slice_of_its_test_scene() {
@@ -42,9 +42,9 @@ fn hotel_model_beats_constant_velocity_on_a_slice_of_its_test_scene() {
 /// 3e-9 m).
 #[test]
 fn predicting_some_targets_matches_predicting_all() {
-    use visionnet_suite::data::{read_tracks_path, windows};
-    use visionnet_suite::evaluate::Predictor;
-    use visionnet_suite::views::ViewAverage;
+    use visionnet_core::data::{read_tracks_path, windows};
+    use visionnet_core::predictor::Predictor;
+    use visionnet_core::views::ViewAverage;
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let model = VisionNet::from_file(&root.join("weights/visionnet-compact.safetensors")).unwrap();
     let file = root.join("data/eth_ucy/zara1/test/crowds_zara01.txt");
@@ -78,9 +78,9 @@ fn predicting_some_targets_matches_predicting_all() {
         }
         fn predict(
             &self,
-            agents: &[visionnet_suite::scene::AgentHistory],
+            agents: &[visionnet_core::data::AgentHistory],
             t: usize,
-        ) -> visionnet_suite::Result<visionnet_suite::evaluate::Prediction> {
+        ) -> visionnet_core::Result<visionnet_core::predictor::Prediction> {
             self.0.predict(agents, t)
         }
     }
@@ -103,8 +103,9 @@ fn predicting_some_targets_matches_predicting_all() {
 /// the scene rasterised with the new dt by hand gives the positions `predict` gives.
 #[test]
 fn set_dt_is_the_dt_predict_uses() {
-    use visionnet_suite::evaluate::Predictor;
-    use visionnet_suite::scene::{build_inputs, AgentHistory};
+    use visionnet_core::data::AgentHistory;
+    use visionnet_core::predictor::Predictor;
+    use visionnet_core::scene::build_inputs;
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let mut model =
         VisionNet::from_file(&root.join("weights/visionnet-compact.safetensors")).unwrap();
@@ -129,7 +130,7 @@ fn set_dt_is_the_dt_predict_uses() {
     let scene = build_inputs(model.config(), &agents).unwrap();
     let outputs = model.forward(&scene.inputs).unwrap();
     let by_hand =
-        visionnet_suite::decode::decode_world(model.config(), outputs.logits.view(), &scene.frames)
+        visionnet_core::decode::decode_world(model.config(), outputs.logits.view(), &scene.frames)
             .unwrap();
     assert_eq!(after, by_hand);
     assert_ne!(after, before);

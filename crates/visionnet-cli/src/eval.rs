@@ -4,8 +4,9 @@ use anyhow::anyhow;
 use indicatif::{ProgressBar, ProgressStyle};
 use visionnet_core::baselines::{ConstantVelocity, Linear};
 use visionnet_core::evaluate::{
-    evaluate_split, list_folds, seen_scenes, split_files, EvalOptions, FoldReport, Predictor,
+    evaluate_split, list_folds, seen_scenes, split_files, EvalOptions, FoldReport,
 };
+use visionnet_core::predictor::Predictor;
 use visionnet_core::views::ViewAverage;
 use visionnet_core::Config;
 

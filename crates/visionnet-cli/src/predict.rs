@@ -15,7 +15,7 @@ use crate::common::{
 };
 use crate::render::{render_target, RenderTarget};
 use crate::{Format, PredictArgs};
-use visionnet_core::evaluate::Prediction;
+use visionnet_core::predictor::Prediction;
 use visionnet_core::views::ViewAverage;
 
 pub fn run(args: &PredictArgs) -> Result<(), Failure> {

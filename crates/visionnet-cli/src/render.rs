@@ -22,9 +22,10 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 use visionnet_core::config::FutureFrame;
+use visionnet_core::data::AgentHistory;
 use visionnet_core::frame::{Grid, TargetFrame};
 use visionnet_core::model::Outputs;
-use visionnet_core::scene::{build_ground_truth, AgentHistory};
+use visionnet_core::scene::build_ground_truth;
 use visionnet_core::Config;
 
 /// Everything needed to draw one target.

@@ -7,9 +7,9 @@
 //! Both work in world coordinates and implement [`Predictor`], so the evaluator scores them
 //! exactly like the network.
 
+use crate::data::AgentHistory;
 use crate::error::Result;
-use crate::evaluate::{Prediction, Predictor};
-use crate::scene::AgentHistory;
+use crate::predictor::{Prediction, Predictor};
 
 /// The last observed step repeated `t_future` times.
 pub fn constant_velocity(observed: &[[f64; 2]], t_future: usize) -> Vec<[f64; 2]> {

@@ -13,6 +13,7 @@
 //! | per-target network inputs | [`scene`], [`inputs`] |
 //! | conv, transposed conv, linear, max over agents | [`kernels`] |
 //! | K-nets, encoders, decoders | [`layers`] |
+//! | what a predictor is and returns | [`predictor`] |
 //! | interaction network, Eq. 14-18 | [`interaction`] |
 //! | prediction network, Eq. 19-21 | [`prediction`] |
 //! | both together | [`model`] |
@@ -42,6 +43,7 @@ pub mod mask;
 pub mod metrics;
 pub mod model;
 pub mod prediction;
+pub mod predictor;
 pub mod profile;
 pub mod raster;
 pub mod scene;

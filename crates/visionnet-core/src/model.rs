@@ -209,7 +209,7 @@ impl VisionNet {
 
     /// Rasterises the observed histories (every agent a target, SPEC §1), runs the network
     /// and decodes the predicted OGMs to world positions (SPEC §7).
-    pub fn predict_scene(&self, agents: &[crate::scene::AgentHistory]) -> Result<ScenePrediction> {
+    pub fn predict_scene(&self, agents: &[crate::data::AgentHistory]) -> Result<ScenePrediction> {
         self.predict_scene_for(agents, None)
     }
 
@@ -217,7 +217,7 @@ impl VisionNet {
     /// agent still a neighbour ([`crate::scene::build_inputs_for`]).
     pub fn predict_scene_for(
         &self,
-        agents: &[crate::scene::AgentHistory],
+        agents: &[crate::data::AgentHistory],
         targets: Option<&[usize]>,
     ) -> Result<ScenePrediction> {
         let scene = crate::scene::build_inputs_for(&self.config, agents, targets)?;
@@ -233,24 +233,24 @@ impl VisionNet {
     }
 }
 
-impl crate::evaluate::Predictor for VisionNet {
+impl crate::predictor::Predictor for VisionNet {
     fn name(&self) -> String {
         format!("visionnet-{}", self.config.preset)
     }
 
     fn predict(
         &self,
-        agents: &[crate::scene::AgentHistory],
+        agents: &[crate::data::AgentHistory],
         t_future: usize,
-    ) -> Result<crate::evaluate::Prediction> {
+    ) -> Result<crate::predictor::Prediction> {
         self.check_horizon(t_future)?;
         if agents.is_empty() {
-            return Ok(crate::evaluate::Prediction::positions(Vec::new()));
+            return Ok(crate::predictor::Prediction::positions(Vec::new()));
         }
         let p = self.predict_scene(agents)?;
-        Ok(crate::evaluate::Prediction {
+        Ok(crate::predictor::Prediction {
             positions: p.positions,
-            maps: Some(crate::evaluate::PredictedMaps {
+            maps: Some(crate::predictor::PredictedMaps {
                 config: self.config.clone(),
                 frames: p.frames,
                 maps: p.outputs.ogm,
@@ -260,7 +260,7 @@ impl crate::evaluate::Predictor for VisionNet {
 
     fn predict_targets(
         &self,
-        agents: &[crate::scene::AgentHistory],
+        agents: &[crate::data::AgentHistory],
         targets: &[usize],
         t_future: usize,
     ) -> Result<Vec<Vec<[f64; 2]>>> {

@@ -10,23 +10,12 @@ use ndarray::{Array2, Array3, Array4};
 use rayon::prelude::*;
 
 use crate::config::{Config, FutureFrame};
-use crate::data::AgentId;
+use crate::data::AgentHistory;
 use crate::error::{Error, Result};
 use crate::frame::{Grid, TargetFrame};
 use crate::inputs::{GroundTruth, NetworkInputs};
 use crate::kinematics::{motion_states, travel, MotionState};
 use crate::raster::{draw_basic_dis, draw_noise_dis, draw_ogm};
-
-/// The observed track of one agent.
-#[derive(Debug, Clone, PartialEq)]
-pub struct AgentHistory {
-    /// Agent id from the tracks file.
-    pub id: AgentId,
-    /// `T_obs` world positions, oldest first.
-    pub positions: Vec<[f64; 2]>,
-    /// Width in metres (B-DIS).
-    pub width: f64,
-}
 
 /// Network inputs and the frame of each target (to map outputs back to the world).
 #[derive(Debug, Clone)]

@@ -21,9 +21,9 @@
 
 use ndarray::{Axis, Zip};
 
+use crate::data::AgentHistory;
 use crate::error::{Error, Result};
-use crate::evaluate::{Prediction, Predictor};
-use crate::scene::AgentHistory;
+use crate::predictor::{Prediction, Predictor};
 
 /// `inner` averaged over the views chosen (with neither, `inner` itself, at no extra cost).
 pub struct ViewAverage<'a> {

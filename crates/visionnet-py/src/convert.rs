@@ -13,8 +13,8 @@ use numpy::{
 };
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyString};
+use visionnet_core::data::AgentHistory;
 use visionnet_core::data::MAX_ABS_COORDINATE;
-use visionnet_core::scene::AgentHistory;
 use visionnet_core::Config;
 
 use crate::errors::{value_error, IntoPyResult};

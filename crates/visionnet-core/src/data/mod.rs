@@ -5,15 +5,18 @@
 //! ([`read_frames`]); [`agent_id`] is what names an agent; [`resample`] brings a file recorded
 //! at another rate to the model's step; [`windows`] cuts tracks into the 20-frame windows of
 //! the Social-GAN protocol, or into the observation of the last `T_obs` frames at predict
-//! time; [`location`] finds the ETH/UCY folds shipped with the project.
+//! time, each agent's as an [`AgentHistory`] ([`history`]); [`location`] finds the ETH/UCY folds
+//! shipped with the project.
 
 pub mod agent_id;
+pub mod history;
 pub mod location;
 pub mod resample;
 pub mod tracks;
 pub mod windows;
 
 pub use agent_id::AgentId;
+pub use history::AgentHistory;
 pub use location::default_data_dir;
 pub use resample::{resample, Clock, Resampled};
 pub use tracks::{

@@ -6,9 +6,9 @@
 //! `t_obs` observed frames are needed: see [`observation`].
 
 use super::agent_id::AgentId;
+use super::history::AgentHistory;
 use super::tracks::Tracks;
 use crate::error::{Error, Result};
-use crate::scene::AgentHistory;
 
 /// One window: its frame ids and, per agent, all `t_pred` positions.
 #[derive(Debug, Clone)]
