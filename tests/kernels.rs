@@ -17,8 +17,8 @@ use ndarray::{Array1, Array2, Array4, ArrayD, Axis, Ix1, Ix2, Ix4};
 use safetensors::SafeTensors;
 use serde_json::Value;
 use visionnet_core::kernels::{
-    fold_batchnorm, max_over_agents, relu, sgemm, sigmoid, sigmoid_into, softplus, Conv2d,
-    ConvTranspose2d, Linear,
+    fold_batchnorm, max_over_agents, relu, sgemm, sigmoid, sigmoid_into, Conv2d, ConvTranspose2d,
+    Linear,
 };
 
 const FIXTURE: &str = concat!(
@@ -361,8 +361,7 @@ fn activations_match_pytorch() -> Result<()> {
     let fx = Fixture::load()?;
     let x = fx.t1("act.mixed", "input")?;
     type Activation = fn(&mut [f32]);
-    let kernels: [(&str, Activation); 3] =
-        [("sigmoid", sigmoid), ("softplus", softplus), ("relu", relu)];
+    let kernels: [(&str, Activation); 2] = [("sigmoid", sigmoid), ("relu", relu)];
     for (name, f) in kernels {
         let want = fx.t1("act.mixed", name)?;
         let mut got = x.to_vec();
@@ -375,10 +374,6 @@ fn activations_match_pytorch() -> Result<()> {
             );
         }
     }
-    // Past the threshold softplus is the identity, below it is never below zero.
-    let mut big = vec![20.5f32, 1e30, -1e30];
-    softplus(&mut big);
-    assert_eq!(big, vec![20.5, 1e30, 0.0]);
     Ok(())
 }
 
@@ -405,7 +400,7 @@ fn activations_on_long_slices_match_short_ones() {
     let x: Vec<f32> = (0..100_003)
         .map(|i| ((i as f32) * 0.37).sin() * 30.0)
         .collect();
-    let kernels: [fn(&mut [f32]); 3] = [sigmoid, softplus, relu];
+    let kernels: [fn(&mut [f32]); 2] = [sigmoid, relu];
     for f in kernels {
         let mut long = x.clone();
         f(&mut long);
@@ -596,7 +591,7 @@ fn outputs_are_bit_identical_at_one_and_two_threads() -> Result<()> {
             .unwrap();
         pool.install(|| {
             let mut act: Vec<f32> = lcg(14, 70_000).iter().map(|v| v * 40.0).collect();
-            softplus(&mut act);
+            sigmoid(&mut act);
             vec![
                 conv.forward(x.view()).unwrap().into_raw_vec_and_offset().0,
                 conv_s2

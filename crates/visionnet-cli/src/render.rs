@@ -923,7 +923,6 @@ fn draw_colour_bar(root: &Area, layout: &Layout, top: i32, lo: f32, hi: f32) -> 
 mod tests {
     use super::*;
     use ndarray::Array4;
-    use visionnet_core::scene::target_frame;
 
     fn line(id: i64, start: [f64; 2], step: [f64; 2]) -> AgentHistory {
         AgentHistory {
@@ -963,7 +962,10 @@ mod tests {
             line(8, [1.0, 2.0], [0.3, 0.0]),
             line(9, [50.0, 50.0], [0.0, 0.3]),
         ];
-        let frame = target_frame(&agents[0].positions, config.dt).expect("a track of 8 positions");
+        let track = &agents[0].positions;
+        let states = visionnet_core::kinematics::motion_states(track, config.dt);
+        let heading = states.last().expect("a track of 8 positions").theta;
+        let frame = visionnet_core::frame::TargetFrame::new(track[track.len() - 1], heading);
         let t_future = config.t_future();
         let predicted: Vec<[f64; 2]> = (1..=t_future)
             .map(|k| frame.to_world([0.4 * k as f64, 0.05 * k as f64]))

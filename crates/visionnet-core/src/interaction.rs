@@ -37,9 +37,9 @@ const PAIR_CHUNK: usize = 32;
 const LANES: usize = 16;
 
 pub struct InteractionNetwork {
-    basic_weight: Option<KNet>,
-    noise_weight: Option<KNet>,
-    noise_exponent: Option<KNet>,
+    k_b: Option<KNet>,
+    k_n: Option<KNet>,
+    c_n: Option<KNet>,
     h: Conv2d,
     c_p: Conv2d,
     encode_k: Encoder,
@@ -50,7 +50,7 @@ impl InteractionNetwork {
     /// Loads the network under the prefix `interaction`.
     pub fn load(vars: &Vars, config: &Config) -> Result<Self> {
         let t = config.t_obs;
-        let (basic_weight, noise_weight, noise_exponent) = (
+        let (k_b, k_n, c_n) = (
             config
                 .use_basic_dis
                 .then(|| KNet::load(&vars.pp("k_b"), config))
@@ -65,9 +65,9 @@ impl InteractionNetwork {
                 .transpose()?,
         );
         Ok(Self {
-            basic_weight,
-            noise_weight,
-            noise_exponent,
+            k_b,
+            k_n,
+            c_n,
             h: conv(
                 vars,
                 "h",
@@ -90,10 +90,7 @@ impl InteractionNetwork {
 
     /// The kernel plan of the network's layers on `grid x grid` rasters, onto `out`.
     pub fn plan(&self, grid: usize, out: &mut Vec<crate::kernels::plan::LayerPlan>) -> Result<()> {
-        for knet in [&self.basic_weight, &self.noise_weight, &self.noise_exponent]
-            .into_iter()
-            .flatten()
-        {
+        for knet in [&self.k_b, &self.k_n, &self.c_n].into_iter().flatten() {
             knet.plan(out)?;
         }
         out.push(self.h.plan(grid, grid));
@@ -113,8 +110,8 @@ impl InteractionNetwork {
     /// see [`Self::fusion`]): the B-DIS with `K_b`, the N-DIS with `K'_n` and `C_n`.
     pub(crate) fn rasters_read(&self) -> Rasters {
         Rasters {
-            basic_dis: self.basic_weight.is_some(),
-            noise_dis: self.noise_weight.is_some() && self.noise_exponent.is_some(),
+            basic_dis: self.k_b.is_some(),
+            noise_dis: self.k_n.is_some() && self.c_n.is_some(),
         }
     }
 
@@ -272,11 +269,10 @@ impl InteractionNetwork {
     pub fn forward(&self, inputs: &NetworkInputs) -> Result<Array4<f32>> {
         let m = self.fusion(inputs)?;
         let z = crate::stage!("interaction.encode_k", self.encode_k.forward(m.view()))?;
-        let (_, d) = crate::stage!(
+        crate::stage!(
             "interaction.decode_k",
-            self.decode_k.forward_heads(z.view(), false, true)
-        )?;
-        Ok(d.expect("the sigmoid asked for"))
+            self.decode_k.forward_sigmoid(z.view())
+        )
     }
 }
 
@@ -326,11 +322,11 @@ impl<'a> PairBlock<'a> {
         }
         // K_b is needed only where the B-DIS is nonzero (`σ(K_b) · 0 = 0`): its last layer
         // runs per such cell inside Eq. 14's pass, on the K-net's hidden maps.
-        let basic = match &net.basic_weight {
+        let basic = match &net.k_b {
             Some(k_b) => Some((k_b, crate::stage!("interaction.k_b", k_b.hidden(features))?)),
             None => None,
         };
-        let noise = match (&net.noise_weight, &net.noise_exponent) {
+        let noise = match (&net.k_n, &net.c_n) {
             (Some(k_n), Some(c_n)) => Some([
                 (k_n, crate::stage!("interaction.k_n", k_n.hidden(features))?),
                 (c_n, crate::stage!("interaction.c_n", c_n.hidden(features))?),
@@ -391,7 +387,7 @@ impl<'a> PairBlock<'a> {
             }
             None => None,
         };
-        let basic_weight = match &self.basic {
+        let k_b = match &self.basic {
             Some((k_b, hidden)) => {
                 let hidden = Hidden::of(hidden)?;
                 Some(BasicWeight {
@@ -407,10 +403,10 @@ impl<'a> PairBlock<'a> {
         };
         let cells = p * pair_len..(p + 1) * pair_len;
         let terms = DrivingSpaceTerms {
-            basic_weight,
+            k_b,
             basic_dis: self.basic_dis.get(cells.clone()).unwrap_or(&[]),
-            noise_weight: noise.map(|m| m.0),
-            noise_exponent: noise.map(|m| m.1),
+            k_n: noise.map(|m| m.0),
+            c_n: noise.map(|m| m.1),
             noise_dis: self.noise_dis.get(cells).unwrap_or(&[]),
             nonfinite,
         };
@@ -496,10 +492,10 @@ impl BasicWeight<'_> {
 
 /// The maps of Eq. 14 for one pair, flat and row-aligned.
 struct DrivingSpaceTerms<'a> {
-    basic_weight: Option<BasicWeight<'a>>,
+    k_b: Option<BasicWeight<'a>>,
     basic_dis: &'a [f32],
-    noise_weight: Option<&'a [f32]>,
-    noise_exponent: Option<&'a [f32]>,
+    k_n: Option<&'a [f32]>,
+    c_n: Option<&'a [f32]>,
     noise_dis: &'a [f32],
     /// Set when a raster value read is NaN or infinite.
     nonfinite: &'a AtomicBool,
@@ -535,7 +531,7 @@ impl DrivingSpaceTerms<'_> {
                 }
             };
             *d = [0.0; N];
-            if let Some(kb) = &t.basic_weight {
+            if let Some(kb) = &t.k_b {
                 let b = take(t.basic_dis);
                 note_nonfinite(&b);
                 if !all_zero(&b) {
@@ -546,7 +542,7 @@ impl DrivingSpaceTerms<'_> {
                     }
                 }
             }
-            if let (Some(kn), Some(cn)) = (t.noise_weight, t.noise_exponent) {
+            if let (Some(kn), Some(cn)) = (t.k_n, t.c_n) {
                 let (kn, cn, noise_dis) = (take(kn), take(cn), take(t.noise_dis));
                 note_nonfinite(&noise_dis);
                 if all_zero(&noise_dis) {
@@ -598,7 +594,7 @@ impl DrivingSpaceTerms<'_> {
                     |v: __m512i| _mm512_cmpeq_epi32_mask(_mm512_and_si512(v, exponent), exponent);
                 let mut seen: u16 = 0;
                 let mut acc = [_mm512_setzero_ps(); G];
-                if let Some(kb) = &t.basic_weight {
+                if let Some(kb) = &t.k_b {
                     for (a, &at) in acc.iter_mut().zip(&at) {
                         let db = &t.basic_dis[start + at..start + at + LANES];
                         let b = _mm512_loadu_si512(db.as_ptr().cast());
@@ -614,7 +610,7 @@ impl DrivingSpaceTerms<'_> {
                         }
                     }
                 }
-                if let (Some(kn), Some(cn)) = (t.noise_weight, t.noise_exponent) {
+                if let (Some(kn), Some(cn)) = (t.k_n, t.c_n) {
                     let dn = at.map(|at| {
                         let dn = t.noise_dis[start + at..start + at + LANES].as_ptr();
                         let raw = _mm512_loadu_si512(dn.cast());
@@ -691,7 +687,7 @@ impl DrivingSpaceTerms<'_> {
                 };
                 let mut seen: u32 = 0;
                 let mut acc = [_mm256_setzero_ps(); G];
-                if let Some(kb) = &t.basic_weight {
+                if let Some(kb) = &t.k_b {
                     for (a, &at) in acc.iter_mut().zip(&at) {
                         let db = &t.basic_dis[start + at..start + at + LANES8];
                         let b = _mm256_loadu_si256(db.as_ptr().cast());
@@ -707,7 +703,7 @@ impl DrivingSpaceTerms<'_> {
                         }
                     }
                 }
-                if let (Some(kn), Some(cn)) = (t.noise_weight, t.noise_exponent) {
+                if let (Some(kn), Some(cn)) = (t.k_n, t.c_n) {
                     let dn = at.map(|at| {
                         let dn = t.noise_dis[start + at..start + at + LANES8].as_ptr();
                         let raw = _mm256_loadu_si256(dn.cast());
@@ -941,10 +937,10 @@ mod tests {
                 .collect();
             let basic = vec![0.0f32; cells];
             let terms = DrivingSpaceTerms {
-                basic_weight: None,
+                k_b: None,
                 basic_dis: &basic,
-                noise_weight: Some(&kn),
-                noise_exponent: Some(&cn),
+                k_n: Some(&kn),
+                c_n: Some(&cn),
                 noise_dis: &dn,
                 nonfinite: &AtomicBool::new(false),
             };

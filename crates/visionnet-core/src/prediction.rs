@@ -153,11 +153,14 @@ impl PredictionNetwork {
                 ))
             }
         };
-        let (logits, ogm) = crate::stage!(
-            "prediction.decode_p",
-            self.decode_p.forward_heads(z.view(), true, maps)
-        )?;
-        Ok((logits.expect("the logits asked for"), ogm))
+        crate::stage!("prediction.decode_p", {
+            if maps {
+                let (logits, ogm) = self.decode_p.forward_logits_and_sigmoid(z.view())?;
+                Ok((logits, Some(ogm)))
+            } else {
+                Ok((self.decode_p.forward(z.view())?, None))
+            }
+        })
     }
 }
 

@@ -25,16 +25,6 @@ pub struct SceneInputs {
     pub frames: Vec<TargetFrame>,
 }
 
-/// The frame of a target: origin at its last observed position, x along its last heading.
-/// An error for a track with no positions.
-pub fn target_frame(positions: &[[f64; 2]], dt: f64) -> Result<TargetFrame> {
-    let Some(&last) = positions.last() else {
-        return Err(Error::invalid("target_frame", "the track has no positions"));
-    };
-    let states = motion_states(positions, dt);
-    Ok(TargetFrame::new(last, states[states.len() - 1].theta))
-}
-
 fn check_agents(config: &Config, agents: &[AgentHistory]) -> Result<()> {
     for (k, a) in agents.iter().enumerate() {
         let name = || format!("agents[{k}] (id {})", a.id);
@@ -279,16 +269,6 @@ pub(crate) mod tests {
                 .collect(),
             width: 0.5,
         }
-    }
-
-    /// A track with no positions is an error, not a panic; one position gives its frame.
-    #[test]
-    fn target_frame_of_an_empty_track_is_an_error() {
-        let err = target_frame(&[], 0.4).expect_err("no positions");
-        assert!(err.to_string().contains("no positions"), "{err}");
-        let frame = target_frame(&[[1.0, 2.0]], 0.4).expect("one position");
-        let origin = frame.to_world([0.0, 0.0]);
-        assert!((origin[0] - 1.0).abs() < 1e-12 && (origin[1] - 2.0).abs() < 1e-12);
     }
 
     #[test]

@@ -99,35 +99,6 @@ pub(crate) fn exp<const F: bool>(x: f32) -> f32 {
     }
 }
 
-/// `ln x` for positive normal `x`: `x = m 2^e`, `m` in `[sqrt(1/2), sqrt(2))`, degree-9
-/// polynomial in `m - 1`.
-#[inline(always)]
-pub(crate) fn ln<const F: bool>(x: f32) -> f32 {
-    let bits = x.to_bits();
-    let mut e = ((bits >> 23) & 0xff) as i32 - 126;
-    let mut m = f32::from_bits((bits & 0x007f_ffff) | 0x3f00_0000); // [0.5, 1)
-    if m < std::f32::consts::FRAC_1_SQRT_2 {
-        e -= 1;
-        m += m;
-    }
-    let x = m - 1.0;
-    let z = x * x;
-    let mut p = 7.037_683_6e-2f32;
-    p = madd::<F>(p, x, -1.151_461e-1);
-    p = madd::<F>(p, x, 1.167_699_9e-1);
-    p = madd::<F>(p, x, -1.242_014_1e-1);
-    p = madd::<F>(p, x, 1.424_932_3e-1);
-    p = madd::<F>(p, x, -1.666_805_8e-1);
-    p = madd::<F>(p, x, 2.000_071_4e-1);
-    p = madd::<F>(p, x, -2.499_999_4e-1);
-    p = madd::<F>(p, x, 0.333_333_3);
-    let e = e as f32;
-    let mut y = p * x * z;
-    y = madd::<F>(e, LN2_LO, y);
-    y = madd::<F>(z, -0.5, y);
-    madd::<F>(e, LN2_HI, x + y)
-}
-
 /// Mantissa intervals of [`ln_tabled`]: `[1 + j/32, 1 + (j+1)/32)`.
 const LN_TABLE: usize = 32;
 
@@ -259,28 +230,9 @@ pub(crate) fn ln_tabled<const F: bool>(x: f32) -> f32 {
     madd::<F>(e, LN2_HI, LN_C[j]) + poly
 }
 
-/// `ln(1 + y)` for `y` in `[0, 1]`, with the rounding of `1 + y` corrected.
-#[inline(always)]
-fn ln_1p<const F: bool>(y: f32) -> f32 {
-    let u = 1.0 + y;
-    let c = y - (u - 1.0);
-    ln::<F>(u) + c / u
-}
-
 #[inline(always)]
 pub(crate) fn sigmoid1<const F: bool>(v: f32) -> f32 {
     1.0 / (1.0 + exp::<F>(-v))
-}
-
-/// `ln(1 + e^v)` as `max(v, 0) + ln(1 + e^-|v|)`, or `v` above torch's threshold 20.
-#[inline(always)]
-pub(crate) fn softplus1<const F: bool>(v: f32) -> f32 {
-    let s = v.max(0.0) + ln_1p::<F>(exp::<F>(-v.abs()));
-    if v > 20.0 {
-        v
-    } else {
-        s
-    }
 }
 
 #[inline(always)]
@@ -301,25 +253,9 @@ fn apply(x: &mut [f32], f: fn(&mut [f32])) {
     }
 }
 
-/// Expands to a slice loop run in the `target_feature` frame of the kernels' level
-/// ([`crate::kernels::wide`]).
-macro_rules! vectorised {
-    ($name:ident, $scalar:ident) => {
-        fn $name(x: &mut [f32]) {
-            if fused() {
-                crate::kernels::wide(|| x.iter_mut().for_each(|v| *v = $scalar::<true>(*v)));
-            } else {
-                x.iter_mut().for_each(|v| *v = $scalar::<false>(*v));
-            }
-        }
-    };
-}
-
 fn relu_slice(x: &mut [f32]) {
     crate::kernels::wide(|| x.iter_mut().for_each(|v| *v = relu1(*v)));
 }
-
-vectorised!(softplus_slice, softplus1);
 
 /// `sigmoid1` over a slice: 16 lanes at a time through [`lanes::sigmoid`] on AVX-512 (the
 /// same bits), the rest one by one.
@@ -395,11 +331,6 @@ pub fn relu(x: &mut [f32]) {
 /// `1 / (1 + exp(-x))`.
 pub fn sigmoid(x: &mut [f32]) {
     apply(x, sigmoid_slice);
-}
-
-/// `ln(1 + exp(x))`, or `x` where `x > 20` (torch's default threshold).
-pub fn softplus(x: &mut [f32]) {
-    apply(x, softplus_slice);
 }
 
 /// AVX-512 copies of [`exp`], [`sigmoid1`], [`exp_in_range`] and [`ln_tabled`] on 16 lanes,
@@ -772,9 +703,9 @@ mod tests {
     }
 
     #[test]
-    fn exp_and_ln_match_libm() {
-        exp_and_ln_match_libm_with::<true>();
-        exp_and_ln_match_libm_with::<false>();
+    fn exp_and_sigmoid_match_libm() {
+        exp_and_sigmoid_match_libm_with::<true>();
+        exp_and_sigmoid_match_libm_with::<false>();
     }
 
     /// Without `F` the rounding helpers give the library's values on their whole range.
@@ -799,24 +730,15 @@ mod tests {
         }
     }
 
-    fn exp_and_ln_match_libm_with<const F: bool>() {
-        let (exp, ln, softplus1, sigmoid1) = (exp::<F>, ln::<F>, softplus1::<F>, sigmoid1::<F>);
-        let mut worst = (0.0f32, 0.0f32);
+    fn exp_and_sigmoid_match_libm_with<const F: bool>() {
+        let (exp, sigmoid1) = (exp::<F>, sigmoid1::<F>);
+        let mut worst = 0.0f32;
         for i in 0..200_000 {
             let x = -80.0 + i as f32 * 8e-4;
-            let rel = ((exp(x) - x.exp()) / x.exp()).abs();
-            worst.0 = worst.0.max(rel);
-            let y = 1e-30f32 * (1.0 + i as f32 * 1e-3).powi(40);
-            let err = (ln(y) - y.ln()).abs() / y.ln().abs().max(1.0);
-            worst.1 = worst.1.max(err);
+            worst = worst.max(((exp(x) - x.exp()) / x.exp()).abs());
         }
-        assert!(worst.0 < 3e-7 && worst.1 < 3e-7, "{worst:?}");
+        assert!(worst < 3e-7, "{worst:?}");
         for v in [-30.0f32, -5.0, -1e-3, 0.0, 1e-8, 0.5, 3.0, 19.9, 25.0] {
-            let want = if v > 20.0 { v } else { v.exp().ln_1p() };
-            assert!(
-                (softplus1(v) - want).abs() <= 2e-7 * want.max(1e-30) + 1e-37,
-                "{v}"
-            );
             let want = 1.0 / (1.0 + (-v).exp());
             assert!((sigmoid1(v) - want).abs() <= 2e-7, "{v}");
         }

@@ -281,7 +281,7 @@ impl Conv2d {
             let algorithm = self.algorithm(h, w);
             if algorithm.is_winograd() {
                 let (ptr, len) = (dst.as_mut_ptr().cast::<f32>(), dst.len());
-                let outputs = super::winograd::Outputs::EachInto { dst: ptr, len };
+                let outputs = super::winograd::Destination::EachInto { dst: ptr, len };
                 self.winograd(algorithm, x, n, h, w, relu, outputs, None);
                 return Ok(());
             }
@@ -328,7 +328,7 @@ impl Conv2d {
             let n = x.len() / image;
             let algorithm = self.algorithm(h, w);
             if super::plan::takes_running_max(algorithm, w) {
-                let outputs = super::winograd::Outputs::MaxOnto {
+                let outputs = super::winograd::Destination::MaxOnto {
                     dst: dst.as_mut_ptr(),
                     len: dst.len(),
                 };
@@ -376,7 +376,7 @@ impl Conv2d {
         h: usize,
         w: usize,
         relu: bool,
-        outputs: super::winograd::Outputs,
+        outputs: super::winograd::Destination,
         shortcut: Option<super::winograd::Shortcut>,
     ) -> Vec<f32> {
         use super::winograd::Form;
@@ -440,9 +440,16 @@ impl Conv2d {
             .output_size(h, w)
             .expect("the caller checked the input size");
         match algorithm {
-            a if a.is_winograd() => {
-                self.winograd(a, x, n, h, w, relu, super::winograd::Outputs::Each, None)
-            }
+            a if a.is_winograd() => self.winograd(
+                a,
+                x,
+                n,
+                h,
+                w,
+                relu,
+                super::winograd::Destination::Each,
+                None,
+            ),
             #[cfg(target_arch = "x86_64")]
             ConvAlgorithm::DirectAvx512 => {
                 let packed = self.packing(&self.packed.direct, algorithm);
@@ -633,7 +640,7 @@ impl Conv2d {
                         cout: shortcut.cout,
                         dst: SharedMut(sc_out.as_mut_ptr()),
                     };
-                    let outputs = super::winograd::Outputs::Each;
+                    let outputs = super::winograd::Destination::Each;
                     self.winograd(algorithm, x, n, h, w, relu, outputs, Some(sc))
                 }
                 ShortcutFusion::Direct => {
@@ -714,7 +721,7 @@ impl Conv2d {
     }
 
     /// Whether this is a depthwise convolution that keeps the image size (stride 1,
-    /// `2 * padding + 1 == k`), the case [`Self::forward_depthwise_planes`] takes.
+    /// `2 * padding + 1 == k`), the case [`Self::depthwise_planes_into`] takes.
     pub fn is_same_size_depthwise(&self) -> bool {
         self.cin / self.groups == 1
             && self.cout / self.groups == 1
@@ -723,36 +730,7 @@ impl Conv2d {
             && 2 * self.padding + 1 == self.kh
     }
 
-    /// A same-size depthwise convolution of `n` images `[n, Cin, h, w]` whose rows are not
-    /// stored anywhere: `fill(plane, y, row)` writes row `y` of input plane `plane`
-    /// (`plane = image * Cin + channel`) into `row` (`w` floats) just before the plane is
-    /// convolved, so a producer (Eq. 14's maps) and the convolution share one pass over
-    /// memory. One task per plane; the result is the same as [`Self::forward`] on the
-    /// stored input.
-    pub fn forward_depthwise_planes(
-        &self,
-        n: usize,
-        h: usize,
-        w: usize,
-        fill: impl Fn(usize, usize, &mut [f32]) + Sync,
-    ) -> Result<Array4<f32>> {
-        if !self.is_same_size_depthwise() {
-            return Err(Error::invalid(
-                &self.name,
-                "forward_depthwise_planes needs a same-size depthwise convolution",
-            ));
-        }
-        let len = n * self.cout * h * w;
-        let mut out: Vec<f32> = Vec::with_capacity(len);
-        self.same_size_depthwise_into(h, w, &mut out.spare_capacity_mut()[..len], fill);
-        // SAFETY: the pass wrote every one of the `len` outputs (one task per plane, each
-        // plane written in full by `convolve_plane`).
-        unsafe { out.set_len(len) };
-        Array4::from_shape_vec((n, self.cout, h, w), out)
-            .map_err(|e| Error::invalid(&self.name, e.to_string()))
-    }
-
-    /// The same-size depthwise pass both entry points share: one task per output plane of
+    /// The same-size depthwise pass of [`Self::forward`]: one task per output plane of
     /// `out`, its zero-padded input rows written by `fill` into a per-task scratch.
     fn same_size_depthwise_into(
         &self,
@@ -771,10 +749,13 @@ impl Conv2d {
             });
     }
 
-    /// [`Self::forward_depthwise_planes`] for the `Cin` planes of one image on the calling
-    /// thread, into `out` (`Cin * h * w` floats, every one written), with `pad` as the
-    /// padded-rows scratch: for a caller that is one task of a parallel loop. `fill(channel,
-    /// y, row)` as there.
+    /// A same-size depthwise convolution of the `Cin` planes of one image whose rows are not
+    /// stored anywhere: `fill(channel, y, row)` writes row `y` of input plane `channel` into
+    /// `row` (`w` floats) just before the plane is convolved, so a producer (Eq. 14's maps)
+    /// and the convolution share one pass over memory. On the calling thread (for a caller
+    /// that is one task of a parallel loop), into `out` (`Cin * h * w` floats, every one
+    /// written), with `pad` as the padded-rows scratch; the bits of [`Self::forward`] on the
+    /// stored input.
     pub fn depthwise_planes_into(
         &self,
         h: usize,

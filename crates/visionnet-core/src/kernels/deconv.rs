@@ -337,7 +337,7 @@ impl ConvTranspose2d {
                         h,
                         w,
                         relu,
-                        super::winograd::Outputs::Each,
+                        super::winograd::Destination::Each,
                         None,
                     )
                 }

@@ -29,7 +29,7 @@ pub(crate) mod winograd;
 pub(crate) mod winograd_f4;
 pub(crate) mod winograd_s2;
 
-pub use activation::{relu, sigmoid, sigmoid_into, softplus};
+pub use activation::{relu, sigmoid, sigmoid_into};
 pub use batchnorm::fold_batchnorm;
 pub use conv::Conv2d;
 pub use deconv::ConvTranspose2d;

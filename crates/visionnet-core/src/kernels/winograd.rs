@@ -885,10 +885,10 @@ impl Form {
 
 /// Where [`forward`] puts each image's output.
 #[derive(Clone, Copy, Debug)]
-pub(crate) enum Outputs {
+pub(crate) enum Destination {
     /// Image `i`'s output is output `i`.
     Each,
-    /// As [`Outputs::Each`], written into the caller's `len` floats at `dst` (every one
+    /// As [`Destination::Each`], written into the caller's `len` floats at `dst` (every one
     /// written; the returned vector is then empty); `len` must be the outputs' size.
     EachInto { dst: *mut f32, len: usize },
     /// Eq. 16's fusion, one output: the running max, in image order, of the caller's `len`
@@ -927,13 +927,13 @@ pub(crate) const MIN_WIDTH: usize = 32;
 /// rows of a narrow image, or F(4x4, 3x3)'s [`super::winograd_f4::stacked`] rows) and chunk
 /// of input channels, one input transform shared by every channel block, and the registers
 /// of a band multiplied two at a time ([`accumulate`]; where a band is one register,
-/// [`Outputs::Each`] runs two images a task for it). [`Outputs::MaxOnto`] runs one task per
+/// [`Destination::Each`] runs two images a task for it). [`Destination::MaxOnto`] runs one task per
 /// band, every image in turn onto the caller's map.
 ///
 /// The kernel plan ([`super::plan`]) chooses the form for the image, so the image is one
 /// the form takes: even sides and `w >= MIN_WIDTH`, or 8 or 16 wide for F(2x2, 3x3) and the
 /// sub-pixel form, what [`super::winograd_f4::takes`] or [`super::winograd_s2::takes`] for
-/// theirs; the shortcut only beside the stride-2 form into [`Outputs::Each`]. A call outside
+/// theirs; the shortcut only beside the stride-2 form into [`Destination::Each`]. A call outside
 /// them panics (the tiles would read and write outside the images).
 ///
 /// # Safety
@@ -952,7 +952,7 @@ pub(crate) unsafe fn forward(
     h: usize,
     w: usize,
     relu: bool,
-    outputs: Outputs,
+    outputs: Destination,
     shortcut: Option<Shortcut>,
 ) -> Vec<f32> {
     let narrow = matches!(form, Form::Conv3x3 | Form::Subpixel) && is_narrow(w);
@@ -970,7 +970,7 @@ pub(crate) unsafe fn forward(
         "{form:?} does not take a {h}x{w} image of {cin} channels"
     );
     assert!(
-        shortcut.is_none() || (s2 && matches!(outputs, Outputs::Each)),
+        shortcut.is_none() || (s2 && matches!(outputs, Destination::Each)),
         "the shortcut runs beside the stride-2 form into its own outputs only"
     );
     // Tile rows per register: `32 / w` on the narrow F(2x2, 3x3) images; F(4x4, 3x3) on 32 or
@@ -987,8 +987,10 @@ pub(crate) unsafe fn forward(
     };
     // The images of each output, in order.
     let (max, sources): (bool, Vec<std::ops::Range<usize>>) = match outputs {
-        Outputs::Each | Outputs::EachInto { .. } => (false, (0..n).map(|i| i..i + 1).collect()),
-        Outputs::MaxOnto { .. } => {
+        Destination::Each | Destination::EachInto { .. } => {
+            (false, (0..n).map(|i| i..i + 1).collect())
+        }
+        Destination::MaxOnto { .. } => {
             let conv = matches!(form, Form::Conv3x3 | Form::Conv3x3F4);
             assert!(
                 conv && stacked == 1,
@@ -1021,11 +1023,11 @@ pub(crate) unsafe fn forward(
     let bands = h.div_ceil(BAND_ROWS);
     let len = sources.len() * cout * plane;
     let into = match outputs {
-        Outputs::EachInto { dst, len: given } | Outputs::MaxOnto { dst, len: given } => {
+        Destination::EachInto { dst, len: given } | Destination::MaxOnto { dst, len: given } => {
             assert_eq!(given, len, "the caller's outputs are not the outputs' size");
             Some(dst)
         }
-        Outputs::Each => None,
+        Destination::Each => None,
     };
     // The running max starts from zero (or from the caller's values); otherwise every
     // output is written once.

@@ -1,6 +1,6 @@
 //! `Decode_k` and `Decode_p` (SPEC §5): ConvT(4, 2, w0), ReLU, ConvT(4, 2, w1), ReLU,
 //! ConvT(4, 2, w2), ReLU, Conv(3, 1, T). `[N, Cin, H/8, W/8]` → logits `[N, T, H, W]`, and
-//! their sigmoid on request ([`Decoder::forward_heads`]): the decoder of SPEC §7 and `L_ce`
+//! their sigmoid on request ([`Decoder::forward_logits_and_sigmoid`], [`Decoder::forward_sigmoid`]): the decoder of SPEC §7 and `L_ce`
 //! read the logits, `D` and `Ô` are the sigmoid maps.
 
 use ndarray::{s, Array4, ArrayView4};
@@ -22,8 +22,17 @@ use crate::weights::Vars;
 /// the same time at one thread and 3-10% less at two (docs/DESIGN.md, *The dense layers*).
 const IMAGES_PER_PASS: usize = 1;
 
-/// An output [`Decoder::forward_heads`] made if asked.
-pub type Maps = Option<Array4<f32>>;
+/// An output `Decoder::forward_heads` made if asked.
+type Maps = Option<Array4<f32>>;
+
+/// Which outputs a decoder pass makes: the logits, their sigmoid, or both (the sigmoid
+/// taken in each pass's task while its logits are in cache).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Heads {
+    Logits,
+    Sigmoid,
+    Both,
+}
 
 pub struct Decoder {
     deconvs: [ConvTranspose2d; 3],
@@ -57,23 +66,44 @@ impl Decoder {
 
     /// Logits `[N, T, H, W]`.
     pub fn forward(&self, z: ArrayView4<f32>) -> Result<Array4<f32>> {
-        let (logits, _) = self.forward_heads(z, true, false)?;
-        Ok(logits.expect("logits asked for"))
+        match self.forward_heads(z, Heads::Logits)? {
+            (Some(logits), _) => Ok(logits),
+            _ => unreachable!("the logits head was asked for"),
+        }
     }
 
-    /// The logits and/or their sigmoid `[N, T, H, W]`, as asked. The passes of
+    /// The sigmoid of the logits `[N, T, H, W]` (the logits themselves not kept).
+    pub fn forward_sigmoid(&self, z: ArrayView4<f32>) -> Result<Array4<f32>> {
+        match self.forward_heads(z, Heads::Sigmoid)? {
+            (_, Some(maps)) => Ok(maps),
+            _ => unreachable!("the sigmoid head was asked for"),
+        }
+    }
+
+    /// The logits and their sigmoid, `[N, T, H, W]` each.
+    pub fn forward_logits_and_sigmoid(
+        &self,
+        z: ArrayView4<f32>,
+    ) -> Result<(Array4<f32>, Array4<f32>)> {
+        match self.forward_heads(z, Heads::Both)? {
+            (Some(logits), Some(maps)) => Ok((logits, maps)),
+            _ => unreachable!("both heads were asked for"),
+        }
+    }
+
+    /// The logits and/or their sigmoid `[N, T, H, W]`, as `heads` asks. The passes of
     /// [`IMAGES_PER_PASS`] images run side by side on the pool (as well as inside their
     /// layers, so a pass's small first layers do not leave a thread idle); each writes its
     /// logits into the batch's array (its last conv there directly) and takes their sigmoid
     /// in its own task, while they are in cache, where the passes' arrays had been
     /// concatenated and the sigmoid taken over the whole batch afterwards (a copy and one or
     /// two passes over arrays that had left L2). The same values.
-    pub fn forward_heads(
-        &self,
-        z: ArrayView4<f32>,
-        logits: bool,
-        sigmoid: bool,
-    ) -> Result<(Maps, Maps)> {
+    fn forward_heads(&self, z: ArrayView4<f32>, heads: Heads) -> Result<(Maps, Maps)> {
+        let (logits, sigmoid) = match heads {
+            Heads::Logits => (true, false),
+            Heads::Sigmoid => (false, true),
+            Heads::Both => (true, true),
+        };
         let n = z.shape()[0];
         let (t, (h, w)) = (self.conv_out.out_channels(), self.output_size(z.dim())?);
         let image = t * h * w;
@@ -187,13 +217,12 @@ mod tests {
                 ((i * 7 + j * 3 + k * 5 + l) % 11) as f32 / 11.0 - 0.3
             });
             let mut want = decoder.forward_block(z.view()).unwrap();
-            let (logits, maps) = decoder.forward_heads(z.view(), true, true).unwrap();
-            assert_eq!(logits.unwrap(), want);
+            assert_eq!(decoder.forward(z.view()).unwrap(), want);
+            let (logits, maps) = decoder.forward_logits_and_sigmoid(z.view()).unwrap();
+            assert_eq!(logits, want);
             crate::layers::in_place(&mut want, crate::kernels::activation::sigmoid);
-            assert_eq!(maps.unwrap(), want);
-            let (none, maps) = decoder.forward_heads(z.view(), false, true).unwrap();
-            assert!(none.is_none());
-            assert_eq!(maps.unwrap(), want);
+            assert_eq!(maps, want);
+            assert_eq!(decoder.forward_sigmoid(z.view()).unwrap(), want);
         }
     }
 }
