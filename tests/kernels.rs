@@ -835,13 +835,6 @@ fn same_size_depthwise_matches_a_naive_loop_and_its_producer_form() -> Result<()
         *out = acc;
     }
     assert_eq!(got, want);
-    let produced = dw.forward_depthwise_planes(n, h, w, |plane, y, row| {
-        let (i, ch) = (plane / c, plane % c);
-        for (xx, v) in row.iter_mut().enumerate() {
-            *v = x[[i, ch, y, xx]];
-        }
-    })?;
-    assert_eq!(produced, want);
     // One image on the calling thread, into a caller's buffer (and its scratch reused
     // across images): the same bits.
     let one_image = |i: usize, pad: &mut Vec<f32>| -> Result<Vec<f32>> {
@@ -871,8 +864,9 @@ fn same_size_depthwise_matches_a_naive_loop_and_its_producer_form() -> Result<()
         .is_err());
     let strided = Conv2d::new("dw_s2", weight, None, 2, 1, c)?;
     assert!(!strided.is_same_size_depthwise());
+    let mut out = vec![std::mem::MaybeUninit::new(0.0f32); c * h * w];
     assert!(strided
-        .forward_depthwise_planes(n, h, w, |_, _, _| {})
+        .depthwise_planes_into(h, w, &mut out, &mut pad, |_, _, _| {})
         .is_err());
     Ok(())
 }
