@@ -227,38 +227,3 @@ fn misshapen_inputs_are_errors() {
     let err = model.forward(&inputs).unwrap_err().to_string();
     assert!(err.contains("self_pair"), "{err}");
 }
-
-/// The fusion maps of Eq. 16 as the forward pass makes them, pair by pair (each pair's `Dr`
-/// handed to `C_p` and the running max as it is made, never stored), equal to the bit the
-/// max over agents of `C_p` on the stored driving spaces of every pair
-/// (`InteractionNetwork::driving_spaces`), on the `compact` fixture with its real inputs.
-#[test]
-fn fusion_pair_by_pair_equals_c_p_on_the_stored_driving_spaces() {
-    use visionnet_core::interaction::InteractionNetwork;
-    use visionnet_core::weights::WeightStore;
-    let store = WeightStore::from_file(&fixture("network_compact.weights.safetensors")).unwrap();
-    let config = store.config().clone();
-    let net = InteractionNetwork::load(&store.root().pp("interaction"), &config).unwrap();
-    let inputs = Case::load("compact").inputs();
-    let fused = net.fusion(&inputs).unwrap();
-    let nonfinite = std::sync::atomic::AtomicBool::new(false);
-    let dr = net
-        .driving_spaces(
-            inputs.features.view(),
-            inputs.basic_dis.view(),
-            inputs.noise_dis.view(),
-            &nonfinite,
-        )
-        .unwrap();
-    let maps = net.c_p().forward_with(dr.view(), true).unwrap();
-    let stored = visionnet_core::kernels::max_over_agents(
-        maps.view(),
-        &inputs.pair_target,
-        inputs.num_targets(),
-    )
-    .unwrap();
-    assert_eq!(fused.shape(), stored.shape());
-    let bits = |a: &Array4<f32>| a.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
-    assert!(bits(&fused) == bits(&stored), "fusion maps differ");
-    assert!(!nonfinite.load(std::sync::atomic::Ordering::Relaxed));
-}

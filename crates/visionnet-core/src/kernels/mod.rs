@@ -20,6 +20,7 @@ pub mod deconv;
 pub(crate) mod direct;
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod direct_avx2;
+pub(crate) mod driving_space;
 pub mod gemm;
 pub mod isa;
 pub mod linear;
