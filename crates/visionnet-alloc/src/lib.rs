@@ -4,22 +4,15 @@
 //! The engine allocates each layer's activations per call, tens of MiB per forward pass. The
 //! system allocator unmaps large freed blocks and the next pass page-faults them in again;
 //! mimalloc keeps them, but by default purges (decommits) what stays free for 10 ms, which a
-//! forward pass of 40 ms outlasts: measured on the 10-agent `compact` scene,
-//! `perf stat -e page-faults target/release/examples/bench_predict time
-//! weights/visionnet-compact.safetensors bench/out/inputs_compact_10.safetensors 1 40`
-//! counted 4 200-4 300 faults with the default in quiet runs (447 107 in one run under
-//! `perf record`, where the kernel's page zeroing was a fifth of the profile) and 224-236 with
-//! purging off (docs/DESIGN.md, *Batching and memory*, also for what it does to the times).
-//! The cost: a process keeps its peak footprint until it exits (the peak itself does not
-//! change).
+//! forward pass outlasts, so every pass would fault its memory in again. Purging is turned
+//! off; the cost is that a process keeps its peak footprint until it exits (the peak itself
+//! does not change).
 //!
 //! It is also told not to ask for transparent huge pages. mimalloc's default `madvise`s its
 //! arenas `MADV_HUGEPAGE`, and where the kernel's THP defrag setting is `madvise` (Debian's
-//! default, and this project's machine) each first touch of a huge page may compact memory
-//! synchronously: measured on the 10-agent `compact` scene right after another large
-//! process exited, `bench_predict time ... 1 5` spent 1.1-1.2 s in the kernel in every run
-//! and its median forward was 71-103 ms, against 0.05 s and 39-42 ms with huge pages off
-//! (docs/DESIGN.md, *Batching and memory*).
+//! default) each first touch of a huge page may compact memory synchronously, seconds of
+//! kernel time per process. The page-fault counts and times behind both choices, and the
+//! commands that repeat them, are in docs/DESIGN.md, *Batching and memory*.
 //!
 //! ```ignore
 //! #[global_allocator]

@@ -109,8 +109,8 @@ impl InteractionNetwork {
     /// The fusion maps `M` `[N, T_obs, H, W]` of Eq. 16.
     ///
     /// The chunks of pairs are independent (each holds whole targets), so they run side by
-    /// side on the pool as well as inside their layers: a chunk's short layers no longer wait
-    /// for one another across threads.
+    /// side on the pool as well as inside their layers, so that threads do not wait for each
+    /// other at the end of a chunk's short layers.
     ///
     /// Eq. 14's pass reads every value of the rasters of [`Self::rasters_read`] and notes any
     /// NaN or infinity; if it saw one, the result is the error of the inputs' own scan of

@@ -44,8 +44,8 @@ pub(crate) const CHANNEL_CHUNK: usize = 16;
 
 /// [`CHANNEL_CHUNK`] for the [`stacked`] registers of the narrower images (`paper`'s
 /// BasicBlock convs, 64 and 128 channels): `V` 72 KiB, and `M` (of 64 or 128 output
-/// channels, 147 or 295 KiB) loaded and stored half as often. `paper`, 10 agents: 0.97 of
-/// the time at one thread, 0.98 at two (six alternating pairs of `bench_predict time`).
+/// channels, 147 or 295 KiB) loaded and stored half as often (docs/DESIGN.md, *The dense
+/// layers*, has the measurement).
 pub(crate) const STACKED_CHANNEL_CHUNK: usize = 32;
 
 /// The channel chunk on a `w`-wide image.
@@ -61,10 +61,8 @@ pub(crate) fn channel_chunk(w: usize) -> usize {
 /// columns per register.
 pub(crate) const MIN_WIDTH: usize = 64;
 
-/// Fewest input channels for the form on 16-wide images: the conv 10 x `c -> c` at 16 x 16,
-/// one thread, against F(2x2, 3x3)'s narrow form: 0.88x (slower) at 32 channels
-/// (`compact`'s BasicBlock at H/4), 1.1x (faster) at 64 and at 128 (`paper`'s at H/8);
-/// docs/DESIGN.md, *The dense layers*, says how to repeat it.
+/// Fewest input channels for the form on 16-wide images: below, F(2x2, 3x3)'s narrow form
+/// is faster (docs/DESIGN.md, *The dense layers*, has the measurement and how to repeat it).
 pub(crate) const STACKED_16_MIN_CIN: usize = 64;
 
 /// Whether the form takes an `h x w` image of `cin` channels: sides multiples of 4, at

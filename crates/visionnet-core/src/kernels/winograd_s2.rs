@@ -49,12 +49,9 @@ pub(crate) const CHANNEL_CHUNK: usize = 16;
 /// input columns per register.
 pub(crate) const MIN_WIDTH: usize = 64;
 
-/// Fewest input channels for the form on 32-wide inputs (two tile rows a register).
-/// Stage profiler, one thread, 10 images: `paper`'s `block2.conv1` with its shortcut (64
-/// channels, 32 x 32 → 16 x 16) 8.4-8.5 ms against 10.3 on the direct kernel; `compact`'s
-/// `block1.conv1` (16 channels) as fast as the direct kernel (0.94-1.00 against 0.91-1.05
-/// ms), and its `block2.conv1` (32 channels, 16 wide, four tile rows a register) slower
-/// (0.99-1.09 against 0.93-1.01 ms), so 16-wide inputs stay on the direct kernel.
+/// Fewest input channels for the form on 32-wide inputs (two tile rows a register): with
+/// fewer it is no faster than the direct kernel, and on 16-wide inputs (four tile rows a
+/// register) it is slower (docs/DESIGN.md, *The dense layers*, has the measurements).
 pub(crate) const STACKED_MIN_CIN: usize = 64;
 
 /// Whether the form takes an `h x w` input of `cin` channels: sides multiples of 4, at least

@@ -18,8 +18,8 @@ use crate::weights::Vars;
 
 /// Images per pass through the four layers; each image is computed on its own, so the result
 /// does not depend on it. One image a pass keeps its upsampled intermediates in L2 (1 MiB at
-/// `compact`) and gives two threads the most passes to share: against two and four images,
-/// the same time at one thread and 3-10% less at two (docs/DESIGN.md, *The dense layers*).
+/// `compact`) and gives two threads the most passes to share (docs/DESIGN.md, *The dense
+/// layers*, has the measurement).
 const IMAGES_PER_PASS: usize = 1;
 
 /// An output `Decoder::forward_heads` made if asked.
@@ -95,9 +95,8 @@ impl Decoder {
     /// [`IMAGES_PER_PASS`] images run side by side on the pool (as well as inside their
     /// layers, so a pass's small first layers do not leave a thread idle); each writes its
     /// logits into the batch's array (its last conv there directly) and takes their sigmoid
-    /// in its own task, while they are in cache, where the passes' arrays had been
-    /// concatenated and the sigmoid taken over the whole batch afterwards (a copy and one or
-    /// two passes over arrays that had left L2). The same values.
+    /// in its own task, while they are in cache, rather than over the whole batch afterwards
+    /// (a copy and a pass over arrays that have left L2). The same values.
     fn forward_heads(&self, z: ArrayView4<f32>, heads: Heads) -> Result<(Maps, Maps)> {
         let (logits, sigmoid) = match heads {
             Heads::Logits => (true, false),
