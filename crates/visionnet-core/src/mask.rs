@@ -33,13 +33,6 @@ pub struct MaskNet {
     ones: Array3<f32>,
 }
 
-/// `[lo, hi)` row and column ranges.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-struct Window {
-    rows: (usize, usize),
-    cols: (usize, usize),
-}
-
 impl MaskNet {
     pub fn load(vars: &Vars, config: &Config) -> Result<Self> {
         let conv1 = conv(
@@ -164,11 +157,11 @@ impl MaskNet {
                         if let Some((keep, input, y)) = window {
                             let mut o = ndarray::ArrayViewMut3::from_shape((t, h, w), &mut *dst)
                                 .map_err(|e| crate::error::Error::invalid("f_c", e.to_string()))?;
-                            o.slice_mut(s![.., keep.rows.0..keep.rows.1, keep.cols.0..keep.cols.1])
+                            o.slice_mut(s![.., keep.y0..keep.y1, keep.x0..keep.x1])
                                 .assign(&y.slice(s![
                                     ..,
-                                    keep.rows.0 - input.rows.0..keep.rows.1 - input.rows.0,
-                                    keep.cols.0 - input.cols.0..keep.cols.1 - input.cols.0
+                                    keep.y0 - input.y0..keep.y1 - input.y0,
+                                    keep.x0 - input.x0..keep.x1 - input.x0
                                 ]));
                         }
                     } else {
@@ -189,24 +182,18 @@ impl MaskNet {
     /// For one image `[T_obs, H, W]` with nonzero cells: the output cells its window computes
     /// correctly (`keep`), the window (`input`), and the two convolutions on the window
     /// `[T, input rows, input cols]`. `None` for an all-zero image.
-    fn window(&self, image: ArrayView3<f32>) -> Result<Option<(Window, Window, Array3<f32>)>> {
+    fn window(&self, image: ArrayView3<f32>) -> Result<Option<(Rect, Rect, Array3<f32>)>> {
         let (_, h, w) = image.dim();
-        let Some(nonzero) = nonzero_box(image) else {
+        // The cells nonzero in any channel.
+        let Some(nonzero) = Rect::nonzero(image.insert_axis(Axis(0))) else {
             return Ok(None);
         };
         let reach = REACH * LAYERS;
         // Input window: the nonzero box grown by the two layers' reach twice over (once for
         // the output cells it changes, once for the inputs those need).
-        let input = Window {
-            rows: grow(nonzero.rows, 2 * reach, h, 1),
-            cols: grow(nonzero.cols, 2 * reach, w, MIN_BOX_WIDTH),
-        };
+        let input = nonzero.grown(2 * reach, (h, w), (1, MIN_BOX_WIDTH));
         let band = image
-            .slice(s![
-                ..,
-                input.rows.0..input.rows.1,
-                input.cols.0..input.cols.1
-            ])
+            .slice(s![.., input.y0..input.y1, input.x0..input.x1])
             .mapv(|v| 1.0 - v)
             .insert_axis(Axis(0));
         let y = Self::dense(&self.conv1, &self.conv2, band.view())?.index_axis_move(Axis(0), 0);
@@ -218,10 +205,11 @@ impl MaskNet {
                 if hi < len { hi - reach } else { len },
             )
         };
-        let keep = Window {
-            rows: inner(input.rows, h),
-            cols: inner(input.cols, w),
-        };
+        let ((y0, y1), (x0, x1)) = (
+            inner((input.y0, input.y1), h),
+            inner((input.x0, input.x1), w),
+        );
+        let keep = Rect { y0, y1, x0, x1 };
         Ok(Some((keep, input, y)))
     }
 }
@@ -233,7 +221,7 @@ fn add_term(
     dst: &mut [f32],
     ones: &[f32],
     (t, h, w): (usize, usize, usize),
-    window: Option<&(Window, Window, Array3<f32>)>,
+    window: Option<&(Rect, Rect, Array3<f32>)>,
 ) {
     let add = |d: &mut [f32], s: &[f32]| d.iter_mut().zip(s).for_each(|(d, s)| *d += s);
     for tt in 0..t {
@@ -241,13 +229,9 @@ fn add_term(
             let at = (tt * h + y) * w;
             let (d, o) = (&mut dst[at..at + w], &ones[at..at + w]);
             match window {
-                Some((keep, input, win)) if (keep.rows.0..keep.rows.1).contains(&y) => {
-                    let (c0, c1) = keep.cols;
-                    let row = win.slice(s![
-                        tt,
-                        y - input.rows.0,
-                        c0 - input.cols.0..c1 - input.cols.0
-                    ]);
+                Some((keep, input, win)) if (keep.y0..keep.y1).contains(&y) => {
+                    let (c0, c1) = (keep.x0, keep.x1);
+                    let row = win.slice(s![tt, y - input.y0, c0 - input.x0..c1 - input.x0]);
                     let row = row.as_slice().expect("a row of a standard-layout array");
                     add(&mut d[..c0], &o[..c0]);
                     add(&mut d[c0..c1], row);
@@ -257,27 +241,6 @@ fn add_term(
             }
         }
     }
-}
-
-/// `[lo, hi)` grown by `by` on both sides inside `[0, len)`, then to at least `min` long.
-fn grow((lo, hi): (usize, usize), by: usize, len: usize, min: usize) -> (usize, usize) {
-    let (mut lo, mut hi) = (lo.saturating_sub(by), (hi + by).min(len));
-    while hi - lo < min.min(len) {
-        lo = lo.saturating_sub(1);
-        if hi - lo < min.min(len) && hi < len {
-            hi += 1;
-        }
-    }
-    (lo, hi)
-}
-
-/// Bounding box of the cells that are nonzero in any channel of `[C, H, W]`.
-fn nonzero_box(image: ArrayView3<f32>) -> Option<Window> {
-    let r = Rect::nonzero(image.insert_axis(Axis(0)))?;
-    Some(Window {
-        rows: (r.y0, r.y1),
-        cols: (r.x0, r.x1),
-    })
 }
 
 #[cfg(test)]
@@ -381,30 +344,5 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("f_c"), "{err}");
-    }
-
-    #[test]
-    fn grow_stays_inside_and_reaches_the_minimum() {
-        assert_eq!(grow((10, 12), 4, 64, 16), (3, 19));
-        assert_eq!(grow((0, 3), 4, 64, 16), (0, 16));
-        assert_eq!(grow((60, 64), 4, 64, 16), (48, 64));
-        assert_eq!(grow((2, 5), 4, 8, 16), (0, 8));
-        assert_eq!(grow((20, 40), 4, 64, 1), (16, 44));
-    }
-
-    #[test]
-    fn nonzero_box_spans_every_channel() {
-        let mut x = Array3::<f32>::zeros((2, 8, 8));
-        assert_eq!(nonzero_box(x.view()), None);
-        x[[0, 2, 3]] = 0.5;
-        x[[1, 5, 1]] = 1e-3;
-        x[[1, 4, 6]] = -0.0; // a signed zero is zero
-        assert_eq!(
-            nonzero_box(x.view()),
-            Some(Window {
-                rows: (2, 6),
-                cols: (1, 4)
-            })
-        );
     }
 }

@@ -131,6 +131,15 @@ impl Rect {
         }
     }
 
+    /// The rectangle grown by `by` cells on every side inside an `h x w` map, then to at least
+    /// `min_h` rows and `min_w` columns where the map has them (growing upwards and leftwards
+    /// first).
+    pub fn grown(&self, by: usize, (h, w): (usize, usize), (min_h, min_w): (usize, usize)) -> Self {
+        let (y0, y1) = grow((self.y0, self.y1), by, h, min_h);
+        let (x0, x1) = grow((self.x0, self.x1), by, w, min_w);
+        Self { y0, y1, x0, x1 }
+    }
+
     /// The cells in both `self` and `other`; `None` if there are none.
     fn intersect(&self, other: &Rect) -> Option<Self> {
         let r = Self {
@@ -228,10 +237,46 @@ impl Patched<'_> {
     }
 }
 
+/// `[lo, hi)` grown by `by` on both sides inside `[0, len)`, then to at least `min` long.
+fn grow((lo, hi): (usize, usize), by: usize, len: usize, min: usize) -> (usize, usize) {
+    let (mut lo, mut hi) = (lo.saturating_sub(by), (hi + by).min(len));
+    while hi - lo < min.min(len) {
+        lo = lo.saturating_sub(1);
+        if hi - lo < min.min(len) && hi < len {
+            hi += 1;
+        }
+    }
+    (lo, hi)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use ndarray::s;
+
+    #[test]
+    fn grow_stays_inside_and_reaches_the_minimum() {
+        assert_eq!(grow((10, 12), 4, 64, 16), (3, 19));
+        assert_eq!(grow((0, 3), 4, 64, 16), (0, 16));
+        assert_eq!(grow((60, 64), 4, 64, 16), (48, 64));
+        assert_eq!(grow((2, 5), 4, 8, 16), (0, 8));
+        assert_eq!(grow((20, 40), 4, 64, 1), (16, 44));
+        let r = Rect {
+            y0: 10,
+            y1: 12,
+            x0: 20,
+            x1: 40,
+        };
+        assert_eq!(
+            r.grown(4, (64, 64), (1, 16)),
+            Rect {
+                y0: 6,
+                y1: 16,
+                x0: 16,
+                x1: 44
+            }
+        );
+    }
 
     /// Through a 3x3 conv, every output cell whose window meets the rectangle is in its
     /// image, and no other: checked cell by cell on small maps at both strides.
