@@ -12,12 +12,12 @@ use numpy::{
     PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArray, PyUntypedArrayMethods,
 };
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyString};
+use pyo3::types::PyString;
 use visionnet_core::data::AgentHistory;
 use visionnet_core::data::MAX_ABS_COORDINATE;
 use visionnet_core::Config;
 
-use crate::errors::{value_error, IntoPyResult};
+use crate::errors::value_error;
 
 /// One axis of an expected shape: a named free size (at least 1) or a fixed size.
 #[derive(Debug, Clone, Copy)]
@@ -62,7 +62,7 @@ fn article(kind: &str) -> &'static str {
     }
 }
 
-fn type_name(obj: &Bound<'_, PyAny>) -> String {
+pub fn type_name(obj: &Bound<'_, PyAny>) -> String {
     obj.get_type()
         .name()
         .map(|n| n.to_string())
@@ -395,35 +395,4 @@ pub fn py_to_json(obj: &Bound<'_, PyAny>) -> PyResult<String> {
 /// A model config as a Python dict.
 pub fn config_to_py<'py>(py: Python<'py>, config: &Config) -> PyResult<Bound<'py, PyAny>> {
     json_to_py(py, &config.to_json())
-}
-
-/// A config argument: `None` (the built-in model's), a preset name (`"compact"`, `"paper"`),
-/// a `Model`, or a dict of config keys laid over the built-in config (unknown keys rejected).
-pub fn config_from_py(obj: Option<&Bound<'_, PyAny>>) -> PyResult<Config> {
-    let base = crate::model::builtin_config()?;
-    let Some(obj) = obj.filter(|o| !o.is_none()) else {
-        return Ok(base);
-    };
-    if let Ok(model) = obj.cast::<crate::model::Model>() {
-        return Ok(model.get().config().clone());
-    }
-    if let Ok(name) = obj.extract::<String>() {
-        return Config::preset(&name).py_err();
-    }
-    let dict = obj.cast::<PyDict>().map_err(|_| {
-        value_error(format!(
-            "config: expected None, a preset name, a Model or a dict like Model.config, got {}",
-            type_name(obj)
-        ))
-    })?;
-    let overlay: serde_json::Value = serde_json::from_str(&py_to_json(dict.as_any())?)
-        .map_err(|e| value_error(format!("config: {e}")))?;
-    let mut merged: serde_json::Value =
-        serde_json::from_str(&base.to_json()).expect("a Config serialises to an object");
-    if let (Some(target), Some(source)) = (merged.as_object_mut(), overlay.as_object()) {
-        for (key, value) in source {
-            target.insert(key.clone(), value.clone());
-        }
-    }
-    Config::from_json(&merged.to_string()).py_err()
 }

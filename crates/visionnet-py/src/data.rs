@@ -226,7 +226,7 @@ pub fn read_tracks(
     }
     let dt = match dt {
         Some(dt) => dt,
-        None => crate::model::builtin_config()?.dt,
+        None => crate::builtin::builtin_config()?.dt,
     };
     let (tracks, resampling) = py
         .detach(|| -> visionnet_core::Result<_> {

@@ -4,7 +4,9 @@
 //! module functions; `python/visionnet_py/__init__.py` re-exports them with the stubs in
 //! `__init__.pyi`. Each wrapper converts its arguments ([`convert`]), runs the engine with the
 //! GIL released, and converts the result; engine errors become Python exceptions in one place
-//! ([`errors::to_py`]).
+//! ([`errors::to_py`]). The modules depend one way: [`errors`] and [`builtin`] (the weights
+//! compiled in) below [`convert`], [`scoring`] (what the methods and functions share) above
+//! it, then [`model`], then [`functions`] and [`data`].
 
 use pyo3::prelude::*;
 
@@ -13,11 +15,13 @@ use pyo3::prelude::*;
 #[global_allocator]
 static GLOBAL: visionnet_alloc::Allocator = visionnet_alloc::Allocator;
 
+pub mod builtin;
 pub mod convert;
 pub mod data;
 pub mod errors;
 pub mod functions;
 pub mod model;
+pub mod scoring;
 
 /// The native half of `visionnet_py`.
 #[pymodule]

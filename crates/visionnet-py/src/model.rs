@@ -2,7 +2,6 @@
 //! arguments into Rust values, then runs on the pool with the GIL released (`py.detach`).
 
 use std::path::PathBuf;
-use std::sync::OnceLock;
 
 use numpy::IntoPyArray;
 use pyo3::prelude::*;
@@ -13,44 +12,14 @@ use visionnet_core::model::{Outputs, VisionNet};
 use visionnet_core::predictor::Prediction;
 use visionnet_core::scene::{build_ground_truth, build_inputs};
 use visionnet_core::threads::build_pool;
-use visionnet_core::weights::WeightStore;
 use visionnet_core::Config;
 
+use crate::builtin::{load_network, BUILTIN_NAME};
 use crate::convert::{
     config_to_py, futures, histories, index_array, json_to_py, positions_array, Dim, FloatArray,
 };
 use crate::errors::{value_error, IntoPyResult};
-use crate::functions::{evaluate_with, frames_to_py, inputs_to_dict, Scorer, Views};
-
-/// The `visionnet-compact` weights compiled into the module (`weights/` at the repo root).
-pub static BUILTIN_WEIGHTS: &[u8] = include_bytes!(concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/../../weights/visionnet-compact.safetensors"
-));
-
-/// Name of the built-in weights in messages.
-pub const BUILTIN_NAME: &str = "<built-in visionnet-compact>";
-
-/// The config of the built-in weights, read once.
-pub fn builtin_config() -> PyResult<Config> {
-    static CONFIG: OnceLock<Result<Config, String>> = OnceLock::new();
-    CONFIG
-        .get_or_init(|| {
-            WeightStore::from_bytes(BUILTIN_WEIGHTS, BUILTIN_NAME)
-                .map(|s| s.config().clone())
-                .map_err(|e| e.to_string())
-        })
-        .clone()
-        .map_err(value_error)
-}
-
-/// Loads weights from a file, or the built-in weights for `None`.
-pub fn load_network(weights: Option<&PathBuf>) -> visionnet_core::Result<VisionNet> {
-    match weights {
-        Some(path) => VisionNet::from_file(path),
-        None => VisionNet::from_bytes(BUILTIN_WEIGHTS, BUILTIN_NAME),
-    }
-}
+use crate::scoring::{evaluate_with, frames_to_py, inputs_to_dict, Scorer, Views};
 
 /// Adds the maps of one forward pass to `dict` (`ogm`, `logits`, and `gdas`, `mask` when the
 /// model has an interaction network).
@@ -300,7 +269,7 @@ impl Model {
         mirror: bool,
         turn_standing: Option<f64>,
     ) -> PyResult<Bound<'py, PyAny>> {
-        let (data_dir, fold) = crate::functions::data_and_fold(data_dir, fold)?;
+        let (data_dir, fold) = crate::scoring::data_and_fold(data_dir, fold)?;
         let views = Views {
             mirror,
             turn_standing,
@@ -311,6 +280,38 @@ impl Model {
                 evaluate_with(&scorer, &data_dir, fold, split, stride, views)
             })
             .py_err()?;
-        crate::functions::report_to_py(py, report, fold, split)
+        crate::scoring::report_to_py(py, report, fold, split)
     }
+}
+
+/// A config argument: `None` (the built-in model's), a preset name (`"compact"`, `"paper"`),
+/// a `Model`, or a dict of config keys laid over the built-in config (unknown keys rejected).
+pub fn config_from_py(obj: Option<&Bound<'_, PyAny>>) -> PyResult<Config> {
+    let base = crate::builtin::builtin_config()?;
+    let Some(obj) = obj.filter(|o| !o.is_none()) else {
+        return Ok(base);
+    };
+    if let Ok(model) = obj.cast::<Model>() {
+        return Ok(model.get().config().clone());
+    }
+    if let Ok(name) = obj.extract::<String>() {
+        return Config::preset(&name).py_err();
+    }
+    let dict = obj.cast::<PyDict>().map_err(|_| {
+        value_error(format!(
+            "config: expected None, a preset name, a Model or a dict like Model.config, got {}",
+            crate::convert::type_name(obj)
+        ))
+    })?;
+    let overlay: serde_json::Value =
+        serde_json::from_str(&crate::convert::py_to_json(dict.as_any())?)
+            .map_err(|e| value_error(format!("config: {e}")))?;
+    let mut merged: serde_json::Value =
+        serde_json::from_str(&base.to_json()).expect("a Config serialises to an object");
+    if let (Some(target), Some(source)) = (merged.as_object_mut(), overlay.as_object()) {
+        for (key, value) in source {
+            target.insert(key.clone(), value.clone());
+        }
+    }
+    Config::from_json(&merged.to_string()).py_err()
 }
