@@ -391,8 +391,9 @@ fn info_prints_the_kernel_plan_of_each_level() {
         )
     };
     let (_, portable) = plan("portable");
-    // 19 layers in the interaction network, 20 in the prediction network (compact).
-    assert_eq!(portable.len(), 39);
+    // 22 layers in the interaction network (the three K-nets' linear layers among them), 20
+    // in the prediction network (compact).
+    assert_eq!(portable.len(), 42);
     let row = |plan: &[serde_json::Value], layer: &str| {
         plan.iter()
             .find(|p| p["layer"] == layer)
@@ -403,6 +404,7 @@ fn info_prints_the_kernel_plan_of_each_level() {
     assert_eq!(out["input"], serde_json::json!([64, 64]));
     assert_eq!(out["algorithm"], "im2col gemm");
     assert_eq!(row(&portable, "interaction.h")["algorithm"], "depthwise");
+    assert_eq!(row(&portable, "interaction.k_b.fc")["algorithm"], "gemm");
     assert_eq!(
         row(&portable, "prediction.decode_p.deconv1")["input"],
         serde_json::json!([8, 8])

@@ -40,6 +40,9 @@ pub struct Linear {
     in_features: usize,
     out_features: usize,
     /// On an AVX-512 CPU: the weight as `[chunk][in][CHUNK]` (the last chunk zero-padded).
+    /// The plan's algorithm ([`super::plan::linear`]).
+    algorithm: super::plan::LinearAlgorithm,
+    /// [`super::plan::LinearAlgorithm::PackedAvx512`]'s weights.
     packed: Option<Vec<f32>>,
 }
 
@@ -62,7 +65,8 @@ impl Linear {
                 ));
             }
         }
-        let packed = super::has_avx512().then(|| {
+        let algorithm = super::plan::linear(super::isa::level());
+        let packed = (algorithm == super::plan::LinearAlgorithm::PackedAvx512).then(|| {
             let chunks = out_features.div_ceil(CHUNK);
             let mut packed = vec![0.0f32; chunks * in_features * CHUNK];
             for ((o, i), &v) in weight.indexed_iter() {
@@ -76,11 +80,22 @@ impl Linear {
             bias: bias.map(|b| b.to_vec()),
             in_features,
             out_features,
+            algorithm,
             packed,
         })
     }
 
     /// Input features.
+    /// The layer's line of a network's kernel plan.
+    pub fn plan(&self) -> super::plan::LayerPlan {
+        super::plan::LayerPlan {
+            layer: self.name.clone(),
+            shape: format!("Linear {} -> {}", self.in_features, self.out_features),
+            input: (1, self.in_features),
+            algorithm: self.algorithm.name().to_string(),
+        }
+    }
+
     pub fn in_features(&self) -> usize {
         self.in_features
     }
@@ -116,7 +131,11 @@ impl Linear {
             .ok_or_else(|| Error::invalid(&self.name, "input is not contiguous"))?;
         let (fin, fout) = (self.in_features, self.out_features);
         #[cfg(target_arch = "x86_64")]
-        if let Some(packed) = &self.packed {
+        if self.algorithm == super::plan::LinearAlgorithm::PackedAvx512 {
+            let packed = self
+                .packed
+                .as_deref()
+                .expect("packed for the plan's algorithm");
             let out = self.forward_packed(packed, x, batch, relu);
             return Array2::from_shape_vec((batch, fout), out)
                 .map_err(|e| Error::invalid(&self.name, e.to_string()));

@@ -1,6 +1,7 @@
 //! The kernel plan: which algorithm each convolution and transposed convolution runs.
 //!
-//! One table per layer kind, rows in order of preference; [`conv`] and [`conv_transpose`]
+//! One table per layer kind (the linear layers' choice is by level alone, [`linear`]), rows in
+//! order of preference; [`conv`] and [`conv_transpose`]
 //! return the first row that applies to (layer shape, input size, instruction-set level).
 //! Every threshold lives here, beside the row it gates; the layers pack their weights, at
 //! construction, for each row that applies to their shape at the level ([`conv_rows`],
@@ -146,6 +147,33 @@ impl ConvTransposeAlgorithm {
 impl fmt::Display for ConvTransposeAlgorithm {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(self.name())
+    }
+}
+
+/// A linear-layer algorithm.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum LinearAlgorithm {
+    /// The weights packed in column chunks of 64 outputs, AVX-512 ([`super::linear`]).
+    PackedAvx512,
+    /// One GEMM per block of rows: any level.
+    Gemm,
+}
+
+impl LinearAlgorithm {
+    /// The name `visionnet info` prints.
+    pub fn name(self) -> &'static str {
+        match self {
+            LinearAlgorithm::PackedAvx512 => "packed avx512",
+            LinearAlgorithm::Gemm => "gemm",
+        }
+    }
+}
+
+/// The algorithm a linear layer runs at `isa` (the same at every batch size).
+pub fn linear(isa: Isa) -> LinearAlgorithm {
+    match isa {
+        Isa::Avx512 => LinearAlgorithm::PackedAvx512,
+        Isa::Avx2 | Isa::Portable => LinearAlgorithm::Gemm,
     }
 }
 
@@ -373,9 +401,9 @@ pub fn shortcut_fusion(
 pub struct LayerPlan {
     /// The layer's `state_dict` prefix.
     pub layer: String,
-    /// `Conv(k, s, p) cin -> cout` or `ConvT(...)`.
+    /// `Conv(k, s, p) cin -> cout`, `ConvT(...)` or `Linear in -> out`.
     pub shape: String,
-    /// The input's height and width.
+    /// The input's height and width (a linear layer's: 1 and its input features).
     pub input: (usize, usize),
     pub algorithm: String,
 }

@@ -65,9 +65,9 @@ impl KNet {
         self.deconv1.forward_with(hidden.view(), true)
     }
 
-    /// The kernel plan of the transposed convolutions, onto `out` (the linear layer has one
-    /// kernel).
+    /// The kernel plan of the K-net's layers, onto `out`.
     pub fn plan(&self, out: &mut Vec<LayerPlan>) -> Result<()> {
+        out.push(self.fc.plan());
         let q = self.quarter;
         out.push(self.deconv1.plan(q, q));
         let (h, w) = self.deconv1.output_size(q, q)?;
