@@ -54,11 +54,11 @@ pub struct Conv2d {
 struct Packings {
     /// [`ConvAlgorithm::DirectAvx512`]: [`super::direct::pack_conv`].
     direct: Option<Vec<f32>>,
-    /// [`ConvAlgorithm::WinogradF2`]: [`super::winograd::pack_winograd`].
+    /// [`ConvAlgorithm::WinogradF2`]: [`super::winograd::f2::pack_winograd`].
     winograd_f2: Option<Vec<f32>>,
-    /// [`ConvAlgorithm::WinogradF4`]: [`super::winograd_f4::pack`].
+    /// [`ConvAlgorithm::WinogradF4`]: [`super::winograd::f4::pack`].
     winograd_f4: Option<Vec<f32>>,
-    /// [`ConvAlgorithm::WinogradS2`]: [`super::winograd_s2::pack`].
+    /// [`ConvAlgorithm::WinogradS2`]: [`super::winograd::s2::pack`].
     winograd_s2: Option<Vec<f32>>,
     /// A 1x1 stride-2 layer's weights for the shortcut of the stride-2 Winograd pass
     /// ([`super::winograd::Shortcut`]), when the level has that pass.
@@ -133,17 +133,17 @@ impl Conv2d {
                     packed.direct = Some(super::direct::pack_conv(w, cout, cin, kh));
                     if shape.kernel == 1 && stride == 2 {
                         packed.winograd_s2_shortcut =
-                            Some(super::winograd_s2::pack_shortcut(w, cout, cin));
+                            Some(super::winograd::s2::pack_shortcut(w, cout, cin));
                     }
                 }
                 ConvAlgorithm::WinogradF2 => {
-                    packed.winograd_f2 = Some(super::winograd::pack_winograd(w, cout, cin))
+                    packed.winograd_f2 = Some(super::winograd::f2::pack_winograd(w, cout, cin))
                 }
                 ConvAlgorithm::WinogradF4 => {
-                    packed.winograd_f4 = Some(super::winograd_f4::pack(w, cout, cin))
+                    packed.winograd_f4 = Some(super::winograd::f4::pack(w, cout, cin))
                 }
                 ConvAlgorithm::WinogradS2 => {
-                    packed.winograd_s2 = Some(super::winograd_s2::pack(w, cout, cin))
+                    packed.winograd_s2 = Some(super::winograd::s2::pack(w, cout, cin))
                 }
                 #[cfg(target_arch = "x86_64")]
                 ConvAlgorithm::DirectAvx2 => {

@@ -43,7 +43,7 @@ pub struct ConvTranspose2d {
     /// for [`super::direct::subpixel_rows`].
     subpixel_direct: Option<Vec<f32>>,
     /// [`ConvTransposeAlgorithm::SubpixelWinograd`]: the four sub-pixel kernels in the
-    /// Winograd domain ([`super::winograd::pack_subpixel_winograd`]).
+    /// Winograd domain ([`super::winograd::subpixel::pack_subpixel_winograd`]).
     subpixel_winograd: Option<Vec<f32>>,
     /// [`ConvTransposeAlgorithm::SubpixelDirectAvx2`]: the four sub-pixel kernels packed for
     /// `direct_avx2::subpixel`, with each tap's input offset `(dy, dx)`.
@@ -98,6 +98,7 @@ impl ConvTranspose2d {
         };
         let level = super::isa::level();
         let (mut subpixel, mut subpixel_direct, mut subpixel_winograd) = (None, None, None);
+        #[cfg_attr(not(target_arch = "x86_64"), allow(unused_mut))]
         let mut subpixel_avx2 = None;
         let at = |ci, co, ky, kx| weight[[ci, co, ky, kx]];
         for algorithm in super::plan::conv_transpose_rows(&shape, level) {
@@ -124,7 +125,7 @@ impl ConvTranspose2d {
                         Some(super::direct::pack_subpixel(at, cin, cout, &SUBPIXEL_TAPS))
                 }
                 ConvTransposeAlgorithm::SubpixelWinograd => {
-                    subpixel_winograd = Some(super::winograd::pack_subpixel_winograd(
+                    subpixel_winograd = Some(super::winograd::subpixel::pack_subpixel_winograd(
                         at,
                         cin,
                         cout,

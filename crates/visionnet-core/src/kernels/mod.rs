@@ -27,8 +27,6 @@ pub mod linear;
 pub mod plan;
 pub mod pool;
 pub(crate) mod winograd;
-pub(crate) mod winograd_f4;
-pub(crate) mod winograd_s2;
 
 pub use activation::{relu, sigmoid, sigmoid_into};
 pub use batchnorm::fold_batchnorm;

@@ -69,9 +69,9 @@ impl ConvTransposeShape {
 pub enum ConvAlgorithm {
     /// Winograd F(2x2, 3x3) for Conv(3, 1, 1), AVX-512 ([`super::winograd`]).
     WinogradF2,
-    /// Winograd F(4x4, 3x3) for Conv(3, 1, 1), AVX-512 ([`super::winograd_f4`]).
+    /// Winograd F(4x4, 3x3) for Conv(3, 1, 1), AVX-512 ([`super::winograd::f4`]).
     WinogradF4,
-    /// Winograd F(2x2, 3x3) at stride 2 for Conv(3, 2, 1), AVX-512 ([`super::winograd_s2`]).
+    /// Winograd F(2x2, 3x3) at stride 2 for Conv(3, 2, 1), AVX-512 ([`super::winograd::s2`]).
     WinogradS2,
     /// Direct 16-lane kernel for Conv(3, 1 or 2, 1) and Conv(1, 2, 0), AVX-512
     /// ([`super::direct`]).
@@ -200,7 +200,7 @@ const SUBPIXEL_WINOGRAD_MIN_COUT: usize = 16;
 fn f2_takes(h: usize, w: usize) -> bool {
     h.is_multiple_of(2)
         && w.is_multiple_of(2)
-        && (w >= super::winograd::MIN_WIDTH || super::winograd::is_narrow(w))
+        && (w >= super::winograd::MIN_WIDTH || super::winograd::shared::is_narrow(w))
 }
 
 /// One row of a table: the algorithm, where it runs, and the shapes and sizes it takes.
@@ -222,13 +222,13 @@ const CONV: &[Row<ConvShape, ConvAlgorithm>] = &[
         algorithm: ConvAlgorithm::WinogradS2,
         levels: AVX512,
         shape: |s| s.dense() && s.is(3, 2, 1) && s.cin >= WINOGRAD_S2_MIN_CIN,
-        size: |s, h, w| super::winograd_s2::takes(h, w, s.cin),
+        size: |s, h, w| super::winograd::s2::takes(h, w, s.cin),
     },
     Row {
         algorithm: ConvAlgorithm::WinogradF4,
         levels: AVX512,
         shape: |s| s.dense() && s.is(3, 1, 1) && s.cin >= WINOGRAD_MIN_CIN,
-        size: |s, h, w| super::winograd_f4::takes(h, w, s.cin),
+        size: |s, h, w| super::winograd::f4::takes(h, w, s.cin),
     },
     Row {
         algorithm: ConvAlgorithm::WinogradF2,
@@ -356,8 +356,8 @@ pub fn conv_transpose(
 /// forms at one tile row a register. Elsewhere the maps are made, then maxed.
 pub fn takes_running_max(algorithm: ConvAlgorithm, w: usize) -> bool {
     match algorithm {
-        ConvAlgorithm::WinogradF2 => !super::winograd::is_narrow(w),
-        ConvAlgorithm::WinogradF4 => super::winograd_f4::stacked(w) == 1,
+        ConvAlgorithm::WinogradF2 => !super::winograd::shared::is_narrow(w),
+        ConvAlgorithm::WinogradF4 => super::winograd::shared::stacked(w) == 1,
         _ => false,
     }
 }

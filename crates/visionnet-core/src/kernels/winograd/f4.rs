@@ -5,7 +5,7 @@
 //! Per 4x4 output tile, the 6x6 input patch `d` and the kernel `g` go to the transform
 //! domain, `V = Bᵀ d B` and `U = G g Gᵀ` (packed once at load), are multiplied component by
 //! component and summed over input channels (36 small GEMMs, the multiply of
-//! [`super::winograd::accumulate`]), and come back as `Y = Aᵀ M A`: 36 multiply-adds per
+//! [`super::accumulate`]), and come back as `Y = Aᵀ M A`: 36 multiply-adds per
 //! 16 outputs and channel pair, against 64 for F(2x2, 3x3) and 144 direct.
 //!
 //! The interpolation points are `0, 1, -1, 2, -1/2` (and infinity) rather than the common
@@ -21,8 +21,11 @@
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
 
+use super::shared::stacked;
 #[cfg(target_arch = "x86_64")]
-use super::direct::{interleave, lane_mask, split_parity};
+use super::shared::{stacked_columns, tile_columns};
+#[cfg(target_arch = "x86_64")]
+use crate::kernels::direct::{interleave, lane_mask};
 
 /// Transform components per tile (`6 x 6`).
 pub(crate) const COMPONENTS: usize = 36;
@@ -75,18 +78,6 @@ pub(crate) fn takes(h: usize, w: usize, cin: usize) -> bool {
         && (w >= MIN_WIDTH || w == 32 || (w == 16 && cin >= STACKED_16_MIN_CIN))
 }
 
-/// Tile rows per register on an `w`-wide image the form takes: 1 from [`MIN_WIDTH`] up;
-/// `64 / w` on the narrower ones (2 at 32, 4 at 16), lanes `16 k / R ..` holding the `w / 4`
-/// tiles of tile row `ty + k`: the `R` input rows of a patch row side by side, as one
-/// 64-column row, the columns where two meet set to the zero padding.
-pub(crate) fn stacked(w: usize) -> usize {
-    if w >= MIN_WIDTH {
-        1
-    } else {
-        MIN_WIDTH / w
-    }
-}
-
 /// `G` for the points `0, 1, -1, 2, -1/2, ∞`: row `j < 5` is `p_j^k / Π_{l≠j} (p_j - p_l)`.
 const G: [[f64; 3]; 6] = [
     [1.0, 0.0, 0.0],
@@ -122,7 +113,7 @@ const AT: [[f32; 6]; 4] = [
 /// Packs `U = G g Gᵀ` of a weight `[Cout, Cin, 3, 3]` as `[block][component][Cin][len]`;
 /// block `(start, len)` of [`channel_blocks`] begins at `start * Cin * 36`.
 pub(crate) fn pack(weight: &[f32], cout: usize, cin: usize) -> Vec<f32> {
-    super::winograd::pack_3x3(weight, cout, cin, &G)
+    super::shared::pack_3x3(weight, cout, cin, &G)
 }
 
 /// `Bᵀ d` of one 6-vector, written out (18 operations; the rows of [`BT`]).
@@ -189,79 +180,6 @@ unsafe fn times_at([m0, m1, m2, m3, m4, m5]: [__m512; 6]) -> [__m512; 4] {
     ]
 }
 
-/// The six input columns `4 tx - 1 ..= 4 tx + 4` of the 16 tiles `tx` from `c / 4` (`c` a
-/// multiple of 4) of one input row, zero outside `0..w`.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-pub(crate) unsafe fn tile_columns(row: *const f32, c: isize, w: usize) -> [__m512; 6] {
-    use super::winograd::load_cols;
-    let load = |at: isize| load_cols(row, c + at, w);
-    columns_of([load(0), load(16), load(32), load(48)], load(-16), load(64))
-}
-
-/// The six patch columns of 16 tiles from the 64 columns `q` of one row (as four
-/// registers), `before` the 16 columns before them and `after` the 16 after.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-unsafe fn columns_of(q: [__m512; 4], before: __m512, after: __m512) -> [__m512; 6] {
-    let (e01, o01) = split_parity(q[0], q[1]);
-    let (e23, o23) = split_parity(q[2], q[3]);
-    // x[4 tx], x[4 tx + 2]; x[4 tx + 1], x[4 tx + 3].
-    let (x0, x2) = split_parity(e01, e23);
-    let (x1, x3) = split_parity(o01, o23);
-    // x[4 tx - 1]: x3 one lane up, x[c - 1] into lane 0; x[4 tx + 4]: x0 one lane down,
-    // x[c + 64] into lane 15.
-    let left = _mm512_alignr_epi32::<15>(_mm512_castps_si512(x3), _mm512_castps_si512(before));
-    let right = _mm512_alignr_epi32::<1>(_mm512_castps_si512(after), _mm512_castps_si512(x0));
-    [
-        _mm512_castsi512_ps(left),
-        x0,
-        x1,
-        x2,
-        x3,
-        _mm512_castsi512_ps(right),
-    ]
-}
-
-/// [`tile_columns`] for the [`stacked`] layout of `R` rows: input row `iy + 4 k` (of tile row
-/// `ty + k`; `row` gives `None` for a padding row) in columns `64 k / R ..`; each row's outer
-/// columns are the zero padding. `None` when all `R` rows are padding.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-pub(crate) unsafe fn stacked_columns<const R: usize>(
-    row: impl Fn(isize) -> Option<*const f32>,
-    iy: isize,
-) -> Option<[__m512; 6]> {
-    let mut rows = [None; R];
-    for (k, r) in rows.iter_mut().enumerate() {
-        *r = row(iy + 4 * k as isize);
-    }
-    if rows.iter().all(Option::is_none) {
-        return None;
-    }
-    let zero = _mm512_setzero_ps();
-    let per_row = 4 / R;
-    let q: [__m512; 4] = std::array::from_fn(|i| match rows[i / per_row] {
-        Some(r) => _mm512_loadu_ps(r.add(16 * (i % per_row))),
-        None => zero,
-    });
-    let mut cols = columns_of(q, zero, zero);
-    // The first tile of each row but the first read the row before's last column, the
-    // last tile of each but the last the next row's first: padding.
-    let tiles = 16 / R;
-    let (mut first, mut last) = (0u16, 0u16);
-    for k in 1..R {
-        first |= 1 << (k * tiles);
-        last |= 1 << (k * tiles - 1);
-    }
-    cols[0] = _mm512_maskz_mov_ps(!first, cols[0]);
-    cols[5] = _mm512_maskz_mov_ps(!last, cols[5]);
-    Some(cols)
-}
-
 /// `V = Bᵀ d B` of the 16 tiles `tx0..tx0 + 16` of tile row `ty`, input channels
 /// `channels`, into `v` as `[component][k][16]` (`k = channels.len()`); `x` is one image
 /// `[Cin, h, w]`.
@@ -309,7 +227,7 @@ pub(crate) unsafe fn input_transform(
 }
 
 /// `Y = Aᵀ M A + bias` (and a ReLU when `relu`) for the channel block of width `CB`, from
-/// its `m` ([`super::winograd::accumulate`], `[component][CB][16]`), stored as output rows
+/// its `m` ([`super::accumulate`], `[component][CB][16]`), stored as output rows
 /// `4 ty ..= 4 ty + 3`, columns `4 tx0 ..` of the block's planes (`out`, planes `h * w`
 /// apart); `tiles` of the 16 are inside the image. With `max`, each output becomes the
 /// running max of its present value and `Y`. [`stacked`]: tile rows `ty ..` of the register (the
@@ -379,7 +297,7 @@ pub(crate) unsafe fn output_transform<const CB: usize>(
             for (q, val) in [r0, r1, r2, r3].into_iter().enumerate() {
                 let (at, mask) = (dst.wrapping_add(16 * q), masks[q]);
                 let val = if max {
-                    super::winograd::running_max(_mm512_maskz_loadu_ps(mask, at), val)
+                    super::shared::running_max(_mm512_maskz_loadu_ps(mask, at), val)
                 } else {
                     val
                 };

@@ -18,15 +18,15 @@
 //!
 //! Vectorised over 16 tiles of a tile row (64 input columns, 32 output columns): the five
 //! input columns of the 16 tiles are the first five of F(4x4, 3x3)'s six
-//! ([`super::winograd_f4::tile_columns`]), and the multiply and the driver are those of
-//! [`super::winograd`].
+//! ([`super::shared::tile_columns`]), and the multiply and the driver are those of
+//! [`super`].
 
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
 
-use super::direct::channel_blocks;
+use crate::kernels::direct::channel_blocks;
 #[cfg(target_arch = "x86_64")]
-use super::direct::{interleave, lane_mask};
+use crate::kernels::direct::{interleave, lane_mask};
 
 /// Transform components per tile (`5 x 5`).
 pub(crate) const COMPONENTS: usize = 25;
@@ -64,10 +64,10 @@ pub(crate) fn takes(h: usize, w: usize, cin: usize) -> bool {
 
 /// Tile rows per register on a `w`-wide input the form takes: 1 from [`MIN_WIDTH`] up;
 /// `64 / w` on the narrower ones (2 at 32, 4 at 16), lanes `16 k / R ..` holding the `w / 4`
-/// tiles of tile row `ty + k`, as in [`super::winograd_f4::stacked`] (the same input layout:
+/// tiles of tile row `ty + k`, as in [`super::shared::stacked`] (the same input layout:
 /// a tile row reads 4 input rows on from the one before).
 pub(crate) fn stacked(w: usize) -> usize {
-    super::winograd_f4::stacked(w)
+    super::shared::stacked(w)
 }
 
 /// `G`: the rows combine the taps `w0, w1, w2` as `(w1, w1, w0, w0 + w2, w2)`.
@@ -97,7 +97,7 @@ const AT: [[f32; 5]; 2] = [[1.0, 0.0, 1.0, 1.0, 0.0], [0.0, 1.0, 0.0, 1.0, 1.0]]
 /// Packs `U = G g Gᵀ` of a weight `[Cout, Cin, 3, 3]` as `[block][component][Cin][len]`;
 /// block `(start, len)` of [`channel_blocks`] begins at `start * Cin * 25`.
 pub(crate) fn pack(weight: &[f32], cout: usize, cin: usize) -> Vec<f32> {
-    super::winograd::pack_3x3(weight, cout, cin, &G)
+    super::shared::pack_3x3(weight, cout, cin, &G)
 }
 
 /// The components of `V` the 1x1, stride-2 shortcut reads: `(0, 0)`, `(0, 1)`, `(1, 0)`,
@@ -172,9 +172,9 @@ pub(crate) unsafe fn input_transform(
         let t: [[__m512; 5]; 5] = std::array::from_fn(|r| {
             let iy = (4 * ty + r) as isize - 1;
             let cols = match stacked(w) {
-                1 => row(ci, iy).map(|a| super::winograd_f4::tile_columns(a, c, w)),
-                2 => super::winograd_f4::stacked_columns::<2>(|y| row(ci, y), iy),
-                _ => super::winograd_f4::stacked_columns::<4>(|y| row(ci, y), iy),
+                1 => row(ci, iy).map(|a| super::shared::tile_columns(a, c, w)),
+                2 => super::shared::stacked_columns::<2>(|y| row(ci, y), iy),
+                _ => super::shared::stacked_columns::<4>(|y| row(ci, y), iy),
             };
             cols.map_or([zero; 5], |[c0, c1, c2, c3, c4, _]| {
                 times_bt([c0, c1, c2, c3, c4])
@@ -190,7 +190,7 @@ pub(crate) unsafe fn input_transform(
 }
 
 /// `Y = Aᵀ M A + bias` (and a ReLU when `relu`) for the channel block of width `CB`, from
-/// its `m` ([`super::winograd::accumulate`], `[component][CB][16]`), stored as output rows
+/// its `m` ([`super::accumulate`], `[component][CB][16]`), stored as output rows
 /// `2 ty`, `2 ty + 1`, columns `2 tx0 ..` of the block's planes (`out`, planes
 /// `(h / 2) * (w / 2)` apart; `h x w` the input's size); `tiles` of the 16 are inside the
 /// image.
