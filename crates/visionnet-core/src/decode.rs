@@ -29,15 +29,44 @@ pub fn decode_map(
     logits: ArrayView2<f32>,
 ) -> [f64; 2] {
     let (rows, cols) = logits.dim();
-    let mut best = (0, 0);
+    let (best, best_v) = argmax_in(logits, 0..rows, 0..cols);
+    soft_argmax_at(grid, window, centre, logits, best, best_v)
+}
+
+/// The largest logit among rows `rows` and columns `cols` of the map and its cell: NaN never
+/// wins, ties go to the first cell in row-major order; `-inf` (at the first cell) where every
+/// cell there is NaN or `-inf`.
+pub(crate) fn argmax_in(
+    logits: ArrayView2<f32>,
+    rows: std::ops::Range<usize>,
+    cols: std::ops::Range<usize>,
+) -> ((usize, usize), f32) {
+    let mut best = (rows.start, cols.start);
     let mut best_v = f32::NEG_INFINITY;
-    for ((h, w), &v) in logits.indexed_iter() {
-        // NaN never wins; ties go to the first cell in row-major order.
-        if v > best_v {
-            best_v = v;
-            best = (h, w);
+    for h in rows {
+        for w in cols.clone() {
+            let v = logits[[h, w]];
+            if v > best_v {
+                best_v = v;
+                best = (h, w);
+            }
         }
     }
+    (best, best_v)
+}
+
+/// The soft-argmax of the map around the cell `best` (logit `best_v`, the largest of the
+/// cells it was chosen among): the expectation of the softmax over the window centred there,
+/// then moved to its own expectation with [`DecodeCentre::Mean`]; local metres.
+pub(crate) fn soft_argmax_at(
+    grid: &Grid,
+    window: usize,
+    centre: DecodeCentre,
+    logits: ArrayView2<f32>,
+    best: (usize, usize),
+    best_v: f32,
+) -> [f64; 2] {
+    let (rows, cols) = logits.dim();
     if !best_v.is_finite() {
         // All -inf or NaN: no information, answer the argmax cell's centre.
         return grid.centre(best.0, best.1);

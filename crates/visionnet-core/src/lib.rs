@@ -19,6 +19,7 @@
 //! | both together | [`model`] |
 //! | losses, Eq. 22-24 and `L_ce` (§6) | [`loss`] |
 //! | decoding to positions (§7) | [`decode`] |
+//! | several futures with probabilities | [`modes`] |
 //! | ADE / FDE / MSE and baselines (§7) | [`metrics`], [`baselines`] |
 //! | evaluation of a fold | [`evaluate`] |
 //! | safetensors weights (§8) | [`weights`] |
@@ -42,6 +43,7 @@ pub mod loss;
 pub mod mask;
 pub mod metrics;
 pub mod model;
+pub mod modes;
 pub mod prediction;
 pub mod predictor;
 pub mod profile;
