@@ -357,12 +357,7 @@ impl Conv2d {
     /// A packing the plan's algorithm needs: built at construction for every algorithm of
     /// [`super::plan::conv_rows`], so present whenever the plan gives that algorithm.
     fn packing<'a>(&self, packing: &'a Option<Vec<f32>>, algorithm: ConvAlgorithm) -> &'a [f32] {
-        packing.as_deref().unwrap_or_else(|| {
-            panic!(
-                "{}: no packing for {algorithm}, which the plan gave",
-                self.name
-            )
-        })
+        super::plan::packing(packing, &self.name, algorithm).as_slice()
     }
 
     /// The Winograd form `algorithm` on the `n` contiguous `[cin, h, w]` images `x`, with
@@ -606,6 +601,12 @@ impl Conv2d {
         }
     }
 
+    /// How [`Self::forward_with_shortcut`] runs this conv and `shortcut` on an `h x w` input
+    /// ([`super::plan::shortcut_fusion`]).
+    pub fn shortcut_fusion(&self, shortcut: &Conv2d, h: usize, w: usize) -> ShortcutFusion {
+        super::plan::shortcut_fusion(&self.shape, &shortcut.shape, h, w, self.level)
+    }
+
     /// `(self(x)` (with a ReLU when `relu`)`, shortcut(x))` for the BasicBlock's conv1 and
     /// its 1x1 shortcut of the same stride on the same input, fused as the plan says
     /// ([`super::plan::shortcut_fusion`]): in the stride-2 Winograd pass (the shortcut's
@@ -619,7 +620,7 @@ impl Conv2d {
         shortcut: &Conv2d,
     ) -> Result<(Array4<f32>, Array4<f32>)> {
         let (n, _, h, w) = input.dim();
-        let fusion = super::plan::shortcut_fusion(&self.shape, &shortcut.shape, h, w, self.level);
+        let fusion = self.shortcut_fusion(shortcut, h, w);
         if fusion == ShortcutFusion::Apart {
             return Ok((self.forward_with(input, relu)?, shortcut.forward(input)?));
         }

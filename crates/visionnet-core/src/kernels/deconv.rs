@@ -297,12 +297,7 @@ impl ConvTranspose2d {
     /// A packing the plan's algorithm needs: built at construction for every algorithm of
     /// [`super::plan::conv_transpose_rows`], so present whenever the plan gives it.
     fn packing<'a, T>(&self, packing: &'a Option<T>, algorithm: ConvTransposeAlgorithm) -> &'a T {
-        packing.as_ref().unwrap_or_else(|| {
-            panic!(
-                "{}: no packing for {algorithm}, which the plan gave",
-                self.name
-            )
-        })
+        super::plan::packing(packing, &self.name, algorithm)
     }
 
     /// `algorithm` on the `n` contiguous `[cin, h, w]` images `x`: `[n, cout, ho, wo]`, with

@@ -217,7 +217,10 @@ const AVX2: &[Isa] = &[Isa::Avx2];
 const EVERY: &[Isa] = &Isa::ALL;
 
 /// The convolution table, in order of preference.
-const CONV: &[Row<ConvShape, ConvAlgorithm>] = &[
+type ConvRow = Row<ConvShape, ConvAlgorithm>;
+type ConvTransposeRow = Row<ConvTransposeShape, ConvTransposeAlgorithm>;
+
+const CONV: &[ConvRow] = &[
     Row {
         algorithm: ConvAlgorithm::WinogradS2,
         levels: AVX512,
@@ -269,7 +272,7 @@ const CONV: &[Row<ConvShape, ConvAlgorithm>] = &[
 ];
 
 /// The transposed-convolution table, in order of preference.
-const CONV_TRANSPOSE: &[Row<ConvTransposeShape, ConvTransposeAlgorithm>] = &[
+const CONV_TRANSPOSE: &[ConvTransposeRow] = &[
     Row {
         algorithm: ConvTransposeAlgorithm::SubpixelWinograd,
         levels: AVX512,
@@ -309,17 +312,19 @@ const CONV_TRANSPOSE: &[Row<ConvTransposeShape, ConvTransposeAlgorithm>] = &[
 /// The algorithms of the convolution table that apply to `shape` at `isa`, for some input
 /// size, in order of preference: what the layer packs its weights for.
 pub fn conv_rows(shape: &ConvShape, isa: Isa) -> impl Iterator<Item = ConvAlgorithm> + '_ {
+    conv_table(shape, isa).map(|r| r.algorithm)
+}
+
+/// The rows of the convolution table that apply to `shape` at `isa`, in order.
+fn conv_table(shape: &ConvShape, isa: Isa) -> impl Iterator<Item = &'static ConvRow> + '_ {
     CONV.iter()
         .filter(move |r| r.levels.contains(&isa) && (r.shape)(shape))
         .filter(|r| !(shape.same_bits_at_every_size && r.algorithm.is_winograd()))
-        .map(|r| r.algorithm)
 }
 
 /// The algorithm a convolution of `shape` runs on an `h x w` input at `isa`.
 pub fn conv(shape: &ConvShape, h: usize, w: usize, isa: Isa) -> ConvAlgorithm {
-    CONV.iter()
-        .filter(|r| r.levels.contains(&isa) && (r.shape)(shape))
-        .filter(|r| !(shape.same_bits_at_every_size && r.algorithm.is_winograd()))
+    conv_table(shape, isa)
         .find(|r| (r.size)(shape, h, w))
         .map(|r| r.algorithm)
         .expect("the last row, im2col, takes every shape and size")
@@ -330,10 +335,17 @@ pub fn conv_transpose_rows(
     shape: &ConvTransposeShape,
     isa: Isa,
 ) -> impl Iterator<Item = ConvTransposeAlgorithm> + '_ {
+    conv_transpose_table(shape, isa).map(|r| r.algorithm)
+}
+
+/// The rows of the transposed-convolution table that apply to `shape` at `isa`, in order.
+fn conv_transpose_table(
+    shape: &ConvTransposeShape,
+    isa: Isa,
+) -> impl Iterator<Item = &'static ConvTransposeRow> + '_ {
     CONV_TRANSPOSE
         .iter()
         .filter(move |r| r.levels.contains(&isa) && (r.shape)(shape))
-        .map(|r| r.algorithm)
 }
 
 /// The algorithm a transposed convolution of `shape` runs on an `h x w` input at `isa`.
@@ -343,9 +355,7 @@ pub fn conv_transpose(
     w: usize,
     isa: Isa,
 ) -> ConvTransposeAlgorithm {
-    CONV_TRANSPOSE
-        .iter()
-        .filter(|r| r.levels.contains(&isa) && (r.shape)(shape))
+    conv_transpose_table(shape, isa)
         .find(|r| (r.size)(shape, h, w))
         .map(|r| r.algorithm)
         .expect("the last row, col2im, takes every shape and size")
@@ -394,6 +404,18 @@ pub fn shortcut_fusion(
         (true, ConvAlgorithm::DirectAvx512, ConvAlgorithm::DirectAvx512) => ShortcutFusion::Direct,
         _ => ShortcutFusion::Apart,
     }
+}
+
+/// The packing a layer built at construction for the plan's `algorithm` (it packs for every
+/// row its shape reaches, so the packing is there whenever the plan gives the algorithm).
+pub(crate) fn packing<'a, T, A: fmt::Display>(
+    packing: &'a Option<T>,
+    layer: &str,
+    algorithm: A,
+) -> &'a T {
+    packing
+        .as_ref()
+        .unwrap_or_else(|| panic!("{layer}: no packing for {algorithm}, which the plan gave"))
 }
 
 /// One line of a network's plan: a layer, its input, and the algorithm it runs there.

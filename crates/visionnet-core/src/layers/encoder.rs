@@ -93,13 +93,7 @@ impl BasicBlock {
 
     /// The kernel plan of the block's layers on an `h x w` input, onto `out`; the output size.
     pub fn plan(&self, h: usize, w: usize, out: &mut Vec<LayerPlan>) -> Result<(usize, usize)> {
-        let fusion = crate::kernels::plan::shortcut_fusion(
-            self.conv1.shape(),
-            self.shortcut.shape(),
-            h,
-            w,
-            crate::kernels::isa::level(),
-        );
+        let fusion = self.conv1.shortcut_fusion(&self.shortcut, h, w);
         out.push(self.conv1.plan(h, w));
         let mut shortcut = self.shortcut.plan(h, w);
         if fusion != crate::kernels::plan::ShortcutFusion::Apart {
