@@ -382,13 +382,14 @@ impl Conv2d {
             _ => unreachable!("{algorithm} is not a Winograd form"),
         };
         let packed = self.packing(packed, algorithm);
-        // SAFETY: the Winograd rows of the plan are AVX-512 rows (the CPU has it: the level
-        // never exceeds the CPU's), `packed` is the packing of `form` for this layer's `cin`
-        // and `cout`, and the plan gave `form` for this `h x w`, a size it takes; `x` is `n`
-        // contiguous `[cin, h, w]` images.
+        // SAFETY: the Winograd rows of the plan are AVX2 and AVX-512 rows, run at the
+        // kernels' level (which the CPU has: it never exceeds the CPU's); `packed` is the
+        // packing of `form` for this layer's `cin` and `cout`, and the plan gave `form` for
+        // this `h x w`, a size it takes; `x` is `n` contiguous `[cin, h, w]` images.
         #[cfg(target_arch = "x86_64")]
         unsafe {
             super::winograd::forward(
+                super::isa::level(),
                 form,
                 packed,
                 self.bias.as_deref(),
@@ -406,7 +407,7 @@ impl Conv2d {
         #[cfg(not(target_arch = "x86_64"))]
         {
             let _ = (form, packed, x, n, h, w, relu, outputs, shortcut);
-            unreachable!("the Winograd forms are AVX-512 rows of the plan")
+            unreachable!("the Winograd forms are x86-64 rows of the plan")
         }
     }
 

@@ -318,11 +318,13 @@ impl ConvTranspose2d {
             #[cfg(target_arch = "x86_64")]
             ConvTransposeAlgorithm::SubpixelWinograd => {
                 let packed = self.packing(&self.subpixel_winograd, algorithm);
-                // SAFETY: the plan gives the sub-pixel Winograd form only at the AVX-512
-                // level and on images it takes; `packed` is its packing for this layer's
+                // SAFETY: the plan gives the sub-pixel Winograd form only at the AVX2 and
+                // AVX-512 levels (the CPU has the one the kernels run at) and on images it
+                // takes; `packed` is its packing for this layer's
                 // `cin` and `cout`; `x` is `n` contiguous `[cin, h, w]` images.
                 unsafe {
                     super::winograd::forward(
+                        super::isa::level(),
                         super::winograd::Form::Subpixel,
                         packed,
                         self.bias.as_deref(),

@@ -9,8 +9,9 @@
 //!   is a call to `fmaf`;
 //! - [`Isa::Avx2`]: x86-64-v3, AVX2 and FMA: the elementwise loops and the scalar fallbacks
 //!   run inside an `avx2,fma` frame, so they vectorise with 8 lanes and `mul_add` is one
-//!   instruction; Eq. 14's pass on 8-lane blocks, and direct kernels for the 3x3
-//!   convolutions and the sub-pixel transposed convolutions ([`super::direct_avx2`]);
+//!   instruction; the Winograd forms on pairs of 8-lane registers
+//!   ([`super::winograd`]), Eq. 14's pass on 8-lane blocks, and direct kernels for the
+//!   other 3x3 convolutions and sub-pixel transposed convolutions ([`super::direct_avx2`]);
 //! - [`Isa::Avx512`]: AVX-512 F, DQ and VL with FMA: the hand-written 16-lane kernels (the
 //!   Winograd forms, the direct convolutions, Eq. 14's fused pass).
 //!

@@ -67,11 +67,11 @@ impl ConvTransposeShape {
 /// A convolution algorithm; each is a plain function of [`super::conv`] or the module named.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum ConvAlgorithm {
-    /// Winograd F(2x2, 3x3) for Conv(3, 1, 1), AVX-512 ([`super::winograd`]).
+    /// Winograd F(2x2, 3x3) for Conv(3, 1, 1), AVX2 and AVX-512 ([`super::winograd`]).
     WinogradF2,
-    /// Winograd F(4x4, 3x3) for Conv(3, 1, 1), AVX-512 ([`super::winograd::f4`]).
+    /// Winograd F(4x4, 3x3) for Conv(3, 1, 1), AVX2 and AVX-512 ([`super::winograd::f4`]).
     WinogradF4,
-    /// Winograd F(2x2, 3x3) at stride 2 for Conv(3, 2, 1), AVX-512 ([`super::winograd::s2`]).
+    /// Winograd F(2x2, 3x3) at stride 2 for Conv(3, 2, 1), AVX2 and AVX-512 ([`super::winograd::s2`]).
     WinogradS2,
     /// Direct 16-lane kernel for Conv(3, 1 or 2, 1) and Conv(1, 2, 0), AVX-512
     /// ([`super::direct`]).
@@ -90,9 +90,9 @@ impl ConvAlgorithm {
     /// The name `visionnet info` prints.
     pub fn name(self) -> &'static str {
         match self {
-            ConvAlgorithm::WinogradF2 => "winograd F(2x2,3x3) avx512",
-            ConvAlgorithm::WinogradF4 => "winograd F(4x4,3x3) avx512",
-            ConvAlgorithm::WinogradS2 => "winograd F(2x2,3x3) stride 2 avx512",
+            ConvAlgorithm::WinogradF2 => "winograd F(2x2,3x3)",
+            ConvAlgorithm::WinogradF4 => "winograd F(4x4,3x3)",
+            ConvAlgorithm::WinogradS2 => "winograd F(2x2,3x3) stride 2",
             ConvAlgorithm::DirectAvx512 => "direct avx512",
             ConvAlgorithm::DirectAvx2 => "direct avx2",
             ConvAlgorithm::Depthwise => "depthwise",
@@ -119,7 +119,7 @@ impl fmt::Display for ConvAlgorithm {
 /// A transposed-convolution algorithm.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum ConvTransposeAlgorithm {
-    /// The four sub-pixel kernels as Winograd F(2x2, 2x2), AVX-512 ([`super::winograd`]).
+    /// The four sub-pixel kernels as Winograd F(2x2, 2x2), AVX2 and AVX-512 ([`super::winograd`]).
     SubpixelWinograd,
     /// The four sub-pixel kernels, direct 16-lane, AVX-512 ([`super::direct`]).
     SubpixelDirectAvx512,
@@ -135,7 +135,7 @@ impl ConvTransposeAlgorithm {
     /// The name `visionnet info` prints.
     pub fn name(self) -> &'static str {
         match self {
-            ConvTransposeAlgorithm::SubpixelWinograd => "sub-pixel winograd F(2x2,2x2) avx512",
+            ConvTransposeAlgorithm::SubpixelWinograd => "sub-pixel winograd F(2x2,2x2)",
             ConvTransposeAlgorithm::SubpixelDirectAvx512 => "sub-pixel direct avx512",
             ConvTransposeAlgorithm::SubpixelDirectAvx2 => "sub-pixel direct avx2",
             ConvTransposeAlgorithm::SubpixelGemm => "sub-pixel gemm",
@@ -214,6 +214,8 @@ struct Row<S, A> {
 
 const AVX512: &[Isa] = &[Isa::Avx512];
 const AVX2: &[Isa] = &[Isa::Avx2];
+/// The levels the Winograd forms run at ([`super::winograd::lanes`]).
+const WINOGRAD: &[Isa] = &[Isa::Avx2, Isa::Avx512];
 const EVERY: &[Isa] = &Isa::ALL;
 
 /// The convolution table, in order of preference.
@@ -223,19 +225,19 @@ type ConvTransposeRow = Row<ConvTransposeShape, ConvTransposeAlgorithm>;
 const CONV: &[ConvRow] = &[
     Row {
         algorithm: ConvAlgorithm::WinogradS2,
-        levels: AVX512,
+        levels: WINOGRAD,
         shape: |s| s.dense() && s.is(3, 2, 1) && s.cin >= WINOGRAD_S2_MIN_CIN,
         size: |s, h, w| super::winograd::s2::takes(h, w, s.cin),
     },
     Row {
         algorithm: ConvAlgorithm::WinogradF4,
-        levels: AVX512,
+        levels: WINOGRAD,
         shape: |s| s.dense() && s.is(3, 1, 1) && s.cin >= WINOGRAD_MIN_CIN,
         size: |s, h, w| super::winograd::f4::takes(h, w, s.cin),
     },
     Row {
         algorithm: ConvAlgorithm::WinogradF2,
-        levels: AVX512,
+        levels: WINOGRAD,
         shape: |s| s.dense() && s.is(3, 1, 1) && s.cin >= WINOGRAD_MIN_CIN,
         size: |_, h, w| f2_takes(h, w),
     },
@@ -275,7 +277,7 @@ const CONV: &[ConvRow] = &[
 const CONV_TRANSPOSE: &[ConvTransposeRow] = &[
     Row {
         algorithm: ConvTransposeAlgorithm::SubpixelWinograd,
-        levels: AVX512,
+        levels: WINOGRAD,
         shape: |s| {
             s.subpixel()
                 && s.cin >= SUBPIXEL_WINOGRAD_MIN_CIN
@@ -497,18 +499,30 @@ mod tests {
     fn the_avx2_rows_take_the_3x3_and_sub_pixel_layers() {
         use ConvAlgorithm::*;
         let a = Isa::Avx2;
-        assert_eq!(conv(&shape(16, 16, 3, 1, 1), 64, 64, a), DirectAvx2);
+        // The Winograd forms where they take the image (the same rows as at AVX-512), the
+        // direct kernel on the other 3x3 stride-1 convs, the GEMM for the stems.
+        assert_eq!(conv(&shape(16, 16, 3, 1, 1), 64, 64, a), WinogradF4);
+        assert_eq!(conv(&shape(16, 16, 3, 1, 1), 16, 16, a), WinogradF2);
         assert_eq!(conv(&shape(16, 16, 3, 1, 1), 5, 3, a), DirectAvx2);
-        assert_eq!(conv(&shape(16, 32, 3, 2, 1), 64, 64, a), Im2col);
-        let t = ConvTransposeShape {
-            cin: 16,
+        assert_eq!(conv(&shape(4, 16, 3, 1, 1), 64, 64, a), DirectAvx2);
+        assert_eq!(conv(&shape(16, 32, 3, 2, 1), 64, 64, a), WinogradS2);
+        assert_eq!(conv(&shape(8, 16, 3, 2, 1), 64, 64, a), Im2col);
+        let mut fixed = shape(16, 16, 3, 1, 1);
+        fixed.same_bits_at_every_size = true;
+        assert_eq!(conv(&fixed, 64, 64, a), DirectAvx2);
+        let t = |cin| ConvTransposeShape {
+            cin,
             cout: 16,
             kernel: 4,
             stride: 2,
             padding: 1,
         };
         assert_eq!(
-            conv_transpose(&t, 8, 8, a),
+            conv_transpose(&t(16), 8, 8, a),
+            ConvTransposeAlgorithm::SubpixelWinograd
+        );
+        assert_eq!(
+            conv_transpose(&t(8), 8, 8, a),
             ConvTransposeAlgorithm::SubpixelDirectAvx2
         );
     }

@@ -4,11 +4,11 @@
 //! (the narrow layout of [`super::shared`]).
 
 #[cfg(target_arch = "x86_64")]
-use std::arch::x86_64::*;
+use super::lanes::Lanes;
 
 use super::shared::*;
 #[cfg(target_arch = "x86_64")]
-use crate::kernels::direct::{interleave, lane_mask};
+use crate::kernels::direct::lane_mask;
 
 /// Transform components per tile (`4 x 4`).
 pub(crate) const COMPONENTS: usize = 16;
@@ -33,11 +33,11 @@ pub(crate) fn pack_winograd(weight: &[f32], cout: usize, cin: usize) -> Vec<f32>
 /// `[Cin, h, w]`.
 ///
 /// # Safety
-/// AVX-512F must be available; `x` must hold `cin * h * w` floats and `v` `16 * k * 16`.
+/// The features of `L`'s level must be available; `x` must hold `cin * h * w` floats and `v` `16 * k * 16`.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
+#[inline(always)]
 #[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
-pub(crate) unsafe fn input_transform(
+pub(crate) unsafe fn input_transform<L: Lanes>(
     x: *const f32,
     h: usize,
     w: usize,
@@ -46,7 +46,7 @@ pub(crate) unsafe fn input_transform(
     channels: std::ops::Range<usize>,
     v: *mut f32,
 ) {
-    let zero = _mm512_setzero_ps();
+    let zero = L::zero();
     let k = channels.len();
     let c = 2 * tx0 as isize;
     for (kc, ci) in channels.enumerate() {
@@ -57,36 +57,39 @@ pub(crate) unsafe fn input_transform(
             if iy < 0 || iy >= h as isize {
                 continue;
             }
-            *tr = times_b(tile_columns_2(x.add((ci * h + iy as usize) * w), c, w));
+            *tr = times_b::<L>(tile_columns_2::<L>(x.add((ci * h + iy as usize) * w), c, w));
         }
-        store_bt_times(&t, v, k, kc);
+        store_bt_times::<L>(&t, v, k, kc);
     }
 }
 
 /// `d Bᵀ`-side combination of one row `d` of a 4x4 patch: `(d0 - d2, d1 + d2, d2 - d1, d1 - d3)`.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-pub(crate) unsafe fn times_b([d0, d1, d2, d3]: [__m512; 4]) -> [__m512; 4] {
+#[inline(always)]
+pub(crate) unsafe fn times_b<L: Lanes>([d0, d1, d2, d3]: [L::V; 4]) -> [L::V; 4] {
     [
-        _mm512_sub_ps(d0, d2),
-        _mm512_add_ps(d1, d2),
-        _mm512_sub_ps(d2, d1),
-        _mm512_sub_ps(d1, d3),
+        L::sub(d0, d2),
+        L::add(d1, d2),
+        L::sub(d2, d1),
+        L::sub(d1, d3),
     ]
 }
 
 /// `V = Bᵀ t` of the rows `t` ([`times_b`]), stored as channel `kc` of `v`
 /// (`[component][k][16]`).
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
+#[inline(always)]
 #[allow(clippy::needless_range_loop)]
-pub(crate) unsafe fn store_bt_times(t: &[[__m512; 4]; 4], v: *mut f32, k: usize, kc: usize) {
+pub(crate) unsafe fn store_bt_times<L: Lanes>(
+    t: &[[L::V; 4]; 4],
+    v: *mut f32,
+    k: usize,
+    kc: usize,
+) {
     for j in 0..4 {
-        let col = times_b([t[0][j], t[1][j], t[2][j], t[3][j]]);
+        let col = times_b::<L>([t[0][j], t[1][j], t[2][j], t[3][j]]);
         for (i, &val) in col.iter().enumerate() {
-            _mm512_storeu_ps(v.add(((i * 4 + j) * k + kc) * 16), val);
+            L::store(v.add(((i * 4 + j) * k + kc) * 16), val);
         }
     }
 }
@@ -101,12 +104,12 @@ pub(crate) const CONV_COMPONENTS: [usize; COMPONENTS] =
 /// With `max`, each output becomes the [`running_max`] of its present value and `Y`.
 ///
 /// # Safety
-/// AVX-512F must be available; `bias` holds the block's `CB` biases; the output rows must be
+/// The features of `L`'s level must be available; `bias` holds the block's `CB` biases; the output rows must be
 /// inside the planes (initialised, with `max`) and written by no other thread.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
+#[inline(always)]
 #[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
-pub(crate) unsafe fn output_transform<const CB: usize>(
+pub(crate) unsafe fn output_transform<const CB: usize, L: Lanes>(
     m: *const f32,
     bias: *const f32,
     out: *mut f32,
@@ -121,18 +124,18 @@ pub(crate) unsafe fn output_transform<const CB: usize>(
     let valid = 2 * tiles as isize;
     let (m_lo, m_hi) = (lane_mask(0, valid), lane_mask(0, valid - 16));
     for c in 0..CB {
-        let y = output_tile::<CB>(m, bias, c, relu);
+        let y = output_tile::<CB, L>(m, bias, c, relu);
         for (p, yp) in y.iter().enumerate() {
             // Columns 2 tx and 2 tx + 1 interleaved: one contiguous row of 2 x 16 outputs.
-            let (lo, hi) = interleave(yp[0], yp[1]);
+            let (lo, hi) = L::interleave(yp[0], yp[1]);
             let dst = out.add(c * h * w + (2 * ty + p) * w + 2 * tx0);
             for (at, mask, val) in [(dst, m_lo, lo), (dst.wrapping_add(16), m_hi, hi)] {
                 let val = if max {
-                    running_max(_mm512_maskz_loadu_ps(mask, at), val)
+                    L::running_max(L::load_zeroed(mask, at), val)
                 } else {
                     val
                 };
-                _mm512_mask_storeu_ps(at, mask, val);
+                L::store_lanes(at, mask, val);
             }
         }
     }
@@ -141,35 +144,34 @@ pub(crate) unsafe fn output_transform<const CB: usize>(
 /// `Y[p][q] = (Aᵀ M A)[p][q] + bias` (and a ReLU when `relu`) of output channel `c` of the
 /// block of width `CB`, from its `m` ([`accumulate`]), for the 16 tiles of a register.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
+#[inline(always)]
 #[allow(clippy::needless_range_loop)]
-pub(crate) unsafe fn output_tile<const CB: usize>(
+pub(crate) unsafe fn output_tile<const CB: usize, L: Lanes>(
     m: *const f32,
     bias: *const f32,
     c: usize,
     relu: bool,
-) -> [[__m512; 2]; 2] {
-    let zero = _mm512_setzero_ps();
-    let at = |i: usize, j: usize| _mm512_loadu_ps(m.add(((i * 4 + j) * CB + c) * 16));
+) -> [[L::V; 2]; 2] {
+    let zero = L::zero();
+    let at = |i: usize, j: usize| L::load(m.add(((i * 4 + j) * CB + c) * 16));
     // s[q][i] = Σ_j M[i][j] A[j][q]; Y[p][q] = Σ_i Aᵀ[p][i] s[q][i].
     let mut s = [[zero; 4]; 2];
     for i in 0..4 {
-        s[0][i] = _mm512_add_ps(_mm512_add_ps(at(i, 0), at(i, 1)), at(i, 2));
-        s[1][i] = _mm512_sub_ps(_mm512_sub_ps(at(i, 1), at(i, 2)), at(i, 3));
+        s[0][i] = L::add(L::add(at(i, 0), at(i, 1)), at(i, 2));
+        s[1][i] = L::sub(L::sub(at(i, 1), at(i, 2)), at(i, 3));
     }
-    let b = _mm512_set1_ps(*bias.add(c));
+    let b = L::splat(*bias.add(c));
     let mut y = [[zero; 2]; 2];
     for (p, yp) in y.iter_mut().enumerate() {
         for (q, yq) in yp.iter_mut().enumerate() {
             let sq = s[q];
             let sum = if p == 0 {
-                _mm512_add_ps(_mm512_add_ps(sq[0], sq[1]), sq[2])
+                L::add(L::add(sq[0], sq[1]), sq[2])
             } else {
-                _mm512_sub_ps(_mm512_sub_ps(sq[1], sq[2]), sq[3])
+                L::sub(L::sub(sq[1], sq[2]), sq[3])
             };
-            let val = _mm512_add_ps(sum, b);
-            *yq = if relu { _mm512_max_ps(val, zero) } else { val };
+            let val = L::add(sum, b);
+            *yq = if relu { L::max(val, zero) } else { val };
         }
     }
     y
@@ -179,26 +181,26 @@ pub(crate) unsafe fn output_tile<const CB: usize>(
 /// `channels`, into `v` as `[component][k][16]`; `x` is one image `[Cin, h, W]`.
 ///
 /// # Safety
-/// AVX-512F must be available; `x` must hold `cin * h * W` floats and `v` `16 * k * 16`.
+/// The features of `L`'s level must be available; `x` must hold `cin * h * W` floats and `v` `16 * k * 16`.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-pub(crate) unsafe fn narrow_input_transform<const W: usize>(
+#[inline(always)]
+pub(crate) unsafe fn narrow_input_transform<const W: usize, L: Lanes>(
     x: *const f32,
     h: usize,
     ty0: usize,
     channels: std::ops::Range<usize>,
     v: *mut f32,
 ) {
-    let zero = _mm512_setzero_ps();
+    let zero = L::zero();
     let k = channels.len();
-    let index = narrow_index::<W>();
+    let index = narrow_index::<W, L>();
     for (kc, ci) in channels.enumerate() {
         let plane = x.add(ci * h * W);
         let mut t = [[zero; 4]; 4];
         for (r, tr) in t.iter_mut().enumerate() {
-            *tr = times_b(narrow_patch_row::<W>(plane, h, ty0, r, &index));
+            *tr = times_b::<L>(narrow_patch_row::<W, L>(plane, h, ty0, r, &index));
         }
-        store_bt_times(&t, v, k, kc);
+        store_bt_times::<L>(&t, v, k, kc);
     }
 }
 
@@ -207,11 +209,11 @@ pub(crate) unsafe fn narrow_input_transform<const W: usize>(
 /// output rows past `h` are not written.
 ///
 /// # Safety
-/// AVX-512F must be available; `bias` holds the block's `CB` biases; the output rows must be
+/// The features of `L`'s level must be available; `bias` holds the block's `CB` biases; the output rows must be
 /// written by no other thread.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-pub(crate) unsafe fn narrow_output_transform<const CB: usize, const W: usize>(
+#[inline(always)]
+pub(crate) unsafe fn narrow_output_transform<const CB: usize, const W: usize, L: Lanes>(
     m: *const f32,
     bias: *const f32,
     out: *mut f32,
@@ -220,11 +222,11 @@ pub(crate) unsafe fn narrow_output_transform<const CB: usize, const W: usize>(
     relu: bool,
 ) {
     for c in 0..CB {
-        let y = output_tile::<CB>(m, bias, c, relu);
+        let y = output_tile::<CB, L>(m, bias, c, relu);
         for (p, yp) in y.iter().enumerate() {
             // Interleaved, tile row `lr`'s output row `2 (ty0 + lr) + p` is lanes
             // `lr W .. (lr + 1) W` of the pair.
-            let (lo, hi) = interleave(yp[0], yp[1]);
+            let (lo, hi) = L::interleave(yp[0], yp[1]);
             for lr in 0..narrow_tile_rows(W) {
                 let row = 2 * (ty0 + lr) + p;
                 if row >= h {
@@ -234,7 +236,7 @@ pub(crate) unsafe fn narrow_output_transform<const CB: usize, const W: usize>(
                 let val = if half == 0 { lo } else { hi };
                 let mask = lane_mask(off as isize, (off + W) as isize);
                 let dst = out.add(c * h * W + row * W).wrapping_sub(off);
-                _mm512_mask_storeu_ps(dst, mask, val);
+                L::store_lanes(dst, mask, val);
             }
         }
     }

@@ -19,13 +19,13 @@
 //! two lane shifts.
 
 #[cfg(target_arch = "x86_64")]
-use std::arch::x86_64::*;
+use super::lanes::Lanes;
 
 use super::shared::stacked;
 #[cfg(target_arch = "x86_64")]
 use super::shared::{stacked_columns, tile_columns};
 #[cfg(target_arch = "x86_64")]
-use crate::kernels::direct::{interleave, lane_mask};
+use crate::kernels::direct::lane_mask;
 
 /// Transform components per tile (`6 x 6`).
 pub(crate) const COMPONENTS: usize = 36;
@@ -118,65 +118,43 @@ pub(crate) fn pack(weight: &[f32], cout: usize, cin: usize) -> Vec<f32> {
 
 /// `Bᵀ d` of one 6-vector, written out (18 operations; the rows of [`BT`]).
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-unsafe fn times_bt([d0, d1, d2, d3, d4, d5]: [__m512; 6]) -> [__m512; 6] {
-    let set = _mm512_set1_ps;
-    let a = _mm512_sub_ps(d1, d3);
-    let e = _mm512_sub_ps(d4, d2);
+#[inline(always)]
+unsafe fn times_bt<L: Lanes>([d0, d1, d2, d3, d4, d5]: [L::V; 6]) -> [L::V; 6] {
+    let set = L::splat;
+    let a = L::sub(d1, d3);
+    let e = L::sub(d4, d2);
     [
         // d0 + 1.5 d1 - 2 d2 - 1.5 d3 + d4
-        _mm512_fmadd_ps(
-            set(1.5),
-            a,
-            _mm512_fmadd_ps(set(-2.0), d2, _mm512_add_ps(d0, d4)),
-        ),
+        L::mul_add(set(1.5), a, L::mul_add(set(-2.0), d2, L::add(d0, d4))),
         // -d1 - 2.5 d2 - 0.5 d3 + d4
-        _mm512_fmadd_ps(
-            set(-2.5),
-            d2,
-            _mm512_fmadd_ps(set(-0.5), d3, _mm512_sub_ps(d4, d1)),
-        ),
+        L::mul_add(set(-2.5), d2, L::mul_add(set(-0.5), d3, L::sub(d4, d1))),
         // d1 + 0.5 d2 - 2.5 d3 + d4
-        _mm512_fmadd_ps(
-            set(0.5),
-            d2,
-            _mm512_fmadd_ps(set(-2.5), d3, _mm512_add_ps(d4, d1)),
-        ),
+        L::mul_add(set(0.5), d2, L::mul_add(set(-2.5), d3, L::add(d4, d1))),
         // -0.5 d1 - d2 + 0.5 d3 + d4
-        _mm512_fnmadd_ps(set(0.5), a, e),
+        L::neg_mul_add(set(0.5), a, e),
         // 2 d1 - d2 - 2 d3 + d4
-        _mm512_fmadd_ps(set(2.0), a, e),
+        L::mul_add(set(2.0), a, e),
         // d1 + 1.5 d2 - 2 d3 - 1.5 d4 + d5
-        _mm512_fnmadd_ps(
-            set(1.5),
-            e,
-            _mm512_fmadd_ps(set(-2.0), d3, _mm512_add_ps(d1, d5)),
-        ),
+        L::neg_mul_add(set(1.5), e, L::mul_add(set(-2.0), d3, L::add(d1, d5))),
     ]
 }
 
 /// `Aᵀ m` of one 6-vector, written out (12 operations; the rows of [`AT`]).
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-unsafe fn times_at([m0, m1, m2, m3, m4, m5]: [__m512; 6]) -> [__m512; 4] {
-    let set = _mm512_set1_ps;
-    let s = _mm512_add_ps(m1, m2);
-    let d = _mm512_sub_ps(m1, m2);
+#[inline(always)]
+unsafe fn times_at<L: Lanes>([m0, m1, m2, m3, m4, m5]: [L::V; 6]) -> [L::V; 4] {
+    let set = L::splat;
+    let s = L::add(m1, m2);
+    let d = L::sub(m1, m2);
     [
         // m0 + m1 + m2 + m3 + m4
-        _mm512_add_ps(_mm512_add_ps(m0, s), _mm512_add_ps(m3, m4)),
+        L::add(L::add(m0, s), L::add(m3, m4)),
         // m1 - m2 + 2 m3 - 0.5 m4
-        _mm512_fmadd_ps(set(2.0), m3, _mm512_fmadd_ps(set(-0.5), m4, d)),
+        L::mul_add(set(2.0), m3, L::mul_add(set(-0.5), m4, d)),
         // m1 + m2 + 4 m3 + 0.25 m4
-        _mm512_fmadd_ps(set(4.0), m3, _mm512_fmadd_ps(set(0.25), m4, s)),
+        L::mul_add(set(4.0), m3, L::mul_add(set(0.25), m4, s)),
         // m1 - m2 + 8 m3 - 0.125 m4 + m5
-        _mm512_fmadd_ps(
-            set(8.0),
-            m3,
-            _mm512_fmadd_ps(set(-0.125), m4, _mm512_add_ps(d, m5)),
-        ),
+        L::mul_add(set(8.0), m3, L::mul_add(set(-0.125), m4, L::add(d, m5))),
     ]
 }
 
@@ -185,11 +163,11 @@ unsafe fn times_at([m0, m1, m2, m3, m4, m5]: [__m512; 6]) -> [__m512; 4] {
 /// `[Cin, h, w]`.
 ///
 /// # Safety
-/// AVX-512F must be available; `x` must hold `cin * h * w` floats and `v` `36 * k * 16`.
+/// The features of `L`'s level must be available; `x` must hold `cin * h * w` floats and `v` `36 * k * 16`.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
+#[inline(always)]
 #[allow(clippy::needless_range_loop)]
-pub(crate) unsafe fn input_transform(
+pub(crate) unsafe fn input_transform<L: Lanes>(
     x: *const f32,
     h: usize,
     w: usize,
@@ -198,7 +176,7 @@ pub(crate) unsafe fn input_transform(
     channels: std::ops::Range<usize>,
     v: *mut f32,
 ) {
-    let zero = _mm512_setzero_ps();
+    let zero = L::zero();
     let k = channels.len();
     let c = 4 * tx0 as isize;
     let row = |ci: usize, iy: isize| {
@@ -207,20 +185,25 @@ pub(crate) unsafe fn input_transform(
     for (kc, ci) in channels.enumerate() {
         // t[r][j] = (d[r] B)[j], d[r] = input row 4 ty - 1 + r at the six columns (and,
         // stacked, rows 4 (ty + k) - 1 + r of tile rows ty + k in the upper lanes).
-        // Built row by row (a padding row is zero), so the 36 vectors are not zeroed first.
-        let t: [[__m512; 6]; 6] = std::array::from_fn(|r| {
+        // A padding row is zero. (Loops, not closures, around the vector code: a closure
+        // is not compiled for the level's frame unless it is inlined there.)
+        let mut t = [[zero; 6]; 6];
+        for (r, tr) in t.iter_mut().enumerate() {
             let iy = (4 * ty + r) as isize - 1;
-            let cols = match stacked(w) {
-                1 => row(ci, iy).map(|a| tile_columns(a, c, w)),
-                2 => stacked_columns::<2>(|y| row(ci, y), iy),
-                _ => stacked_columns::<4>(|y| row(ci, y), iy),
+            let cols = match (stacked(w), row(ci, iy)) {
+                (1, Some(a)) => Some(tile_columns::<L>(a, c, w)),
+                (1, None) => None,
+                (2, _) => stacked_columns::<2, L>(|y| row(ci, y), iy),
+                _ => stacked_columns::<4, L>(|y| row(ci, y), iy),
             };
-            cols.map_or([zero; 6], |cols| times_bt(cols))
-        });
+            if let Some(cols) = cols {
+                *tr = times_bt::<L>(cols);
+            }
+        }
         for j in 0..6 {
-            let col = times_bt([t[0][j], t[1][j], t[2][j], t[3][j], t[4][j], t[5][j]]);
+            let col = times_bt::<L>([t[0][j], t[1][j], t[2][j], t[3][j], t[4][j], t[5][j]]);
             for (i, &val) in col.iter().enumerate() {
-                _mm512_storeu_ps(v.add(((i * 6 + j) * k + kc) * 16), val);
+                L::store(v.add(((i * 6 + j) * k + kc) * 16), val);
             }
         }
     }
@@ -234,12 +217,12 @@ pub(crate) unsafe fn input_transform(
 /// rows inside the image), without `max`.
 ///
 /// # Safety
-/// AVX-512F must be available; `bias` holds the block's `CB` biases; the output rows must be
+/// The features of `L`'s level must be available; `bias` holds the block's `CB` biases; the output rows must be
 /// inside the planes (initialised, with `max`) and written by no other thread.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
+#[inline(always)]
 #[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
-pub(crate) unsafe fn output_transform<const CB: usize>(
+pub(crate) unsafe fn output_transform<const CB: usize, L: Lanes>(
     m: *const f32,
     bias: *const f32,
     out: *mut f32,
@@ -251,36 +234,36 @@ pub(crate) unsafe fn output_transform<const CB: usize>(
     relu: bool,
     max: bool,
 ) {
-    let zero = _mm512_setzero_ps();
+    let zero = L::zero();
     let valid = 4 * tiles as isize;
     let masks: [u16; 4] = std::array::from_fn(|q| lane_mask(0, valid - 16 * q as isize));
     for c in 0..CB {
-        let at = |i: usize, j: usize| _mm512_loadu_ps(m.add(((i * 6 + j) * CB + c) * 16));
+        let at = |i: usize, j: usize| L::load(m.add(((i * 6 + j) * CB + c) * 16));
         // s[q][i] = Σ_j M[i][j] A[j][q]; Y[p][q] = Σ_i Aᵀ[p][i] s[q][i].
         let mut s = [[zero; 6]; 4];
         for i in 0..6 {
-            let row = times_at([at(i, 0), at(i, 1), at(i, 2), at(i, 3), at(i, 4), at(i, 5)]);
+            let row = times_at::<L>([at(i, 0), at(i, 1), at(i, 2), at(i, 3), at(i, 4), at(i, 5)]);
             for q in 0..4 {
                 s[q][i] = row[q];
             }
         }
-        let b = _mm512_set1_ps(*bias.add(c));
-        let cols: [[__m512; 4]; 4] = std::array::from_fn(|q| times_at(s[q]));
+        let b = L::splat(*bias.add(c));
+        let mut cols = [[zero; 4]; 4];
+        for q in 0..4 {
+            cols[q] = times_at::<L>(s[q]);
+        }
         for p in 0..4 {
-            let y: [__m512; 4] = std::array::from_fn(|q| {
-                let val = _mm512_add_ps(cols[q][p], b);
-                if relu {
-                    _mm512_max_ps(val, zero)
-                } else {
-                    val
-                }
-            });
+            let mut y = [zero; 4];
+            for q in 0..4 {
+                let val = L::add(cols[q][p], b);
+                y[q] = if relu { L::max(val, zero) } else { val };
+            }
             // Columns 4 tx + q: the even ones (q = 0, 2) and the odd ones (1, 3)
             // interleaved, then the two interleaved: one row of 4 x 16 outputs.
-            let (even_lo, even_hi) = interleave(y[0], y[2]);
-            let (odd_lo, odd_hi) = interleave(y[1], y[3]);
-            let (r0, r1) = interleave(even_lo, odd_lo);
-            let (r2, r3) = interleave(even_hi, odd_hi);
+            let (even_lo, even_hi) = L::interleave(y[0], y[2]);
+            let (odd_lo, odd_hi) = L::interleave(y[1], y[3]);
+            let (r0, r1) = L::interleave(even_lo, odd_lo);
+            let (r2, r3) = L::interleave(even_hi, odd_hi);
             let rows = stacked(w);
             if rows > 1 {
                 // Output columns 64 k / R .. are tile row ty + k's `w` outputs.
@@ -288,7 +271,7 @@ pub(crate) unsafe fn output_transform<const CB: usize>(
                     let (k, col) = (q * 16 / w, q * 16 % w);
                     let y = 4 * (ty + k) + p;
                     if y < h {
-                        _mm512_storeu_ps(out.add(c * h * w + y * w + col), val);
+                        L::store(out.add(c * h * w + y * w + col), val);
                     }
                 }
                 continue;
@@ -297,11 +280,11 @@ pub(crate) unsafe fn output_transform<const CB: usize>(
             for (q, val) in [r0, r1, r2, r3].into_iter().enumerate() {
                 let (at, mask) = (dst.wrapping_add(16 * q), masks[q]);
                 let val = if max {
-                    super::shared::running_max(_mm512_maskz_loadu_ps(mask, at), val)
+                    L::running_max(L::load_zeroed(mask, at), val)
                 } else {
                     val
                 };
-                _mm512_mask_storeu_ps(at, mask, val);
+                L::store_lanes(at, mask, val);
             }
         }
     }
@@ -334,27 +317,32 @@ mod tests {
     #[cfg(target_arch = "x86_64")]
     #[test]
     fn the_written_out_transforms_are_the_matrices() {
-        if !crate::kernels::has_avx512() {
-            eprintln!("skipped: no AVX-512 on this CPU");
-            return;
+        use super::super::lanes::{Avx2, Avx512, Lanes};
+        fn check<L: Lanes>() {
+            let lanes = |v: L::V| {
+                let mut out = [0.0f32; 16];
+                // SAFETY: `out` holds 16 floats.
+                unsafe { L::store(out.as_mut_ptr(), v) };
+                out[0]
+            };
+            for j in 0..6 {
+                // SAFETY: the CPU has `L`'s level (checked by the caller).
+                let unit: [L::V; 6] =
+                    std::array::from_fn(|i| unsafe { L::splat(if i == j { 1.0 } else { 0.0 }) });
+                let (bt, at) = unsafe { (times_bt::<L>(unit), times_at::<L>(unit)) };
+                for i in 0..6 {
+                    assert_eq!(lanes(bt[i]), BT[i][j], "Bᵀ[{i}][{j}]");
+                }
+                for i in 0..4 {
+                    assert_eq!(lanes(at[i]), AT[i][j], "Aᵀ[{i}][{j}]");
+                }
+            }
         }
-        let lanes = |v: __m512| {
-            let mut out = [0.0f32; 16];
-            // SAFETY: `out` holds 16 floats.
-            unsafe { _mm512_storeu_ps(out.as_mut_ptr(), v) };
-            out[0]
-        };
-        for j in 0..6 {
-            // SAFETY: the CPU has AVX-512F (checked above).
-            let unit: [__m512; 6] =
-                std::array::from_fn(|i| unsafe { _mm512_set1_ps(if i == j { 1.0 } else { 0.0 }) });
-            let (bt, at) = unsafe { (times_bt(unit), times_at(unit)) };
-            for i in 0..6 {
-                assert_eq!(lanes(bt[i]), BT[i][j], "Bᵀ[{i}][{j}]");
-            }
-            for i in 0..4 {
-                assert_eq!(lanes(at[i]), AT[i][j], "Aᵀ[{i}][{j}]");
-            }
+        if Avx512::available() {
+            check::<Avx512>();
+        }
+        if Avx2::available() {
+            check::<Avx2>();
         }
     }
 }

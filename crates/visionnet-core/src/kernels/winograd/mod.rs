@@ -27,6 +27,9 @@
 //! from the direct sums by rounding alone, checked against PyTorch in the kernel and network
 //! parity tests.
 //!
+//! Each form is written once over the 16 lanes of [`lanes::Lanes`], one AVX-512 register or
+//! two AVX2 registers, and runs at both levels with the same arithmetic (so the same bits).
+//!
 //! Vectorised over 16 tiles of a tile row: the four input columns of 16 consecutive tiles are
 //! deinterleaved from the input rows in registers. Input channels go in chunks, so that their
 //! `V` stays close while it is multiplied; two registers of tiles are multiplied together, so
@@ -36,6 +39,8 @@
 
 pub(crate) mod f2;
 pub(crate) mod f4;
+#[cfg(target_arch = "x86_64")]
+pub(crate) mod lanes;
 pub(crate) mod s2;
 pub(crate) mod shared;
 pub(crate) mod subpixel;
@@ -51,28 +56,19 @@ use subpixel::{
 use subpixel::{SUBPIXEL_CHANNEL_CHUNK, SUBPIXEL_INPUTS, SUBPIXEL_VMAP};
 
 #[cfg(target_arch = "x86_64")]
-use std::arch::x86_64::*;
+use lanes::{Avx2, Avx512, Lanes};
 
 use super::direct::channel_blocks;
+use super::Isa;
 
-/// For `blocks` consecutive channel blocks of width `CB` and `R` registers of 16 tiles:
-/// `M += U ⊙ V` per component over the `k` input channels `ci0..ci0 + k` of `v[r]` (as
-/// written by an input transform), component `e` of `U` and `M` taking component `vmap[e]`
-/// of `V`; `m[r]` is register `r`'s `M` of the first block, `[component][CB][16]`,
-/// overwritten instead when `first`. Each weight is broadcast once for the `R` registers (the
-/// driver runs two: half the weight loads per product), and each component goes through all
-/// the blocks before the next (its `V` read from L1 by all but the first); each register's
-/// and block's sums are the same, in the same order, whatever `R` and `blocks`.
+/// [`Lanes::accumulate`] of level `L`, as a function the channel-block dispatch can name.
 ///
 /// # Safety
-/// AVX-512F must be available; `u` the first block's packed weights (`vmap.len()` components
-/// for `cin` channels; the next block's `CB * cin * vmap.len()` floats on), each `v[r]` as
-/// many components as `vmap` names for `k` channels, each `m[r]` must hold
-/// `blocks * vmap.len() * CB * 16` floats.
+/// As for [`Lanes::accumulate`].
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
-pub(crate) unsafe fn accumulate<const CB: usize, const R: usize>(
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+pub(crate) unsafe fn accumulate<const CB: usize, const R: usize, L: Lanes>(
     blocks: usize,
     v: [*const f32; R],
     u: *const f32,
@@ -83,39 +79,7 @@ pub(crate) unsafe fn accumulate<const CB: usize, const R: usize>(
     first: bool,
     vmap: &[usize],
 ) {
-    let zero = _mm512_setzero_ps();
-    let products = vmap.len();
-    for (e, &ve_index) in vmap.iter().enumerate() {
-        let ve = v.map(|v| v.add(ve_index * k * 16));
-        for b in 0..blocks {
-            let ue = u.add(b * CB * cin * products + (e * cin + ci0) * CB);
-            let me = m.map(|m| m.add(b * CB * products * 16 + e * CB * 16));
-            // Accumulators in registers, loaded and stored once per chunk.
-            let mut acc = [[zero; CB]; R];
-            if !first {
-                for (r, acc) in acc.iter_mut().enumerate() {
-                    for (c, a) in acc.iter_mut().enumerate() {
-                        *a = _mm512_loadu_ps(me[r].add(c * 16));
-                    }
-                }
-            }
-            for kc in 0..k {
-                let x: [__m512; R] = std::array::from_fn(|r| _mm512_loadu_ps(ve[r].add(kc * 16)));
-                let uc = ue.add(kc * CB);
-                for c in 0..CB {
-                    let wc = _mm512_set1_ps(*uc.add(c));
-                    for r in 0..R {
-                        acc[r][c] = _mm512_fmadd_ps(x[r], wc, acc[r][c]);
-                    }
-                }
-            }
-            for (r, acc) in acc.iter().enumerate() {
-                for (c, a) in acc.iter().enumerate() {
-                    _mm512_storeu_ps(me[r].add(c * 16), *a);
-                }
-            }
-        }
-    }
+    L::accumulate::<CB, R>(blocks, v, u, cin, ci0, k, m, first, vmap)
 }
 
 /// [`accumulate`] for every channel block `(start, len)` of a layer ([`channel_blocks`]):
@@ -130,8 +94,8 @@ pub(crate) unsafe fn accumulate<const CB: usize, const R: usize>(
 /// As for [`accumulate`], for every block.
 #[cfg(target_arch = "x86_64")]
 #[allow(clippy::too_many_arguments)]
-#[inline]
-unsafe fn accumulate_blocks(
+#[inline(always)]
+unsafe fn accumulate_blocks<L: Lanes>(
     blocks: impl Iterator<Item = (usize, usize)>,
     u: *const f32,
     vmap: &[usize],
@@ -146,40 +110,39 @@ unsafe fn accumulate_blocks(
     let products = vmap.len();
     let first = ci0 == 0;
     // The blocks of a run of one width through [`accumulate`] together (`channel_blocks`
-    // gives at most two runs, the wider blocks first).
-    let run = |(start, cb, count): (usize, usize, usize)| {
+    // gives at most two runs, the wider blocks first). (A loop, not a closure, around the
+    // vector code: a closure is not compiled for the level's frame unless inlined there.)
+    let mut runs = [(0usize, 0usize, 0usize); 2];
+    let mut n_runs = 0usize;
+    for (start, cb) in blocks {
+        if let Some((first_start, width, count)) = n_runs.checked_sub(1).map(|i| &mut runs[i]) {
+            if *width == cb && *first_start + *width * *count == start {
+                *count += 1;
+                continue;
+            }
+        }
+        assert!(
+            n_runs < runs.len(),
+            "channel blocks come in at most two widths"
+        );
+        runs[n_runs] = (start, cb, 1);
+        n_runs += 1;
+    }
+    for &(start, cb, count) in &runs[..n_runs] {
         let u = u.add(start * cin * products);
         let mb = m.add(start * products * 16);
         if registers == 2 {
             let (v1, m1) = (v.add(v_len), mb.add(m_len));
             dispatch_block!(
                 cb,
-                accumulate::<_, 2>(count, [v, v1], u, cin, ci0, k, [mb, m1], first, vmap)
+                accumulate::<_, 2, L>(count, [v, v1], u, cin, ci0, k, [mb, m1], first, vmap)
             );
         } else {
             dispatch_block!(
                 cb,
-                accumulate::<_, 1>(count, [v], u, cin, ci0, k, [mb], first, vmap)
+                accumulate::<_, 1, L>(count, [v], u, cin, ci0, k, [mb], first, vmap)
             );
         }
-    };
-    let mut current: Option<(usize, usize, usize)> = None;
-    for (start, cb) in blocks {
-        current = match current {
-            Some((first_start, width, count))
-                if width == cb && first_start + width * count == start =>
-            {
-                Some((first_start, width, count + 1))
-            }
-            Some(done) => {
-                run(done);
-                Some((start, cb, 1))
-            }
-            None => Some((start, cb, 1)),
-        };
-    }
-    if let Some(last) = current {
-        run(last);
     }
 }
 
@@ -320,12 +283,15 @@ pub(crate) const MIN_WIDTH: usize = 32;
 /// theirs; the shortcut only beside the stride-2 form into [`Destination::Each`]. A call outside
 /// them panics (the tiles would read and write outside the images).
 ///
+/// The tasks run at `level`, AVX-512 or AVX2 ([`lanes`]); both give the same bits.
+///
 /// # Safety
-/// AVX-512F must be available; `x` must hold `n * cin * h * w` floats, `packed` the packing
-/// of `form` for `cin` and `cout`, `bias` (if any) `cout` values.
+/// The CPU must have `level`, AVX2 or AVX-512; `x` must hold `n * cin * h * w` floats,
+/// `packed` the packing of `form` for `cin` and `cout`, `bias` (if any) `cout` values.
 #[cfg(target_arch = "x86_64")]
 #[allow(clippy::too_many_arguments)]
 pub(crate) unsafe fn forward(
+    level: Isa,
     form: Form,
     packed: &[f32],
     bias: Option<&[f32]>,
@@ -383,28 +349,16 @@ pub(crate) unsafe fn forward(
             (true, std::iter::once(0..n).collect())
         }
     };
-    use super::direct::dispatch_block;
-    use super::SharedMut;
-    use f4::output_transform as output_transform_f4;
     use rayon::prelude::*;
-    use s2::output_transform as output_transform_s2;
-    use s2::shortcut_output as shortcut_output_s2;
-    use s2::SHORTCUT_VMAP;
     thread_local! {
         /// `V` of one channel chunk, `M` of every channel block, and the shortcut's `M`.
-        static TRANSFORMED: std::cell::RefCell<(Vec<f32>, Vec<f32>, Vec<f32>)> =
+        static TRANSFORMED: std::cell::RefCell<Buffers> =
             const { std::cell::RefCell::new((Vec::new(), Vec::new(), Vec::new())) };
     }
-    let blocks: Vec<_> = channel_blocks(cout).collect();
     let vmap = form.components();
-    let (products, chunk) = (vmap.len(), form.chunk(w));
-    let tile = form.tile();
-    let tiles_w = w / tile;
-    let image_len = cin * h * w;
-    let plane = form.out_plane(h, w);
     let zeros = vec![0.0f32; cout];
-    let bias = bias.unwrap_or(&zeros);
     let bands = h.div_ceil(BAND_ROWS);
+    let plane = form.out_plane(h, w);
     let len = sources.len() * cout * plane;
     let into = match outputs {
         Destination::EachInto { dst, len: given } | Destination::MaxOnto { dst, len: given } => {
@@ -422,168 +376,48 @@ pub(crate) unsafe fn forward(
     } else {
         Vec::with_capacity(len)
     };
-    let dst = SharedMut(into.unwrap_or(out.as_mut_ptr()));
-    // Registers of 16 tiles of a band: `(tile row, first tile, tiles)` along each tile row,
-    // or each over `stacked` tile rows from the first.
-    let registers_of = |band: usize| -> Vec<(usize, usize, usize)> {
-        let tile_rows = band * BAND_ROWS / tile..((band + 1) * BAND_ROWS).min(h) / tile;
-        if stacked > 1 {
-            let rows = tile_rows.clone().step_by(stacked);
-            rows.map(|ty| (ty, 0, 16)).collect()
-        } else {
-            let along = |ty| {
-                (0..tiles_w)
-                    .step_by(16)
-                    .map(move |tx0| (ty, tx0, (tiles_w - tx0).min(16)))
-            };
-            tile_rows.clone().flat_map(along).collect()
-        }
+    let mut job = Job {
+        form,
+        narrow,
+        stacked,
+        max,
+        sources,
+        x,
+        packed,
+        bias: bias.unwrap_or(&zeros),
+        dst: super::SharedMut(into.unwrap_or(out.as_mut_ptr())),
+        shortcut,
+        blocks: channel_blocks(cout).collect(),
+        vmap,
+        chunk: form.chunk(w),
+        tile: form.tile(),
+        plane,
+        cin,
+        cout,
+        h,
+        w,
+        relu,
     };
     // Where a band is one register (small images), each task takes two images, so that the
     // multiply still runs on pairs of registers.
-    let sources = if !max && registers_of(0).len() == 1 {
-        (0..n).step_by(2).map(|i| i..(i + 2).min(n)).collect()
-    } else {
-        sources
-    };
-    // Output of image `img` of source `target`: its own, or the group's running max.
-    let output_of = |target: usize, img: usize| if max { target } else { img };
-    (0..sources.len() * bands).into_par_iter().for_each(|t| {
-        let (target, band) = (t / bands, t % bands);
-        let registers = registers_of(band);
-        TRANSFORMED.with_borrow_mut(|(v, m, m_sc)| {
-            // Two registers at a time (their `V` and `M` side by side), so that each weight
-            // loaded serves 32 tiles ([`accumulate`]); a last odd one alone.
-            let (v_len, m_len) = (form.inputs() * chunk * 16, products * cout * 16);
-            v.resize(2 * v_len, 0.0);
-            m.resize(2 * m_len, 0.0);
-            let sc_products = SHORTCUT_VMAP.len();
-            let sc_m_len = shortcut.map_or(0, |sc| sc_products * sc.cout * 16);
-            m_sc.resize(2 * sc_m_len, 0.0);
-            // The task's registers, image by image (so a running max takes the images in
-            // order at every output).
-            let items: Vec<(usize, (usize, usize, usize))> = sources[target]
-                .clone()
-                .flat_map(|img| registers.iter().map(move |&r| (img, r)))
-                .collect();
-            for pair in items.chunks(2) {
-                // SAFETY: as the caller promised; `v` and `m` have the sizes set above;
-                // each task writes the output rows of tile row `ty` (h is even) of its own
-                // outputs (its images', or its group's) and band only, so the tasks
-                // together write all `len` outputs (once each, or in turn for the images of a
-                // group, inside one task).
+    if !max && job.registers_of(0).len() == 1 {
+        job.sources = (0..n).step_by(2).map(|i| i..(i + 2).min(n)).collect();
+    }
+    (0..job.sources.len() * bands)
+        .into_par_iter()
+        .for_each(|t| {
+            TRANSFORMED.with_borrow_mut(|buffers| {
+                // SAFETY: as the caller promised, at the level the kernels run at (which the
+                // CPU has: `isa::level` never exceeds it).
                 unsafe {
-                    for ci0 in (0..cin).step_by(chunk) {
-                        let k = (cin - ci0).min(chunk);
-                        for (r, &(img, (ty, tx0, _))) in pair.iter().enumerate() {
-                            let xs = x.as_ptr().add(img * image_len);
-                            let vs = v.as_mut_ptr().add(r * v_len);
-                            let chans = ci0..ci0 + k;
-                            match form {
-                                Form::Conv3x3 if narrow => match w {
-                                    8 => narrow_input_transform::<8>(xs, h, ty, chans, vs),
-                                    _ => narrow_input_transform::<16>(xs, h, ty, chans, vs),
-                                },
-                                Form::Conv3x3 => input_transform(xs, h, w, ty, tx0, chans, vs),
-                                Form::Conv3x3F4 => {
-                                    f4::input_transform(xs, h, w, ty, tx0, chans, vs)
-                                }
-                                Form::Subpixel if narrow => match w {
-                                    8 => narrow_subpixel_input_transform::<8>(xs, h, ty, chans, vs),
-                                    _ => {
-                                        narrow_subpixel_input_transform::<16>(xs, h, ty, chans, vs)
-                                    }
-                                },
-                                Form::Subpixel => {
-                                    subpixel_input_transform(xs, h, w, ty, tx0, chans, vs)
-                                }
-                                Form::Conv3x3S2 => {
-                                    s2::input_transform(xs, h, w, ty, tx0, chans, vs)
-                                }
-                            }
-                        }
-                        let (vp, regs) = (v.as_ptr(), pair.len());
-                        let chans = (cin, ci0, k);
-                        let (u, mp) = (packed.as_ptr(), m.as_mut_ptr());
-                        accumulate_blocks(
-                            blocks.iter().copied(),
-                            u,
-                            vmap,
-                            chans,
-                            vp,
-                            v_len,
-                            mp,
-                            m_len,
-                            regs,
-                        );
-                        if let Some(sc) = shortcut {
-                            let (u, mp) = (sc.packed.as_ptr(), m_sc.as_mut_ptr());
-                            let blocks = channel_blocks(sc.cout);
-                            let vm = SHORTCUT_VMAP.as_slice();
-                            accumulate_blocks(blocks, u, vm, chans, vp, v_len, mp, sc_m_len, regs);
-                        }
-                    }
-                    for (r, &(img, (ty, tx0, tiles))) in pair.iter().enumerate() {
-                        if let Some(sc) = shortcut {
-                            for (start, cb) in channel_blocks(sc.cout) {
-                                let mb = m_sc.as_ptr().add(r * sc_m_len + start * sc_products * 16);
-                                let b = sc.bias.as_ptr().add(start);
-                                let o = sc.dst.get().add((img * sc.cout + start) * plane);
-                                dispatch_block!(
-                                    cb,
-                                    shortcut_output_s2::<_>(mb, b, o, h, w, ty, tx0, tiles)
-                                );
-                            }
-                        }
-                        let output = output_of(target, img);
-                        for &(start, cb) in &blocks {
-                            let mb = m.as_ptr().add(r * m_len + start * products * 16);
-                            let b = bias.as_ptr().add(start);
-                            let o = dst.get().add((output * cout + start) * plane);
-                            match form {
-                                Form::Conv3x3 if narrow && w == 8 => dispatch_block!(
-                                    cb,
-                                    narrow_output_transform::<_, 8>(mb, b, o, h, ty, relu)
-                                ),
-                                Form::Conv3x3 if narrow => dispatch_block!(
-                                    cb,
-                                    narrow_output_transform::<_, 16>(mb, b, o, h, ty, relu)
-                                ),
-                                Form::Conv3x3 => dispatch_block!(
-                                    cb,
-                                    output_transform::<_>(
-                                        mb, b, o, h, w, ty, tx0, tiles, relu, max
-                                    )
-                                ),
-                                Form::Conv3x3F4 => dispatch_block!(
-                                    cb,
-                                    output_transform_f4::<_>(
-                                        mb, b, o, h, w, ty, tx0, tiles, relu, max
-                                    )
-                                ),
-                                Form::Subpixel if narrow => dispatch_block!(
-                                    cb,
-                                    subpixel_output_transform::<_, true>(
-                                        mb, b, o, h, w, ty, tx0, tiles, relu
-                                    )
-                                ),
-                                Form::Subpixel => dispatch_block!(
-                                    cb,
-                                    subpixel_output_transform::<_, false>(
-                                        mb, b, o, h, w, ty, tx0, tiles, relu
-                                    )
-                                ),
-                                Form::Conv3x3S2 => dispatch_block!(
-                                    cb,
-                                    output_transform_s2::<_>(mb, b, o, h, w, ty, tx0, tiles, relu)
-                                ),
-                            }
-                        }
+                    match level {
+                        Isa::Avx512 => task_avx512(&job, t / bands, t % bands, buffers),
+                        Isa::Avx2 => task_avx2(&job, t / bands, t % bands, buffers),
+                        Isa::Portable => unreachable!("the Winograd forms run at AVX2 and above"),
                     }
                 }
-            }
+            })
         });
-    });
     if into.is_none() {
         // SAFETY: the tasks wrote every element of the `len` outputs (or `out` was zeroed).
         unsafe { out.set_len(len) };
@@ -591,10 +425,434 @@ pub(crate) unsafe fn forward(
     out
 }
 
+/// A task's scratch: `V` of one channel chunk, `M` of every channel block, the shortcut's
+/// `M` (each for two registers).
+type Buffers = (Vec<f32>, Vec<f32>, Vec<f32>);
+
+/// What every task of one [`forward`] call shares.
+#[cfg(target_arch = "x86_64")]
+struct Job<'a> {
+    form: Form,
+    narrow: bool,
+    /// Tile rows per register.
+    stacked: usize,
+    /// Eq. 16's running max onto the outputs.
+    max: bool,
+    /// The images of each output (or of each task, two by two), in order.
+    sources: Vec<std::ops::Range<usize>>,
+    x: &'a [f32],
+    packed: &'a [f32],
+    bias: &'a [f32],
+    dst: super::SharedMut,
+    shortcut: Option<Shortcut<'a>>,
+    blocks: Vec<(usize, usize)>,
+    vmap: &'static [usize],
+    chunk: usize,
+    tile: usize,
+    plane: usize,
+    cin: usize,
+    cout: usize,
+    h: usize,
+    w: usize,
+    relu: bool,
+}
+
+#[cfg(target_arch = "x86_64")]
+impl Job<'_> {
+    /// Registers of 16 tiles of a band: `(tile row, first tile, tiles)` along each tile row,
+    /// or each over `stacked` tile rows from the first.
+    fn registers_of(&self, band: usize) -> Vec<(usize, usize, usize)> {
+        let tile_rows =
+            band * BAND_ROWS / self.tile..((band + 1) * BAND_ROWS).min(self.h) / self.tile;
+        if self.stacked > 1 {
+            tile_rows
+                .step_by(self.stacked)
+                .map(|ty| (ty, 0, 16))
+                .collect()
+        } else {
+            let tiles_w = self.w / self.tile;
+            let along = |ty| {
+                (0..tiles_w)
+                    .step_by(16)
+                    .map(move |tx0| (ty, tx0, (tiles_w - tx0).min(16)))
+            };
+            tile_rows.flat_map(along).collect()
+        }
+    }
+}
+
+/// [`task`] at the AVX-512 level.
+///
+/// # Safety
+/// As for [`task`]; the CPU must have AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn task_avx512(job: &Job, target: usize, band: usize, buffers: &mut Buffers) {
+    task::<Avx512>(job, target, band, buffers)
+}
+
+/// [`task`] at the AVX2 level.
+///
+/// # Safety
+/// As for [`task`]; the CPU must have AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn task_avx2(job: &Job, target: usize, band: usize, buffers: &mut Buffers) {
+    task::<Avx2>(job, target, band, buffers)
+}
+
+/// One task of [`forward`]: band `band` of the images of `job.sources[target]`, image by
+/// image (so a running max takes the images in order at every output), two registers at a
+/// time (their `V` and `M` side by side, so that each weight loaded serves 32 tiles,
+/// [`Lanes::accumulate`]); a last odd one alone.
+///
+/// # Safety
+/// As for [`forward`], with `L`'s level available. Each task writes the output rows of its
+/// own outputs (its images', or its group's) and band only, so the tasks together write all
+/// the outputs (once each, or in turn for the images of a group, inside one task).
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn task<L: Lanes>(job: &Job, target: usize, band: usize, (v, m, m_sc): &mut Buffers) {
+    use super::direct::dispatch_block;
+    use f4::output_transform as output_transform_f4;
+    use s2::output_transform as output_transform_s2;
+    use s2::shortcut_output as shortcut_output_s2;
+    use s2::SHORTCUT_VMAP;
+    let Job {
+        form,
+        narrow,
+        max,
+        cin,
+        cout,
+        h,
+        w,
+        relu,
+        plane,
+        ..
+    } = *job;
+    let (vmap, chunk) = (job.vmap, job.chunk);
+    let products = vmap.len();
+    let image_len = cin * h * w;
+    let registers = job.registers_of(band);
+    let (v_len, m_len) = (form.inputs() * chunk * 16, products * cout * 16);
+    v.resize(2 * v_len, 0.0);
+    m.resize(2 * m_len, 0.0);
+    let sc_products = SHORTCUT_VMAP.len();
+    let sc_m_len = job.shortcut.map_or(0, |sc| sc_products * sc.cout * 16);
+    m_sc.resize(2 * sc_m_len, 0.0);
+    let items: Vec<(usize, (usize, usize, usize))> = job.sources[target]
+        .clone()
+        .flat_map(|img| registers.iter().map(move |&r| (img, r)))
+        .collect();
+    for pair in items.chunks(2) {
+        for ci0 in (0..cin).step_by(chunk) {
+            let k = (cin - ci0).min(chunk);
+            for (r, &(img, (ty, tx0, _))) in pair.iter().enumerate() {
+                let xs = job.x.as_ptr().add(img * image_len);
+                let vs = v.as_mut_ptr().add(r * v_len);
+                let chans = ci0..ci0 + k;
+                match form {
+                    Form::Conv3x3 if narrow => match w {
+                        8 => narrow_input_transform::<8, L>(xs, h, ty, chans, vs),
+                        _ => narrow_input_transform::<16, L>(xs, h, ty, chans, vs),
+                    },
+                    Form::Conv3x3 => input_transform::<L>(xs, h, w, ty, tx0, chans, vs),
+                    Form::Conv3x3F4 => f4::input_transform::<L>(xs, h, w, ty, tx0, chans, vs),
+                    Form::Subpixel if narrow => match w {
+                        8 => narrow_subpixel_input_transform::<8, L>(xs, h, ty, chans, vs),
+                        _ => narrow_subpixel_input_transform::<16, L>(xs, h, ty, chans, vs),
+                    },
+                    Form::Subpixel => subpixel_input_transform::<L>(xs, h, w, ty, tx0, chans, vs),
+                    Form::Conv3x3S2 => s2::input_transform::<L>(xs, h, w, ty, tx0, chans, vs),
+                }
+            }
+            let (vp, regs) = (v.as_ptr(), pair.len());
+            let chans = (cin, ci0, k);
+            let (u, mp) = (job.packed.as_ptr(), m.as_mut_ptr());
+            let blocks = job.blocks.iter().copied();
+            accumulate_blocks::<L>(blocks, u, vmap, chans, vp, v_len, mp, m_len, regs);
+            if let Some(sc) = job.shortcut {
+                let (u, mp) = (sc.packed.as_ptr(), m_sc.as_mut_ptr());
+                let blocks = channel_blocks(sc.cout);
+                let vm = SHORTCUT_VMAP.as_slice();
+                accumulate_blocks::<L>(blocks, u, vm, chans, vp, v_len, mp, sc_m_len, regs);
+            }
+        }
+        for (r, &(img, (ty, tx0, tiles))) in pair.iter().enumerate() {
+            if let Some(sc) = job.shortcut {
+                for (start, cb) in channel_blocks(sc.cout) {
+                    let mb = m_sc.as_ptr().add(r * sc_m_len + start * sc_products * 16);
+                    let b = sc.bias.as_ptr().add(start);
+                    let o = sc.dst.get().add((img * sc.cout + start) * plane);
+                    dispatch_block!(
+                        cb,
+                        shortcut_output_s2::<_, L>(mb, b, o, h, w, ty, tx0, tiles)
+                    );
+                }
+            }
+            // Output of image `img`: its own, or the group's running max.
+            let output = if max { target } else { img };
+            for &(start, cb) in &job.blocks {
+                let mb = m.as_ptr().add(r * m_len + start * products * 16);
+                let b = job.bias.as_ptr().add(start);
+                let o = job.dst.get().add((output * cout + start) * plane);
+                match form {
+                    Form::Conv3x3 if narrow && w == 8 => dispatch_block!(
+                        cb,
+                        narrow_output_transform::<_, 8, L>(mb, b, o, h, ty, relu)
+                    ),
+                    Form::Conv3x3 if narrow => dispatch_block!(
+                        cb,
+                        narrow_output_transform::<_, 16, L>(mb, b, o, h, ty, relu)
+                    ),
+                    Form::Conv3x3 => dispatch_block!(
+                        cb,
+                        output_transform::<_, L>(mb, b, o, h, w, ty, tx0, tiles, relu, max)
+                    ),
+                    Form::Conv3x3F4 => dispatch_block!(
+                        cb,
+                        output_transform_f4::<_, L>(mb, b, o, h, w, ty, tx0, tiles, relu, max)
+                    ),
+                    Form::Subpixel if narrow => dispatch_block!(
+                        cb,
+                        subpixel_output_transform::<_, true, L>(
+                            mb, b, o, h, w, ty, tx0, tiles, relu
+                        )
+                    ),
+                    Form::Subpixel => dispatch_block!(
+                        cb,
+                        subpixel_output_transform::<_, false, L>(
+                            mb, b, o, h, w, ty, tx0, tiles, relu
+                        )
+                    ),
+                    Form::Conv3x3S2 => dispatch_block!(
+                        cb,
+                        output_transform_s2::<_, L>(mb, b, o, h, w, ty, tx0, tiles, relu)
+                    ),
+                }
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::kernels::direct::dispatch_block;
+
+    fn values(seed: u32, len: usize) -> Vec<f32> {
+        (0..len as u32)
+            .map(|i| ((i.wrapping_mul(2_654_435_761) ^ seed) % 2001) as f32 / 1000.0 - 1.0)
+            .collect()
+    }
+
+    /// Conv(3, stride, 1) of `n` images `[cin, h, w]`, summed in f64.
+    #[allow(clippy::too_many_arguments)]
+    fn conv_reference(
+        x: &[f32],
+        weight: &[f32],
+        bias: &[f32],
+        (n, cin, cout, h, w): (usize, usize, usize, usize, usize),
+        stride: usize,
+    ) -> Vec<f64> {
+        let (ho, wo) = (h / stride, w / stride);
+        let mut out = vec![0.0f64; n * cout * ho * wo];
+        for i in 0..n {
+            for co in 0..cout {
+                for oy in 0..ho {
+                    for ox in 0..wo {
+                        let mut acc = f64::from(bias[co]);
+                        for ci in 0..cin {
+                            for ky in 0..3 {
+                                for kx in 0..3 {
+                                    let iy = (oy * stride + ky) as isize - 1;
+                                    let ix = (ox * stride + kx) as isize - 1;
+                                    if iy < 0 || ix < 0 || iy >= h as isize || ix >= w as isize {
+                                        continue;
+                                    }
+                                    let xv =
+                                        x[((i * cin + ci) * h + iy as usize) * w + ix as usize];
+                                    let wv = weight[((co * cin + ci) * 3 + ky) * 3 + kx];
+                                    acc += f64::from(xv) * f64::from(wv);
+                                }
+                            }
+                        }
+                        out[((i * cout + co) * ho + oy) * wo + ox] = acc;
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// ConvTranspose(4, 2, 1) of `n` images `[cin, h, w]` (weight `[cin, cout, 4, 4]`),
+    /// summed in f64.
+    fn conv_transpose_reference(
+        x: &[f32],
+        weight: &[f32],
+        bias: &[f32],
+        (n, cin, cout, h, w): (usize, usize, usize, usize, usize),
+    ) -> Vec<f64> {
+        let (ho, wo) = (2 * h, 2 * w);
+        let mut out = vec![0.0f64; n * cout * ho * wo];
+        for i in 0..n {
+            for co in 0..cout {
+                for oy in 0..ho {
+                    for ox in 0..wo {
+                        let mut acc = f64::from(bias[co]);
+                        for ci in 0..cin {
+                            for ky in 0..4 {
+                                for kx in 0..4 {
+                                    // oy = 2 iy - 1 + ky
+                                    let (ny, nx) = (oy as isize + 1 - ky, ox as isize + 1 - kx);
+                                    if ny % 2 != 0 || nx % 2 != 0 {
+                                        continue;
+                                    }
+                                    let (iy, ix) = (ny / 2, nx / 2);
+                                    if iy < 0 || ix < 0 || iy >= h as isize || ix >= w as isize {
+                                        continue;
+                                    }
+                                    let xv =
+                                        x[((i * cin + ci) * h + iy as usize) * w + ix as usize];
+                                    let wv = weight
+                                        [((ci * cout + co) * 4 + ky as usize) * 4 + kx as usize];
+                                    acc += f64::from(xv) * f64::from(wv);
+                                }
+                            }
+                        }
+                        out[((i * cout + co) * ho + oy) * wo + ox] = acc;
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// Every form, on every layout of the 16 tiles it has (a tile row a register with a
+    /// partial last register, the narrow and the stacked rows), two images (one task each,
+    /// or two a task), with and without ReLU, and Eq. 16's running max onto the caller's
+    /// map: at AVX2, the sums written out in f64 within rounding; at AVX-512, where the CPU
+    /// has it, the same bits as at AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn every_form_computes_its_layer_and_the_levels_agree_bit_for_bit() {
+        if !lanes::Avx2::available() {
+            eprintln!("skipped: no AVX2 and FMA on this CPU");
+            return;
+        }
+        let avx512 = lanes::Avx512::available();
+        // (form, cin, cout, h, w, relu, running max)
+        let cases = [
+            (Form::Conv3x3, 16, 8, 6, 34, true, false),
+            (Form::Conv3x3, 16, 12, 16, 16, false, false),
+            (Form::Conv3x3, 8, 5, 8, 8, true, false),
+            (Form::Conv3x3, 8, 13, 4, 32, true, true),
+            (Form::Conv3x3F4, 16, 7, 8, 68, false, false),
+            (Form::Conv3x3F4, 16, 4, 8, 32, true, false),
+            (Form::Conv3x3F4, 64, 3, 16, 16, false, false),
+            (Form::Conv3x3F4, 8, 9, 4, 64, true, true),
+            (Form::Conv3x3S2, 16, 6, 8, 64, true, false),
+            (Form::Conv3x3S2, 64, 5, 8, 32, false, false),
+            (Form::Subpixel, 16, 16, 8, 8, true, false),
+            (Form::Subpixel, 16, 20, 4, 16, false, false),
+            (Form::Subpixel, 16, 17, 6, 34, true, false),
+        ];
+        let n = 2;
+        for (case, &(form, cin, cout, h, w, relu, max)) in cases.iter().enumerate() {
+            let seed = case as u32 * 8;
+            let x = values(seed + 1, n * cin * h * w);
+            let bias = values(seed + 3, cout);
+            let dims = (n, cin, cout, h, w);
+            let (packed, reference) = match form {
+                Form::Subpixel => {
+                    let weight = values(seed + 2, cin * cout * 16);
+                    let at = |ci, co, ky, kx| weight[((ci * cout + co) * 4 + ky) * 4 + kx];
+                    let taps = [[(-1, 3), (0, 1)], [(0, 2), (1, 0)]];
+                    let packed = subpixel::pack_subpixel_winograd(at, cin, cout, &taps);
+                    (packed, conv_transpose_reference(&x, &weight, &bias, dims))
+                }
+                _ => {
+                    let weight = values(seed + 2, cout * cin * 9);
+                    let packed = match form {
+                        Form::Conv3x3 => f2::pack_winograd(&weight, cout, cin),
+                        Form::Conv3x3F4 => f4::pack(&weight, cout, cin),
+                        _ => s2::pack(&weight, cout, cin),
+                    };
+                    let stride = if form == Form::Conv3x3S2 { 2 } else { 1 };
+                    (packed, conv_reference(&x, &weight, &bias, dims, stride))
+                }
+            };
+            let relu_of = |v: f64| if relu { v.max(0.0) } else { v };
+            let start = values(seed + 4, cout * form.out_plane(h, w));
+            let want: Vec<f64> = if max {
+                // The running max from the caller's values, over the images' ReLU'd maps.
+                let plane = start.len();
+                (0..plane)
+                    .map(|o| {
+                        (0..n).fold(f64::from(start[o]), |m, i| {
+                            m.max(reference[i * plane + o].max(0.0))
+                        })
+                    })
+                    .collect()
+            } else {
+                reference.iter().map(|&v| relu_of(v)).collect()
+            };
+            let run = |level: Isa| -> Vec<f32> {
+                let mut dst = start.clone();
+                let outputs = if max {
+                    Destination::MaxOnto {
+                        dst: dst.as_mut_ptr(),
+                        len: dst.len(),
+                    }
+                } else {
+                    Destination::Each
+                };
+                let relu = relu || max;
+                // SAFETY: the CPU has `level` (checked above); the buffers have the sizes
+                // `forward` needs, the packing is `form`'s, and each case is a size its form
+                // takes.
+                let out = unsafe {
+                    forward(
+                        level,
+                        form,
+                        &packed,
+                        Some(&bias),
+                        &x,
+                        n,
+                        cin,
+                        cout,
+                        h,
+                        w,
+                        relu,
+                        outputs,
+                        None,
+                    )
+                };
+                if max {
+                    dst
+                } else {
+                    out
+                }
+            };
+            let got = run(Isa::Avx2);
+            assert_eq!(got.len(), want.len(), "case {case} ({form:?})");
+            for (o, (&g, &r)) in got.iter().zip(&want).enumerate() {
+                let tol = 2e-5 * (cin as f64 * 9.0).sqrt() * r.abs().max(1.0);
+                assert!(
+                    (f64::from(g) - r).abs() <= tol,
+                    "case {case} ({form:?}), output {o}: {g} against {r}"
+                );
+            }
+            if avx512 {
+                let wide = run(Isa::Avx512);
+                let same = wide
+                    .iter()
+                    .zip(&got)
+                    .all(|(a, b)| a.to_bits() == b.to_bits());
+                assert!(same, "case {case} ({form:?}): AVX-512 and AVX2 differ");
+            }
+        }
+    }
 
     /// [`accumulate`] on two registers and three blocks at once gives each register and block
     /// the bits it gets alone (one register, one block): overwriting (`first`) and adding
@@ -603,72 +861,77 @@ mod tests {
     #[cfg(target_arch = "x86_64")]
     #[test]
     fn accumulate_on_two_registers_equals_each_alone() {
-        if !crate::kernels::has_avx512() {
-            eprintln!("skipped: no AVX-512 on this CPU");
-            return;
-        }
-        let (cin, ci0, k, blocks) = (21usize, 5usize, 13usize, 3usize);
-        let vmap = SUBPIXEL_VMAP;
-        let values = |seed: u32, len: usize| -> Vec<f32> {
-            (0..len as u32)
-                .map(|i| ((i.wrapping_mul(2_654_435_761) ^ seed) % 2001) as f32 / 1000.0 - 1.0)
-                .collect()
-        };
-        for cb in 1..=12 {
-            let (u_block, m_block) = (vmap.len() * cin * cb, vmap.len() * cb * 16);
-            let u = values(1, blocks * u_block);
-            let v: Vec<Vec<f32>> = (0..2)
-                .map(|r| values(2 + r, SUBPIXEL_INPUTS * k * 16))
-                .collect();
-            let start: Vec<Vec<f32>> = (0..2).map(|r| values(4 + r, blocks * m_block)).collect();
-            for first in [true, false] {
-                let mut alone = start.clone();
-                let mut pair = start.clone();
-                // SAFETY: the CPU has AVX-512F (checked above); the buffers have the sizes
-                // `accumulate` needs for `blocks` blocks of `cb`, `cin`, `k` and `vmap`.
-                unsafe {
-                    for (r, m) in alone.iter_mut().enumerate() {
-                        for b in 0..blocks {
-                            dispatch_block!(
-                                cb,
-                                accumulate::<_, 1>(
-                                    1,
-                                    [v[r].as_ptr()],
-                                    u.as_ptr().add(b * u_block),
-                                    cin,
-                                    ci0,
-                                    k,
-                                    [m.as_mut_ptr().add(b * m_block)],
-                                    first,
-                                    &vmap
-                                )
-                            );
+        fn check<L: Lanes>() {
+            let (cin, ci0, k, blocks) = (21usize, 5usize, 13usize, 3usize);
+            let vmap = SUBPIXEL_VMAP;
+            let values = |seed: u32, len: usize| -> Vec<f32> {
+                (0..len as u32)
+                    .map(|i| ((i.wrapping_mul(2_654_435_761) ^ seed) % 2001) as f32 / 1000.0 - 1.0)
+                    .collect()
+            };
+            for cb in 1..=12 {
+                let (u_block, m_block) = (vmap.len() * cin * cb, vmap.len() * cb * 16);
+                let u = values(1, blocks * u_block);
+                let v: Vec<Vec<f32>> = (0..2)
+                    .map(|r| values(2 + r, SUBPIXEL_INPUTS * k * 16))
+                    .collect();
+                let start: Vec<Vec<f32>> =
+                    (0..2).map(|r| values(4 + r, blocks * m_block)).collect();
+                for first in [true, false] {
+                    let mut alone = start.clone();
+                    let mut pair = start.clone();
+                    // SAFETY: the CPU has `L`'s level (checked by the caller); the buffers have the sizes
+                    // `accumulate` needs for `blocks` blocks of `cb`, `cin`, `k` and `vmap`.
+                    unsafe {
+                        for (r, m) in alone.iter_mut().enumerate() {
+                            for b in 0..blocks {
+                                dispatch_block!(
+                                    cb,
+                                    accumulate::<_, 1, L>(
+                                        1,
+                                        [v[r].as_ptr()],
+                                        u.as_ptr().add(b * u_block),
+                                        cin,
+                                        ci0,
+                                        k,
+                                        [m.as_mut_ptr().add(b * m_block)],
+                                        first,
+                                        &vmap
+                                    )
+                                );
+                            }
                         }
+                        let (m0, m1) = pair.split_at_mut(1);
+                        dispatch_block!(
+                            cb,
+                            accumulate::<_, 2, L>(
+                                blocks,
+                                [v[0].as_ptr(), v[1].as_ptr()],
+                                u.as_ptr(),
+                                cin,
+                                ci0,
+                                k,
+                                [m0[0].as_mut_ptr(), m1[0].as_mut_ptr()],
+                                first,
+                                &vmap
+                            )
+                        );
                     }
-                    let (m0, m1) = pair.split_at_mut(1);
-                    dispatch_block!(
-                        cb,
-                        accumulate::<_, 2>(
-                            blocks,
-                            [v[0].as_ptr(), v[1].as_ptr()],
-                            u.as_ptr(),
-                            cin,
-                            ci0,
-                            k,
-                            [m0[0].as_mut_ptr(), m1[0].as_mut_ptr()],
-                            first,
-                            &vmap
-                        )
-                    );
-                }
-                for r in 0..2 {
-                    let same = alone[r]
-                        .iter()
-                        .zip(&pair[r])
-                        .all(|(a, b)| a.to_bits() == b.to_bits());
-                    assert!(same, "block {cb}, first {first}, register {r}");
+                    for r in 0..2 {
+                        let same = alone[r]
+                            .iter()
+                            .zip(&pair[r])
+                            .all(|(a, b)| a.to_bits() == b.to_bits());
+                        assert!(same, "block {cb}, first {first}, register {r}");
+                    }
                 }
             }
+        }
+        if Avx512::available() {
+            check::<Avx512>();
+        }
+        if Avx2::available() {
+            check::<Avx2>();
         }
     }
 }

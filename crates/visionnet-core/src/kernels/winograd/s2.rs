@@ -22,11 +22,11 @@
 //! [`super`].
 
 #[cfg(target_arch = "x86_64")]
-use std::arch::x86_64::*;
+use super::lanes::Lanes;
 
 use crate::kernels::direct::channel_blocks;
 #[cfg(target_arch = "x86_64")]
-use crate::kernels::direct::{interleave, lane_mask};
+use crate::kernels::direct::lane_mask;
 
 /// Transform components per tile (`5 x 5`).
 pub(crate) const COMPONENTS: usize = 25;
@@ -125,21 +125,16 @@ pub(crate) fn pack_shortcut(weight: &[f32], cout: usize, cin: usize) -> Vec<f32>
 
 /// `Bᵀ d` of one 5-vector (three subtractions; the rows of [`BT`]).
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-unsafe fn times_bt([d0, d1, d2, d3, d4]: [__m512; 5]) -> [__m512; 5] {
-    [d1, d3, _mm512_sub_ps(d0, d2), d2, _mm512_sub_ps(d4, d2)]
+#[inline(always)]
+unsafe fn times_bt<L: Lanes>([d0, d1, d2, d3, d4]: [L::V; 5]) -> [L::V; 5] {
+    [d1, d3, L::sub(d0, d2), d2, L::sub(d4, d2)]
 }
 
 /// `Aᵀ m` of one 5-vector (four additions; the rows of [`AT`]).
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-unsafe fn times_at([m0, m1, m2, m3, m4]: [__m512; 5]) -> [__m512; 2] {
-    [
-        _mm512_add_ps(_mm512_add_ps(m0, m2), m3),
-        _mm512_add_ps(_mm512_add_ps(m1, m4), m3),
-    ]
+#[inline(always)]
+unsafe fn times_at<L: Lanes>([m0, m1, m2, m3, m4]: [L::V; 5]) -> [L::V; 2] {
+    [L::add(L::add(m0, m2), m3), L::add(L::add(m1, m4), m3)]
 }
 
 /// `V = Bᵀ d B` of the 16 tiles `tx0..tx0 + 16` of tile row `ty` (output rows `2 ty`,
@@ -147,11 +142,11 @@ unsafe fn times_at([m0, m1, m2, m3, m4]: [__m512; 5]) -> [__m512; 2] {
 /// `[component][k][16]` (`k = channels.len()`); `x` is one image `[Cin, h, w]`.
 ///
 /// # Safety
-/// AVX-512F must be available; `x` must hold `cin * h * w` floats and `v` `25 * k * 16`.
+/// The features of `L`'s level must be available; `x` must hold `cin * h * w` floats and `v` `25 * k * 16`.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
+#[inline(always)]
 #[allow(clippy::needless_range_loop)]
-pub(crate) unsafe fn input_transform(
+pub(crate) unsafe fn input_transform<L: Lanes>(
     x: *const f32,
     h: usize,
     w: usize,
@@ -160,7 +155,7 @@ pub(crate) unsafe fn input_transform(
     channels: std::ops::Range<usize>,
     v: *mut f32,
 ) {
-    let zero = _mm512_setzero_ps();
+    let zero = L::zero();
     let k = channels.len();
     let c = 4 * tx0 as isize;
     let row = |ci: usize, iy: isize| {
@@ -168,22 +163,25 @@ pub(crate) unsafe fn input_transform(
     };
     for (kc, ci) in channels.enumerate() {
         // t[r] = (d[r] B): d[r] = input row 4 ty - 1 + r at the five columns of each tile.
-        // Built row by row (a padding row is zero), so the vectors are not zeroed first.
-        let t: [[__m512; 5]; 5] = std::array::from_fn(|r| {
+        // A padding row is zero. (Loops, not closures, around the vector code: a closure
+        // is not compiled for the level's frame unless it is inlined there.)
+        let mut t = [[zero; 5]; 5];
+        for (r, tr) in t.iter_mut().enumerate() {
             let iy = (4 * ty + r) as isize - 1;
-            let cols = match stacked(w) {
-                1 => row(ci, iy).map(|a| super::shared::tile_columns(a, c, w)),
-                2 => super::shared::stacked_columns::<2>(|y| row(ci, y), iy),
-                _ => super::shared::stacked_columns::<4>(|y| row(ci, y), iy),
+            let cols = match (stacked(w), row(ci, iy)) {
+                (1, Some(a)) => Some(super::shared::tile_columns::<L>(a, c, w)),
+                (1, None) => None,
+                (2, _) => super::shared::stacked_columns::<2, L>(|y| row(ci, y), iy),
+                _ => super::shared::stacked_columns::<4, L>(|y| row(ci, y), iy),
             };
-            cols.map_or([zero; 5], |[c0, c1, c2, c3, c4, _]| {
-                times_bt([c0, c1, c2, c3, c4])
-            })
-        });
+            if let Some([c0, c1, c2, c3, c4, _]) = cols {
+                *tr = times_bt::<L>([c0, c1, c2, c3, c4]);
+            }
+        }
         for j in 0..5 {
-            let col = times_bt([t[0][j], t[1][j], t[2][j], t[3][j], t[4][j]]);
+            let col = times_bt::<L>([t[0][j], t[1][j], t[2][j], t[3][j], t[4][j]]);
             for (i, &val) in col.iter().enumerate() {
-                _mm512_storeu_ps(v.add(((i * 5 + j) * k + kc) * 16), val);
+                L::store(v.add(((i * 5 + j) * k + kc) * 16), val);
             }
         }
     }
@@ -196,12 +194,12 @@ pub(crate) unsafe fn input_transform(
 /// image.
 ///
 /// # Safety
-/// AVX-512F must be available; `bias` holds the block's `CB` biases; the output rows must be
+/// The features of `L`'s level must be available; `bias` holds the block's `CB` biases; the output rows must be
 /// inside the planes and written by no other thread.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
+#[inline(always)]
 #[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
-pub(crate) unsafe fn output_transform<const CB: usize>(
+pub(crate) unsafe fn output_transform<const CB: usize, L: Lanes>(
     m: *const f32,
     bias: *const f32,
     out: *mut f32,
@@ -212,29 +210,26 @@ pub(crate) unsafe fn output_transform<const CB: usize>(
     tiles: usize,
     relu: bool,
 ) {
-    let zero = _mm512_setzero_ps();
+    let zero = L::zero();
     let (ho, wo) = (h / 2, w / 2);
     for c in 0..CB {
-        let at = |i: usize, j: usize| _mm512_loadu_ps(m.add(((i * 5 + j) * CB + c) * 16));
+        let at = |i: usize, j: usize| L::load(m.add(((i * 5 + j) * CB + c) * 16));
         // s[q][i] = Σ_j M[i][j] A[j][q]; Y[p][q] = Σ_i Aᵀ[p][i] s[q][i].
         let mut s = [[zero; 5]; 2];
         for i in 0..5 {
-            let row = times_at([at(i, 0), at(i, 1), at(i, 2), at(i, 3), at(i, 4)]);
+            let row = times_at::<L>([at(i, 0), at(i, 1), at(i, 2), at(i, 3), at(i, 4)]);
             s[0][i] = row[0];
             s[1][i] = row[1];
         }
-        let b = _mm512_set1_ps(*bias.add(c));
-        let cols = [times_at(s[0]), times_at(s[1])];
+        let b = L::splat(*bias.add(c));
+        let cols = [times_at::<L>(s[0]), times_at::<L>(s[1])];
         for p in 0..2 {
-            let y = [0, 1].map(|q| {
-                let val = _mm512_add_ps(cols[q][p], b);
-                if relu {
-                    _mm512_max_ps(val, zero)
-                } else {
-                    val
-                }
-            });
-            store_row(y, out.add(c * ho * wo), ho, wo, 2 * ty + p, tx0, tiles);
+            let mut y = [zero; 2];
+            for q in 0..2 {
+                let val = L::add(cols[q][p], b);
+                y[q] = if relu { L::max(val, zero) } else { val };
+            }
+            store_row::<L>(y, out.add(c * ho * wo), ho, wo, 2 * ty + p, tx0, tiles);
         }
     }
 }
@@ -245,12 +240,11 @@ pub(crate) unsafe fn output_transform<const CB: usize>(
 /// rows.
 ///
 /// # Safety
-/// AVX-512F must be available; `plane` must hold the channel's `ho * wo` outputs.
+/// The features of `L`'s level must be available; `plane` must hold the channel's `ho * wo` outputs.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-unsafe fn store_row(
-    y: [__m512; 2],
+#[inline(always)]
+unsafe fn store_row<L: Lanes>(
+    y: [L::V; 2],
     plane: *mut f32,
     ho: usize,
     wo: usize,
@@ -259,13 +253,13 @@ unsafe fn store_row(
     tiles: usize,
 ) {
     // Columns 2 tx and 2 tx + 1 interleaved: 2 x 16 outputs in tile order.
-    let (lo, hi) = interleave(y[0], y[1]);
+    let (lo, hi) = L::interleave(y[0], y[1]);
     if wo >= 32 {
         let valid = 2 * tiles as isize;
         let (m_lo, m_hi) = (lane_mask(0, valid), lane_mask(0, valid - 16));
         let dst = plane.add(oy * wo + 2 * tx0);
-        _mm512_mask_storeu_ps(dst, m_lo, lo);
-        _mm512_mask_storeu_ps(dst.wrapping_add(16), m_hi, hi);
+        L::store_lanes(dst, m_lo, lo);
+        L::store_lanes(dst.wrapping_add(16), m_hi, hi);
         return;
     }
     // Tile row `ty + k`'s `wo` outputs are values `k wo ..` of the 32.
@@ -283,7 +277,7 @@ unsafe fn store_row(
         // Lanes `at .. at + wo` to the row's columns 0 .. wo (masked-off lanes are not
         // written, so the address may lie before the row).
         let mask = lane_mask(at as isize, (at + wo) as isize);
-        _mm512_mask_storeu_ps(plane.add(row * wo).wrapping_sub(at), mask, val);
+        L::store_lanes(plane.add(row * wo).wrapping_sub(at), mask, val);
     }
 }
 
@@ -294,9 +288,9 @@ unsafe fn store_row(
 /// # Safety
 /// As for [`output_transform`].
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
+#[inline(always)]
 #[allow(clippy::too_many_arguments)]
-pub(crate) unsafe fn shortcut_output<const CB: usize>(
+pub(crate) unsafe fn shortcut_output<const CB: usize, L: Lanes>(
     m: *const f32,
     bias: *const f32,
     out: *mut f32,
@@ -308,11 +302,11 @@ pub(crate) unsafe fn shortcut_output<const CB: usize>(
 ) {
     let (ho, wo) = (h / 2, w / 2);
     for c in 0..CB {
-        let b = _mm512_set1_ps(*bias.add(c));
+        let b = L::splat(*bias.add(c));
         for p in 0..2 {
-            let y = [0, 1]
-                .map(|q| _mm512_add_ps(_mm512_loadu_ps(m.add(((2 * p + q) * CB + c) * 16)), b));
-            store_row(y, out.add(c * ho * wo), ho, wo, 2 * ty + p, tx0, tiles);
+            let at = |q: usize| m.add(((2 * p + q) * CB + c) * 16);
+            let y = [L::add(L::load(at(0)), b), L::add(L::load(at(1)), b)];
+            store_row::<L>(y, out.add(c * ho * wo), ho, wo, 2 * ty + p, tx0, tiles);
         }
     }
 }
@@ -350,23 +344,29 @@ mod tests {
     #[cfg(target_arch = "x86_64")]
     #[test]
     fn written_out_transforms_equal_the_matrices() {
-        if !crate::kernels::has_avx512() {
-            return;
+        use super::super::lanes::{Avx2, Avx512, Lanes};
+        fn check<L: Lanes>() {
+            let d: [f32; 5] = [0.5, -1.25, 2.0, 3.5, -0.75];
+            // SAFETY: the CPU has `L`'s level (checked by the caller).
+            unsafe {
+                let bt = times_bt::<L>(d.map(|v| L::splat(v)));
+                let at = times_at::<L>(d.map(|v| L::splat(v)));
+                let lane = |v: L::V| L::to_array(v)[0];
+                for (i, row) in BT.iter().enumerate() {
+                    let want: f32 = row.iter().zip(&d).map(|(a, b)| a * b).sum();
+                    assert_eq!(lane(bt[i]), want, "Bᵀ row {i}");
+                }
+                for (i, row) in AT.iter().enumerate() {
+                    let want: f32 = row.iter().zip(&d).map(|(a, b)| a * b).sum();
+                    assert_eq!(lane(at[i]), want, "Aᵀ row {i}");
+                }
+            }
         }
-        let d: [f32; 5] = [0.5, -1.25, 2.0, 3.5, -0.75];
-        // SAFETY: the CPU has AVX-512F (checked above).
-        unsafe {
-            let bt = times_bt(d.map(|v| _mm512_set1_ps(v)));
-            let at = times_at(d.map(|v| _mm512_set1_ps(v)));
-            let lane = |v: __m512| _mm512_cvtss_f32(v);
-            for (i, row) in BT.iter().enumerate() {
-                let want: f32 = row.iter().zip(&d).map(|(a, b)| a * b).sum();
-                assert_eq!(lane(bt[i]), want, "Bᵀ row {i}");
-            }
-            for (i, row) in AT.iter().enumerate() {
-                let want: f32 = row.iter().zip(&d).map(|(a, b)| a * b).sum();
-                assert_eq!(lane(at[i]), want, "Aᵀ row {i}");
-            }
+        if Avx512::available() {
+            check::<Avx512>();
+        }
+        if Avx2::available() {
+            check::<Avx2>();
         }
     }
 }

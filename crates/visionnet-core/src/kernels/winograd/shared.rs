@@ -4,11 +4,11 @@
 //! register, or [`stacked`] rows of a narrower image).
 
 #[cfg(target_arch = "x86_64")]
-use std::arch::x86_64::*;
+use super::lanes::Lanes;
 
 use crate::kernels::direct::channel_blocks;
 #[cfg(target_arch = "x86_64")]
-use crate::kernels::direct::{lane_mask, split_parity};
+use crate::kernels::direct::lane_mask;
 
 /// The width from which the 4-column tiles take a tile row a register: 16 tiles of 4 input
 /// columns (F(4x4, 3x3)'s and the stride-2 form's `MIN_WIDTH`).
@@ -46,22 +46,11 @@ pub(crate) fn pack_3x3(weight: &[f32], cout: usize, cin: usize, g: &[[f64; 3]]) 
 
 /// 16 lanes of `row` from column `c0` (which may be negative), zero outside `0..w`.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-pub(crate) unsafe fn load_cols(row: *const f32, c0: isize, w: usize) -> __m512 {
+#[inline(always)]
+pub(crate) unsafe fn load_cols<L: Lanes>(row: *const f32, c0: isize, w: usize) -> L::V {
     let mask = lane_mask(-c0, w as isize - c0);
     // Masked-off lanes are not read, so the address may lie before or past the row.
-    _mm512_maskz_loadu_ps(mask, row.wrapping_offset(c0))
-}
-
-/// `v` where `v > d` or `v` is NaN, else `d`: the running max of
-/// [`super::pool::max_over_agents`], lane by lane.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-pub(crate) unsafe fn running_max(d: __m512, v: __m512) -> __m512 {
-    let take = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(v, d) | _mm512_cmp_ps_mask::<_CMP_UNORD_Q>(v, v);
-    _mm512_mask_blend_ps(take, d, v)
+    L::load_zeroed(mask, row.wrapping_offset(c0))
 }
 
 /// Tile rows per register on an `w`-wide image the form takes: 1 from [`WIDE`] up;
@@ -79,48 +68,47 @@ pub(crate) fn stacked(w: usize) -> usize {
 /// The six input columns `4 tx - 1 ..= 4 tx + 4` of the 16 tiles `tx` from `c / 4` (`c` a
 /// multiple of 4) of one input row, zero outside `0..w`.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-pub(crate) unsafe fn tile_columns(row: *const f32, c: isize, w: usize) -> [__m512; 6] {
-    let load = |at: isize| load_cols(row, c + at, w);
-    columns_of([load(0), load(16), load(32), load(48)], load(-16), load(64))
+#[inline(always)]
+pub(crate) unsafe fn tile_columns<L: Lanes>(row: *const f32, c: isize, w: usize) -> [L::V; 6] {
+    let q = [
+        load_cols::<L>(row, c, w),
+        load_cols::<L>(row, c + 16, w),
+        load_cols::<L>(row, c + 32, w),
+        load_cols::<L>(row, c + 48, w),
+    ];
+    columns_of::<L>(
+        q,
+        load_cols::<L>(row, c - 16, w),
+        load_cols::<L>(row, c + 64, w),
+    )
 }
 
 /// The six patch columns of 16 tiles from the 64 columns `q` of one row (as four
 /// registers), `before` the 16 columns before them and `after` the 16 after.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-unsafe fn columns_of(q: [__m512; 4], before: __m512, after: __m512) -> [__m512; 6] {
-    let (e01, o01) = split_parity(q[0], q[1]);
-    let (e23, o23) = split_parity(q[2], q[3]);
+#[inline(always)]
+unsafe fn columns_of<L: Lanes>(q: [L::V; 4], before: L::V, after: L::V) -> [L::V; 6] {
+    let (e01, o01) = L::split_parity(q[0], q[1]);
+    let (e23, o23) = L::split_parity(q[2], q[3]);
     // x[4 tx], x[4 tx + 2]; x[4 tx + 1], x[4 tx + 3].
-    let (x0, x2) = split_parity(e01, e23);
-    let (x1, x3) = split_parity(o01, o23);
+    let (x0, x2) = L::split_parity(e01, e23);
+    let (x1, x3) = L::split_parity(o01, o23);
     // x[4 tx - 1]: x3 one lane up, x[c - 1] into lane 0; x[4 tx + 4]: x0 one lane down,
     // x[c + 64] into lane 15.
-    let left = _mm512_alignr_epi32::<15>(_mm512_castps_si512(x3), _mm512_castps_si512(before));
-    let right = _mm512_alignr_epi32::<1>(_mm512_castps_si512(after), _mm512_castps_si512(x0));
-    [
-        _mm512_castsi512_ps(left),
-        x0,
-        x1,
-        x2,
-        x3,
-        _mm512_castsi512_ps(right),
-    ]
+    let left = L::shift_up(x3, before);
+    let right = L::shift_down(x0, after);
+    [left, x0, x1, x2, x3, right]
 }
 
 /// [`tile_columns`] for the [`stacked`] layout of `R` rows: input row `iy + 4 k` (of tile row
 /// `ty + k`; `row` gives `None` for a padding row) in columns `64 k / R ..`; each row's outer
 /// columns are the zero padding. `None` when all `R` rows are padding.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-pub(crate) unsafe fn stacked_columns<const R: usize>(
+#[inline(always)]
+pub(crate) unsafe fn stacked_columns<const R: usize, L: Lanes>(
     row: impl Fn(isize) -> Option<*const f32>,
     iy: isize,
-) -> Option<[__m512; 6]> {
+) -> Option<[L::V; 6]> {
     let mut rows = [None; R];
     for (k, r) in rows.iter_mut().enumerate() {
         *r = row(iy + 4 * k as isize);
@@ -128,13 +116,15 @@ pub(crate) unsafe fn stacked_columns<const R: usize>(
     if rows.iter().all(Option::is_none) {
         return None;
     }
-    let zero = _mm512_setzero_ps();
+    let zero = L::zero();
     let per_row = 4 / R;
-    let q: [__m512; 4] = std::array::from_fn(|i| match rows[i / per_row] {
-        Some(r) => _mm512_loadu_ps(r.add(16 * (i % per_row))),
-        None => zero,
-    });
-    let mut cols = columns_of(q, zero, zero);
+    let mut q = [zero; 4];
+    for (i, qi) in q.iter_mut().enumerate() {
+        if let Some(r) = rows[i / per_row] {
+            *qi = L::load(r.add(16 * (i % per_row)));
+        }
+    }
+    let mut cols = columns_of::<L>(q, zero, zero);
     // The first tile of each row but the first read the row before's last column, the
     // last tile of each but the last the next row's first: padding.
     let tiles = 16 / R;
@@ -143,20 +133,26 @@ pub(crate) unsafe fn stacked_columns<const R: usize>(
         first |= 1 << (k * tiles);
         last |= 1 << (k * tiles - 1);
     }
-    cols[0] = _mm512_maskz_mov_ps(!first, cols[0]);
-    cols[5] = _mm512_maskz_mov_ps(!last, cols[5]);
+    cols[0] = L::keep(!first, cols[0]);
+    cols[5] = L::keep(!last, cols[5]);
     Some(cols)
 }
 
 /// The four input columns `2 tx - 1 ..= 2 tx + 2` of the 16 tiles `tx` from `c / 2` (`c`
 /// even) of one input row, zero outside `0..w`: three 32-column loads split by parity.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-pub(crate) unsafe fn tile_columns_2(row: *const f32, c: isize, w: usize) -> [__m512; 4] {
-    let (left, _) = split_parity(load_cols(row, c - 1, w), load_cols(row, c + 15, w));
-    let (mid_even, mid_odd) = split_parity(load_cols(row, c, w), load_cols(row, c + 16, w));
-    let (right, _) = split_parity(load_cols(row, c + 2, w), load_cols(row, c + 18, w));
+#[inline(always)]
+pub(crate) unsafe fn tile_columns_2<L: Lanes>(row: *const f32, c: isize, w: usize) -> [L::V; 4] {
+    let (left, _) = L::split_parity(
+        load_cols::<L>(row, c - 1, w),
+        load_cols::<L>(row, c + 15, w),
+    );
+    let (mid_even, mid_odd) =
+        L::split_parity(load_cols::<L>(row, c, w), load_cols::<L>(row, c + 16, w));
+    let (right, _) = L::split_parity(
+        load_cols::<L>(row, c + 2, w),
+        load_cols::<L>(row, c + 18, w),
+    );
     // x[2 tx - 1], x[2 tx], x[2 tx + 1], x[2 tx + 2]
     [left, mid_even, mid_odd, right]
 }
@@ -175,14 +171,13 @@ pub(crate) const fn narrow_tile_rows(w: usize) -> usize {
 /// `2 (ty0 + k) - 1 + r` for `k < 32 / W`, row `k` at lanes `k W ..` of the pair, zero
 /// outside `0..h`.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-pub(crate) unsafe fn narrow_rows<const W: usize>(
+#[inline(always)]
+pub(crate) unsafe fn narrow_rows<const W: usize, L: Lanes>(
     plane: *const f32,
     h: usize,
     y0: isize,
-) -> [__m512; 2] {
-    let mut pair = [_mm512_setzero_ps(); 2];
+) -> [L::V; 2] {
+    let mut pair = [L::zero(); 2];
     for k in 0..narrow_tile_rows(W) {
         let y = y0 + 2 * k as isize;
         if y < 0 || y >= h as isize {
@@ -192,7 +187,7 @@ pub(crate) unsafe fn narrow_rows<const W: usize>(
         let mask = lane_mask(off as isize, (off + W) as isize);
         // Masked-off lanes are not read: the address may lie before the row.
         let src = plane.add(y as usize * W).wrapping_sub(off);
-        pair[half] = _mm512_mask_loadu_ps(pair[half], mask, src);
+        pair[half] = L::load_onto(pair[half], mask, src);
     }
     pair
 }
@@ -222,26 +217,33 @@ pub(crate) const fn narrow_columns(w: usize) -> [([i32; 16], u16); 4] {
 
 /// [`narrow_columns`]' lane permutations in registers.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-pub(crate) unsafe fn narrow_index<const W: usize>() -> [__m512i; 4] {
+#[inline(always)]
+pub(crate) unsafe fn narrow_index<const W: usize, L: Lanes>() -> [L::Index; 4] {
     let columns = const { narrow_columns(W) };
-    std::array::from_fn(|c| _mm512_loadu_si512(columns[c].0.as_ptr().cast()))
+    [
+        L::index(&columns[0].0),
+        L::index(&columns[1].0),
+        L::index(&columns[2].0),
+        L::index(&columns[3].0),
+    ]
 }
 
 /// The four columns of patch row `r` of the 16 tiles of tile rows `ty0 ..` of one `[h, W]`
 /// plane (`index` from [`narrow_index`]), zero outside the image.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-pub(crate) unsafe fn narrow_patch_row<const W: usize>(
+#[inline(always)]
+pub(crate) unsafe fn narrow_patch_row<const W: usize, L: Lanes>(
     plane: *const f32,
     h: usize,
     ty0: usize,
     r: usize,
-    index: &[__m512i; 4],
-) -> [__m512; 4] {
+    index: &[L::Index; 4],
+) -> [L::V; 4] {
     let columns = const { narrow_columns(W) };
-    let [lo, hi] = narrow_rows::<W>(plane, h, 2 * ty0 as isize - 1 + r as isize);
-    std::array::from_fn(|c| _mm512_maskz_permutex2var_ps(columns[c].1, lo, index[c], hi))
+    let [lo, hi] = narrow_rows::<W, L>(plane, h, 2 * ty0 as isize - 1 + r as isize);
+    let mut cols = [lo; 4];
+    for (c, col) in cols.iter_mut().enumerate() {
+        *col = L::permute_zeroed(columns[c].1, lo, index[c], hi);
+    }
+    cols
 }

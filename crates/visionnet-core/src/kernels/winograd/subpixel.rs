@@ -3,12 +3,12 @@
 //! parity's output and channel pair.
 
 #[cfg(target_arch = "x86_64")]
-use std::arch::x86_64::*;
+use super::lanes::Lanes;
 
 use super::shared::*;
 use crate::kernels::direct::channel_blocks;
 #[cfg(target_arch = "x86_64")]
-use crate::kernels::direct::{interleave, lane_mask};
+use crate::kernels::direct::lane_mask;
 
 /// Products per tile of the sub-pixel form: 4 parities x 3 x 3.
 pub(crate) const SUBPIXEL_COMPONENTS: usize = 36;
@@ -84,11 +84,11 @@ pub(crate) fn pack_subpixel_winograd(
 /// channels `channels`, into `v` as `[component][k][16]`; `x` is one image `[Cin, h, w]`.
 ///
 /// # Safety
-/// AVX-512F must be available; `x` must hold `cin * h * w` floats and `v` `25 * k * 16`.
+/// The features of `L`'s level must be available; `x` must hold `cin * h * w` floats and `v` `25 * k * 16`.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
+#[inline(always)]
 #[allow(clippy::needless_range_loop)]
-pub(crate) unsafe fn subpixel_input_transform(
+pub(crate) unsafe fn subpixel_input_transform<L: Lanes>(
     x: *const f32,
     h: usize,
     w: usize,
@@ -97,7 +97,7 @@ pub(crate) unsafe fn subpixel_input_transform(
     channels: std::ops::Range<usize>,
     v: *mut f32,
 ) {
-    let zero = _mm512_setzero_ps();
+    let zero = L::zero();
     let k = channels.len();
     let c = 2 * tx0 as isize;
     for (kc, ci) in channels.enumerate() {
@@ -107,42 +107,41 @@ pub(crate) unsafe fn subpixel_input_transform(
             if iy < 0 || iy >= h as isize {
                 continue;
             }
-            *tr = subpixel_combos(tile_columns_2(x.add((ci * h + iy as usize) * w), c, w));
+            *tr =
+                subpixel_combos::<L>(tile_columns_2::<L>(x.add((ci * h + iy as usize) * w), c, w));
         }
-        store_subpixel_columns(&t, v, k, kc);
+        store_subpixel_columns::<L>(&t, v, k, kc);
     }
 }
 
 /// The five combinations `r0 - r1, r1, r2 - r1, r2, r3 - r2` of the sub-pixel form's 4-vector.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-pub(crate) unsafe fn subpixel_combos(d: [__m512; 4]) -> [__m512; 5] {
+#[inline(always)]
+pub(crate) unsafe fn subpixel_combos<L: Lanes>(d: [L::V; 4]) -> [L::V; 5] {
     [
-        _mm512_sub_ps(d[0], d[1]),
+        L::sub(d[0], d[1]),
         d[1],
-        _mm512_sub_ps(d[2], d[1]),
+        L::sub(d[2], d[1]),
         d[2],
-        _mm512_sub_ps(d[3], d[2]),
+        L::sub(d[3], d[2]),
     ]
 }
 
 /// The column combinations of the rows' combinations `t`, stored as channel `kc` of `v`
 /// (`[component][k][16]`, component `5 i + j`).
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
+#[inline(always)]
 #[allow(clippy::needless_range_loop)]
-pub(crate) unsafe fn store_subpixel_columns(
-    t: &[[__m512; 5]; 4],
+pub(crate) unsafe fn store_subpixel_columns<L: Lanes>(
+    t: &[[L::V; 5]; 4],
     v: *mut f32,
     k: usize,
     kc: usize,
 ) {
     for j in 0..5 {
-        let col = subpixel_combos([t[0][j], t[1][j], t[2][j], t[3][j]]);
+        let col = subpixel_combos::<L>([t[0][j], t[1][j], t[2][j], t[3][j]]);
         for (i, &val) in col.iter().enumerate() {
-            _mm512_storeu_ps(v.add(((i * 5 + j) * k + kc) * 16), val);
+            L::store(v.add(((i * 5 + j) * k + kc) * 16), val);
         }
     }
 }
@@ -151,26 +150,26 @@ pub(crate) unsafe fn store_subpixel_columns(
 /// rows `ty0 ..` as in [`narrow_input_transform`] (the same 4x4 patches).
 ///
 /// # Safety
-/// AVX-512F must be available; `x` must hold `cin * h * W` floats and `v` `25 * k * 16`.
+/// The features of `L`'s level must be available; `x` must hold `cin * h * W` floats and `v` `25 * k * 16`.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-pub(crate) unsafe fn narrow_subpixel_input_transform<const W: usize>(
+#[inline(always)]
+pub(crate) unsafe fn narrow_subpixel_input_transform<const W: usize, L: Lanes>(
     x: *const f32,
     h: usize,
     ty0: usize,
     channels: std::ops::Range<usize>,
     v: *mut f32,
 ) {
-    let zero = _mm512_setzero_ps();
+    let zero = L::zero();
     let k = channels.len();
-    let index = narrow_index::<W>();
+    let index = narrow_index::<W, L>();
     for (kc, ci) in channels.enumerate() {
         let plane = x.add(ci * h * W);
         let mut t = [[zero; 5]; 4];
         for (r, tr) in t.iter_mut().enumerate() {
-            *tr = subpixel_combos(narrow_patch_row::<W>(plane, h, ty0, r, &index));
+            *tr = subpixel_combos::<L>(narrow_patch_row::<W, L>(plane, h, ty0, r, &index));
         }
-        store_subpixel_columns(&t, v, k, kc);
+        store_subpixel_columns::<L>(&t, v, k, kc);
     }
 }
 
@@ -180,12 +179,12 @@ pub(crate) unsafe fn narrow_subpixel_input_transform<const W: usize>(
 /// (`out`, `2h x 2w`, planes `4 h w` apart), 4 x `tiles` columns from `4 tx0`.
 ///
 /// # Safety
-/// AVX-512F must be available; `bias` holds the block's `CB` biases; the rows must be inside
+/// The features of `L`'s level must be available; `bias` holds the block's `CB` biases; the rows must be inside
 /// the planes and written by no other thread.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
+#[inline(always)]
 #[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
-pub(crate) unsafe fn subpixel_output_transform<const CB: usize, const NARROW: bool>(
+pub(crate) unsafe fn subpixel_output_transform<const CB: usize, const NARROW: bool, L: Lanes>(
     m: *const f32,
     bias: *const f32,
     out: *mut f32,
@@ -196,31 +195,28 @@ pub(crate) unsafe fn subpixel_output_transform<const CB: usize, const NARROW: bo
     tiles: usize,
     relu: bool,
 ) {
-    let zero = _mm512_setzero_ps();
-    let pairs_lo = _mm512_setr_epi64(0, 8, 1, 9, 2, 10, 3, 11);
-    let pairs_hi = _mm512_setr_epi64(4, 12, 5, 13, 6, 14, 7, 15);
+    let zero = L::zero();
     let wo = 2 * w;
     let valid = 4 * tiles as isize;
     let masks: [u16; 4] = std::array::from_fn(|q| lane_mask(0, valid - 16 * q as isize));
     for c in 0..CB {
-        let b = _mm512_set1_ps(*bias.add(c));
+        let b = L::splat(*bias.add(c));
         // y[a][b][p][q]: parity (a, b) at tile position (p, q).
         let mut y = [[[[zero; 2]; 2]; 2]; 2];
         for a in 0..2 {
             for bb in 0..2 {
                 let base = (a * 2 + bb) * 9;
-                let at =
-                    |i: usize, j: usize| _mm512_loadu_ps(m.add(((base + i * 3 + j) * CB + c) * 16));
+                let at = |i: usize, j: usize| L::load(m.add(((base + i * 3 + j) * CB + c) * 16));
                 let mut s = [[zero; 3]; 2];
                 for i in 0..3 {
-                    s[0][i] = _mm512_add_ps(at(i, 0), at(i, 1));
-                    s[1][i] = _mm512_add_ps(at(i, 1), at(i, 2));
+                    s[0][i] = L::add(at(i, 0), at(i, 1));
+                    s[1][i] = L::add(at(i, 1), at(i, 2));
                 }
                 for p in 0..2 {
                     for q in 0..2 {
-                        let sum = _mm512_add_ps(s[q][p], s[q][p + 1]);
-                        let val = _mm512_add_ps(sum, b);
-                        y[a][bb][p][q] = if relu { _mm512_max_ps(val, zero) } else { val };
+                        let sum = L::add(s[q][p], s[q][p + 1]);
+                        let val = L::add(sum, b);
+                        y[a][bb][p][q] = if relu { L::max(val, zero) } else { val };
                     }
                 }
             }
@@ -230,21 +226,11 @@ pub(crate) unsafe fn subpixel_output_transform<const CB: usize, const NARROW: bo
                 // Output row 4 ty + 2 p + a, columns 4 t + 2 q + b: interleave the four
                 // (q, b) vectors lane by lane.
                 let (f0, f1, f2, f3) = (y[a][0][p][0], y[a][1][p][0], y[a][0][p][1], y[a][1][p][1]);
-                let (a_lo, a_hi) = interleave(f0, f1);
-                let (b_lo, b_hi) = interleave(f2, f3);
-                let pd = |x: __m512, i: __m512i, z: __m512| {
-                    _mm512_castpd_ps(_mm512_permutex2var_pd(
-                        _mm512_castps_pd(x),
-                        i,
-                        _mm512_castps_pd(z),
-                    ))
-                };
-                let rows = [
-                    pd(a_lo, pairs_lo, b_lo),
-                    pd(a_lo, pairs_hi, b_lo),
-                    pd(a_hi, pairs_lo, b_hi),
-                    pd(a_hi, pairs_hi, b_hi),
-                ];
+                let (a_lo, a_hi) = L::interleave(f0, f1);
+                let (b_lo, b_hi) = L::interleave(f2, f3);
+                let (r0, r1) = L::interleave_pairs(a_lo, b_lo);
+                let (r2, r3) = L::interleave_pairs(a_hi, b_hi);
+                let rows = [r0, r1, r2, r3];
                 if NARROW {
                     // Tile row `ty + lr`'s `2 w` outputs are vectors `lr 2w / 16 ..` of the
                     // four (`w` 16 or 8: whole vectors).
@@ -256,14 +242,14 @@ pub(crate) unsafe fn subpixel_output_transform<const CB: usize, const NARROW: bo
                         }
                         let dst = out.add(c * 4 * h * w + row * wo);
                         for q in 0..per_row {
-                            _mm512_storeu_ps(dst.add(16 * q), rows[lr * per_row + q]);
+                            L::store(dst.add(16 * q), rows[lr * per_row + q]);
                         }
                     }
                     continue;
                 }
                 let dst = out.add(c * 4 * h * w + (4 * ty + 2 * p + a) * wo + 4 * tx0);
                 for (q, &val) in rows.iter().enumerate() {
-                    _mm512_mask_storeu_ps(dst.wrapping_add(16 * q), masks[q], val);
+                    L::store_lanes(dst.wrapping_add(16 * q), masks[q], val);
                 }
             }
         }
