@@ -182,8 +182,9 @@ pub fn linear(isa: Isa) -> LinearAlgorithm {
 /// Winograd form is already ahead of the direct kernel; docs/DESIGN.md).
 const WINOGRAD_MIN_CIN: usize = 8;
 
-/// Fewest input channels for the stride-2 form: the stems (8 or 12 channels) stay on the
-/// direct kernel, which skips the zero rows of the OGMs.
+/// Fewest input channels for the stride-2 form at AVX-512: the stems (8 or 12 channels) stay
+/// on the direct kernel, which skips the zero rows of the OGMs. (At AVX2, whose alternative
+/// is the GEMM, the form takes the stems too: half the stems' time, docs/benchmarks.md.)
 const WINOGRAD_S2_MIN_CIN: usize = 16;
 
 /// Narrowest image the direct AVX-512 kernel takes: below, half its lanes would idle and
@@ -225,8 +226,15 @@ type ConvTransposeRow = Row<ConvTransposeShape, ConvTransposeAlgorithm>;
 const CONV: &[ConvRow] = &[
     Row {
         algorithm: ConvAlgorithm::WinogradS2,
-        levels: WINOGRAD,
+        levels: AVX512,
         shape: |s| s.dense() && s.is(3, 2, 1) && s.cin >= WINOGRAD_S2_MIN_CIN,
+        size: |s, h, w| super::winograd::s2::takes(h, w, s.cin),
+    },
+    Row {
+        // At AVX2 the stems too: the alternative there is the GEMM, not a direct kernel.
+        algorithm: ConvAlgorithm::WinogradS2,
+        levels: AVX2,
+        shape: |s| s.dense() && s.is(3, 2, 1),
         size: |s, h, w| super::winograd::s2::takes(h, w, s.cin),
     },
     Row {
@@ -499,14 +507,16 @@ mod tests {
     fn the_avx2_rows_take_the_3x3_and_sub_pixel_layers() {
         use ConvAlgorithm::*;
         let a = Isa::Avx2;
-        // The Winograd forms where they take the image (the same rows as at AVX-512), the
-        // direct kernel on the other 3x3 stride-1 convs, the GEMM for the stems.
+        // The Winograd forms where they take the image (the same rows as at AVX-512, and the
+        // stride-2 form for the stems too), the direct kernel on the other 3x3 stride-1
+        // convs, the GEMM for the other stride-2 ones.
         assert_eq!(conv(&shape(16, 16, 3, 1, 1), 64, 64, a), WinogradF4);
         assert_eq!(conv(&shape(16, 16, 3, 1, 1), 16, 16, a), WinogradF2);
         assert_eq!(conv(&shape(16, 16, 3, 1, 1), 5, 3, a), DirectAvx2);
         assert_eq!(conv(&shape(4, 16, 3, 1, 1), 64, 64, a), DirectAvx2);
         assert_eq!(conv(&shape(16, 32, 3, 2, 1), 64, 64, a), WinogradS2);
-        assert_eq!(conv(&shape(8, 16, 3, 2, 1), 64, 64, a), Im2col);
+        assert_eq!(conv(&shape(8, 16, 3, 2, 1), 64, 64, a), WinogradS2);
+        assert_eq!(conv(&shape(8, 16, 3, 2, 1), 16, 16, a), Im2col);
         let mut fixed = shape(16, 16, 3, 1, 1);
         fixed.same_bits_at_every_size = true;
         assert_eq!(conv(&fixed, 64, 64, a), DirectAvx2);

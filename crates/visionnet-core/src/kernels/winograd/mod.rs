@@ -753,6 +753,7 @@ mod tests {
             (Form::Conv3x3F4, 8, 9, 4, 64, true, true),
             (Form::Conv3x3S2, 16, 6, 8, 64, true, false),
             (Form::Conv3x3S2, 64, 5, 8, 32, false, false),
+            (Form::Conv3x3S2, 12, 16, 8, 64, true, false),
             (Form::Subpixel, 16, 16, 8, 8, true, false),
             (Form::Subpixel, 16, 20, 4, 16, false, false),
             (Form::Subpixel, 16, 17, 6, 34, true, false),
