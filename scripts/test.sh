@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Runs every test of the project on a fresh machine: installs what the tests need (rustfmt,
-# clippy, and a Python virtual environment with maturin, numpy, pytest and ruff), then runs
+# clippy, and a Python virtual environment with maturin, numpy, pytest, ruff and the `ray`
+# extra's Ray, pyarrow and tqdm), then runs
 # formatting and lint checks, the Rust test suite (parity with PyTorch from committed fixtures,
 # pipeline, CLI) and the Python suite of `visionnet_py`. PyTorch is not needed: tests that
 # want it skip with a reason.
@@ -33,7 +34,8 @@ done
 if [ -f crates/visionnet-py/pyproject.toml ]; then
     step "python environment (.venv)"
     [ -x .venv/bin/python ] || python3 -m venv .venv
-    .venv/bin/python -m pip install -q --disable-pip-version-check maturin numpy pytest ruff safetensors
+    .venv/bin/python -m pip install -q --disable-pip-version-check maturin numpy pytest ruff safetensors \
+        "ray[data,train]>=2.40" "pyarrow>=14" "tqdm>=4"
     step "build visionnet_py"
     .venv/bin/maturin develop --release -q -m crates/visionnet-py/Cargo.toml
     step "ruff"
