@@ -68,10 +68,32 @@ class Batches:
     fixed by (seed, epoch), so training can resume at any batch."""
 
     def __init__(self, windows: list[dict], config: dict, batch: int, seed: int, flip: bool = False,
-                 reverse: bool = False, scale: float = 1.0):
+                 reverse: bool = False, scale: float = 1.0, shard: tuple[int, int] = (0, 1)):
         self.windows, self.config, self.batch, self.seed = windows, config, batch, seed
         self.flip, self.reverse, self.scale = flip, reverse, scale
         self.t_obs = config["t_obs"]
+        # (rank, workers) of data-parallel training: every worker draws the same global batches
+        # and rasterises its own contiguous share of each one's targets.
+        self.rank, self.workers = shard
+
+    def share(self, items: list[tuple[int, list[int]]]) -> list[tuple[int, list[int]]]:
+        """This worker's share of a global batch's (window, targets) items: a contiguous run of
+        about 1 / workers of its targets (all of them where the batch has fewer targets than
+        there are workers, so that no worker has an empty batch)."""
+        if self.workers == 1:
+            return items
+        pairs = [(w, t) for w, keep in items for t in keep]
+        if len(pairs) < self.workers:
+            return items
+        lo = len(pairs) * self.rank // self.workers
+        hi = len(pairs) * (self.rank + 1) // self.workers
+        out: list[tuple[int, list[int]]] = []
+        for w, t in pairs[lo:hi]:
+            if out and out[-1][0] == w:
+                out[-1][1].append(t)
+            else:
+                out.append((w, [t]))
+        return out
 
     def epoch(self, epoch: int, start: int = 0):
         rng = random.Random(self.seed * 1_000_003 + epoch)
@@ -100,7 +122,8 @@ class Batches:
         log_s = math.log(self.scale)
         scales = [math.exp(rng.uniform(-log_s, log_s)) for _ in range(len(plan))]
         for k in range(start, len(plan)):
-            yield k, len(plan), self._make(plan[k], flips[k] and self.flip, reverses[k] and self.reverse, scales[k])
+            yield k, len(plan), self._make(self.share(plan[k]), flips[k] and self.flip, reverses[k] and self.reverse,
+                                           scales[k])
 
     def _make(self, items, flip: bool, reverse: bool = False, scale: float = 1.0) -> dict[str, torch.Tensor]:
         """Rasterises one batch. `flip` mirrors the scene (y -> -y); `reverse` plays each window

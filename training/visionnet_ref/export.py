@@ -28,7 +28,7 @@ def code_revision() -> str:
 
 def weight_tensors(model: VisionNet) -> dict[str, torch.Tensor]:
     return {
-        k: v.detach().to(torch.float32).contiguous().clone()
+        k: v.detach().to("cpu", torch.float32).contiguous().clone()
         for k, v in model.state_dict().items()
         if not k.endswith("num_batches_tracked")
     }

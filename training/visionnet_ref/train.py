@@ -1,7 +1,22 @@
-"""Train VisionNet on an ETH/UCY fold (or `general`: all folds' distinct train files).
+"""Train VisionNet on an ETH/UCY fold (or `general`: all folds' distinct train files), or on
+any folder of tracks files.
 
     python3 -m visionnet_ref.train --fold zara1 --epochs 2 --stride 4 \
         --out weights/visionnet-compact-zara1.safetensors
+    python3 -m visionnet_ref.train --data DIR --out W     # DIR/train/ and DIR/val/
+    python3 -m visionnet_ref.train --data DIR --val-fraction 0.2 --out W
+    python3 -m visionnet_ref.train --fold zara1 --ray-workers 2 --out W   # data parallel on Ray
+
+Without `--fold`, `--data DIR` names a folder of tracks files (searched recursively): its
+`train/` and `val/`, or with `--val-fraction F` all its files, a fraction F of them (drawn with
+`--seed`) held out for validation.
+
+`--ray-workers N` trains data-parallel on Ray Train (`TorchTrainer`, PyTorch DDP: gloo on CPUs,
+NCCL where every worker has a GPU): each global batch of `--batch` targets is split between the
+N workers, gradients are averaged, and worker 0 validates, writes the checkpoints and exports,
+to the same files as a single process (`--resume` reads them either way). Without
+`--ray-address` a local Ray instance is started; `--ray-address auto` (or `ray://HOST:PORT`)
+joins a cluster, whose nodes then need the same code, data paths and run folder.
 
 Adam on `L + lambda_ce L_ce` (SPEC §6). After every epoch (and every `--val-every` batches)
 the model is evaluated on the fold's `val/` split by the Rust engine (`visionnet_py.evaluate`),
@@ -34,7 +49,7 @@ from .data import Batches, load_windows
 from .export import export
 from .losses import losses
 from .model import VisionNet
-from .splits import fold_files, val_data_dir
+from .splits import fold_files, folder_split, val_data_dir
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -45,7 +60,11 @@ PAUSED = 75  # exit status of a run paused by --max-minutes (EX_TEMPFAIL: run ag
 def parse_args(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", type=Path, default=REPO / "data" / "eth_ucy")
-    ap.add_argument("--fold", required=True, help="eth, hotel, univ, zara1, zara2 or general")
+    ap.add_argument("--fold", default=None,
+                    help="eth, hotel, univ, zara1, zara2 or general (the folds of --data); without it, --data "
+                         "is a folder with train/ and val/, or see --val-fraction")
+    ap.add_argument("--val-fraction", type=float, default=None,
+                    help="without --fold: hold out this fraction of the files under --data for validation")
     ap.add_argument("--preset", default="compact", choices=["compact", "paper"])
     ap.add_argument("--epochs", type=float, default=1.0, help="may be fractional")
     ap.add_argument("--batch", type=int, default=16, help="targets per batch")
@@ -87,7 +106,69 @@ def parse_args(argv=None):
     ap.add_argument("--run-dir", type=Path, default=None, help="default training/runs/<preset>-<fold>")
     ap.add_argument("--out", type=Path, required=True, help="weights file of the best model on val")
     ap.add_argument("--resume", action="store_true")
-    return ap.parse_args(argv)
+    ap.add_argument("--ray-workers", type=int, default=None,
+                    help="train data-parallel on this many Ray Train workers (each with --threads threads)")
+    ap.add_argument("--ray-address", default=None,
+                    help="with --ray-workers: the Ray cluster to join (auto, ray://HOST:PORT); default: a local one")
+    args = ap.parse_args(argv)
+    if args.fold is not None and args.val_fraction is not None:
+        ap.error("--val-fraction: only without --fold (a fold has its own val/)")
+    if args.ray_workers is not None and args.ray_workers < 1:
+        ap.error("--ray-workers: must be at least 1")
+    return args
+
+
+def _without_ray(argv: list[str]) -> list[str]:
+    """`argv` without `--ray-workers` and `--ray-address` (and their values)."""
+    out, skip = [], False
+    for a in argv:
+        if skip:
+            skip = False
+        elif a in ("--ray-workers", "--ray-address"):
+            skip = True
+        elif not a.startswith(("--ray-workers=", "--ray-address=")):
+            out.append(a)
+    return out
+
+
+def _ray_worker(config: dict) -> None:
+    """The loop of one Ray Train worker: this module's `main`, in data-parallel mode."""
+    code = main(config["argv"], distributed=True)
+    if code:
+        raise SystemExit(code)
+
+
+def run_on_ray(args, argv: list[str]) -> int:
+    """Runs `main` on `args.ray_workers` Ray Train workers (DDP) and waits for them."""
+    import ray
+    from ray.train import RunConfig, ScalingConfig
+    from ray.train.torch import TorchConfig, TorchTrainer
+
+    training_dir = str(Path(__file__).resolve().parents[1])
+    path = os.pathsep.join(p for p in (training_dir, os.environ.get("PYTHONPATH")) if p)
+    env = {"env_vars": {"PYTHONPATH": path}}
+    if not ray.is_initialized():
+        ray.init(address=args.ray_address, runtime_env=env, log_to_driver=True,
+                 **({} if args.ray_address else {"include_dashboard": False}))
+    gpu = ray.cluster_resources().get("GPU", 0) >= args.ray_workers
+    run_dir = (args.run_dir or default_run_dir(args)).resolve()
+    trainer = TorchTrainer(
+        _ray_worker,
+        train_loop_config={"argv": _without_ray(argv)},
+        torch_config=TorchConfig(backend="nccl" if gpu else "gloo"),
+        scaling_config=ScalingConfig(num_workers=args.ray_workers, use_gpu=gpu,
+                                     resources_per_worker={"CPU": args.threads}),
+        run_config=RunConfig(name="train", storage_path=str(run_dir / "ray"), worker_runtime_env=env),
+    )
+    result = trainer.fit()
+    if result.error is not None:
+        raise result.error
+    return int((result.metrics or {}).get("exit", 0))
+
+
+def default_run_dir(args) -> Path:
+    name = args.fold if args.fold is not None else args.data.resolve().name
+    return REPO / "training" / "runs" / f"{args.preset}-{name}"
 
 
 def validate(model: VisionNet, run_dir: Path, val_dir: tuple[Path, str], stride: int, threads: int, training: dict):
@@ -121,8 +202,20 @@ class Progress:
         sys.stderr.flush()
 
 
-def main(argv=None) -> int:
+def main(argv=None, distributed: bool = False) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = parse_args(argv)
+    if args.ray_workers is not None and not distributed:
+        return run_on_ray(args, argv)
+    rank, world, device = 0, 1, torch.device("cpu")
+    if distributed:
+        import ray.train
+        import ray.train.torch
+        import torch.distributed as dist
+
+        rank, world = dist.get_rank(), dist.get_world_size()
+        device = ray.train.torch.get_device()
+    lead = rank == 0
     if args.scale < 1.0:
         raise SystemExit(f"--scale {args.scale}: must be at least 1")
     if not 0.0 <= args.ema < 1.0:
@@ -133,21 +226,26 @@ def main(argv=None) -> int:
                  use_basic_dis=not args.no_basic_dis, use_noise_dis=not args.no_noise_dis,
                  future_frame=args.future_frame, future_anchor=args.future_anchor)
     config = json.loads(cfg.to_json())
-    run_dir = args.run_dir or REPO / "training" / "runs" / f"{args.preset}-{args.fold}"
+    run_dir = args.run_dir or default_run_dir(args)
     run_dir.mkdir(parents=True, exist_ok=True)
     ckpt_path = run_dir / "last.pt"
 
-    train_files = fold_files(args.data, args.fold, "train")
-    val_files = fold_files(args.data, args.fold, "val")
+    if args.fold is not None:
+        train_files = fold_files(args.data, args.fold, "train")
+        val_files = fold_files(args.data, args.fold, "val")
+    else:
+        train_files, val_files = folder_split(args.data, args.val_fraction, args.seed)
     windows = load_windows(train_files, cfg.t_obs, cfg.t_pred, args.stride, cfg.width)
-    val_dir = val_data_dir(run_dir, val_files)
+    val_dir = val_data_dir(run_dir, val_files) if lead else None
     batches = Batches(windows, config, args.batch, args.seed, flip=args.flip, reverse=args.reverse,
-                      scale=args.scale)
+                      scale=args.scale, shard=(rank, world))
     n_targets = sum(len(w["agent_ids"]) for w in windows)
     per_epoch = (n_targets + args.batch - 1) // args.batch
     total_batches = int(round(args.epochs * per_epoch))
-    print(f"{args.fold}: {len(train_files)} train files, {len(windows)} windows, {n_targets} targets at stride "
-          f"{args.stride}; {per_epoch} batches/epoch, {total_batches} to run", file=sys.stderr)
+    if lead:
+        print(f"{args.fold or args.data}: {len(train_files)} train files, {len(windows)} windows, {n_targets} "
+              f"targets at stride {args.stride}; {per_epoch} batches/epoch, {total_batches} to run"
+              + (f", on {world} workers" if distributed else ""), file=sys.stderr)
 
     model = VisionNet(cfg)
     opt = torch.optim.Adam(model.parameters(), lr=args.lr)
@@ -165,7 +263,8 @@ def main(argv=None) -> int:
             # recomputed over the new total from here on (a warm restart when it had ended).
             state.setdefault("extended", []).append(
                 {"from_epochs": before, "to_epochs": args.epochs, "at_batch": state["step"]})
-        print(f"resumed at batch {state['step']} of {total_batches}", file=sys.stderr)
+        if lead:
+            print(f"resumed at batch {state['step']} of {total_batches}", file=sys.stderr)
     # The averaged model (--ema) is what validation scores and export writes. A run taken on
     # with --ema from a checkpoint without one starts the average at the checkpoint's weights.
     ema = copy.deepcopy(model).eval() if args.ema > 0 else None
@@ -175,10 +274,17 @@ def main(argv=None) -> int:
         else:
             state.setdefault("ema_from_batch", state["step"])
     scored = ema if ema is not None else model
+    # What runs the batches: the model itself, or under DDP the model wrapped (the same
+    # parameters, so `model` is what is checkpointed and exported, under the same names).
+    net = model
+    if distributed:
+        net = ray.train.torch.prepare_model(model)
 
     def training_meta(extra=None):
         return {
-            "trained": True, "dataset": "eth_ucy", "fold": args.fold, "preset": args.preset,
+            "trained": True, "dataset": "eth_ucy" if args.fold is not None else str(args.data),
+            "fold": args.fold, "preset": args.preset,
+            **({"workers": world} if distributed else {}),
             "epochs": round(state["step"] / per_epoch, 3), "batches": state["step"], "batch": args.batch,
             "window_stride": args.stride, "lr": args.lr, "lr_final": args.lr_final, "seed": args.seed,
             "flip": args.flip, "reverse": args.reverse,
@@ -224,6 +330,23 @@ def main(argv=None) -> int:
         sys.stderr.write(f"\nval @ {entry['epoch']} epochs: ADE {overall['ade']:.3f} FDE {overall['fde']:.3f}"
                          f"{' (best, exported)' if improved else ''}\n")
         (run_dir / "history.json").write_text(json.dumps(state["history"], indent=1))
+        return entry
+
+    def validate_everywhere():
+        """Worker 0 validates, exports and checkpoints; under Ray every worker then reports
+        (a barrier), worker 0 with the checkpoint and the val scores."""
+        entry = run_validation() if lead else None
+        if distributed:
+            from ray.train import Checkpoint
+
+            metrics = {"step": state["step"], **({"val_ade": entry["val_ade"]} if entry else {})}
+            if lead:
+                save_checkpoint()
+                with tempfile.TemporaryDirectory() as tmp:
+                    os.link(ckpt_path, Path(tmp) / ckpt_path.name)
+                    ray.train.report(metrics, checkpoint=Checkpoint.from_directory(tmp))
+            else:
+                ray.train.report(metrics)
 
     sums: dict[str, float] = {}
     count = [0]
@@ -231,10 +354,18 @@ def main(argv=None) -> int:
     def running():
         return {k: v / max(count[0], 1) for k, v in sums.items()}
 
+    def agreed(*flags: bool) -> list[bool]:
+        """Worker 0's decisions (timed checkpoints, pauses), the same on every worker."""
+        if not distributed:
+            return list(flags)
+        t = torch.tensor([int(f) for f in flags])
+        dist.broadcast(t, 0)
+        return [bool(v) for v in t.tolist()]
+
     model.train()
     t_start, t_ckpt = time.time(), time.time()
     elapsed0 = state["elapsed_s"]
-    progress = Progress(total_batches, state["step"])
+    progress = Progress(total_batches, state["step"]) if lead else None
     while state["step"] < total_batches:
         epoch, start = divmod(state["step"], per_epoch)
         for _k, _, batch in batches.epoch(epoch, start):
@@ -246,8 +377,10 @@ def main(argv=None) -> int:
                 lr = args.lr_final + 0.5 * (args.lr - args.lr_final) * (1 + math.cos(math.pi * frac))
                 for g in opt.param_groups:
                     g["lr"] = lr
-            out = model(batch["ogm"], batch["features"], batch["basic_dis"], batch["noise_dis"],
-                        batch["pair_target"], batch["self_pair"])
+            if device.type != "cpu":
+                batch = {k: v.to(device) for k, v in batch.items()}
+            out = net(batch["ogm"], batch["features"], batch["basic_dis"], batch["noise_dis"],
+                      batch["pair_target"], batch["self_pair"])
             loss = losses(out, batch["ogm_gt"], batch["valid"], cfg, args.lambda_sa,
                           ogm_gt_d=batch.get("ogm_gt_d"))
             opt.zero_grad(set_to_none=True)
@@ -265,24 +398,38 @@ def main(argv=None) -> int:
                         e.mul_(d).add_(p.detach(), alpha=1.0 - d)
                     for e, b in zip(ema.buffers(), model.buffers()):
                         e.copy_(b)
-            for name, v in loss.items():
-                sums[name] = sums.get(name, 0.0) + float(v.detach())
+            names = list(loss)
+            values = torch.stack([loss[n].detach().float() for n in names])
+            if distributed:  # the global batch's losses: the mean over workers
+                dist.all_reduce(values)
+                values = values / world
+            for name, v in zip(names, values.tolist()):
+                sums[name] = sums.get(name, 0.0) + v
             count[0] += 1
             state["step"] += 1
             state["elapsed_s"] = elapsed0 + time.time() - t_start
-            progress.show(state["step"] - 1, f"loss {running()['total']:.3f}")
+            if progress is not None:
+                progress.show(state["step"] - 1, f"loss {running()['total']:.3f}")
             at_epoch_end = state["step"] % per_epoch == 0 or state["step"] == total_batches
             if at_epoch_end or (args.val_every and state["step"] % args.val_every == 0):
-                run_validation()
+                validate_everywhere()
                 sums.clear()
                 count[0] = 0
-            if time.time() - t_ckpt > args.checkpoint_minutes * 60:
-                save_checkpoint()
+            checkpoint_due, pause = agreed(
+                time.time() - t_ckpt > args.checkpoint_minutes * 60,
+                args.max_minutes is not None and time.time() - t_start > args.max_minutes * 60)
+            if checkpoint_due:
+                if lead:
+                    save_checkpoint()
                 t_ckpt = time.time()
-            if args.max_minutes is not None and time.time() - t_start > args.max_minutes * 60:
-                save_checkpoint()
-                print(f"\npaused at batch {state['step']} of {total_batches}; go on with --resume", file=sys.stderr)
+            if pause:
+                if lead:
+                    save_checkpoint()
+                    print(f"\npaused at batch {state['step']} of {total_batches}; go on with --resume",
+                          file=sys.stderr)
                 return PAUSED
+    if not lead:
+        return 0
     save_checkpoint()
     best = state["best"]
     print(f"\ndone: best val ADE {best['val_ade']:.3f} FDE {best['val_fde']:.3f} at {best['epoch']} epochs -> "

@@ -1,6 +1,7 @@
 """Shared fixtures of the visionnet_py suite: paths of the repository, the CLI binary (tests
 that need it skip with a reason when it is not built), the ETH/UCY data shipped in
-data/eth_ucy (a test that needs it fails when it is missing), and small scenes."""
+data/eth_ucy (a test that needs it fails when it is missing), small scenes, and one local Ray
+instance (2 CPUs) for the whole session (tests that need it skip where Ray is not installed)."""
 
 from __future__ import annotations
 
@@ -63,3 +64,16 @@ def data_dir() -> Path:
     if not (DATA / "zara1" / "test").is_dir():
         pytest.fail(f"ETH/UCY data missing from {DATA} (data/eth_ucy is part of the repository)")
     return DATA
+
+
+@pytest.fixture(scope="session")
+def ray_local():
+    """A local Ray instance with 2 CPUs, shared by every test of the session; its workers find
+    the PyTorch reference in training/ (for the data-parallel training test)."""
+    ray = pytest.importorskip(
+        "ray", reason="Ray is not installed (pip install './crates/visionnet-py[ray]')")
+    pytest.importorskip("pyarrow", reason="pyarrow is not installed (the ray extra has it)")
+    env = {"env_vars": {"PYTHONPATH": str(REPO / "training")}}
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, runtime_env=env)
+    yield ray
+    ray.shutdown()

@@ -54,15 +54,6 @@ def corpus(tmp_path_factory, data_dir) -> Path:
     return root
 
 
-@pytest.fixture(scope="session")
-def ray_local():
-    ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'ray[data]')")
-    pytest.importorskip("pyarrow", reason="pyarrow is not installed")
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    yield ray
-    ray.shutdown()
-
-
 def read_predictions(out: Path):
     import pyarrow.parquet as pq
 
