@@ -129,6 +129,31 @@ def test_rerun_leaves_the_same_rows(predicted, corpus, tmp_path):
     assert before.equals(after)
 
 
+class DiesOnce(batch.FileWorker):
+    """A worker whose process dies on the first file it is given, once per `marker`."""
+
+    marker = ""
+
+    def one(self, path):
+        if not os.path.exists(self.marker):
+            Path(self.marker).write_text(path)
+            os._exit(1)
+        return super().one(path)
+
+
+def test_a_worker_that_dies_is_retried(predicted, corpus, tmp_path):
+    import ray.cloudpickle
+
+    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    DiesOnce.marker = str(tmp_path / "died")
+    out = tmp_path / "out"
+    files = batch.find_inputs([str(corpus)])
+    result = batch.run("predict", files, out, workers=2, progress=False, worker=DiesOnce)
+    assert (tmp_path / "died").exists()
+    assert [e[0] for e in result["errors"]] == [str(corpus / BAD)]
+    assert read_predictions(out).equals(read_predictions(predicted[1]))
+
+
 def test_evaluate_equals_visionnet_eval(ray_local, corpus, cli, tmp_path, capsys):
     import pyarrow.parquet as pq
 

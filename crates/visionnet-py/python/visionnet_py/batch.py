@@ -36,6 +36,7 @@ import math
 import os
 import sys
 import tempfile
+import time
 import warnings
 from collections import Counter
 from pathlib import Path
@@ -204,6 +205,7 @@ class FileWorker:
     def one(self, path: str) -> dict[str, Any]:
         import pyarrow as pa
 
+        start = time.perf_counter()
         summary: dict[str, Any] = {"file": path, "error": "", "rows": 0}
         summary.update({key: math.nan for key in METRIC_COLUMNS})
         target = self.out / PREDICTIONS / f"{output_key(path)}.parquet"
@@ -224,6 +226,7 @@ class FileWorker:
             target.unlink(missing_ok=True)  # no rows from an earlier run of a now-bad file
         if summary["mse"] is None:
             summary["mse"] = math.nan
+        summary["seconds"] = time.perf_counter() - start
         return summary
 
     def __call__(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -266,13 +269,21 @@ def overall(rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 def run(task: str, files: list[str], out: Path, weights: str | None = None,
         modes: int | None = None, address: str | None = None, workers: int | None = None,
-        threads: int = 1, stride: int = 1, progress: bool = True) -> dict[str, Any]:
+        threads: int = 1, stride: int = 1, progress: bool = True,
+        worker: type = FileWorker) -> dict[str, Any]:
     """Runs `task` (``predict`` or ``evaluate``) over `files` on Ray and writes `out`.
 
-    Returns ``{"files": [per-file summary], "errors": [(file, message)], "overall": {...}}``
-    (``overall`` for ``evaluate``)."""
-    import pyarrow as pa
-    import ray
+    Returns ``{"files": [per-file summary], "errors": [(file, message)], "seconds": the job's
+    time after Ray's start-up, "workers": N, "overall": {...}}`` (``overall`` for
+    ``evaluate``). `worker` is the batch class (a subclass of :class:`FileWorker`, for
+    tests)."""
+    try:
+        import pyarrow as pa
+        import ray
+        import ray.data
+    except ImportError as e:
+        raise ImportError(f"{e.name or e}: not installed; batch jobs need the ray extra "
+                          "(pip install 'visionnet-py[ray]': ray[data], pyarrow, tqdm)") from e
 
     import visionnet_py as vn
 
@@ -288,7 +299,7 @@ def run(task: str, files: list[str], out: Path, weights: str | None = None,
         workers = max(1, min(len(files), cpus // max(threads, 1)))
     ds = ray.data.from_items([{"file": f} for f in files], override_num_blocks=len(files))
     ds = ds.map_batches(
-        FileWorker,
+        worker,
         batch_size=1,
         batch_format="numpy",
         compute=ray.data.ActorPoolStrategy(size=workers),
@@ -299,12 +310,14 @@ def run(task: str, files: list[str], out: Path, weights: str | None = None,
         },
     )
     bar = _progress(len(files)) if progress else None
+    t0 = time.perf_counter()
     summaries: dict[str, dict[str, Any]] = {}
     for row in ds.iter_rows():
         summaries[str(row["file"])] = {k: (v.item() if hasattr(v, "item") else v)
                                        for k, v in row.items()}
         if bar is not None:
             bar.update(1)
+    seconds = time.perf_counter() - t0
     if bar is not None:
         bar.close()
     ordered = [summaries[f] for f in files]
@@ -312,7 +325,8 @@ def run(task: str, files: list[str], out: Path, weights: str | None = None,
     _write_atomic(pa.table({"file": pa.array([e[0] for e in errors], pa.string()),
                             "error": pa.array([e[1] for e in errors], pa.string())}),
                   out / "errors.parquet")
-    result: dict[str, Any] = {"files": ordered, "errors": errors}
+    result: dict[str, Any] = {"files": ordered, "errors": errors, "seconds": seconds,
+                              "workers": workers}
     if task == "predict":
         keep = {f"{output_key(f)}.parquet" for f in files}
         for stale in (out / PREDICTIONS).iterdir():
@@ -392,6 +406,9 @@ def main(argv: list[str] | None = None) -> int:
         rows = sum(int(r["rows"]) for r in result["files"])
         print(f"{len(files) - len(result['errors'])} of {len(files)} file(s) predicted, "
               f"{rows} row(s) in {args.out / PREDICTIONS}")
+    print(f"{len(files)} file(s) in {result['seconds']:.1f} s "
+          f"({len(files) / max(result['seconds'], 1e-9):.1f} files/s) on {result['workers']} "
+          f"worker(s) of {args.threads} thread(s)", file=sys.stderr)
     for _file, message in result["errors"]:
         print(f"visionnet_py.batch: failed: {message}", file=sys.stderr)
     if result["errors"]:
