@@ -133,9 +133,13 @@ def _without_ray(argv: list[str]) -> list[str]:
 
 def _ray_worker(config: dict) -> None:
     """The loop of one Ray Train worker: this module's `main`, in data-parallel mode."""
+    import ray.train
+
     code = main(config["argv"], distributed=True)
-    if code:
-        raise SystemExit(code)
+    # Every worker ends at the same batch (a pause is worker 0's decision, broadcast); worker
+    # 0's exit status is the run's.
+    if ray.train.get_context().get_world_rank() == 0:
+        Path(config["exit_file"]).write_text(str(code))
 
 
 def run_on_ray(args, argv: list[str]) -> int:
@@ -152,9 +156,13 @@ def run_on_ray(args, argv: list[str]) -> int:
                  **({} if args.ray_address else {"include_dashboard": False}))
     gpu = ray.cluster_resources().get("GPU", 0) >= args.ray_workers
     run_dir = (args.run_dir or default_run_dir(args)).resolve()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    exit_file = run_dir / "ray" / "exit"
+    exit_file.parent.mkdir(parents=True, exist_ok=True)
+    exit_file.unlink(missing_ok=True)
     trainer = TorchTrainer(
         _ray_worker,
-        train_loop_config={"argv": _without_ray(argv)},
+        train_loop_config={"argv": _without_ray(argv), "exit_file": str(exit_file)},
         torch_config=TorchConfig(backend="nccl" if gpu else "gloo"),
         scaling_config=ScalingConfig(num_workers=args.ray_workers, use_gpu=gpu,
                                      resources_per_worker={"CPU": args.threads}),
@@ -163,7 +171,7 @@ def run_on_ray(args, argv: list[str]) -> int:
     result = trainer.fit()
     if result.error is not None:
         raise result.error
-    return int((result.metrics or {}).get("exit", 0))
+    return int(exit_file.read_text())
 
 
 def default_run_dir(args) -> Path:
