@@ -131,10 +131,6 @@ impl Conv2d {
             match algorithm {
                 ConvAlgorithm::DirectAvx512 => {
                     packed.direct = Some(super::direct::pack_conv(w, cout, cin, kh));
-                    if shape.kernel == 1 && stride == 2 {
-                        packed.winograd_s2_shortcut =
-                            Some(super::winograd::s2::pack_shortcut(w, cout, cin));
-                    }
                 }
                 ConvAlgorithm::WinogradF2 => {
                     packed.winograd_f2 = Some(super::winograd::f2::pack_winograd(w, cout, cin))
@@ -151,6 +147,10 @@ impl Conv2d {
                 }
                 _ => {}
             }
+        }
+        if super::plan::packs_winograd_shortcut(&shape, level) {
+            packed.winograd_s2_shortcut =
+                Some(super::winograd::s2::pack_shortcut(&weight, cout, cin));
         }
         Ok(Conv2d {
             name: name.to_string(),

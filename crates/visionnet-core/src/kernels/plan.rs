@@ -231,11 +231,12 @@ const CONV: &[ConvRow] = &[
         size: |s, h, w| super::winograd::s2::takes(h, w, s.cin),
     },
     Row {
-        // At AVX2 the stems too: the alternative there is the GEMM, not a direct kernel.
+        // At AVX2 every stride-2 3x3 conv the layouts fit, the stems and the narrow images
+        // too: the alternative there is the GEMM, not a direct kernel.
         algorithm: ConvAlgorithm::WinogradS2,
         levels: AVX2,
         shape: |s| s.dense() && s.is(3, 2, 1),
-        size: |s, h, w| super::winograd::s2::takes(h, w, s.cin),
+        size: |_, h, w| super::winograd::s2::fits(h, w),
     },
     Row {
         algorithm: ConvAlgorithm::WinogradF4,
@@ -395,6 +396,13 @@ pub enum ShortcutFusion {
     Apart,
 }
 
+/// Whether a layer of `shape` packs its weights, at `isa`, for the stride-2 Winograd form to
+/// compute it as a BasicBlock's shortcut ([`ShortcutFusion::Winograd`]): a dense 1x1,
+/// stride-2 conv at a level with the form.
+pub fn packs_winograd_shortcut(shape: &ConvShape, isa: Isa) -> bool {
+    shape.dense() && shape.is(1, 2, 0) && WINOGRAD.contains(&isa)
+}
+
 /// [`ShortcutFusion`] for a conv of `conv` and a shortcut of `shortcut` on `h x w` at `isa`.
 pub fn shortcut_fusion(
     conv: &ConvShape,
@@ -410,7 +418,9 @@ pub fn shortcut_fusion(
         && conv.kernel == 3;
     let (a, b) = (self::conv(conv, h, w, isa), self::conv(shortcut, h, w, isa));
     match (paired, a, b) {
-        (true, ConvAlgorithm::WinogradS2, ConvAlgorithm::DirectAvx512) => ShortcutFusion::Winograd,
+        (true, ConvAlgorithm::WinogradS2, _) if packs_winograd_shortcut(shortcut, isa) => {
+            ShortcutFusion::Winograd
+        }
         (true, ConvAlgorithm::DirectAvx512, ConvAlgorithm::DirectAvx512) => ShortcutFusion::Direct,
         _ => ShortcutFusion::Apart,
     }
@@ -508,15 +518,16 @@ mod tests {
         use ConvAlgorithm::*;
         let a = Isa::Avx2;
         // The Winograd forms where they take the image (the same rows as at AVX-512, and the
-        // stride-2 form for the stems too), the direct kernel on the other 3x3 stride-1
-        // convs, the GEMM for the other stride-2 ones.
+        // stride-2 form on every image its layouts fit), the direct kernel on the other 3x3
+        // stride-1 convs, the GEMM for the other stride-2 ones.
         assert_eq!(conv(&shape(16, 16, 3, 1, 1), 64, 64, a), WinogradF4);
         assert_eq!(conv(&shape(16, 16, 3, 1, 1), 16, 16, a), WinogradF2);
         assert_eq!(conv(&shape(16, 16, 3, 1, 1), 5, 3, a), DirectAvx2);
         assert_eq!(conv(&shape(4, 16, 3, 1, 1), 64, 64, a), DirectAvx2);
         assert_eq!(conv(&shape(16, 32, 3, 2, 1), 64, 64, a), WinogradS2);
         assert_eq!(conv(&shape(8, 16, 3, 2, 1), 64, 64, a), WinogradS2);
-        assert_eq!(conv(&shape(8, 16, 3, 2, 1), 16, 16, a), Im2col);
+        assert_eq!(conv(&shape(8, 16, 3, 2, 1), 16, 16, a), WinogradS2);
+        assert_eq!(conv(&shape(8, 16, 3, 2, 1), 8, 8, a), Im2col);
         let mut fixed = shape(16, 16, 3, 1, 1);
         fixed.same_bits_at_every_size = true;
         assert_eq!(conv(&fixed, 64, 64, a), DirectAvx2);
@@ -565,8 +576,20 @@ mod tests {
             shortcut_fusion(&c8, &sc8, 64, 64, a),
             ShortcutFusion::Direct
         );
+        // At AVX2 the stride-2 form computes the shortcut too, on every image it fits; the
+        // portable level runs each on its own.
+        for size in [64, 32, 16] {
+            assert_eq!(
+                shortcut_fusion(&c, &sc, size, size, Isa::Avx2),
+                ShortcutFusion::Winograd
+            );
+        }
         assert_eq!(
-            shortcut_fusion(&c, &sc, 64, 64, Isa::Avx2),
+            shortcut_fusion(&c, &sc, 8, 8, Isa::Avx2),
+            ShortcutFusion::Apart
+        );
+        assert_eq!(
+            shortcut_fusion(&c, &sc, 64, 64, Isa::Portable),
             ShortcutFusion::Apart
         );
         assert_eq!(shortcut_fusion(&c, &sc, 8, 8, a), ShortcutFusion::Apart);

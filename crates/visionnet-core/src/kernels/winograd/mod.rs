@@ -279,7 +279,7 @@ pub(crate) const MIN_WIDTH: usize = 32;
 ///
 /// The kernel plan ([`super::plan`]) chooses the form for the image, so the image is one
 /// the form takes: even sides and `w >= MIN_WIDTH`, or 8 or 16 wide for F(2x2, 3x3) and the
-/// sub-pixel form, what [`f4::takes`] or [`s2::takes`] for
+/// sub-pixel form, what [`f4::takes`] or [`s2::fits`] for
 /// theirs; the shortcut only beside the stride-2 form into [`Destination::Each`]. A call outside
 /// them panics (the tiles would read and write outside the images).
 ///
@@ -313,7 +313,7 @@ pub(crate) unsafe fn forward(
             h.is_multiple_of(2) && w.is_multiple_of(2) && (w >= MIN_WIDTH || narrow)
         }
         Form::Conv3x3F4 => f4::takes(h, w, cin),
-        Form::Conv3x3S2 => s2::takes(h, w, cin),
+        Form::Conv3x3S2 => s2::fits(h, w),
     };
     assert!(
         takes,
@@ -754,6 +754,8 @@ mod tests {
             (Form::Conv3x3S2, 16, 6, 8, 64, true, false),
             (Form::Conv3x3S2, 64, 5, 8, 32, false, false),
             (Form::Conv3x3S2, 12, 16, 8, 64, true, false),
+            (Form::Conv3x3S2, 16, 32, 8, 32, true, false),
+            (Form::Conv3x3S2, 32, 9, 16, 16, false, false),
             (Form::Subpixel, 16, 16, 8, 8, true, false),
             (Form::Subpixel, 16, 20, 4, 16, false, false),
             (Form::Subpixel, 16, 17, 6, 34, true, false),

@@ -54,12 +54,17 @@ pub(crate) const MIN_WIDTH: usize = 64;
 /// register) it is slower (docs/DESIGN.md, *The dense layers*, has the measurements).
 pub(crate) const STACKED_MIN_CIN: usize = 64;
 
-/// Whether the form takes an `h x w` input of `cin` channels: sides multiples of 4, at least
-/// [`MIN_WIDTH`] wide, or 32 wide from [`STACKED_MIN_CIN`] channels ([`stacked`]).
+/// Whether the form's layouts cover an `h x w` input: sides multiples of 4, at least
+/// [`MIN_WIDTH`] wide (a tile row a register), or 32 or 16 wide ([`stacked`]).
+pub(crate) fn fits(h: usize, w: usize) -> bool {
+    h.is_multiple_of(4) && w.is_multiple_of(4) && (w >= MIN_WIDTH || w == 32 || w == 16)
+}
+
+/// Whether the form is the better choice beside the direct AVX-512 kernel for an `h x w`
+/// input of `cin` channels: at least [`MIN_WIDTH`] wide, or 32 wide from
+/// [`STACKED_MIN_CIN`] channels.
 pub(crate) fn takes(h: usize, w: usize, cin: usize) -> bool {
-    h.is_multiple_of(4)
-        && w.is_multiple_of(4)
-        && (w >= MIN_WIDTH || (w == 32 && cin >= STACKED_MIN_CIN))
+    fits(h, w) && (w >= MIN_WIDTH || (w == 32 && cin >= STACKED_MIN_CIN))
 }
 
 /// Tile rows per register on a `w`-wide input the form takes: 1 from [`MIN_WIDTH`] up;
