@@ -7,7 +7,7 @@
 //! stops moving ([`DecodeCentre::Mean`]). The result is in each target's frame; [`decode_world`]
 //! maps it back to the world.
 
-use ndarray::{Array3, ArrayView2, ArrayView4};
+use ndarray::{Array3, Array4, ArrayView2, ArrayView4, Axis};
 
 use crate::config::{Config, DecodeCentre};
 use crate::error::{Error, Result};
@@ -179,6 +179,37 @@ fn recentre(
 
 /// Decodes logits `[N, T, H, W]` into positions `[N, T, 2]` in each step's map coordinates
 /// (the target frame unless the config's `future_frame` moves them).
+/// The maps as the decoder reads them: the softmax of each `[H, W]` map of `logits`
+/// `[N, T, H, W]`, a probability per cell summing to 1 over each map (NaN cells hold 0; a map
+/// with no finite logit is all 0).
+pub fn probability_maps(logits: ArrayView4<f32>) -> Array4<f32> {
+    let mut out = logits.to_owned();
+    for mut target in out.axis_iter_mut(Axis(0)) {
+        for mut map in target.axis_iter_mut(Axis(0)) {
+            let top = map
+                .iter()
+                .filter(|v| !v.is_nan())
+                .fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+            if !top.is_finite() {
+                map.fill(0.0);
+                continue;
+            }
+            let mut sum = 0.0f64;
+            for v in map.iter_mut() {
+                let e = if v.is_nan() {
+                    0.0
+                } else {
+                    ((*v - top) as f64).exp()
+                };
+                sum += e;
+                *v = e as f32;
+            }
+            map.mapv_inplace(|e| (e as f64 / sum) as f32);
+        }
+    }
+    out
+}
+
 pub fn decode_positions(config: &Config, logits: ArrayView4<f32>) -> Array3<f64> {
     let grid = Grid::future(config);
     let (n, t, _, _) = logits.dim();
@@ -346,5 +377,26 @@ mod tests {
         assert!((q[[0, 0, 0]] - grid.row_centre(0)).abs() < 0.01);
         assert!((q[[0, 0, 1]] - grid.col_centre(0)).abs() < 0.01);
         assert!(decode_world(&config, logits.view(), &[]).is_err());
+    }
+
+    #[test]
+    fn probability_maps_sum_to_one_per_map() {
+        let mut logits = Array4::<f32>::zeros((2, 3, 4, 4));
+        logits[[0, 1, 2, 2]] = 3.0;
+        logits[[1, 0, 0, 0]] = f32::NAN;
+        logits
+            .slice_mut(ndarray::s![1, 2, .., ..])
+            .fill(f32::NEG_INFINITY);
+        let p = probability_maps(logits.view());
+        for i in 0..2 {
+            for t in 0..3 {
+                let sum: f32 = p.slice(ndarray::s![i, t, .., ..]).sum();
+                let want = if (i, t) == (1, 2) { 0.0 } else { 1.0 };
+                assert!((sum - want).abs() < 1e-5, "{i} {t} {sum}");
+            }
+        }
+        let e3 = 3f32.exp();
+        assert!((p[[0, 1, 2, 2]] - e3 / (e3 + 15.0)).abs() < 1e-6);
+        assert_eq!(p[[1, 0, 0, 0]], 0.0);
     }
 }

@@ -1,20 +1,28 @@
-//! Evaluation under the Social-GAN window protocol: ADE/FDE/MSE of a predictor on a fold.
+//! Evaluation under the Social-GAN window protocol: ADE/FDE/MSE of a predictor on a fold, and
+//! min-ADE/min-FDE over `K` modes, the NLL of the true positions under the maps and
+//! TrajNet++'s collision rates ([`crate::metrics`], [`crate::collisions`]).
 //!
 //! A data folder holds one folder per fold; a fold's `test/` (and `train/`, `val/`) hold
 //! tracks files. Every file is cut into windows of `t_pred` frames at stride 1 (SPEC §1); the
 //! predictor sees the first `t_obs` positions of every agent of a window and predicts the rest
-//! for each of them as a target. Errors are pooled over all targets of the fold.
+//! for each of them as a target. Errors are pooled over all targets of the fold. ADE, FDE and
+//! the collision rates are of the single prediction (mode 1); min-ADE and min-FDE of the
+//! `modes` best futures ([`crate::modes::prediction_modes`]: one for a predictor without
+//! logits); the NLL of the logits, where the predictor gives them.
 
 use std::path::{Path, PathBuf};
 
 use rayon::prelude::*;
 use serde::Serialize;
 
+use crate::collisions::window_collisions;
 use crate::config::Config;
 use crate::data::AgentHistory;
 use crate::data::{read_tracks_path, windows};
 use crate::error::{Error, Result};
-use crate::metrics::ErrorSums;
+use crate::frame::Grid;
+use crate::metrics::{nll_at, ErrorSums};
+use crate::modes::prediction_modes;
 use crate::predictor::Predictor;
 use crate::scene::build_ground_truth;
 
@@ -27,6 +35,8 @@ pub struct EvalOptions {
     pub stride: usize,
     /// Agent width when a file gives none.
     pub default_width: f64,
+    /// Modes per target for min-ADE / min-FDE (at least 1; 1: the single prediction).
+    pub modes: usize,
 }
 
 impl EvalOptions {
@@ -37,6 +47,7 @@ impl EvalOptions {
             t_pred: config.t_pred,
             stride: 1,
             default_width: config.width,
+            modes: 1,
         }
     }
 }
@@ -58,6 +69,21 @@ pub struct FileReport {
     pub fde: f64,
     /// `None` when the predictor gives no maps.
     pub mse: Option<f64>,
+    /// Modes per target behind `min_ade` and `min_fde`.
+    pub modes: usize,
+    /// Mean over targets of the lowest ADE among the target's modes.
+    pub min_ade: f64,
+    /// Mean over targets of the lowest FDE among the target's modes.
+    pub min_fde: f64,
+    /// Mean NLL (nats) of the true positions under the maps, density per square metre;
+    /// `None` when the predictor gives no logits.
+    pub nll: Option<f64>,
+    /// Fraction of the NLL's positions outside the grid (scored at the floor).
+    pub nll_outside: Option<f64>,
+    /// Col-I: fraction of targets whose prediction collides with another agent's prediction.
+    pub col_pred: f64,
+    /// Col-II: fraction of targets whose prediction collides with another agent's true path.
+    pub col_gt: f64,
 }
 
 /// Metrics of a predictor on a fold's split.
@@ -149,6 +175,7 @@ fn score_window(
     predictor: &dyn Predictor,
     agents: &[AgentHistory],
     futures: &[Vec<[f64; 2]>],
+    modes: usize,
 ) -> Result<ErrorSums> {
     let t_future = futures.first().map_or(0, |f| f.len());
     let prediction = predictor.predict(agents, t_future)?;
@@ -168,6 +195,26 @@ fn score_window(
     let mut sums = ErrorSums::default();
     for (p, t) in prediction.positions.iter().zip(futures) {
         sums.add_track(p, t);
+    }
+    let all_modes = prediction_modes(&prediction, modes)?;
+    for (m, t) in all_modes.iter().zip(futures) {
+        sums.add_modes(m.iter().map(|m| m.positions.as_slice()), t);
+    }
+    for c in window_collisions(&prediction.positions, futures) {
+        sums.add_collisions(c);
+    }
+    if let Some((maps, logits)) = prediction
+        .maps
+        .as_ref()
+        .and_then(|m| Some((m, m.logits.as_ref()?)))
+    {
+        let grid = Grid::future(&maps.config);
+        for ((i, frame), truth) in maps.frames.iter().enumerate().zip(futures) {
+            for (s, &p) in truth.iter().enumerate().take(logits.shape()[1]) {
+                let map = logits.slice(ndarray::s![i, s, .., ..]);
+                sums.add_nll(nll_at(&grid, map, frame.future_to_local(s, p)));
+            }
+        }
     }
     if let Some(maps) = &prediction.maps {
         let gt = build_ground_truth(&maps.config, &maps.frames, futures)?;
@@ -193,6 +240,9 @@ pub fn evaluate_split(
     options: &EvalOptions,
     progress: &dyn Fn(usize, usize),
 ) -> Result<FoldReport> {
+    if options.modes == 0 {
+        return Err(Error::invalid("modes", "must be at least 1"));
+    }
     if options.t_obs == 0 || options.t_pred <= options.t_obs {
         return Err(Error::invalid(
             "eval options",
@@ -238,6 +288,7 @@ pub fn evaluate_split(
                         predictor,
                         &w.histories(options.t_obs),
                         &w.futures(options.t_obs),
+                        options.modes,
                     )
                 })
                 .collect();
@@ -254,6 +305,7 @@ pub fn evaluate_split(
                 |n| n.to_string_lossy().into_owned(),
             ),
             wins.len(),
+            options.modes,
             &file_sums,
         ));
     }
@@ -261,7 +313,7 @@ pub fn evaluate_split(
         predictor: predictor.name(),
         fold: fold.to_string(),
         split: split.to_string(),
-        overall: report("all".into(), total, &overall),
+        overall: report("all".into(), total, options.modes, &overall),
         files: reports,
     })
 }
@@ -277,7 +329,7 @@ pub fn evaluate_fold(
     evaluate_split(predictor, dir, fold, "test", options, progress)
 }
 
-fn report(file: String, windows: usize, sums: &ErrorSums) -> FileReport {
+fn report(file: String, windows: usize, modes: usize, sums: &ErrorSums) -> FileReport {
     FileReport {
         file,
         windows,
@@ -285,6 +337,13 @@ fn report(file: String, windows: usize, sums: &ErrorSums) -> FileReport {
         ade: sums.ade(),
         fde: sums.fde(),
         mse: sums.mse(),
+        modes,
+        min_ade: sums.min_ade(),
+        min_fde: sums.min_fde(),
+        nll: sums.nll(),
+        nll_outside: sums.nll_outside(),
+        col_pred: sums.col_pred(),
+        col_gt: sums.col_gt(),
     }
 }
 
@@ -342,6 +401,25 @@ mod tests {
             assert_eq!((r.overall.windows, r.overall.targets), (6, 18));
             assert!(r.overall.ade < 1e-9 && r.overall.fde < 1e-9 && r.overall.mse.is_none());
             assert_eq!(r.files[0].file, "walk.txt");
+            // One mode each, no maps, walkers 1 m apart: min-of-K is the ADE, no NLL, no
+            // collisions.
+            let options = EvalOptions {
+                modes: 20,
+                ..EvalOptions::default()
+            };
+            let r = evaluate_fold(p, &dir, "demo", &options, &|_, _| {}).unwrap();
+            assert!((r.overall.min_ade - r.overall.ade).abs() < 1e-12);
+            assert!((r.overall.min_fde - r.overall.fde).abs() < 1e-12);
+            assert_eq!(
+                (r.overall.nll, r.overall.col_pred, r.overall.col_gt),
+                (None, 0.0, 0.0)
+            );
+            let zero = EvalOptions {
+                modes: 0,
+                ..EvalOptions::default()
+            };
+            let err = evaluate_fold(p, &dir, "demo", &zero, &|_, _| {}).unwrap_err();
+            assert!(err.to_string().contains("modes"), "{err}");
         }
         assert!(calls.get() >= 4);
         assert!(evaluate_fold(&Linear, &dir, "nope", &EvalOptions::default(), &|_, _| {}).is_err());

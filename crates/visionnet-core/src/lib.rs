@@ -28,6 +28,7 @@
 //! are thin layers over it.
 
 pub mod baselines;
+pub mod collisions;
 pub mod config;
 pub mod data;
 pub mod decode;

@@ -254,6 +254,7 @@ impl crate::predictor::Predictor for VisionNet {
                 config: self.config.clone(),
                 frames: p.frames,
                 maps: p.outputs.ogm,
+                logits: Some(p.outputs.logits),
             }),
         })
     }

@@ -27,6 +27,7 @@ use crate::config::{Config, DecodeCentre};
 use crate::decode::{argmax_in, decode_map, soft_argmax_at};
 use crate::error::{Error, Result};
 use crate::frame::{Grid, TargetFrame};
+use crate::predictor::Prediction;
 
 /// Two kept endpoints are at least this far apart (metres; 4 cells of `compact`).
 pub const NMS_RADIUS_M: f64 = 1.0;
@@ -103,6 +104,55 @@ pub fn decode_modes(
     // Mode 1 stays first; the rest by probability (a stable sort keeps ties in peak order).
     modes[1..].sort_by(|a, b| b.probability.total_cmp(&a.probability));
     Ok(modes)
+}
+
+/// The `k` modes of every target of `prediction`: decoded from its logits where it has them
+/// ([`decode_modes`]; mode 1 its positions), else its one path with probability 1 (the
+/// baselines, the test-time views). An error for `k = 0`.
+pub fn prediction_modes(prediction: &Prediction, k: usize) -> Result<Vec<Vec<Mode>>> {
+    if k == 0 {
+        return Err(Error::invalid("modes", "must be at least 1"));
+    }
+    let single = |positions: &Vec<[f64; 2]>| {
+        vec![Mode {
+            positions: positions.clone(),
+            probability: 1.0,
+        }]
+    };
+    match prediction
+        .maps
+        .as_ref()
+        .and_then(|m| Some((m, m.logits.as_ref()?)))
+    {
+        Some((maps, logits)) if k > 1 => {
+            if logits.shape()[0] != prediction.positions.len()
+                || maps.frames.len() != logits.shape()[0]
+            {
+                return Err(Error::invalid(
+                    "prediction",
+                    format!(
+                        "{} tracks, {} maps and {} frames",
+                        prediction.positions.len(),
+                        logits.shape()[0],
+                        maps.frames.len()
+                    ),
+                ));
+            }
+            maps.frames
+                .iter()
+                .enumerate()
+                .map(|(i, frame)| {
+                    decode_modes(
+                        &maps.config,
+                        logits.index_axis(ndarray::Axis(0), i),
+                        frame,
+                        k,
+                    )
+                })
+                .collect()
+        }
+        _ => Ok(prediction.positions.iter().map(single).collect()),
+    }
 }
 
 /// The local maximum of the map (no higher neighbour among the eight) among rows `rows` and

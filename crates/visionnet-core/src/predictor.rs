@@ -9,12 +9,15 @@ use crate::error::{Error, Result};
 use crate::frame::TargetFrame;
 
 /// Predicted maps, for MSE: `maps` `[N, T, H, W]` (the sigmoid maps), drawn in `frames` on the
-/// grid of `config`.
+/// grid of `config`; `logits` (the same shape, before the sigmoid) for the modes and the NLL,
+/// where the positions are the ones decoded from them (`None` once the test-time views have
+/// averaged the positions, which no longer come from one set of maps).
 #[derive(Debug, Clone)]
 pub struct PredictedMaps {
     pub config: Config,
     pub frames: Vec<TargetFrame>,
     pub maps: Array4<f32>,
+    pub logits: Option<Array4<f32>>,
 }
 
 /// What a predictor returns for the agents of one scene.

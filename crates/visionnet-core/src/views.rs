@@ -145,6 +145,12 @@ impl<'a> ViewAverage<'a> {
         t_future: usize,
     ) -> Result<Prediction> {
         let mut out = self.with_mirror(agents, direct, t_future)?;
+        // Averaged positions are no longer decoded from one set of logits.
+        if self.mirror || self.turn_standing.is_some() {
+            if let Some(maps) = out.maps.as_mut() {
+                maps.logits = None;
+            }
+        }
         let standing: Vec<usize> = self
             .standing(agents)
             .iter()
