@@ -97,8 +97,10 @@ pub fn run(args: &EvalArgs) -> Result<(), Failure> {
     if args.stride == 0 {
         return Err(Failure::input(anyhow!("--stride must be at least 1")));
     }
+    check_modes(args.modes, args.mirror, args.turn_standing)?;
     let options = EvalOptions {
         stride: args.stride,
+        modes: args.modes,
         ..options
     };
     // With neither view asked for, this is the predictor itself.
@@ -138,17 +140,39 @@ fn table(report: &FoldReport) -> String {
         "{} on {}/{}",
         report.predictor, report.fold, report.split
     );
+    let k = report.overall.modes;
     let _ = writeln!(
         out,
-        "{:<24} {:>8} {:>8} {:>8} {:>8} {:>10}",
-        "file", "windows", "targets", "ADE", "FDE", "MSE"
+        "{:<24} {:>8} {:>8} {:>8} {:>8} {:>10} {:>9} {:>9} {:>7} {:>7} {:>7}",
+        "file",
+        "windows",
+        "targets",
+        "ADE",
+        "FDE",
+        "MSE",
+        format!("minADE{k}"),
+        format!("minFDE{k}"),
+        "NLL",
+        "Col-I%",
+        "Col-II%"
     );
     let mut row = |r: &visionnet_core::evaluate::FileReport| {
         let mse = r.mse.map_or("-".to_string(), |m| format!("{m:.3e}"));
+        let nll = r.nll.map_or("-".to_string(), |m| format!("{m:.3}"));
         let _ = writeln!(
             out,
-            "{:<24} {:>8} {:>8} {:>8.3} {:>8.3} {:>10}",
-            r.file, r.windows, r.targets, r.ade, r.fde, mse
+            "{:<24} {:>8} {:>8} {:>8.3} {:>8.3} {:>10} {:>9.3} {:>9.3} {:>7} {:>7.2} {:>7.2}",
+            r.file,
+            r.windows,
+            r.targets,
+            r.ade,
+            r.fde,
+            mse,
+            r.min_ade,
+            r.min_fde,
+            nll,
+            100.0 * r.col_pred,
+            100.0 * r.col_gt
         );
     };
     for r in &report.files {
@@ -156,6 +180,20 @@ fn table(report: &FoldReport) -> String {
     }
     row(&report.overall);
     out
+}
+
+/// An error unless `modes` is at least 1, and at most 1 with a test-time view (the views
+/// average positions, so there are no maps to decode several futures from).
+pub fn check_modes(modes: usize, mirror: bool, turn_standing: Option<f64>) -> Result<(), Failure> {
+    if modes == 0 {
+        return Err(Failure::input(anyhow!("--modes 0: must be at least 1")));
+    }
+    if modes > 1 && (mirror || turn_standing.is_some()) {
+        return Err(Failure::input(anyhow!(
+            "--modes {modes} cannot be combined with --mirror or --turn-standing: the views              average positions, not maps, so several futures are decoded from one pass only              (drop the views, or use --modes 1)"
+        )));
+    }
+    Ok(())
 }
 
 /// The error for a `--turn-standing` that is not a positive speed (the only setting of the

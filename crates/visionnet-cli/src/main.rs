@@ -9,6 +9,7 @@ static GLOBAL: visionnet_alloc::Allocator = visionnet_alloc::Allocator;
 mod common;
 mod eval;
 mod info;
+mod maps;
 mod predict;
 mod render;
 
@@ -57,7 +58,8 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
-    /// Evaluate a predictor on a fold (test split by default; ADE/FDE/MSE, Social-GAN windows).
+    /// Evaluate a predictor on a fold (test split by default; Social-GAN windows): ADE/FDE/MSE,
+    /// min-ADE/min-FDE over --modes K, NLL under the maps, TrajNet++ collision rates.
     #[command(after_help = AFTER_HELP)]
     Eval(EvalArgs),
     /// Predict the next positions of every agent seen in the last observed frames.
@@ -108,7 +110,14 @@ pub struct EvalArgs {
     /// degrees, and the four predictions averaged (with --mirror, eight). E.g. 0.1.
     #[arg(long, value_name = "SPEED")]
     pub turn_standing: Option<f64>,
-    /// Print the report as JSON on stdout.
+    /// Score min-ADE / min-FDE (minADE_K, minFDE_K) over K modes per target, decoded from
+    /// the predicted maps (docs/modes.md; K = 20 is the literature's best-of-20). The baselines
+    /// have one mode. Not with --mirror or --turn-standing (the views average positions, not
+    /// maps), except K = 1.
+    #[arg(long, value_name = "K", default_value_t = 1)]
+    pub modes: usize,
+    /// Print the report as JSON on stdout (keys under `overall` and per file: ade, fde, mse,
+    /// modes, min_ade, min_fde, nll, nll_outside, col_pred, col_gt).
     #[arg(long)]
     pub json: bool,
     /// Worker threads (default: $RAYON_NUM_THREADS, else all CPUs).
@@ -153,7 +162,7 @@ pub struct PredictArgs {
     #[arg(long, value_name = "W")]
     pub weights: Option<PathBuf>,
     /// Output format: CSV rows `frame,agent_id,x,y` (and `timestamp` when the input has
-    /// one), or JSON.
+    /// one; with --modes, `frame,agent_id,mode,probability,x,y`), or JSON.
     #[arg(long, value_enum, default_value = "csv")]
     pub format: Format,
     /// Write to FILE (atomically: a temporary file in the same folder, then renamed)
@@ -182,6 +191,18 @@ pub struct PredictArgs {
     /// their frame, as `eval --turn-standing`.
     #[arg(long, value_name = "SPEED")]
     pub turn_standing: Option<f64>,
+    /// K futures per agent, each a path of 12 steps with a probability (the K sum to 1),
+    /// decoded from the predicted maps: the peaks of the last step's map after non-maximum
+    /// suppression, most probable first, mode 1 the single prediction (docs/modes.md). CSV
+    /// gains `mode` and `probability` columns, JSON a `modes` list per agent. Not with --mirror
+    /// or --turn-standing, except K = 1.
+    #[arg(long, value_name = "K")]
+    pub modes: Option<usize>,
+    /// Write every agent's predicted OGMs to FILE (safetensors): `probability` [N, T, H, W],
+    /// the softmax of each step's map (sums to 1 per map), with each map's world placement
+    /// (origin, heading, cell size) in the metadata (docs/modes.md).
+    #[arg(long, value_name = "FILE")]
+    pub maps: Option<PathBuf>,
     /// Write one labelled PNG per target into DIR (`agent_<id>.png`): the scene in metres in
     /// the target's frame with a legend, the predicted OGMs every other step, the filtered
     /// GDAS M_c*D, and the ground truth when the file holds the future frames (--at).

@@ -7,7 +7,8 @@ use visionnet_core::data::{
     most_common_step, observation, read_frames_path, resample, AgentId, Clock, FrameSpan,
     Observation, Resampled, Tracks,
 };
-use visionnet_core::decode::decode_world;
+use visionnet_core::decode::{decode_world, probability_maps};
+use visionnet_core::modes::{decode_modes, Mode};
 use visionnet_core::scene::build_inputs;
 
 use crate::common::{
@@ -21,6 +22,12 @@ use visionnet_core::views::ViewAverage;
 pub fn run(args: &PredictArgs) -> Result<(), Failure> {
     if let Some(path) = &args.out {
         check_output_path(path)?;
+    }
+    if let Some(path) = &args.maps {
+        check_output_path(path).map_err(|f| Failure::input(anyhow!("--maps: {}", f.error)))?;
+    }
+    if let Some(k) = args.modes {
+        crate::eval::check_modes(k, args.mirror, args.turn_standing)?;
     }
     if let Some(dir) = args.render.as_ref().filter(|d| d.exists() && !d.is_dir()) {
         return Err(Failure::input(anyhow!(
@@ -104,21 +111,77 @@ pub fn run(args: &PredictArgs) -> Result<(), Failure> {
             clock.observed[config.t_obs - 1].text()
         );
     }
-    let (scene, outputs, positions) = pool
+    let (scene, outputs, positions, modes) = pool
         .install(|| -> visionnet_core::Result<_> {
             let scene = build_inputs(&config, &obs.agents)?;
             let outputs = model.forward(&scene.inputs)?;
             let direct = decode_world(&config, outputs.logits.view(), &scene.frames)?;
+            let modes = match args.modes {
+                // One pass (check_modes refused the views for K > 1): mode 1 is `direct`.
+                Some(k) if k > 1 => Some(
+                    scene
+                        .frames
+                        .iter()
+                        .enumerate()
+                        .map(|(i, frame)| {
+                            decode_modes(
+                                &config,
+                                outputs.logits.index_axis(ndarray::Axis(0), i),
+                                frame,
+                                k,
+                            )
+                        })
+                        .collect::<visionnet_core::Result<Vec<_>>>()?,
+                ),
+                _ => None,
+            };
             let positions = views
                 .average(&obs.agents, Prediction::positions(direct), t_future)?
                 .positions;
-            Ok((scene, outputs, positions))
+            // K = 1 (with or without the views): the one prediction, with all the mass.
+            let modes = modes.or_else(|| {
+                args.modes.map(|_| {
+                    positions
+                        .iter()
+                        .map(|p| {
+                            vec![Mode {
+                                positions: p.clone(),
+                                probability: 1.0,
+                            }]
+                        })
+                        .collect()
+                })
+            });
+            Ok((scene, outputs, positions, modes))
         })
         .map_err(|e| Failure::from(anyhow::Error::new(e).context("prediction failed")))?;
 
-    let text = match args.format {
-        Format::Csv => csv(&obs, &clock, &positions),
-        Format::Json => json(tracks, &obs, &clock, resampled.as_ref(), &positions)?,
+    let text = match (args.format, &modes) {
+        (Format::Csv, None) => csv(&obs, &clock, &positions),
+        (Format::Csv, Some(modes)) => csv_modes(&obs, &clock, modes),
+        (Format::Json, _) => json(
+            tracks,
+            &obs,
+            &clock,
+            resampled.as_ref(),
+            &positions,
+            modes.as_deref(),
+        )?,
+    };
+    let maps = match &args.maps {
+        Some(_) => {
+            let ids: Vec<&AgentId> = obs.agents.iter().map(|a| &a.id).collect();
+            let frames: Vec<serde_json::Value> =
+                clock.future.iter().map(ClockFrame::json).collect();
+            Some(crate::maps::maps_file(
+                &config,
+                probability_maps(outputs.logits.view()).view(),
+                &scene.frames,
+                &ids,
+                &frames,
+            )?)
+        }
+        None => None,
     };
     // Images first, output last: a run that fails leaves --out as it was.
     if let Some(dir) = &args.render {
@@ -154,6 +217,12 @@ pub fn run(args: &PredictArgs) -> Result<(), Failure> {
             obs.agents.len(),
             dir.display()
         );
+    }
+    if let (Some(path), Some(bytes)) = (&args.maps, &maps) {
+        write_atomic(path, bytes).map_err(|f| Failure {
+            error: f.error.context("--maps"),
+            code: f.code,
+        })?;
     }
     match &args.out {
         Some(path) => write_atomic(path, text.as_bytes())?,
@@ -301,23 +370,69 @@ fn csv(obs: &Observation, clock: &Timeline, positions: &[Vec<[f64; 2]>]) -> Stri
     text
 }
 
+/// CSV of the modes: per step, agents in id order, each agent's modes in order.
+fn csv_modes(obs: &Observation, clock: &Timeline, modes: &[Vec<Mode>]) -> String {
+    let stamped = clock.stamped();
+    let mut text = String::from(if stamped {
+        "frame,agent_id,mode,probability,x,y,timestamp\n"
+    } else {
+        "frame,agent_id,mode,probability,x,y\n"
+    });
+    for (k, frame) in clock.future.iter().enumerate() {
+        for (agent, agent_modes) in obs.agents.iter().zip(modes) {
+            for (m, mode) in agent_modes.iter().enumerate() {
+                let p = mode.positions[k];
+                let _ = write!(
+                    text,
+                    "{},{},{},{:.6},{:.4},{:.4}",
+                    frame.text(),
+                    agent.id,
+                    m + 1,
+                    mode.probability,
+                    p[0],
+                    p[1]
+                );
+                if let Some(t) = frame.timestamp {
+                    let _ = write!(text, ",{t:.6}");
+                }
+                text.push('\n');
+            }
+        }
+    }
+    text
+}
+
 fn json(
     tracks: &Tracks,
     obs: &Observation,
     clock: &Timeline,
     resampled: Option<&Resampled>,
     positions: &[Vec<[f64; 2]>],
+    modes: Option<&[Vec<Mode>]>,
 ) -> Result<String, Failure> {
     let agents: Vec<serde_json::Value> = obs
         .agents
         .iter()
         .zip(positions)
-        .map(|(agent, track)| {
-            serde_json::json!({
+        .enumerate()
+        .map(|(i, (agent, track))| {
+            let mut v = serde_json::json!({
                 "agent_id": agent.id,
                 "observed": agent.positions,
                 "predicted": track,
-            })
+            });
+            if let Some(modes) = modes {
+                v["modes"] = modes[i]
+                    .iter()
+                    .map(|m| {
+                        serde_json::json!({
+                            "probability": m.probability,
+                            "predicted": m.positions,
+                        })
+                    })
+                    .collect();
+            }
+            v
         })
         .collect();
     let frames = |f: &[ClockFrame]| f.iter().map(ClockFrame::json).collect::<Vec<_>>();

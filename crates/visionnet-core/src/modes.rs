@@ -1,21 +1,27 @@
 //! Several futures per target from its predicted maps: `K` trajectories of `T` steps, each
 //! with a probability, most of the maps' information instead of one point per step.
 //!
-//! The last step's map holds where the agent may end up. Its peaks are the candidate
-//! endpoints: the cells that are local maxima of the logits (no higher neighbour among the
-//! eight), highest first, then every other cell by its logit, kept greedily unless within
-//! [`NMS_RADIUS_M`] of a peak already kept (non-maximum suppression), until `K` are kept. A
-//! mode's probability is the softmax mass of the last map's cells nearest its peak (every
-//! cell goes to its nearest kept peak), so the probabilities of the `K` modes sum to 1.
+//! The last step's map holds where the agent may end up. Its cells, highest logit first, are
+//! the candidate endpoints, each kept greedily unless within [`NMS_RADIUS_M`] of one already
+//! kept (non-maximum suppression), until `K` are kept: the first is the map's highest peak,
+//! then come the other peaks and the flanks of the peaks, in the order of their logits. A
+//! mode's probability is the softmax mass of the last map's cells nearest its endpoint (every
+//! cell goes to its nearest kept endpoint), so the probabilities of the `K` modes sum to 1.
 //!
-//! Each mode is then followed back through the earlier steps' maps, so that a mode is a path
-//! and not `K` independent points: at step `t` the search starts from the straight line
-//! between the agent's last observed position and the mode's position at step `t + 1` (the
-//! point `(t + 1) / (t + 2)` of the way along it), takes the highest cell within
-//! [`SEARCH_RADIUS_M`] of it, and decodes there with the soft-argmax window of the model's
-//! `decode_window` centred on that cell. (Not moved to its own mean as `decode_centre =
-//! "mean"` would: on a map with two peaks the moving window slides from the weaker to the
-//! stronger, so every mode would end on mode 1.)
+//! An endpoint that is a peak of its own (a local maximum of the logits: no higher neighbour
+//! among the eight) is a distinct future, and it is followed back through the earlier steps'
+//! maps, so that the mode is a path and not `K` independent points: at step `t` the search
+//! starts from the straight line between the agent's last observed position and the mode's
+//! position at step `t + 1` (the point `(t + 1) / (t + 2)` of the way along it), takes the
+//! nearest local maximum within [`SEARCH_RADIUS_M`] of it, and decodes there with the
+//! soft-argmax window of the model's `decode_window` centred on that cell. (Not moved to its
+//! own mean as `decode_centre = "mean"` would: on a map with two peaks the moving window
+//! slides from the weaker to the stronger, so every mode would end on mode 1.)
+//!
+//! An endpoint on the flank of a peak is a variation of that future (faster, slower, more to
+//! one side): it ends at its cell's centre (a window there would slide back up the flank), and
+//! its path leaves mode 1's in proportion to time, `first(s) + (s + 1) / T * (end -
+//! first(T))` in the target frame, as a path that drifts steadily from mode 1 would.
 //!
 //! Mode 1 is the last map's highest peak, decoded at every step exactly as
 //! [`crate::decode::decode_world`] decodes it: the single prediction `visionnet predict` makes,
@@ -29,8 +35,9 @@ use crate::error::{Error, Result};
 use crate::frame::{Grid, TargetFrame};
 use crate::predictor::Prediction;
 
-/// Two kept endpoints are at least this far apart (metres; 4 cells of `compact`).
-pub const NMS_RADIUS_M: f64 = 1.0;
+/// Two kept endpoints are at least this far apart (metres; 3 cells of `compact`). Chosen on
+/// the val splits for `K = 20` (docs/modes.md).
+pub const NMS_RADIUS_M: f64 = 0.75;
 
 /// How far from the straight-line guess a mode's earlier positions are searched (metres).
 pub const SEARCH_RADIUS_M: f64 = 1.0;
@@ -70,6 +77,20 @@ pub fn decode_modes(
     let mass = masses(last, &peaks);
     let (window, centre) = (config.decode_window, config.decode_centre);
     let search = (SEARCH_RADIUS_M / grid.cell).ceil() as usize;
+    // Mode 1: the single prediction, in the target frame (step `s`'s map is offset by its
+    // origin).
+    let first: Vec<[f64; 2]> = (0..t)
+        .map(|s| {
+            let q = decode_map(
+                &grid,
+                window,
+                centre,
+                logits.index_axis(ndarray::Axis(0), s),
+            );
+            let o = frame.future_origin(s);
+            [q[0] + o[0], q[1] + o[1]]
+        })
+        .collect();
     let mut modes: Vec<Mode> = peaks
         .iter()
         .zip(&mass)
@@ -77,12 +98,25 @@ pub fn decode_modes(
         .map(|(m, (&peak, &probability))| {
             // Positions in the target frame (future step `s`'s map is offset by its origin).
             let mut local = vec![[0.0f64; 2]; t];
-            for s in (0..t).rev() {
+            if m == 0 {
+                local.clone_from(&first);
+            } else if !is_local_max(last, peak.0, peak.1) {
+                // An endpoint on the flank of a peak: its cell's centre, reached by a path
+                // that leaves mode 1's in proportion to time.
+                let o = frame.future_origin(t - 1);
+                let c = grid.centre(peak.0, peak.1);
+                let end = [c[0] + o[0], c[1] + o[1]];
+                let off = [end[0] - first[t - 1][0], end[1] - first[t - 1][1]];
+                for (s, q) in local.iter_mut().enumerate() {
+                    let f = (s + 1) as f64 / t as f64;
+                    *q = [first[s][0] + f * off[0], first[s][1] + f * off[1]];
+                }
+            }
+            let followed = m > 0 && is_local_max(last, peak.0, peak.1);
+            for s in (0..t).rev().filter(|_| followed) {
                 let map = logits.index_axis(ndarray::Axis(0), s);
                 let o = frame.future_origin(s);
-                let q = if m == 0 {
-                    decode_map(&grid, window, centre, map)
-                } else if s == t - 1 {
+                let q = if s == t - 1 {
                     soft_argmax_at(&grid, window, DecodeCentre::Argmax, map, peak, map[peak])
                 } else {
                     let next = local[s + 1];
@@ -221,21 +255,15 @@ fn endpoints(map: ArrayView2<f32>, radius: f64, k: usize) -> Vec<(usize, usize)>
             v
         }
     };
-    let is_peak = |h: usize, w: usize| {
-        let v = value(h, w);
-        (h.saturating_sub(1)..(h + 2).min(rows)).all(|y| {
-            (w.saturating_sub(1)..(w + 2).min(cols)).all(|x| (y, x) == (h, w) || value(y, x) <= v)
-        })
-    };
-    let mut cells: Vec<(bool, f32, usize)> = (0..rows * cols)
-        .map(|i| (is_peak(i / cols, i % cols), value(i / cols, i % cols), i))
+    let mut cells: Vec<(f32, usize)> = (0..rows * cols)
+        .map(|i| (value(i / cols, i % cols), i))
         .collect();
-    // Peaks first, each group by logit, ties in row-major order (as the argmax's).
-    cells.sort_by(|a, b| b.0.cmp(&a.0).then(b.1.total_cmp(&a.1)).then(a.2.cmp(&b.2)));
+    // By logit, ties in row-major order (as the argmax's).
+    cells.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
     // The argmax (first of the highest cells in row-major order) leads, as decode_map's does.
     let (first, _) = argmax_in(map, 0..rows, 0..cols);
     let mut kept = vec![first];
-    for &(_, _, i) in &cells {
+    for &(_, i) in &cells {
         if kept.len() == k {
             break;
         }
@@ -430,5 +458,50 @@ mod tests {
             decode_modes(&config, flat.view(), &frame, 2).unwrap().len(),
             2
         );
+    }
+
+    /// On a map of one future, the modes after the first are its flanks: each ends on its
+    /// endpoint cell's centre, at least the suppression radius from the others, and leaves
+    /// mode 1's path in proportion to time.
+    #[test]
+    fn flank_modes_fan_out_from_mode_1() {
+        let config = Config::compact();
+        let t = config.t_future();
+        let path: Vec<[f64; 2]> = (1..=t).map(|s| [0.4 * s as f64, 0.05 * s as f64]).collect();
+        let logits = mixture(&config, &[(1.0, path)]);
+        let frame = TargetFrame::new([3.0, 4.0], 1.1);
+        let modes = decode_modes(&config, logits.view(), &frame, 5).unwrap();
+        let grid = Grid::future(&config);
+        let first: Vec<[f64; 2]> = modes[0]
+            .positions
+            .iter()
+            .map(|&p| frame.to_local(p))
+            .collect();
+        let ends: Vec<[f64; 2]> = modes
+            .iter()
+            .map(|m| frame.to_local(m.positions[t - 1]))
+            .collect();
+        for (i, a) in ends.iter().enumerate() {
+            for b in &ends[..i] {
+                assert!(
+                    (a[0] - b[0]).hypot(a[1] - b[1]) >= NMS_RADIUS_M - 0.2,
+                    "{a:?} {b:?}"
+                );
+            }
+        }
+        for mode in &modes[1..] {
+            let local: Vec<[f64; 2]> = mode.positions.iter().map(|&p| frame.to_local(p)).collect();
+            let end = local[t - 1];
+            let (h, w) = grid.cell_of(end).unwrap();
+            assert!(close(grid.centre(h, w), end, 1e-9), "{end:?}");
+            for s in 0..t {
+                let f = (s + 1) as f64 / t as f64;
+                let want = [
+                    first[s][0] + f * (end[0] - first[t - 1][0]),
+                    first[s][1] + f * (end[1] - first[t - 1][1]),
+                ];
+                assert!(close(local[s], want, 1e-9), "step {s}");
+            }
+        }
     }
 }
