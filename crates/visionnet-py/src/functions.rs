@@ -135,7 +135,7 @@ pub fn decode<'py>(
 /// `mirror` and `turn_standing` average over test-time views (`eval --mirror`,
 /// `--turn-standing`).
 #[pyfunction]
-#[pyo3(signature = (data_dir=None, fold=None, model="visionnet", weights=None, split="test", stride=1, threads=None, mirror=false, turn_standing=None))]
+#[pyo3(signature = (data_dir=None, fold=None, model="visionnet", weights=None, split="test", stride=1, threads=None, mirror=false, turn_standing=None, modes=1))]
 #[allow(clippy::too_many_arguments)]
 pub fn evaluate<'py>(
     py: Python<'py>,
@@ -148,11 +148,13 @@ pub fn evaluate<'py>(
     threads: Option<usize>,
     mirror: bool,
     turn_standing: Option<f64>,
+    modes: usize,
 ) -> PyResult<Bound<'py, PyAny>> {
     let (data_dir, fold) = data_and_fold(data_dir, fold)?;
     let views = Views {
         mirror,
         turn_standing,
+        modes,
     };
     if !matches!(model, "visionnet" | "cv" | "linear") {
         return Err(value_error(format!(

@@ -9,7 +9,8 @@ use pyo3::types::PyDict;
 use visionnet_core::inputs::NetworkInputs;
 use visionnet_core::loss::losses;
 use visionnet_core::model::{Outputs, VisionNet};
-use visionnet_core::predictor::Prediction;
+use visionnet_core::modes::prediction_modes;
+use visionnet_core::predictor::{Prediction, Predictor};
 use visionnet_core::scene::{build_ground_truth, build_inputs};
 use visionnet_core::threads::build_pool;
 use visionnet_core::Config;
@@ -124,8 +125,9 @@ impl Model {
 
     /// Predicted world positions `[N, T, 2]` of every agent of one scene; `mirror` and
     /// `turn_standing` average over test-time views (`visionnet predict --mirror
-    /// --turn-standing`).
-    #[pyo3(signature = (history, widths=None, mirror=false, turn_standing=None))]
+    /// --turn-standing`). With `modes=K`, `(positions [N, K, T, 2], probabilities [N, K])`
+    /// of `K` futures per agent decoded from the maps (`visionnet predict --modes`).
+    #[pyo3(signature = (history, widths=None, mirror=false, turn_standing=None, modes=None))]
     fn predict<'py>(
         &self,
         py: Python<'py>,
@@ -133,13 +135,40 @@ impl Model {
         widths: Option<&Bound<'py, PyAny>>,
         mirror: bool,
         turn_standing: Option<f64>,
+        modes: Option<usize>,
     ) -> PyResult<Bound<'py, PyAny>> {
         let agents = histories(history, widths, self.config())?;
         let t = self.config().t_future();
         let views = Views {
             mirror,
             turn_standing,
+            modes: modes.unwrap_or(1),
         };
+        if let Some(k) = modes {
+            crate::scoring::check_modes(k, mirror, turn_standing).py_err()?;
+            let modes = self
+                .run(py, |net| -> visionnet_core::Result<_> {
+                    let averaged = views.over(net, net.config().dt)?;
+                    let direct = net.predict(&agents, t)?;
+                    let direct = averaged.average(&agents, direct, t)?;
+                    prediction_modes(&direct, k)
+                })
+                .py_err()?;
+            let n = modes.len();
+            let mut positions = ndarray::Array4::<f64>::zeros((n, k, t, 2));
+            let mut probabilities = ndarray::Array2::<f64>::zeros((n, k));
+            for (i, agent_modes) in modes.iter().enumerate() {
+                for (m, mode) in agent_modes.iter().enumerate() {
+                    probabilities[[i, m]] = mode.probability;
+                    for (s, p) in mode.positions.iter().take(t).enumerate() {
+                        positions[[i, m, s, 0]] = p[0];
+                        positions[[i, m, s, 1]] = p[1];
+                    }
+                }
+            }
+            let tuple = (positions.into_pyarray(py), probabilities.into_pyarray(py));
+            return Ok(tuple.into_pyobject(py)?.into_any());
+        }
         let positions = self
             .run(py, |net| {
                 let averaged = views.over(net, net.config().dt)?;
@@ -254,10 +283,11 @@ impl Model {
         Ok(dict)
     }
 
-    /// ADE/FDE/MSE of this model on a fold's split, as `visionnet eval --json` reports them;
+    /// ADE/FDE/MSE, min-ADE/min-FDE over `modes`, NLL and collision rates of this model on a
+    /// fold's split, as `visionnet eval --json` reports them;
     /// `mirror` and `turn_standing` average over test-time views (`eval --mirror`,
     /// `--turn-standing`).
-    #[pyo3(signature = (data_dir=None, fold=None, split="test", stride=1, mirror=false, turn_standing=None))]
+    #[pyo3(signature = (data_dir=None, fold=None, split="test", stride=1, mirror=false, turn_standing=None, modes=1))]
     #[allow(clippy::too_many_arguments)] // the Python signature, keyword by keyword
     fn evaluate<'py>(
         &self,
@@ -268,11 +298,13 @@ impl Model {
         stride: usize,
         mirror: bool,
         turn_standing: Option<f64>,
+        modes: usize,
     ) -> PyResult<Bound<'py, PyAny>> {
         let (data_dir, fold) = crate::scoring::data_and_fold(data_dir, fold)?;
         let views = Views {
             mirror,
             turn_standing,
+            modes,
         };
         let scorer = Scorer::Network(&self.network);
         let report = self

@@ -60,11 +60,35 @@ pub fn frames_to_py(dict: &Bound<'_, PyDict>, frames: &[TargetFrame]) -> PyResul
     Ok(())
 }
 
-/// The test-time views an evaluation averages over (`visionnet_core::views`).
-#[derive(Debug, Clone, Copy, Default)]
+/// The test-time views an evaluation averages over (`visionnet_core::views`), and the modes
+/// per target it scores min-ADE / min-FDE over.
+#[derive(Debug, Clone, Copy)]
 pub struct Views {
     pub mirror: bool,
     pub turn_standing: Option<f64>,
+    pub modes: usize,
+}
+
+/// An error unless `modes` is at least 1, and at most 1 with a test-time view (the views
+/// average positions, so there are no maps to decode several futures from).
+pub fn check_modes(
+    modes: usize,
+    mirror: bool,
+    turn_standing: Option<f64>,
+) -> visionnet_core::Result<()> {
+    if modes == 0 {
+        return Err(Error::invalid("modes", "0: must be at least 1"));
+    }
+    if modes > 1 && (mirror || turn_standing.is_some()) {
+        return Err(Error::invalid(
+            "modes",
+            format!(
+                "{modes} cannot be combined with mirror or turn_standing: the views average \
+                 positions, not maps, so several futures come from one pass only"
+            ),
+        ));
+    }
+    Ok(())
 }
 
 impl Views {
@@ -116,12 +140,14 @@ pub fn evaluate_with(
     if stride == 0 {
         return Err(Error::invalid("stride", "must be at least 1"));
     }
+    check_modes(views.modes, views.mirror, views.turn_standing)?;
     let (predictor, mut options): (&dyn Predictor, EvalOptions) = match scorer {
         Scorer::Network(net) => (*net, EvalOptions::from_config(net.config())),
         Scorer::ConstantVelocity => (&ConstantVelocity, EvalOptions::default()),
         Scorer::Linear => (&Linear, EvalOptions::default()),
     };
     options.stride = stride;
+    options.modes = views.modes;
     let averaged = views.over(
         predictor,
         match scorer {

@@ -10,7 +10,7 @@ A missing file raises ``OSError`` (``FileNotFoundError``). Heavy work runs with 
 
 import os
 from collections.abc import Mapping
-from typing import Any, Literal
+from typing import Any, Literal, overload
 
 import numpy as np
 import numpy.typing as npt
@@ -55,13 +55,33 @@ class Model:
     @property
     def threads(self) -> int:
         """Worker threads of the model's pool."""
+    @overload
     def predict(
         self,
         history: FloatArray,
         widths: Widths = None,
         mirror: bool = False,
         turn_standing: float | None = None,
-    ) -> npt.NDArray[np.float64]:
+        modes: None = None,
+    ) -> npt.NDArray[np.float64]: ...
+    @overload
+    def predict(
+        self,
+        history: FloatArray,
+        widths: Widths = None,
+        mirror: bool = False,
+        turn_standing: float | None = None,
+        *,
+        modes: int,
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]: ...
+    def predict(
+        self,
+        history: FloatArray,
+        widths: Widths = None,
+        mirror: bool = False,
+        turn_standing: float | None = None,
+        modes: int | None = None,
+    ) -> npt.NDArray[np.float64] | tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         """Predicts the future positions of every agent of one scene.
 
         Args:
@@ -73,9 +93,14 @@ class Model:
                 :func:`evaluate` (``visionnet predict --mirror``).
             turn_standing: A speed in m/s: agents slower than it are also predicted with
                 their frame turned by 90, 180 and 270 degrees, as :func:`evaluate`.
+            modes: ``K`` futures per agent decoded from the predicted maps (``visionnet
+                predict --modes``, docs/modes.md): mode 1 is the prediction without
+                ``modes``, the others by probability. At least 1; above 1 not with
+                ``mirror`` or ``turn_standing`` (``ValueError``).
 
         Returns:
-            World positions ``[N, T, 2]``, float64.
+            World positions ``[N, T, 2]``, float64; with ``modes``, ``(positions
+            [N, K, T, 2], probabilities [N, K])``, each agent's probabilities summing to 1.
         """
     def forward(self, history: FloatArray, widths: Widths = None) -> dict[str, np.ndarray]:
         """Runs the networks on one scene and returns maps, inputs and frames.
@@ -137,9 +162,11 @@ class Model:
         stride: int = 1,
         mirror: bool = False,
         turn_standing: float | None = None,
+        modes: int = 1,
     ) -> dict[str, Any]:
-        """ADE/FDE/MSE of this model on ``data_dir/fold/split/``; see :func:`evaluate`
-        (``data_dir`` defaults to the shipped ``data/eth_ucy``; ``fold`` is required)."""
+        """ADE/FDE/MSE, min-ADE/min-FDE over ``modes``, NLL and collision rates of this
+        model on ``data_dir/fold/split/``; see :func:`evaluate` (``data_dir`` defaults to the
+        shipped ``data/eth_ucy``; ``fold`` is required)."""
 
 ConfigLike = str | Model | Mapping[str, Any] | None
 
@@ -300,8 +327,9 @@ def evaluate(
     threads: int | None = None,
     mirror: bool = False,
     turn_standing: float | None = None,
+    modes: int = 1,
 ) -> dict[str, Any]:
-    """ADE/FDE/MSE of a predictor on ``data_dir/fold/split/`` (as ``visionnet eval --json``).
+    """Metrics of a predictor on ``data_dir/fold/split/`` (as ``visionnet eval --json``).
 
     Args:
         data_dir: Folder with one folder per fold, each holding ``train``/``val``/``test``
@@ -320,11 +348,18 @@ def evaluate(
             (standing still, their frame's heading is jitter) are also predicted with their
             frame turned by 90, 180 and 270 degrees and the predictions averaged
             (``visionnet eval --turn-standing``).
+        modes: Modes per target for ``min_ade`` / ``min_fde`` (``visionnet eval --modes``;
+            20 for the best-of-20 protocol; the baselines have one). Above 1 not with
+            ``mirror`` or ``turn_standing``.
 
     Returns:
         ``{"predictor", "fold", "split", "files": [...], "overall": {...}}``, each file and
-        ``overall`` with ``file``, ``windows``, ``targets``, ``ade``, ``fde`` and ``mse``
-        (``None`` for the baselines).
+        ``overall`` with ``file``, ``windows``, ``targets``, ``ade``, ``fde``, ``mse``
+        (``None`` for the baselines), ``modes``, ``min_ade``, ``min_fde``, ``nll`` and
+        ``nll_outside`` (the mean negative log-likelihood of the true positions under the
+        maps, density per square metre, and the fraction outside the grid; ``None`` without
+        maps or with the views), ``col_pred`` and ``col_gt`` (TrajNet++'s Col-I and Col-II
+        of the single prediction, fractions of targets); docs/modes.md.
     """
 
 def ade_fde(pred: FloatArray, gt: FloatArray) -> tuple[float, float]:
