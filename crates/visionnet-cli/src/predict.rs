@@ -44,6 +44,14 @@ pub fn run(args: &PredictArgs) -> Result<(), Failure> {
     }
     let model = load_model(args.weights.as_deref())?;
     let config = model.config().clone();
+    if let Some(k) = args.modes.filter(|&k| k > config.grid * config.grid) {
+        return Err(Failure::input(anyhow!(
+            "--modes {k}: more than the {} cells of the model's {} x {} maps",
+            config.grid * config.grid,
+            config.grid,
+            config.grid
+        )));
+    }
     let pool = visionnet_core::threads::build_pool(args.threads).bad_input()?;
     // With neither view asked for, `average` returns the direct prediction as it is.
     let views = ViewAverage::new(&model, args.mirror, args.turn_standing, config.dt)

@@ -85,8 +85,9 @@ fn predict_modes_json_lists_the_modes_per_agent() {
 
 #[test]
 fn bad_modes_and_maps_paths_are_clear_errors() {
-    let cases: [(&[&str], &str); 4] = [
+    let cases: [(&[&str], &str); 5] = [
         (&["--modes", "0"], "--modes 0"),
+        (&["--modes", "5000"], "4096 cells"),
         (&["--modes", "3", "--mirror"], "--mirror"),
         (&["--maps", "/nonexistent/dir/m.safetensors"], "--maps"),
         (&["--maps", "/tmp"], "--maps"),

@@ -71,6 +71,12 @@ pub fn decode_modes(
             &[t, h, w],
         ));
     }
+    if k > h * w {
+        return Err(Error::invalid(
+            "modes",
+            format!("{k}: more than the {} cells of a {h} x {w} map", h * w),
+        ));
+    }
     let grid = Grid::future(config);
     let last = logits.index_axis(ndarray::Axis(0), t - 1);
     let peaks = endpoints(last, (NMS_RADIUS_M / grid.cell).max(1.0), k);
@@ -242,9 +248,10 @@ fn around(
     (span(h), span(w))
 }
 
-/// Up to `k` endpoint cells of the map, at least `radius` cells apart: the local maxima by
-/// logit, then the other cells by logit, each kept unless near one kept before. The first is
-/// the map's argmax (the cell [`decode_map`] starts from).
+/// `k` endpoint cells of the map (at most its number of cells), at least `radius` cells
+/// apart: the cells by logit, each kept unless near one kept before; when fewer than `k` are
+/// that far apart, the nearer ones by logit after them. The first is the map's argmax (the
+/// cell [`decode_map`] starts from).
 fn endpoints(map: ArrayView2<f32>, radius: f64, k: usize) -> Vec<(usize, usize)> {
     let (rows, cols) = map.dim();
     let value = |h: usize, w: usize| {
@@ -274,6 +281,21 @@ fn endpoints(map: ArrayView2<f32>, radius: f64, k: usize) -> Vec<(usize, usize)>
         });
         if far {
             kept.push(c);
+        }
+    }
+    // More modes than the grid holds endpoints that far apart: the nearer cells, by logit.
+    if kept.len() < k {
+        let mut taken = vec![false; rows * cols];
+        for p in &kept {
+            taken[p.0 * cols + p.1] = true;
+        }
+        for &(_, i) in &cells {
+            if kept.len() == k {
+                break;
+            }
+            if !taken[i] {
+                kept.push((i / cols, i % cols));
+            }
         }
     }
     kept
@@ -458,6 +480,15 @@ mod tests {
             decode_modes(&config, flat.view(), &frame, 2).unwrap().len(),
             2
         );
+        // As many modes as cells, past what the suppression radius allows; one more is an
+        // error.
+        let zeros = Array3::<f32>::zeros((config.t_future(), g, g));
+        let all = decode_modes(&config, zeros.view(), &frame, g * g).unwrap();
+        assert_eq!(all.len(), g * g);
+        let total: f64 = all.iter().map(|m| m.probability).sum();
+        assert!((total - 1.0).abs() < 1e-9);
+        let err = decode_modes(&config, zeros.view(), &frame, g * g + 1).unwrap_err();
+        assert!(err.to_string().contains("modes"), "{err}");
     }
 
     /// On a map of one future, the modes after the first are its flanks: each ends on its
