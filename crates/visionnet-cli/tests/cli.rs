@@ -411,12 +411,21 @@ fn info_prints_the_kernel_plan_of_each_level() {
     );
     for p in &portable {
         let a = p["algorithm"].as_str().unwrap();
-        assert!(!a.contains("avx"), "{p}");
+        assert!(!a.contains("avx") && !a.contains("winograd"), "{p}");
     }
+    // At AVX2 the Winograd forms, the direct AVX2 kernel where none takes the layer.
     let (level, avx2) = plan("avx2");
     if level == "avx2" {
-        let a = row(&avx2, "prediction.decode_p.conv_out")["algorithm"].clone();
-        assert_eq!(a, "direct avx2");
+        let algorithm = |layer: &str| row(&avx2, layer)["algorithm"].clone();
+        assert_eq!(
+            algorithm("prediction.decode_p.conv_out"),
+            "winograd F(4x4,3x3)"
+        );
+        assert_eq!(
+            algorithm("prediction.encode_c.stem_conv"),
+            "winograd F(2x2,3x3) stride 2"
+        );
+        assert_eq!(algorithm("prediction.f_c.conv1"), "direct avx2");
     }
     let (_, text_plan) = {
         let (code, out, err) = run(bin().arg("info").env("VISIONNET_ISA", "portable"));

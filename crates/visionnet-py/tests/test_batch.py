@@ -204,29 +204,19 @@ def test_usage_errors_exit_2(tmp_path, capsys):
     assert e.value.code == 2
 
 
-class ModesModel:
-    """Stands in for a Model whose predict takes `modes` (not in this build): K shifted
-    copies of the real prediction, with probabilities 1/2, 1/4, ..."""
-
-    def __init__(self):
-        self.inner = vn.Model(threads=1)
-        self.config = self.inner.config
-
-    def predict(self, history, widths=None, modes=None):
-        base = self.inner.predict(history, widths)
-        positions = np.stack([base + k for k in range(modes)], axis=1)
-        probabilities = np.tile(0.5 ** np.arange(1, modes + 1), (len(history), 1))
-        return positions, probabilities
-
-
 def test_modes_rows(corpus):
+    """With `--modes K`, K rows per agent and step, numbered from 1 as `visionnet predict
+    --modes K` numbers them: mode 1 the prediction without modes, the probabilities of an
+    agent's modes summing to 1 and equal at every step."""
     path = str(corpus / GOOD[0])
-    single = batch.predict_file(vn.Model(threads=1), path)
-    multi = batch.predict_file(ModesModel(), path, modes=3)
+    model = vn.Model(threads=1)
+    single = batch.predict_file(model, path)
+    multi = batch.predict_file(model, path, modes=3)
     n = len(single["x"])
     assert len(multi["x"]) == 3 * n
-    assert multi["mode"].tolist() == [0, 1, 2] * n
+    assert multi["mode"].tolist() == [1, 2, 3] * n
     np.testing.assert_array_equal(multi["x"][::3], single["x"])
-    np.testing.assert_array_equal(multi["x"][2::3], single["x"] + 2)
-    np.testing.assert_array_equal(multi["probability"][1::3], np.full(n, 0.25))
+    np.testing.assert_array_equal(multi["y"][::3], single["y"])
     assert multi["agent_id"][::3].tolist() == single["agent_id"].tolist()
+    sums = multi["probability"].reshape(n, 3).sum(axis=1)
+    np.testing.assert_allclose(sums, np.ones(n), atol=1e-9)

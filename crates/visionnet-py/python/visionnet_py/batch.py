@@ -143,13 +143,8 @@ def predict_file(model: Any, path: str, modes: int | None = None) -> dict[str, n
         positions = positions[:, None]  # [N, 1, T, 2]
         probability = None
     else:
-        # Needs a Model.predict that takes `modes` and returns the K futures of every agent
-        # with their probabilities: (positions [N, K, T, 2], probabilities [N, K]).
-        result = model.predict(obs["history"], obs["widths"], modes=modes)
-        if isinstance(result, dict):
-            positions, probability = result["positions"], result["probabilities"]
-        else:
-            positions, probability = result
+        # The K futures of every agent and their probabilities: [N, K, T, 2], [N, K].
+        positions, probability = model.predict(obs["history"], obs["widths"], modes=modes)
         positions, probability = np.asarray(positions), np.asarray(probability)
     n, k, t, _ = positions.shape
     agents = np.asarray(obs["agents"], dtype=object)
@@ -162,7 +157,8 @@ def predict_file(model: Any, path: str, modes: int | None = None) -> dict[str, n
         "y": positions[..., 1].transpose(2, 0, 1).reshape(-1),
     }
     if probability is not None:
-        columns["mode"] = np.tile(np.arange(k, dtype=np.int32), n * t)
+        # Numbered from 1, as `visionnet predict --modes K` numbers them.
+        columns["mode"] = np.tile(np.arange(1, k + 1, dtype=np.int32), n * t)
         columns["probability"] = np.tile(probability.reshape(-1), t)
     return columns
 
@@ -375,8 +371,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.add_argument("--no-progress", action="store_true", help="no progress bar")
         if task == "predict":
             p.add_argument("--modes", type=int, default=None,
-                           help="K futures per agent with probabilities (needs a Model.predict "
-                                "that accepts modes=K)")
+                           help="K futures per agent, each with a probability (docs/modes.md)")
         else:
             p.add_argument("--stride", type=int, default=1, help="frames between windows")
     args = ap.parse_args(argv)
