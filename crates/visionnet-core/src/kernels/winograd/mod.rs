@@ -867,11 +867,6 @@ mod tests {
         fn check<L: Lanes>() {
             let (cin, ci0, k, blocks) = (21usize, 5usize, 13usize, 3usize);
             let vmap = SUBPIXEL_VMAP;
-            let values = |seed: u32, len: usize| -> Vec<f32> {
-                (0..len as u32)
-                    .map(|i| ((i.wrapping_mul(2_654_435_761) ^ seed) % 2001) as f32 / 1000.0 - 1.0)
-                    .collect()
-            };
             for cb in 1..=12 {
                 let (u_block, m_block) = (vmap.len() * cin * cb, vmap.len() * cb * 16);
                 let u = values(1, blocks * u_block);
