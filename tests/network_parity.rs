@@ -159,6 +159,14 @@ fn compact_baseline_matches_pytorch() {
     check_case("compact_use_basic_dis-False_use_noise_dis-False");
 }
 
+/// The constant-velocity prior on the logits (config `cv_prior`, format_version 4): the
+/// self pairs' positions are scaled so its centres fall inside the grid, and `L_ce` (305 nats
+/// against random blobs) reads the prior's values far from its centres too.
+#[test]
+fn compact_with_the_cv_prior_matches_pytorch() {
+    check_case("compact_cv_prior-0.1");
+}
+
 #[test]
 fn paper_matches_pytorch() {
     check_case("paper");

@@ -88,6 +88,9 @@ def make(name: str, pairs_per_target: list[int], **overrides) -> None:
         "pair_target": pair_target,
         "self_pair": self_pair,
     }
+    if cfg.cv_prior is not None:
+        # Positions within a few metres, so that the prior's centres fall inside the grid.
+        inputs["features"][..., :2] *= 0.05
     ogm_gt = blobs(n, cfg.t_future, g, gen)
     valid = (torch.rand(n, cfg.t_future, generator=gen) > 0.2).float()
     with torch.inference_mode():
@@ -116,6 +119,7 @@ def main() -> None:
     make("compact", [2, 1], use_noise_dis=False)
     make("compact", [2, 1], use_basic_dis=False, use_noise_dis=False)
     make("paper", [3, 1])
+    make("compact", [3, 1, 4], cv_prior=0.1)
 
 
 if __name__ == "__main__":

@@ -5,8 +5,9 @@ from __future__ import annotations
 import dataclasses
 import json
 
-FORMAT_VERSION = 3  # 2: `decode_centre` (files of version 1 decode at the argmax);
-# 3: `future_frame`, `future_anchor` (files before it predict in the target frame)
+FORMAT_VERSION = 4  # 2: `decode_centre` (files of version 1 decode at the argmax);
+# 3: `future_frame`, `future_anchor` (files before it predict in the target frame);
+# 4: `cv_prior` (files before it add no prior to the logits)
 
 
 @dataclasses.dataclass
@@ -36,6 +37,10 @@ class Config:
     future_frame: str = "target"
     # Fraction of the predicted maps' grid behind their origin (None: `anchor`).
     future_anchor: float | None = None
+    # The constant-velocity prior on the logits (None: none): the growth g in metres per future
+    # step of a Gaussian log-density centred where constant velocity puts the target,
+    # sigma_t^2 = (g t)^2 + c^2 / 4 (`model.cv_log_prior`; docs/DESIGN.md).
+    cv_prior: float | None = None
 
     @property
     def t_future(self) -> int:
@@ -57,6 +62,7 @@ class Config:
         d.setdefault("decode_centre", "argmax")
         d.setdefault("future_frame", "target")
         d.setdefault("future_anchor", None)
+        d.setdefault("cv_prior", None)
         return cls(**d)
 
 

@@ -171,6 +171,26 @@ class PredictionNetwork(nn.Module):
         return self.decode_p(z)
 
 
+def cv_log_prior(self_features: torch.Tensor, cfg: Config) -> torch.Tensor:
+    """The constant-velocity prior added to the logits (config `cv_prior`; the engine's
+    `prior.rs`): `-|cell - t s|^2 / (2 sigma_t^2)`, `sigma_t^2 = (g t)^2 + c^2 / 4`, with `s` each
+    target's last observed step in its frame, read from its own pair's features at `T - 1`
+    (`-(x, y) E`). `self_features` [N, T_obs, 6] -> [N, T, H, W]. Computed in float64 and
+    rounded once, as the engine does."""
+    g, e, size = cfg.cv_prior, cfg.extent_m, cfg.grid
+    c = e / size
+    anchor = cfg.anchor if cfg.future_anchor is None else cfg.future_anchor
+    s = -self_features[:, cfg.t_obs - 2, :2].detach().double() * e  # [N, 2]
+    t = torch.arange(1, cfg.t_future + 1, dtype=torch.float64)  # [T]
+    inv = 1.0 / (2.0 * ((g * t) ** 2 + 0.25 * c * c))  # [T]
+    centres = (torch.arange(size, dtype=torch.float64) + 0.5) * c
+    rows = -anchor * e + centres  # local x of each row
+    cols = -0.5 * e + centres  # local y of each column
+    dx = (rows[None, None, :] - t[None, :, None] * s[:, None, 0:1]) ** 2 * inv[None, :, None]  # [N, T, H]
+    dy = (cols[None, None, :] - t[None, :, None] * s[:, None, 1:2]) ** 2 * inv[None, :, None]  # [N, T, W]
+    return -(dx[..., :, None] + dy[..., None, :]).to(self_features.dtype)
+
+
 class VisionNet(nn.Module):
     def __init__(self, cfg: Config):
         super().__init__()
@@ -191,6 +211,8 @@ class VisionNet(nn.Module):
             out["gdas"], out["mask"] = gdas, mask
         else:
             logits = self.prediction(ogm)
+        if self.cfg.cv_prior is not None:
+            logits = logits + cv_log_prior(features[self_pair], self.cfg)
         out["logits"] = logits
         out["ogm"] = torch.sigmoid(logits)
         return out

@@ -47,6 +47,7 @@ import visionnet_py as vp
 from .config import preset
 from .data import Batches, load_windows
 from .export import export
+from .export import load as load_weights
 from .losses import losses
 from .model import VisionNet
 from .splits import fold_files, folder_split, val_data_dir
@@ -85,6 +86,12 @@ def parse_args(argv=None):
     ap.add_argument("--future-anchor", type=float, default=None,
                     help="fraction of the predicted maps' grid behind their origin (default: the "
                          "preset's anchor; 0.5 centres it)")
+    ap.add_argument("--cv-prior", type=float, default=None, metavar="G",
+                    help="add the constant-velocity prior to the logits, its spread growing by G metres "
+                         "per future step (format_version 4; docs/DESIGN.md)")
+    ap.add_argument("--init", type=Path, default=None, metavar="WEIGHTS",
+                    help="start from this weights file's parameters (fine-tuning; its architecture must be "
+                         "the preset's) instead of a fresh initialisation")
     ap.add_argument("--no-basic-dis", action="store_true")
     ap.add_argument("--no-noise-dis", action="store_true")
     ap.add_argument("--flip", action="store_true", help="mirror half the batches (y -> -y)")
@@ -232,7 +239,7 @@ def main(argv=None, distributed: bool = False) -> int:
     torch.manual_seed(args.seed)
     cfg = preset(args.preset, alpha=args.alpha, beta=args.beta, lambda_ce=args.lambda_ce,
                  use_basic_dis=not args.no_basic_dis, use_noise_dis=not args.no_noise_dis,
-                 future_frame=args.future_frame, future_anchor=args.future_anchor)
+                 future_frame=args.future_frame, future_anchor=args.future_anchor, cv_prior=args.cv_prior)
     config = json.loads(cfg.to_json())
     run_dir = args.run_dir or default_run_dir(args)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -256,6 +263,12 @@ def main(argv=None, distributed: bool = False) -> int:
               + (f", on {world} workers" if distributed else ""), file=sys.stderr)
 
     model = VisionNet(cfg)
+    if args.init is not None:
+        start, _meta = load_weights(args.init)
+        try:
+            model.load_state_dict(start.state_dict())
+        except RuntimeError as e:
+            raise SystemExit(f"--init {args.init}: its parameters do not fit the {args.preset} preset: {e}")
     opt = torch.optim.Adam(model.parameters(), lr=args.lr)
     state = {"step": 0, "best": None, "history": [], "elapsed_s": 0.0}
     ck = None

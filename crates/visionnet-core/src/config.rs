@@ -9,8 +9,9 @@ use crate::error::{Error, Result};
 /// metadata). Version 2 added `decode_centre`; version 1 files (without it) are read too and
 /// decode with the window centred on the argmax cell, as SPEC §7 has it. Version 3 added
 /// `future_frame` and `future_anchor`; files without them predict in the target frame on the
-/// observed grid, as before.
-pub const FORMAT_VERSION: u32 = 3;
+/// observed grid, as before. Version 4 added `cv_prior`; files without it add no prior to the
+/// logits.
+pub const FORMAT_VERSION: u32 = 4;
 
 /// The oldest `format_version` this engine reads.
 pub const OLDEST_FORMAT_VERSION: u32 = 1;
@@ -90,6 +91,14 @@ pub struct Config {
     /// grid; only the placement along x may differ (a centred 0.5 suits deviations).
     #[serde(default)]
     pub future_anchor: Option<f64>,
+    /// The constant-velocity prior added to `Decode_p`'s logits (absent before version 4, or
+    /// `null`: none): the growth `g` in metres per future step of the spread of a Gaussian
+    /// log-density centred where constant velocity puts the target at each step,
+    /// `σ_t² = (g t)² + c²/4` ([`crate::prior`]). An all-zero network output then decodes
+    /// to constant velocity and the network learns the deviation from it, in the target
+    /// frame, where its input and output maps stay aligned.
+    #[serde(default)]
+    pub cv_prior: Option<f64>,
 }
 
 impl Config {
@@ -126,6 +135,7 @@ impl Config {
             decode_centre: DecodeCentre::Mean,
             future_frame: FutureFrame::Target,
             future_anchor: None,
+            cv_prior: None,
         }
     }
 
@@ -208,6 +218,20 @@ impl Config {
                 return fail(format!("future_anchor = {a} must lie in [0, 1)"));
             }
         }
+        if let Some(g) = self.cv_prior {
+            if !(g.is_finite() && g > 0.0) {
+                return fail(format!(
+                    "cv_prior = {g} must be a positive number of metres"
+                ));
+            }
+            if self.future_frame != FutureFrame::Target {
+                return fail(
+                    "cv_prior: only with future_frame = target (the maps anchored on constant \
+                     velocity have it at their origin already)"
+                        .into(),
+                );
+            }
+        }
         if !(self.width.is_finite() && self.width > 0.0) {
             return fail(format!("width = {} must be positive", self.width));
         }
@@ -255,6 +279,30 @@ mod tests {
         v["decode_centre"] = "middle".into();
         let err = Config::from_json(&v.to_string()).unwrap_err().to_string();
         assert!(err.contains("middle"), "{err}");
+    }
+
+    #[test]
+    fn a_config_without_cv_prior_adds_none_and_a_bad_one_is_refused() {
+        let mut v: serde_json::Value = serde_json::from_str(&Config::compact().to_json()).unwrap();
+        v.as_object_mut().unwrap().remove("cv_prior");
+        assert_eq!(Config::from_json(&v.to_string()).unwrap().cv_prior, None);
+        v["cv_prior"] = 0.1.into();
+        assert_eq!(
+            Config::from_json(&v.to_string()).unwrap().cv_prior,
+            Some(0.1)
+        );
+        for bad in [serde_json::json!(0.0), serde_json::json!(-1.0)] {
+            v["cv_prior"] = bad;
+            let err = Config::from_json(&v.to_string()).unwrap_err().to_string();
+            assert!(err.contains("cv_prior"), "{err}");
+        }
+        v["cv_prior"] = 0.1.into();
+        v["future_frame"] = "constant_velocity".into();
+        let err = Config::from_json(&v.to_string()).unwrap_err().to_string();
+        assert!(
+            err.contains("cv_prior") && err.contains("future_frame"),
+            "{err}"
+        );
     }
 
     #[test]

@@ -47,6 +47,7 @@ pub mod model;
 pub mod modes;
 pub mod prediction;
 pub mod predictor;
+pub mod prior;
 pub mod profile;
 pub mod raster;
 pub mod scene;

@@ -152,14 +152,36 @@ impl VisionNet {
                 self.prediction.encode_observed(inputs.ogm.view())?,
             ),
         };
-        let (logits, ogm) = self.prediction.forward_encoded_maps(
-            z_p,
-            gdas.as_ref()
-                .zip(mask.as_ref())
-                .map(|(d, m)| (d.view(), m.view())),
-            true,
-        )?;
-        let ogm = ogm.expect("the maps asked for");
+        let gdas_and_mask = gdas
+            .as_ref()
+            .zip(mask.as_ref())
+            .map(|(d, m)| (d.view(), m.view()));
+        let (logits, ogm) = match self.config.cv_prior {
+            // The decoder writes the sigmoid beside the logits in the same pass...
+            None => {
+                let (logits, ogm) =
+                    self.prediction
+                        .forward_encoded_maps(z_p, gdas_and_mask, true)?;
+                (logits, ogm.expect("the maps asked for"))
+            }
+            // ...unless the prior goes in between (crate::prior): then the sigmoid after it.
+            Some(g) => {
+                let mut logits = self.prediction.forward_encoded(z_p, gdas_and_mask)?;
+                let steps = crate::prior::last_steps(
+                    &self.config,
+                    inputs.features.view(),
+                    &inputs.self_pair,
+                )?;
+                crate::stage!(
+                    "prediction.cv_prior",
+                    crate::prior::add_cv_prior(&self.config, g, &mut logits, &steps)
+                )?;
+                let mut ogm = logits.clone();
+                let flat = ogm.as_slice_mut().expect("a fresh array is contiguous");
+                crate::kernels::activation::sigmoid(flat);
+                (logits, ogm)
+            }
+        };
         Ok(Outputs {
             logits,
             ogm,

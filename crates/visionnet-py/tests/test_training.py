@@ -155,3 +155,40 @@ def test_snapshots_of_a_short_run(tmp_path) -> None:
     # The best file is the average (the only validation so far).
     np.testing.assert_array_equal(vn.Model(out, threads=1).forward(scene)["logits"],
                                   averaged.forward(scene)["logits"])
+
+
+def test_the_cv_prior_of_the_reference_is_the_engines() -> None:
+    """Config files before format_version 4 have no prior; with `cv_prior` the reference adds
+    the engine's prior to the logits: a network whose own logits are zero predicts constant
+    velocity, and a trained-free network's logits equal the engine's to float32 rounding."""
+    import visionnet_py as vp
+    from visionnet_ref.config import Config
+    from visionnet_ref.export import export
+    from visionnet_ref.model import VisionNet, cv_log_prior
+
+    old = json.loads(preset("compact").to_json())
+    del old["cv_prior"]
+    assert Config.from_json(json.dumps(old)).cv_prior is None
+    cfg = preset("compact", cv_prior=0.1)
+    assert Config.from_json(cfg.to_json()) == cfg
+    history = straight_scene(4)
+    r = vp.rasterize(history, config=json.loads(cfg.to_json()))
+    feats = torch.from_numpy(r["features"])[torch.from_numpy(r["self_pair"])]
+    prior = cv_log_prior(feats, cfg).numpy()
+    decoded = vp.decode(prior, r["origin"], r["heading"], config=json.loads(cfg.to_json()))
+    step = history[:, -1] - history[:, -2]
+    cv = history[:, -1:, :] + np.arange(1, cfg.t_future + 1)[None, :, None] * step[:, None, :]
+    assert np.abs(decoded - cv).max() < 0.01 * cfg.extent_m / cfg.grid
+    torch.manual_seed(0)
+    model = VisionNet(cfg).eval()
+    path = REPO / "target" / "test_cv_prior.safetensors"
+    export(model, path, {"trained": False})
+    try:
+        engine = vp.Model(str(path)).forward(history)
+    finally:
+        path.unlink(missing_ok=True)
+    t = {k: torch.from_numpy(np.asarray(r[k])) for k in
+         ("ogm", "features", "basic_dis", "noise_dis", "pair_target", "self_pair")}
+    with torch.no_grad():
+        out = model(**t)
+    np.testing.assert_allclose(engine["logits"], out["logits"].numpy(), rtol=1e-5, atol=1e-4)
