@@ -19,11 +19,16 @@ def interactive_loss(ogm_gt, mask, gdas, valid):
     return (valid[:, :, None, None] * (ogm_gt * mask * gdas).abs()).sum() / (n * h * w * t)
 
 
-def cross_entropy_loss(logits, ogm_gt, valid):
-    """Mean over valid steps of CE(softmax over the grid of the logits, O_gt / sum O_gt)."""
+def cross_entropy_loss(logits, ogm_gt, valid, truth_power: float = 1.0):
+    """Mean over valid steps of CE(softmax over the grid of the logits, O_gt / sum O_gt).
+    `truth_power` (training only, 1 in SPEC §6) raises `O_gt` to that power first: its
+    Gaussian blob of one cell becomes one of `1 / sqrt(truth_power)` cells (cut where the
+    one-cell blob was cut)."""
     n, t = valid.shape
     log_p = F.log_softmax(logits.reshape(n, t, -1), dim=-1)
     q = ogm_gt.reshape(n, t, -1)
+    if truth_power != 1.0:
+        q = q.pow(truth_power)
     q = q / q.sum(-1, keepdim=True).clamp_min(1e-12)
     ce = -(q * log_p).sum(-1)
     return (valid * ce).sum() / valid.sum().clamp_min(1.0)
@@ -47,7 +52,8 @@ def soft_argmax_loss(logits, ogm_gt, valid, cell_m: float):
     return (valid * d).sum() / valid.sum().clamp_min(1.0)
 
 
-def losses(out: dict, ogm_gt, valid, cfg, lambda_sa: float = 0.0, ogm_gt_d=None) -> dict:
+def losses(out: dict, ogm_gt, valid, cfg, lambda_sa: float = 0.0, ogm_gt_d=None,
+           truth_power: float = 1.0) -> dict:
     """All four losses of SPEC §6 and the training objective `total = L + lambda_ce L_ce`
     (`+ lambda_sa L_sa` when `lambda_sa > 0`). `ogm_gt` is in the frame of the predicted maps;
     `ogm_gt_d`, where given, the same OGMs in the target frame on the observed grid, which is
@@ -58,7 +64,7 @@ def losses(out: dict, ogm_gt, valid, cfg, lambda_sa: float = 0.0, ogm_gt_d=None)
     else:
         l_d = torch.zeros((), dtype=ogm_gt.dtype, device=ogm_gt.device)
     l_total = cfg.alpha * l_r + cfg.beta * l_d
-    l_ce = cross_entropy_loss(out["logits"], ogm_gt, valid)
+    l_ce = cross_entropy_loss(out["logits"], ogm_gt, valid, truth_power)
     out_losses = {"l_r": l_r, "l_d": l_d, "l": l_total, "l_ce": l_ce, "total": l_total + cfg.lambda_ce * l_ce}
     if lambda_sa > 0:
         l_sa = soft_argmax_loss(out["logits"], ogm_gt, valid, cfg.extent_m / cfg.grid)

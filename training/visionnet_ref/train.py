@@ -86,6 +86,9 @@ def parse_args(argv=None):
     ap.add_argument("--future-anchor", type=float, default=None,
                     help="fraction of the predicted maps' grid behind their origin (default: the "
                          "preset's anchor; 0.5 centres it)")
+    ap.add_argument("--truth-power", type=float, default=1.0, metavar="K",
+                    help="raise the ground-truth OGMs to this power in L_ce (training only): a blob of "
+                         "1/sqrt(K) cells instead of SPEC's one cell")
     ap.add_argument("--cv-prior", type=float, default=None, metavar="G",
                     help="add the constant-velocity prior to the logits, its spread growing by G metres "
                          "per future step (format_version 4; docs/DESIGN.md)")
@@ -310,6 +313,7 @@ def main(argv=None, distributed: bool = False) -> int:
             "window_stride": args.stride, "lr": args.lr, "lr_final": args.lr_final, "seed": args.seed,
             "flip": args.flip, "reverse": args.reverse,
             **({"scale": args.scale} if args.scale != 1.0 else {}),
+            **({"truth_power": args.truth_power} if args.truth_power != 1.0 else {}),
             **({"ema": args.ema, "ema_from_batch": state.get("ema_from_batch", 0)} if args.ema else {}),
             "objective": f"{cfg.alpha} L_r + {cfg.beta} L_d + {cfg.lambda_ce} L_ce"
                          + (f" + {args.lambda_sa} L_sa" if args.lambda_sa > 0 else ""),
@@ -403,7 +407,7 @@ def main(argv=None, distributed: bool = False) -> int:
             out = net(batch["ogm"], batch["features"], batch["basic_dis"], batch["noise_dis"],
                       batch["pair_target"], batch["self_pair"])
             loss = losses(out, batch["ogm_gt"], batch["valid"], cfg, args.lambda_sa,
-                          ogm_gt_d=batch.get("ogm_gt_d"))
+                          ogm_gt_d=batch.get("ogm_gt_d"), truth_power=args.truth_power)
             opt.zero_grad(set_to_none=True)
             loss["total"].backward()
             opt.step()

@@ -351,55 +351,42 @@ fn ground_truth(
 }
 
 fn csv(obs: &Observation, clock: &Timeline, positions: &[Vec<[f64; 2]>]) -> String {
-    let stamped = clock.stamped();
-    let mut text = String::from(if stamped {
-        "frame,agent_id,x,y,timestamp\n"
-    } else {
-        "frame,agent_id,x,y\n"
-    });
-    // Step by step, agents in id order within a step.
-    for (k, frame) in clock.future.iter().enumerate() {
-        for (agent, track) in obs.agents.iter().zip(positions) {
-            let p = track[k];
-            let _ = write!(
-                text,
-                "{},{},{:.4},{:.4}",
-                frame.text(),
-                agent.id,
-                p[0],
-                p[1]
-            );
-            if let Some(t) = frame.timestamp {
-                let _ = write!(text, ",{t:.6}");
-            }
-            text.push('\n');
-        }
-    }
-    text
+    csv_table(obs, clock, "x,y", positions.len(), |a, k| {
+        let p = positions[a][k];
+        vec![format!("{:.4},{:.4}", p[0], p[1])]
+    })
 }
 
 /// CSV of the modes: per step, agents in id order, each agent's modes in order.
 fn csv_modes(obs: &Observation, clock: &Timeline, modes: &[Vec<Mode>]) -> String {
-    let stamped = clock.stamped();
-    let mut text = String::from(if stamped {
-        "frame,agent_id,mode,probability,x,y,timestamp\n"
-    } else {
-        "frame,agent_id,mode,probability,x,y\n"
-    });
-    for (k, frame) in clock.future.iter().enumerate() {
-        for (agent, agent_modes) in obs.agents.iter().zip(modes) {
-            for (m, mode) in agent_modes.iter().enumerate() {
+    csv_table(obs, clock, "mode,probability,x,y", modes.len(), |a, k| {
+        modes[a]
+            .iter()
+            .enumerate()
+            .map(|(m, mode)| {
                 let p = mode.positions[k];
-                let _ = write!(
-                    text,
-                    "{},{},{},{:.6},{:.4},{:.4}",
-                    frame.text(),
-                    agent.id,
-                    m + 1,
-                    mode.probability,
-                    p[0],
-                    p[1]
-                );
+                format!("{},{:.6},{:.4},{:.4}", m + 1, mode.probability, p[0], p[1])
+            })
+            .collect()
+    })
+}
+
+/// The CSV layout of both: step by step, the first `agents` agents in id order within a step,
+/// `rows(agent, step)` giving that agent's rows (the `columns` between `agent_id` and the
+/// timestamp, which comes last where the tracks have one).
+fn csv_table(
+    obs: &Observation,
+    clock: &Timeline,
+    columns: &str,
+    agents: usize,
+    rows: impl Fn(usize, usize) -> Vec<String>,
+) -> String {
+    let stamp = if clock.stamped() { ",timestamp" } else { "" };
+    let mut text = format!("frame,agent_id,{columns}{stamp}\n");
+    for (k, frame) in clock.future.iter().enumerate() {
+        for (a, agent) in obs.agents.iter().take(agents).enumerate() {
+            for row in rows(a, k) {
+                let _ = write!(text, "{},{},{row}", frame.text(), agent.id);
                 if let Some(t) = frame.timestamp {
                     let _ = write!(text, ",{t:.6}");
                 }
