@@ -128,16 +128,6 @@ pub(crate) struct Rasters {
     pub(crate) noise_dis: bool,
 }
 
-/// Whether `values` hold a NaN or an infinity (all exponent bits set), branch-free so that
-/// the fold vectorises; Eq. 14's pass uses it on its blocks of the rasters.
-#[inline(always)]
-pub(crate) fn has_nonfinite(values: &[f32]) -> bool {
-    const EXP: u32 = 0x7f80_0000;
-    values
-        .iter()
-        .fold(false, |acc, v| acc | (v.to_bits() & EXP == EXP))
-}
-
 /// An error naming `name` and the index of the first NaN or infinite value of `a`, if any.
 /// Contiguous arrays are scanned in branch-free chunks (the scan vectorises, 16 lanes in an
 /// AVX-512 frame); others element by element.
@@ -147,7 +137,7 @@ where
 {
     /// Floats per rayon task of the scan (256 KiB).
     const TASK: usize = 1 << 16;
-    let scan = |values: &[f32]| crate::kernels::wide(|| values.chunks(256).any(has_nonfinite));
+    let scan = |values: &[f32]| crate::kernels::wide(|| values.chunks(256).any(crate::kernels::has_nonfinite));
     let bad = match a.as_slice_memory_order() {
         // The rasters of a large scene are hundreds of MiB: scanned on every thread.
         Some(values) if values.len() > TASK => values.par_chunks(TASK).any(scan),

@@ -25,8 +25,7 @@ use crate::kernels::driving_space::{BasicWeight, DrivingSpaceTerms};
 use crate::layers::{conv, ConvSpec, Decoder, Encoder, KNet};
 use crate::weights::Vars;
 
-/// Lower bound of the normalised N-DIS before the learned exponent (SPEC §5).
-pub const DN_FLOOR: f32 = 1e-6;
+pub use crate::kernels::driving_space::DN_FLOOR;
 
 /// At most this many pairs go through the K-nets at once (whole targets may exceed it): small
 /// enough that the per-pair maps of one chunk (K-net outputs, `Dr`, `C_p`) stay in cache

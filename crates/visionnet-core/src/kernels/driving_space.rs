@@ -11,8 +11,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use super::activation::{exp_in_range, fused, ln_tabled, sigmoid1};
 use super::deconv::ConvTranspose2d;
-use crate::inputs::has_nonfinite;
-use crate::interaction::DN_FLOOR;
+use super::has_nonfinite;
+
+/// Lower bound of the normalised N-DIS before the learned exponent (SPEC §5).
+pub const DN_FLOOR: f32 = 1e-6;
 
 /// Block length of Eq. 14's pass (one AVX-512 register of floats).
 const LANES: usize = 16;

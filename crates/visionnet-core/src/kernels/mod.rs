@@ -127,3 +127,13 @@ pub(crate) fn layer_input<'a>(
     }
     Ok(input.as_standard_layout())
 }
+
+/// Whether `values` hold a NaN or an infinity (all exponent bits set), branch-free so that
+/// the fold vectorises; Eq. 14's pass uses it on its blocks of the rasters.
+#[inline(always)]
+pub(crate) fn has_nonfinite(values: &[f32]) -> bool {
+    const EXP: u32 = 0x7f80_0000;
+    values
+        .iter()
+        .fold(false, |acc, v| acc | (v.to_bits() & EXP == EXP))
+}
