@@ -137,7 +137,9 @@ where
 {
     /// Floats per rayon task of the scan (256 KiB).
     const TASK: usize = 1 << 16;
-    let scan = |values: &[f32]| crate::kernels::wide(|| values.chunks(256).any(crate::kernels::has_nonfinite));
+    let scan = |values: &[f32]| {
+        crate::kernels::wide(|| values.chunks(256).any(crate::kernels::has_nonfinite))
+    };
     let bad = match a.as_slice_memory_order() {
         // The rasters of a large scene are hundreds of MiB: scanned on every thread.
         Some(values) if values.len() > TASK => values.par_chunks(TASK).any(scan),

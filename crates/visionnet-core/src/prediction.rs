@@ -127,8 +127,8 @@ impl PredictionNetwork {
     ) -> Result<(Array4<f32>, Option<Array4<f32>>)> {
         let z = match (&self.encode_c, gdas_and_mask) {
             (Some(encode_c), Some((gdas, mask))) => {
-                // `M_c ⊙ D`: on contiguous maps one 16-lane loop (ndarray's `map_collect`
-                // went element by element: 1.3% of the pass at `compact`, 10 agents, `perf`).
+                // `M_c ⊙ D`: on contiguous maps one 16-lane loop, where ndarray's
+                // `map_collect` goes element by element.
                 if mask.shape() != gdas.shape() {
                     return Err(Error::shape("M_c * D: D", mask.shape(), gdas.shape()));
                 }

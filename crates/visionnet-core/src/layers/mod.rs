@@ -116,7 +116,7 @@ pub fn in_place<D: ndarray::Dimension>(a: &mut ndarray::Array<f32, D>, f: fn(&mu
 /// `parts` (`[n_i, C_i, H, W]`) joined along `axis`: 0 (images; the same `C, H, W`) or 1
 /// (channels; the same `n, H, W`). Contiguous parts are copied in whole slabs, one per part
 /// (axis 0) or per image and part (axis 1), where ndarray's `concatenate` goes element by
-/// element (2.6% of a 50-agent pass); the result is the same. `name` appears in errors.
+/// element; the result is the same. `name` appears in errors.
 pub(crate) fn concat4(name: &str, axis: usize, parts: &[ArrayView4<f32>]) -> Result<Array4<f32>> {
     let fallback =
         || ndarray::concatenate(Axis(axis), parts).map_err(|e| Error::invalid(name, e.to_string()));

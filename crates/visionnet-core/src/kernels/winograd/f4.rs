@@ -70,7 +70,7 @@ pub(crate) const STACKED_16_MIN_CIN: usize = 64;
 
 /// Whether the form takes an `h x w` image of `cin` channels: sides multiples of 4, at
 /// least [`MIN_WIDTH`] wide, or 32 wide (the encoders' BasicBlock convs at H/4 of the
-/// `paper` preset; 1.3x F(2x2, 3x3) at 64 channels), or 16 wide from
+/// `paper` preset, where it beats F(2x2, 3x3): docs/DESIGN.md), or 16 wide from
 /// [`STACKED_16_MIN_CIN`] channels ([`stacked`]).
 pub(crate) fn takes(h: usize, w: usize, cin: usize) -> bool {
     h.is_multiple_of(4)

@@ -16,8 +16,8 @@ pub(crate) const SUBPIXEL_COMPONENTS: usize = 36;
 /// Distinct transformed input components (5 x 5).
 pub(crate) const SUBPIXEL_INPUTS: usize = 25;
 
-/// Input channels per chunk of the sub-pixel form (`V` 50 KiB at 32: measured faster than 8 or
-/// 16, which reload each block's `M` once per chunk).
+/// Input channels per chunk of the sub-pixel form (`V` 50 KiB at 32; smaller chunks reload
+/// each block's `M` once per chunk more often).
 pub(crate) const SUBPIXEL_CHANNEL_CHUNK: usize = 32;
 
 /// Row (or column) combination of parity `a`'s F(2, 2) component `i`, and its sign.
