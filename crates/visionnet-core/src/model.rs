@@ -158,12 +158,9 @@ impl VisionNet {
             .map(|(d, m)| (d.view(), m.view()));
         let (logits, ogm) = match self.config.cv_prior {
             // The decoder writes the sigmoid beside the logits in the same pass...
-            None => {
-                let (logits, ogm) =
-                    self.prediction
-                        .forward_encoded_maps(z_p, gdas_and_mask, true)?;
-                (logits, ogm.expect("the maps asked for"))
-            }
+            None => self
+                .prediction
+                .forward_encoded_with_maps(z_p, gdas_and_mask)?,
             // ...unless the prior goes in between (crate::prior): then the sigmoid after it.
             Some(g) => {
                 let mut logits = self.prediction.forward_encoded(z_p, gdas_and_mask)?;

@@ -113,19 +113,32 @@ impl PredictionNetwork {
         z_p: Array4<f32>,
         gdas_and_mask: Option<(ArrayView4<f32>, ArrayView4<f32>)>,
     ) -> Result<Array4<f32>> {
-        let (logits, _) = self.forward_encoded_maps(z_p, gdas_and_mask, false)?;
-        Ok(logits)
+        let z = self.code(z_p, gdas_and_mask)?;
+        crate::stage!("prediction.decode_p", self.decode_p.forward(z.view()))
     }
 
-    /// [`Self::forward_encoded`], and with `maps` also the predicted OGMs `Ô` (the logits'
-    /// sigmoid), made by the decoder's passes as they write the logits.
-    pub fn forward_encoded_maps(
+    /// [`Self::forward_encoded`] and the predicted OGMs `Ô` (the logits' sigmoid), made by the
+    /// decoder's last pass as it writes the logits: `(logits, Ô)`.
+    pub fn forward_encoded_with_maps(
         &self,
         z_p: Array4<f32>,
         gdas_and_mask: Option<(ArrayView4<f32>, ArrayView4<f32>)>,
-        maps: bool,
-    ) -> Result<(Array4<f32>, Option<Array4<f32>>)> {
-        let z = match (&self.encode_c, gdas_and_mask) {
+    ) -> Result<(Array4<f32>, Array4<f32>)> {
+        let z = self.code(z_p, gdas_and_mask)?;
+        crate::stage!(
+            "prediction.decode_p",
+            self.decode_p.forward_logits_and_sigmoid(z.view())
+        )
+    }
+
+    /// The code `z = [z_p, Encode_c(M_c ⊙ D)]` of Eq. 20 (`z_p` alone without an interaction
+    /// network).
+    fn code(
+        &self,
+        z_p: Array4<f32>,
+        gdas_and_mask: Option<(ArrayView4<f32>, ArrayView4<f32>)>,
+    ) -> Result<Array4<f32>> {
+        Ok(match (&self.encode_c, gdas_and_mask) {
             (Some(encode_c), Some((gdas, mask))) => {
                 // `M_c ⊙ D`: on contiguous maps one 16-lane loop, where ndarray's
                 // `map_collect` goes element by element.
@@ -151,14 +164,6 @@ impl PredictionNetwork {
                 return Err(Error::Config(
                     "GDAS given to a model without interaction network, or missing".into(),
                 ))
-            }
-        };
-        crate::stage!("prediction.decode_p", {
-            if maps {
-                let (logits, ogm) = self.decode_p.forward_logits_and_sigmoid(z.view())?;
-                Ok((logits, Some(ogm)))
-            } else {
-                Ok((self.decode_p.forward(z.view())?, None))
             }
         })
     }
