@@ -68,9 +68,11 @@ class Batches:
     fixed by (seed, epoch), so training can resume at any batch."""
 
     def __init__(self, windows: list[dict], config: dict, batch: int, seed: int, flip: bool = False,
-                 reverse: bool = False, scale: float = 1.0, shard: tuple[int, int] = (0, 1)):
+                 reverse: bool = False, scale: float = 1.0, shard: tuple[int, int] = (0, 1),
+                 turn_standing: float = 0.0):
         self.windows, self.config, self.batch, self.seed = windows, config, batch, seed
         self.flip, self.reverse, self.scale = flip, reverse, scale
+        self.turn_standing = turn_standing
         self.t_obs = config["t_obs"]
         # (rank, workers) of data-parallel training: every worker draws the same global batches
         # and rasterises its own contiguous share of each one's targets.
@@ -122,10 +124,13 @@ class Batches:
         log_s = math.log(self.scale)
         scales = [math.exp(rng.uniform(-log_s, log_s)) for _ in range(len(plan))]
         for k in range(start, len(plan)):
+            # The standing targets' random headings (--turn-standing), from their own stream.
+            turns = np.random.default_rng([self.seed, epoch, k]) if self.turn_standing > 0 else None
             yield k, len(plan), self._make(self.share(plan[k]), flips[k] and self.flip, reverses[k] and self.reverse,
-                                           scales[k])
+                                           scales[k], turns)
 
-    def _make(self, items, flip: bool, reverse: bool = False, scale: float = 1.0) -> dict[str, torch.Tensor]:
+    def _make(self, items, flip: bool, reverse: bool = False, scale: float = 1.0,
+              turns: np.random.Generator | None = None) -> dict[str, torch.Tensor]:
         """Rasterises one batch. `flip` mirrors the scene (y -> -y); `reverse` plays each window
         backwards in time (every agent is present in all of a window's frames, so the reversed
         window is a window too: its last frames become the observed ones); `scale` multiplies
@@ -140,8 +145,28 @@ class Batches:
                 pos = pos[:, ::-1]
             if scale != 1.0:
                 pos = pos * scale
+            if turns is not None:
+                pos = self._turn_standing(pos, turns)
             r = vp.rasterize(np.ascontiguousarray(pos[:, : self.t_obs]),
                              future=np.ascontiguousarray(pos[:, self.t_obs:]),
                              widths=win["widths"], config=self.config)
             parts.append(_select_targets(r, np.asarray(keep, dtype=np.int64)))
         return _concat(parts)
+
+    def _turn_standing(self, pos: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Gives every agent whose last observed step is shorter than `turn_standing * dt`
+        metres (someone standing still) a random heading: its last observed position becomes
+        the one before it plus 1.5 mm in a random direction (past the engine's 1 mm below which
+        a step carries no heading), so its target frame turns at random and nothing else
+        moves by more than that step."""
+        t = self.t_obs
+        step = pos[:, t - 1] - pos[:, t - 2]
+        still = np.linalg.norm(step, axis=-1) < self.turn_standing * self.config["dt"]
+        phi = rng.uniform(0.0, 2.0 * np.pi, size=len(pos))
+        if not still.any():
+            return pos
+        pos = np.array(pos, dtype=np.float64, copy=True)
+        nudge = 1.5e-3 * np.stack([np.cos(phi), np.sin(phi)], axis=-1)
+        pos[still, t - 1] = pos[still, t - 2] + nudge[still]
+        return pos
+

@@ -86,6 +86,9 @@ def parse_args(argv=None):
     ap.add_argument("--future-anchor", type=float, default=None,
                     help="fraction of the predicted maps' grid behind their origin (default: the "
                          "preset's anchor; 0.5 centres it)")
+    ap.add_argument("--turn-standing", type=float, default=0.0, metavar="V",
+                    help="give agents whose last observed speed is below V m/s a random heading in "
+                         "every batch (0: off)")
     ap.add_argument("--truth-power", type=float, default=1.0, metavar="K",
                     help="raise the ground-truth OGMs to this power in L_ce (training only): a blob of "
                          "1/sqrt(K) cells instead of SPEC's one cell")
@@ -256,7 +259,7 @@ def main(argv=None, distributed: bool = False) -> int:
     windows = load_windows(train_files, cfg.t_obs, cfg.t_pred, args.stride, cfg.width)
     val_dir = val_data_dir(run_dir, val_files) if lead else None
     batches = Batches(windows, config, args.batch, args.seed, flip=args.flip, reverse=args.reverse,
-                      scale=args.scale, shard=(rank, world))
+                      scale=args.scale, shard=(rank, world), turn_standing=args.turn_standing)
     n_targets = sum(len(w["agent_ids"]) for w in windows)
     per_epoch = (n_targets + args.batch - 1) // args.batch
     total_batches = int(round(args.epochs * per_epoch))
@@ -314,6 +317,7 @@ def main(argv=None, distributed: bool = False) -> int:
             "flip": args.flip, "reverse": args.reverse,
             **({"scale": args.scale} if args.scale != 1.0 else {}),
             **({"truth_power": args.truth_power} if args.truth_power != 1.0 else {}),
+            **({"turn_standing": args.turn_standing} if args.turn_standing else {}),
             **({"ema": args.ema, "ema_from_batch": state.get("ema_from_batch", 0)} if args.ema else {}),
             "objective": f"{cfg.alpha} L_r + {cfg.beta} L_d + {cfg.lambda_ce} L_ce"
                          + (f" + {args.lambda_sa} L_sa" if args.lambda_sa > 0 else ""),

@@ -192,3 +192,28 @@ def test_the_cv_prior_of_the_reference_is_the_engines() -> None:
     with torch.no_grad():
         out = model(**t)
     np.testing.assert_allclose(engine["logits"], out["logits"].numpy(), rtol=1e-5, atol=1e-4)
+
+
+def test_turn_standing_turns_only_the_people_standing_still() -> None:
+    """`--turn-standing V`: an agent whose last observed step is shorter than `V dt` gets a
+    random heading (its last observed position moved to 1.5 mm from the one before it, in a
+    random direction); walkers keep theirs, nothing moves further than that step, and a
+    batch is the same every time it is drawn."""
+    import visionnet_py as vp
+
+    history = straight_scene(3)
+    scene = np.concatenate([history, history[:, -1:].repeat(12, axis=1)], axis=1)
+    scene[1, :] = scene[1, 0]  # agent 1 stands still the whole window
+    cfg = config()
+    win = {"positions": scene, "widths": np.full(3, 0.5), "agent_ids": np.arange(3)}
+    b = Batches([win], cfg, batch=3, seed=0, turn_standing=0.1)
+    rng = np.random.default_rng(1)
+    turned = b._turn_standing(scene, rng)
+    moved = np.abs(turned - scene).max(axis=(1, 2))
+    assert moved[0] == 0.0 and moved[2] == 0.0 and 0.0 < moved[1] <= 1.5e-3 + 1e-12
+    before = vp.rasterize(np.ascontiguousarray(scene[:, :8]), config=cfg)["heading"]
+    after = vp.rasterize(np.ascontiguousarray(turned[:, :8]), config=cfg)["heading"]
+    assert before[0] == after[0] and before[2] == after[2] and before[1] != after[1]
+    (_, _, one), = list(b.epoch(0))
+    (_, _, two), = list(b.epoch(0))
+    assert torch.equal(one["features"], two["features"])
