@@ -274,7 +274,7 @@ def main(argv=None, distributed: bool = False) -> int:
         try:
             model.load_state_dict(start.state_dict())
         except RuntimeError as e:
-            raise SystemExit(f"--init {args.init}: its parameters do not fit the {args.preset} preset: {e}")
+            raise SystemExit(f"--init {args.init}: its parameters do not fit the {args.preset} preset: {e}") from e
     opt = torch.optim.Adam(model.parameters(), lr=args.lr)
     state = {"step": 0, "best": None, "history": [], "elapsed_s": 0.0}
     ck = None
