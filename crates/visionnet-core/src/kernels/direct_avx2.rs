@@ -299,44 +299,6 @@ impl<const T: usize> Row<'_, T> {
 mod tests {
     use super::*;
 
-    /// The textbook convolution, in f64.
-    #[allow(clippy::too_many_arguments)]
-    fn naive(
-        w8: &[f32],
-        b: &[f32],
-        x: &[f32],
-        n: usize,
-        cin: usize,
-        cout: usize,
-        h: usize,
-        w: usize,
-    ) -> Vec<f64> {
-        let mut out = vec![0.0f64; n * cout * h * w];
-        for img in 0..n {
-            for co in 0..cout {
-                for y in 0..h {
-                    for xo in 0..w {
-                        let mut s = b[co] as f64;
-                        for ci in 0..cin {
-                            for ky in 0..3 {
-                                for kx in 0..3 {
-                                    let (yy, xx) = (y + ky, xo + kx);
-                                    if yy >= 1 && yy <= h && xx >= 1 && xx <= w {
-                                        let v = x[((img * cin + ci) * h + yy - 1) * w + xx - 1];
-                                        let k = w8[((co * cin + ci) * 3 + ky) * 3 + kx];
-                                        s += v as f64 * k as f64;
-                                    }
-                                }
-                            }
-                        }
-                        out[((img * cout + co) * h + y) * w + xo] = s;
-                    }
-                }
-            }
-        }
-        out
-    }
-
     #[test]
     fn matches_the_textbook_convolution_on_awkward_shapes() {
         if !(is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma")) {
@@ -370,7 +332,8 @@ mod tests {
                     &mut out,
                 )
             };
-            let want = naive(&weight, &bias, &x, n, cin, cout, h, w);
+            let want =
+                crate::kernels::reference::conv3x3(&x, &weight, &bias, (n, cin, cout, h, w), 1);
             for (k, (&g, &e)) in out.iter().zip(&want).enumerate() {
                 assert!(
                     (g as f64 - e).abs() < 1e-5,

@@ -26,6 +26,8 @@ pub mod isa;
 pub mod linear;
 pub mod plan;
 pub mod pool;
+#[cfg(test)]
+pub(crate) mod reference;
 pub(crate) mod winograd;
 
 pub use activation::{relu, sigmoid, sigmoid_into};

@@ -646,45 +646,6 @@ mod tests {
             .collect()
     }
 
-    /// Conv(3, stride, 1) of `n` images `[cin, h, w]`, summed in f64.
-    #[allow(clippy::too_many_arguments)]
-    fn conv_reference(
-        x: &[f32],
-        weight: &[f32],
-        bias: &[f32],
-        (n, cin, cout, h, w): (usize, usize, usize, usize, usize),
-        stride: usize,
-    ) -> Vec<f64> {
-        let (ho, wo) = (h / stride, w / stride);
-        let mut out = vec![0.0f64; n * cout * ho * wo];
-        for i in 0..n {
-            for co in 0..cout {
-                for oy in 0..ho {
-                    for ox in 0..wo {
-                        let mut acc = f64::from(bias[co]);
-                        for ci in 0..cin {
-                            for ky in 0..3 {
-                                for kx in 0..3 {
-                                    let iy = (oy * stride + ky) as isize - 1;
-                                    let ix = (ox * stride + kx) as isize - 1;
-                                    if iy < 0 || ix < 0 || iy >= h as isize || ix >= w as isize {
-                                        continue;
-                                    }
-                                    let xv =
-                                        x[((i * cin + ci) * h + iy as usize) * w + ix as usize];
-                                    let wv = weight[((co * cin + ci) * 3 + ky) * 3 + kx];
-                                    acc += f64::from(xv) * f64::from(wv);
-                                }
-                            }
-                        }
-                        out[((i * cout + co) * ho + oy) * wo + ox] = acc;
-                    }
-                }
-            }
-        }
-        out
-    }
-
     /// ConvTranspose(4, 2, 1) of `n` images `[cin, h, w]` (weight `[cin, cout, 4, 4]`),
     /// summed in f64.
     fn conv_transpose_reference(
@@ -782,7 +743,10 @@ mod tests {
                         _ => s2::pack(&weight, cout, cin),
                     };
                     let stride = if form == Form::Conv3x3S2 { 2 } else { 1 };
-                    (packed, conv_reference(&x, &weight, &bias, dims, stride))
+                    (
+                        packed,
+                        crate::kernels::reference::conv3x3(&x, &weight, &bias, dims, stride),
+                    )
                 }
             };
             let relu_of = |v: f64| if relu { v.max(0.0) } else { v };
