@@ -23,7 +23,8 @@ export PYTHONPATH="crates/visionnet-py/python:training${PYTHONPATH:+:$PYTHONPATH
 # into the shipped file by visionnet_ref.soup, written only where the average wins on val;
 # `N` is the scored weights at N epochs (the average where the run had --ema by then),
 # `N-raw` the raw weights beside an average. "-": none. Last, each file's decoder centring
-# (argmax or mean) is chosen on val (visionnet_ref.decode_window).
+# (argmax or mean) is chosen on val (visionnet_ref.decode_window), then the speed below which
+# a target is predicted by constant velocity (visionnet_ref.standing).
 recipes="
 general   2        cosine                   reverse                                            4,5+ema              -
 eth       2        cosine                   reverse                                            4,5+ema,6+ema,7+ema  5,6,7
@@ -60,4 +61,6 @@ while read -r fold epochs schedule augmentation then soup; do
     # The decoder's window centring, chosen on the val windows training validated on.
     python3 -m visionnet_ref.decode_window "$out" --fold "$fold" --stride 10 --candidates 7 \
         --centres argmax,mean --threads "$THREADS"
+    # People standing still by constant velocity below the speed val prefers (or none).
+    python3 -m visionnet_ref.standing "$out" --fold "$fold" --stride 10 --threads "$THREADS"
 done <<< "$recipes"

@@ -5,9 +5,10 @@ from __future__ import annotations
 import dataclasses
 import json
 
-FORMAT_VERSION = 4  # 2: `decode_centre` (files of version 1 decode at the argmax);
+FORMAT_VERSION = 5  # 2: `decode_centre` (files of version 1 decode at the argmax);
 # 3: `future_frame`, `future_anchor` (files before it predict in the target frame);
-# 4: `cv_prior` (files before it add no prior to the logits)
+# 4: `cv_prior` (files before it add no prior to the logits);
+# 5: `standing_speed` (files before it decode every target from its maps)
 
 
 @dataclasses.dataclass
@@ -41,6 +42,10 @@ class Config:
     # step of a Gaussian log-density centred where constant velocity puts the target,
     # sigma_t^2 = (g t)^2 + c^2 / 4 (`model.cv_log_prior`; docs/DESIGN.md).
     cv_prior: float | None = None
+    # Targets slower than this many m/s at their last observed step are predicted by constant
+    # velocity, not decoded from their maps (None: none). A decoding setting, chosen on val by
+    # `visionnet_ref.standing`; the network and its losses do not see it.
+    standing_speed: float | None = None
 
     @property
     def t_future(self) -> int:
@@ -63,6 +68,7 @@ class Config:
         d.setdefault("future_frame", "target")
         d.setdefault("future_anchor", None)
         d.setdefault("cv_prior", None)
+        d.setdefault("standing_speed", None)
         return cls(**d)
 
 

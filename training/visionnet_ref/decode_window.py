@@ -6,7 +6,8 @@ softmax over the `decode_window x decode_window` cells around it (SPEC default 7
 centred on the argmax cell (`decode_centre` `argmax`) or moved onto its own expectation
 (`mean`; docs/DESIGN.md). Both are decoding settings, not weights: this tool runs the engine
 once per val window (`visionnet_py.Model.forward`), decodes the logits with every candidate
-(`visionnet_py.decode`), and writes the one with the lowest val ADE into the file's `config`,
+(`visionnet_py.decode`; the targets standing still under the file's `standing_speed` by constant
+velocity, as the engine predicts them), and writes the one with the lowest val ADE into the file's `config`,
 with the scores under `training.decode_window`. The weights are untouched. Torch-free.
 
     python3 -m visionnet_ref.decode_window weights/visionnet-compact-zara1.safetensors --fold zara1
@@ -18,16 +19,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import struct
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import visionnet_py as vp
 
 from .splits import fold_files
+from .standing import with_standing
+from .weights_file import read_header, write_header
+
+__all__ = ["read_header", "score_windows", "set_decode_window", "write_header"]
 
 REPO = Path(__file__).resolve().parents[2]
 CANDIDATES = (5, 7, 9, 11, 13, 15, 19, 25)
@@ -56,6 +58,8 @@ def score_windows(
                 pred = vp.decode(out["logits"], out["origin"], out["heading"],
                                  config={**cfg, "decode_window": k, "decode_centre": c},
                                  advance=out.get("advance"))
+                # As the file decodes: its standing targets by constant velocity.
+                pred = with_standing(pred, history, cfg.get("standing_speed"), cfg["dt"])
                 errors[(k, c)].append(np.linalg.norm(pred - pos[:, t_obs:], axis=-1))
     scores = {}
     for k, parts in errors.items():
@@ -64,17 +68,6 @@ def score_windows(
         e = np.concatenate(parts)
         scores[k] = (float(e.mean()), float(e[:, -1].mean()), int(e.shape[0]))
     return scores
-
-
-def read_header(path: str | Path) -> tuple[dict, bytes]:
-    """The safetensors header of `path` (parsed) and the tensor bytes that follow it."""
-    data = Path(path).read_bytes()
-    if len(data) < 8:
-        raise ValueError(f"{path}: too short for a safetensors file")
-    (n,) = struct.unpack("<Q", data[:8])
-    if 8 + n > len(data):
-        raise ValueError(f"{path}: header length {n} runs past the end of the file ({len(data)} bytes)")
-    return json.loads(data[8 : 8 + n]), data[8 + n :]
 
 
 def set_decode_window(path: str | Path, window: int, record: dict, centre: str | None = None,
@@ -106,23 +99,6 @@ def set_decode_window(path: str | Path, window: int, record: dict, centre: str |
     meta["training"] = json.dumps(training)
     header["__metadata__"] = meta
     write_header(path, header, body)
-
-
-def write_header(path: str | Path, header: dict, body: bytes) -> None:
-    """Writes a safetensors file from its header (padded to 8 bytes) and tensor bytes,
-    atomically: a temporary file beside `path` renamed over it."""
-    raw = json.dumps(header, separators=(",", ":")).encode()
-    raw += b" " * (-len(raw) % 8)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(struct.pack("<Q", len(raw)) + raw + body)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def main(argv=None) -> int:

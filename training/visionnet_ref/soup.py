@@ -31,16 +31,23 @@ from pathlib import Path
 import numpy as np
 import visionnet_py as vp
 
-from .decode_window import read_header, set_decode_window, write_header
+from .decode_window import set_decode_window
 from .splits import fold_files, val_data_dir
+from .standing import set_standing_speed
+from .weights_file import read_header, write_header
 
 REPO = Path(__file__).resolve().parents[2]
-DECODING_KEYS = ("decode_window", "decode_centre")
+DECODING_KEYS = ("decode_window", "decode_centre", "standing_speed")
 
 
 def decoding_of(config: dict) -> dict:
-    """The decoding settings of a config (`decode_centre` absent, format_version 1: argmax)."""
-    return {"decode_window": config["decode_window"], "decode_centre": config.get("decode_centre", "argmax")}
+    """The decoding settings of a config (`decode_centre` absent, format_version 1: argmax;
+    `standing_speed` absent, before version 5: none)."""
+    return {
+        "decode_window": config["decode_window"],
+        "decode_centre": config.get("decode_centre", "argmax"),
+        "standing_speed": config.get("standing_speed"),
+    }
 
 
 def read_weights(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, str]]:
@@ -139,8 +146,9 @@ def main(argv=None) -> int:
             if decoding_of(config) != decoding:
                 scored = Path(tmp) / f"input-{k}.safetensors"
                 shutil.copyfile(p, scored)
-                set_decode_window(scored, decoding["decode_window"], {"note": "scored as the last input"},
-                                  decoding["decode_centre"])
+                note = {"note": "scored as the last input"}
+                set_decode_window(scored, decoding["decode_window"], note, decoding["decode_centre"])
+                set_standing_speed(scored, decoding["standing_speed"], note)
             s = score_val(scored, val_dir, args.val_stride, args.threads)
             scores.append(s)
             note = " (decoded as the last input)" if scored != p else ""

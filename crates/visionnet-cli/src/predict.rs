@@ -4,12 +4,13 @@ use std::fmt::Write as _;
 
 use anyhow::{anyhow, Context};
 use visionnet_core::data::{
-    most_common_step, observation, read_frames_path, resample, AgentId, Clock, FrameSpan,
-    Observation, Resampled, Tracks,
+    most_common_step, observation, read_frames_path, resample, AgentHistory, AgentId, Clock,
+    FrameSpan, Observation, Resampled, Tracks,
 };
 use visionnet_core::decode::{decode_world, probability_maps};
 use visionnet_core::modes::{decode_modes, Mode};
 use visionnet_core::scene::build_inputs;
+use visionnet_core::standing::predict_standing;
 
 use crate::common::{
     check_output_path, load_model, print_stdout, write_atomic, Failure, InputContext,
@@ -123,7 +124,9 @@ pub fn run(args: &PredictArgs) -> Result<(), Failure> {
         .install(|| -> visionnet_core::Result<_> {
             let scene = build_inputs(&config, &obs.agents)?;
             let outputs = model.forward(&scene.inputs)?;
-            let direct = decode_world(&config, outputs.logits.view(), &scene.frames)?;
+            let mut direct = decode_world(&config, outputs.logits.view(), &scene.frames)?;
+            let targets: Vec<&AgentHistory> = obs.agents.iter().collect();
+            predict_standing(&config, &targets, &mut direct)?;
             let modes = match args.modes {
                 // One pass (check_modes refused the views for K > 1): mode 1 is `direct`.
                 Some(k) if k > 1 => Some(
@@ -132,12 +135,15 @@ pub fn run(args: &PredictArgs) -> Result<(), Failure> {
                         .iter()
                         .enumerate()
                         .map(|(i, frame)| {
-                            decode_modes(
+                            let mut modes = decode_modes(
                                 &config,
                                 outputs.logits.index_axis(ndarray::Axis(0), i),
                                 frame,
                                 k,
-                            )
+                            )?;
+                            // Mode 1 is the single prediction (standing targets' included).
+                            modes[0].positions.clone_from(&direct[i]);
+                            Ok(modes)
                         })
                         .collect::<visionnet_core::Result<Vec<_>>>()?,
                 ),

@@ -10,8 +10,9 @@ use crate::error::{Error, Result};
 /// decode with the window centred on the argmax cell, as SPEC §7 has it. Version 3 added
 /// `future_frame` and `future_anchor`; files without them predict in the target frame on the
 /// observed grid, as before. Version 4 added `cv_prior`; files without it add no prior to the
-/// logits.
-pub const FORMAT_VERSION: u32 = 4;
+/// logits. Version 5 added `standing_speed`; files without it decode every target from its
+/// maps.
+pub const FORMAT_VERSION: u32 = 5;
 
 /// The oldest `format_version` this engine reads.
 pub const OLDEST_FORMAT_VERSION: u32 = 1;
@@ -99,6 +100,12 @@ pub struct Config {
     /// frame, where its input and output maps stay aligned.
     #[serde(default)]
     pub cv_prior: Option<f64>,
+    /// Targets whose last observed speed `|p_T - p_{T-1}| / dt` is below this many m/s are
+    /// predicted by constant velocity, not decoded from their maps (absent before version 5,
+    /// or `null`: every target from its maps; [`crate::standing`]). A decoding setting chosen
+    /// on val, like `decode_window`: the maps are unchanged.
+    #[serde(default)]
+    pub standing_speed: Option<f64>,
 }
 
 impl Config {
@@ -136,6 +143,7 @@ impl Config {
             future_frame: FutureFrame::Target,
             future_anchor: None,
             cv_prior: None,
+            standing_speed: None,
         }
     }
 
@@ -232,6 +240,13 @@ impl Config {
                 );
             }
         }
+        if let Some(v) = self.standing_speed {
+            if !(v.is_finite() && v > 0.0) {
+                return fail(format!(
+                    "standing_speed = {v} must be a positive speed in m/s"
+                ));
+            }
+        }
         if !(self.width.is_finite() && self.width > 0.0) {
             return fail(format!("width = {} must be positive", self.width));
         }
@@ -303,6 +318,26 @@ mod tests {
             err.contains("cv_prior") && err.contains("future_frame"),
             "{err}"
         );
+    }
+
+    #[test]
+    fn a_config_without_standing_speed_decodes_every_target_and_a_bad_one_is_refused() {
+        let mut v: serde_json::Value = serde_json::from_str(&Config::compact().to_json()).unwrap();
+        v.as_object_mut().unwrap().remove("standing_speed");
+        assert_eq!(
+            Config::from_json(&v.to_string()).unwrap().standing_speed,
+            None
+        );
+        v["standing_speed"] = 0.1.into();
+        assert_eq!(
+            Config::from_json(&v.to_string()).unwrap().standing_speed,
+            Some(0.1)
+        );
+        for bad in [serde_json::json!(0.0), serde_json::json!(-0.1)] {
+            v["standing_speed"] = bad;
+            let err = Config::from_json(&v.to_string()).unwrap_err().to_string();
+            assert!(err.contains("standing_speed"), "{err}");
+        }
     }
 
     #[test]

@@ -19,6 +19,7 @@
 //! | both together | [`model`] |
 //! | losses, Eq. 22-24 and `L_ce` (§6) | [`loss`] |
 //! | decoding to positions (§7) | [`decode`] |
+//! | people standing still, by constant velocity | [`standing`] |
 //! | several futures with probabilities | [`modes`] |
 //! | ADE / FDE / MSE and baselines (§7) | [`metrics`], [`baselines`] |
 //! | evaluation of a fold | [`evaluate`] |
@@ -51,6 +52,7 @@ pub mod prior;
 pub mod profile;
 pub mod raster;
 pub mod scene;
+pub mod standing;
 pub mod threads;
 pub mod views;
 pub mod weights;

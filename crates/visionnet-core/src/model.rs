@@ -227,7 +227,8 @@ impl VisionNet {
     }
 
     /// Rasterises the observed histories (every agent a target, SPEC §1), runs the network
-    /// and decodes the predicted OGMs to world positions (SPEC §7).
+    /// and decodes the predicted OGMs to world positions (SPEC §7), people standing still by
+    /// constant velocity where the config says so ([`crate::standing`]).
     pub fn predict_scene(&self, agents: &[crate::data::AgentHistory]) -> Result<ScenePrediction> {
         self.predict_scene_for(agents, None)
     }
@@ -241,8 +242,13 @@ impl VisionNet {
     ) -> Result<ScenePrediction> {
         let scene = crate::scene::build_inputs_for(&self.config, agents, targets)?;
         let outputs = self.forward(&scene.inputs)?;
-        let positions =
+        let mut positions =
             crate::decode::decode_world(&self.config, outputs.logits.view(), &scene.frames)?;
+        let predicted: Vec<&crate::data::AgentHistory> = match targets {
+            Some(t) => t.iter().map(|&i| &agents[i]).collect(),
+            None => agents.iter().collect(),
+        };
+        crate::standing::predict_standing(&self.config, &predicted, &mut positions)?;
         Ok(ScenePrediction {
             positions,
             outputs,

@@ -182,12 +182,16 @@ pub fn prediction_modes(prediction: &Prediction, k: usize) -> Result<Vec<Vec<Mod
                 .iter()
                 .enumerate()
                 .map(|(i, frame)| {
-                    decode_modes(
+                    let mut modes = decode_modes(
                         &maps.config,
                         logits.index_axis(ndarray::Axis(0), i),
                         frame,
                         k,
-                    )
+                    )?;
+                    // Mode 1 is the prediction itself (constant velocity for a target standing
+                    // still under the config's `standing_speed`, [`crate::standing`]).
+                    modes[0].positions.clone_from(&prediction.positions[i]);
+                    Ok(modes)
                 })
                 .collect()
         }

@@ -129,9 +129,9 @@ impl<'a> ViewAverage<'a> {
     pub fn standing(&self, agents: &[AgentHistory]) -> Vec<bool> {
         agents
             .iter()
-            .map(|a| match (self.turn_standing, a.positions.as_slice()) {
-                (Some(v), [.., p, q]) => (q[0] - p[0]).hypot(q[1] - p[1]) < v * self.dt,
-                _ => false,
+            .map(|a| {
+                self.turn_standing
+                    .is_some_and(|v| crate::standing::is_standing(&a.positions, v, self.dt))
             })
             .collect()
     }

@@ -87,31 +87,45 @@ def test_evaluate_views(data_dir: Path, model: vn.Model) -> None:
     assert views["predictor"] == "constant velocity+mirror+turns<0.1m/s"
     assert abs(views["overall"]["ade"] - cv["overall"]["ade"]) < 1e-9
     assert abs(views["overall"]["fde"] - cv["overall"]["fde"]) < 1e-9
-    # The network is not: each view changes its prediction.
+    # The network is not: each view changes its prediction. The built-in model predicts the
+    # targets below its standing_speed (0.1 m/s) by constant velocity, so turning only those
+    # changes nothing, and turning those below 0.3 m/s does.
+    assert model.config["standing_speed"] == 0.1
     plain = model.evaluate(data_dir, "zara1", split="val", stride=40)
     mirrored = model.evaluate(data_dir, "zara1", split="val", stride=40, mirror=True)
-    turned = model.evaluate(data_dir, "zara1", split="val", stride=40, turn_standing=0.1)
+    turned = model.evaluate(data_dir, "zara1", split="val", stride=40, turn_standing=0.3)
+    still = model.evaluate(data_dir, "zara1", split="val", stride=40, turn_standing=0.1)
     reports = [r["overall"] for r in (plain, mirrored, turned)]
     assert len({r["targets"] for r in reports}) == 1
     assert len({r["ade"] for r in reports}) == 3
+    assert abs(still["overall"]["ade"] - plain["overall"]["ade"]) < 1e-12
     for bad in (0.0, -1.0, float("nan")):
         with pytest.raises(ValueError, match="turn_standing"):
             vn.evaluate(data_dir, "zara1", model="cv", stride=50, turn_standing=bad)
 
 
 def test_predict_views(model: vn.Model) -> None:
-    # A walker and someone standing still (jitter of a centimetre).
-    history = np.zeros((2, 8, 2))
+    # A walker, someone standing still (jitter of a centimetre) and a slow one (0.15 m/s).
+    history = np.zeros((3, 8, 2))
     history[0, :, 0] = 0.4 * np.arange(8)
     history[1] = [3.0, 1.0]
     history[1, -1] += [0.01, 0.0]
+    history[2] = [-2.0, 2.0]
+    history[2, -1] += [0.0, 0.06]
     plain = model.predict(history)
     mirrored = model.predict(history, mirror=True)
-    turned = model.predict(history, turn_standing=0.1)
-    # The mirror changes both; the turns only the one standing still.
-    assert not np.allclose(plain, mirrored, atol=1e-6)
+    turned = model.predict(history, turn_standing=0.3)
+    # The one standing still is below the built-in model's standing_speed: constant velocity.
+    assert model.config["standing_speed"] == 0.1
+    steps = np.arange(1, plain.shape[1] + 1)[:, None]
+    np.testing.assert_allclose(plain[1], history[1, -1] + steps * [0.01, 0.0], rtol=0, atol=1e-12)
+    # The mirror changes the walkers; the turns only the slow one (constant velocity turned and
+    # turned back is itself).
+    assert not np.allclose(plain[[0, 2]], mirrored[[0, 2]], atol=1e-6)
+    np.testing.assert_allclose(mirrored[1], plain[1], rtol=0, atol=1e-12)
     np.testing.assert_array_equal(turned[0], plain[0])
-    assert not np.allclose(turned[1], plain[1], atol=1e-6)
+    np.testing.assert_allclose(turned[1], plain[1], rtol=0, atol=1e-12)
+    assert not np.allclose(turned[2], plain[2], atol=1e-6)
     # By hand: the mirror's average is the mean of the scene's and the mirrored scene's.
     flip = np.array([1.0, -1.0])
     by_hand = 0.5 * (plain + model.predict(history * flip) * flip)

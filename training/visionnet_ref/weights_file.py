@@ -1,0 +1,38 @@
+"""Reading and rewriting the metadata of a safetensors weights file without touching its tensors
+(the decoding settings chosen on val: `decode_window`, `standing_speed`)."""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+import tempfile
+from pathlib import Path
+
+
+def read_header(path: str | Path) -> tuple[dict, bytes]:
+    """The safetensors header of `path` (parsed) and the tensor bytes that follow it."""
+    data = Path(path).read_bytes()
+    if len(data) < 8:
+        raise ValueError(f"{path}: too short for a safetensors file")
+    (n,) = struct.unpack("<Q", data[:8])
+    if 8 + n > len(data):
+        raise ValueError(f"{path}: header length {n} runs past the end of the file ({len(data)} bytes)")
+    return json.loads(data[8 : 8 + n]), data[8 + n :]
+
+
+def write_header(path: str | Path, header: dict, body: bytes) -> None:
+    """Writes a safetensors file from its header (padded to 8 bytes) and tensor bytes,
+    atomically: a temporary file beside `path` renamed over it."""
+    raw = json.dumps(header, separators=(",", ":")).encode()
+    raw += b" " * (-len(raw) % 8)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(struct.pack("<Q", len(raw)) + raw + body)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
