@@ -27,7 +27,7 @@ import visionnet_py as vp
 
 from .splits import fold_files
 from .standing import with_standing
-from .weights_file import read_header, write_header
+from .weights_file import read_header, set_decoding, write_header
 
 __all__ = ["read_header", "score_windows", "set_decode_window", "write_header"]
 
@@ -81,24 +81,16 @@ def set_decode_window(path: str | Path, window: int, record: dict, centre: str |
         raise ValueError(f"decode_window = {window} must be odd and positive")
     if centre is not None and centre not in CENTRES:
         raise ValueError(f"decode_centre = {centre!r} must be one of {CENTRES}")
-    header, body = read_header(path)
-    meta = header.get("__metadata__") or {}
-    if meta.get("format") != "visionnet":
-        raise ValueError(f"{path}: not a VisionNet weights file")
-    config = json.loads(meta["config"])
-    config["decode_window"] = window
-    # A version 1 file that keeps the argmax centring stays version 1.
-    if centre is not None and (centre != "argmax" or "decode_centre" in config):
-        config["decode_centre"] = centre
-        meta["format_version"] = str(max(int(meta.get("format_version", "1")), CENTRE_FORMAT_VERSION))
-    training = json.loads(meta["training"])
-    training["decode_window"] = record
-    if val is not None:
-        training["val_ade"], training["val_fde"] = val
-    meta["config"] = json.dumps(config)
-    meta["training"] = json.dumps(training)
-    header["__metadata__"] = meta
-    write_header(path, header, body)
+
+    def edit(config: dict) -> int | None:
+        config["decode_window"] = window
+        # A version 1 file that keeps the argmax centring stays version 1.
+        if centre is not None and (centre != "argmax" or "decode_centre" in config):
+            config["decode_centre"] = centre
+            return CENTRE_FORMAT_VERSION
+        return None
+
+    set_decoding(path, edit, "decode_window", record, val)
 
 
 def main(argv=None) -> int:

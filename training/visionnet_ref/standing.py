@@ -24,7 +24,7 @@ import numpy as np
 import visionnet_py as vp
 
 from .splits import fold_files
-from .weights_file import read_header, write_header
+from .weights_file import read_header, set_decoding
 
 REPO = Path(__file__).resolve().parents[2]
 CANDIDATES = (0.05, 0.1, 0.15, 0.2, 0.3)
@@ -91,24 +91,15 @@ def set_standing_speed(
     the version that has the key. `val` replaces the training metadata's `val_ade`/`val_fde`."""
     if speed is not None and not (np.isfinite(speed) and speed > 0):
         raise ValueError(f"standing_speed = {speed} must be a positive speed in m/s")
-    header, body = read_header(path)
-    meta = header.get("__metadata__") or {}
-    if meta.get("format") != "visionnet":
-        raise ValueError(f"{path}: not a VisionNet weights file")
-    config = json.loads(meta["config"])
-    if speed is None:
-        config.pop("standing_speed", None)
-    else:
+
+    def edit(config: dict) -> int | None:
+        if speed is None:
+            config.pop("standing_speed", None)
+            return None
         config["standing_speed"] = speed
-        meta["format_version"] = str(max(int(meta.get("format_version", "1")), STANDING_FORMAT_VERSION))
-    training = json.loads(meta["training"])
-    training["standing_speed"] = record
-    if val is not None:
-        training["val_ade"], training["val_fde"] = val
-    meta["config"] = json.dumps(config)
-    meta["training"] = json.dumps(training)
-    header["__metadata__"] = meta
-    write_header(path, header, body)
+        return STANDING_FORMAT_VERSION
+
+    set_decoding(path, edit, "standing_speed", record, val)
 
 
 def parse_candidates(text: str) -> tuple[float | None, ...]:

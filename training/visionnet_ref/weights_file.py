@@ -7,6 +7,7 @@ import json
 import os
 import struct
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 
@@ -36,3 +37,32 @@ def write_header(path: str | Path, header: dict, body: bytes) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def set_decoding(
+    path: str | Path,
+    edit: Callable[[dict], int | None],
+    key: str,
+    record: dict,
+    val: tuple[float, float] | None = None,
+) -> None:
+    """Rewrites the decoding settings of a VisionNet weights file, atomically: `edit(config)`
+    changes the parsed config in place and returns the format_version the change needs (None:
+    the file's own), `record` goes under `training[key]`, and `val`, the (ADE, FDE) of the new
+    decoding on the windows training validated on, replaces `val_ade`/`val_fde`."""
+    header, body = read_header(path)
+    meta = header.get("__metadata__") or {}
+    if meta.get("format") != "visionnet":
+        raise ValueError(f"{path}: not a VisionNet weights file")
+    config = json.loads(meta["config"])
+    version = edit(config)
+    if version is not None:
+        meta["format_version"] = str(max(int(meta.get("format_version", "1")), version))
+    training = json.loads(meta["training"])
+    training[key] = record
+    if val is not None:
+        training["val_ade"], training["val_fde"] = val
+    meta["config"] = json.dumps(config)
+    meta["training"] = json.dumps(training)
+    header["__metadata__"] = meta
+    write_header(path, header, body)

@@ -1,7 +1,8 @@
 """Shared fixtures of the visionnet_py suite: paths of the repository, the CLI binary (tests
 that need it skip with a reason when it is not built), the ETH/UCY data shipped in
-data/eth_ucy (a test that needs it fails when it is missing), small scenes, and one local Ray
-instance (2 CPUs) for the whole session (tests that need it skip where Ray is not installed)."""
+data/eth_ucy (a test that needs it fails when it is missing), small scenes, a copy of the
+hotel model to rewrite, and one local Ray instance (2 CPUs) for the whole session (tests that
+need it skip where Ray is not installed)."""
 
 from __future__ import annotations
 
@@ -17,6 +18,9 @@ import visionnet_py as vn
 REPO = Path(__file__).resolve().parents[3]
 FIXTURES = REPO / "tests" / "fixtures"
 DATA = REPO / "data" / "eth_ucy"
+# The last quarter of the hotel test scene, and the hotel fold's shipped model.
+HOTEL_SLICE = FIXTURES / "hotel_slice"
+HOTEL_WEIGHTS = REPO / "weights" / "visionnet-compact-hotel.safetensors"
 
 
 def straight_scene(n: int, seed: int = 0, t_obs: int = 8, t_future: int = 0) -> np.ndarray:
@@ -27,6 +31,14 @@ def straight_scene(n: int, seed: int = 0, t_obs: int = 8, t_future: int = 0) -> 
     step = 0.4 * 1.3 * np.concatenate([np.cos(angle), np.sin(angle)], axis=2)
     t = np.arange(t_obs + t_future, dtype=np.float64)[None, :, None]
     return np.ascontiguousarray(start + t * step)
+
+
+@pytest.fixture
+def hotel_copy(tmp_path: Path) -> Path:
+    """A copy of the hotel fold's shipped weights file, for tests that rewrite its metadata."""
+    dst = tmp_path / "hotel.safetensors"
+    shutil.copyfile(HOTEL_WEIGHTS, dst)
+    return dst
 
 
 @pytest.fixture(scope="session")

@@ -6,27 +6,16 @@ without the key decodes as before. Torch-free."""
 from __future__ import annotations
 
 import json
-import shutil
 import sys
 
 import numpy as np
 import pytest
 import visionnet_py as vn
-from conftest import FIXTURES, REPO, straight_scene
+from conftest import HOTEL_SLICE, REPO, straight_scene
 
 sys.path.insert(0, str(REPO / "training"))
 from visionnet_ref import standing as st  # noqa: E402
 from visionnet_ref.weights_file import read_header  # noqa: E402
-
-HOTEL_SLICE = FIXTURES / "hotel_slice"
-HOTEL_WEIGHTS = REPO / "weights" / "visionnet-compact-hotel.safetensors"
-
-
-@pytest.fixture
-def hotel_copy(tmp_path):
-    dst = tmp_path / "hotel.safetensors"
-    shutil.copyfile(HOTEL_WEIGHTS, dst)
-    return dst
 
 
 def test_scores_match_the_engine_evaluator(hotel_copy) -> None:
