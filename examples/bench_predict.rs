@@ -3,6 +3,9 @@
 //! ```text
 //! bench_predict prepare <preset> <agents> <seed> <inputs.safetensors>
 //!     synthetic walkers -> scene::build_inputs -> the network inputs (and the agents' tracks)
+//! bench_predict csv <preset> <agents> <seed> <tracks.csv>
+//!     the same walkers as a tracks file (`frame,agent_id,x,y`, frames 10 apart), to time
+//!     the `visionnet` binary on the harness's scene
 //! bench_predict time <weights> <inputs> <threads> <iters> [logits.bin|-] [warmup]
 //!     median of `VisionNet::forward` (after `warmup` untimed passes, default 1) and of
 //!     `VisionNet::predict_scene`, and every timed forward, as one JSON line
@@ -43,6 +46,19 @@ use walkers::walkers;
 
 fn f32_bytes(v: &[f32]) -> Vec<u8> {
     v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+fn tracks_csv(preset: &str, agents: usize, seed: u64, out: &str) -> Result<()> {
+    let config = Config::preset(preset)?;
+    let tracks = walkers(&config, agents, seed);
+    let mut text = String::from("frame,agent_id,x,y\n");
+    for step in 0..config.t_obs {
+        for a in &tracks {
+            let [x, y] = a.positions[step];
+            text += &format!("{},{},{x:.6},{y:.6}\n", 10 * step, a.id);
+        }
+    }
+    std::fs::write(out, text).with_context(|| format!("writing {out}"))
 }
 
 fn prepare(preset: &str, agents: usize, seed: u64, out: &str) -> Result<()> {
@@ -418,6 +434,7 @@ fn main() -> Result<()> {
     };
     match a(0)? {
         "prepare" => prepare(a(1)?, a(2)?.parse()?, a(3)?.parse()?, a(4)?),
+        "csv" => tracks_csv(a(1)?, a(2)?.parse()?, a(3)?.parse()?, a(4)?),
         "time" => time(
             a(1)?,
             a(2)?,

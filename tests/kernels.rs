@@ -843,6 +843,7 @@ fn same_size_depthwise_matches_a_naive_loop_and_its_producer_form() -> Result<()
             for (xx, v) in row.iter_mut().enumerate() {
                 *v = x[[i, ch, y, xx]];
             }
+            Ok(())
         })?;
         // SAFETY: initialised above (and overwritten by the pass).
         Ok(one
@@ -858,15 +859,30 @@ fn same_size_depthwise_matches_a_naive_loop_and_its_producer_form() -> Result<()
     // A scratch left by another geometry of the same size (border cells stale) is re-zeroed.
     let mut stale = vec![f32::NAN; (h + 2) * (w + 2)];
     assert_eq!(one_image(0, &mut stale)?, image_of(0), "stale scratch");
+    // The first error of `fill` ends the pass and is the pass's error.
+    let mut out = vec![std::mem::MaybeUninit::new(0.0f32); c * h * w];
+    let err = dw
+        .depthwise_planes_into(h, w, &mut out, &mut pad, |ch, y, _| {
+            if ch == 1 && y == 2 {
+                Err(visionnet_core::error::Error::invalid(
+                    "fill",
+                    "row 2 of plane 1",
+                ))
+            } else {
+                Ok(())
+            }
+        })
+        .unwrap_err();
+    assert!(err.to_string().contains("row 2 of plane 1"), "{err}");
     let mut short = vec![std::mem::MaybeUninit::new(0.0f32); c * h * w - 1];
     assert!(dw
-        .depthwise_planes_into(h, w, &mut short, &mut pad, |_, _, _| {})
+        .depthwise_planes_into(h, w, &mut short, &mut pad, |_, _, _| Ok(()))
         .is_err());
     let strided = Conv2d::new("dw_s2", weight, None, 2, 1, c)?;
     assert!(!strided.is_same_size_depthwise());
     let mut out = vec![std::mem::MaybeUninit::new(0.0f32); c * h * w];
     assert!(strided
-        .depthwise_planes_into(h, w, &mut out, &mut pad, |_, _, _| {})
+        .depthwise_planes_into(h, w, &mut out, &mut pad, |_, _, _| Ok(()))
         .is_err());
     Ok(())
 }

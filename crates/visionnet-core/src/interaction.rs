@@ -15,7 +15,6 @@
 
 use ndarray::{s, Array4, ArrayView3, ArrayView4};
 use rayon::prelude::*;
-use std::sync::atomic::{AtomicBool, Ordering};
 
 use crate::config::Config;
 use crate::error::{Error, Result};
@@ -111,19 +110,19 @@ impl InteractionNetwork {
     /// side on the pool as well as inside their layers, so that threads do not wait for each
     /// other at the end of a chunk's short layers.
     ///
-    /// Eq. 14's pass reads every value of the rasters of [`Self::rasters_read`] and notes any
-    /// NaN or infinity; if it saw one, the result is the error of the inputs' own scan of
-    /// those rasters (which [`crate::model::VisionNet::forward`] therefore leaves out of its
-    /// upfront validation: one pass over them instead of two).
+    /// Eq. 14's pass reads every value of the rasters of [`Self::rasters_read`] and is an
+    /// error if one is NaN or infinite ([`crate::kernels::driving_space`]); a chunk's error is
+    /// then replaced by that of the inputs' own scan of those rasters, which names the first
+    /// such value ([`crate::model::VisionNet::forward`] leaves them out of its upfront
+    /// validation: one pass over them instead of two).
     pub fn fusion(&self, inputs: &NetworkInputs) -> Result<Array4<f32>> {
         let n = inputs.num_targets();
         let shape = inputs.basic_dis.shape();
-        let nonfinite = AtomicBool::new(false);
         let parts: Vec<Result<(usize, Array4<f32>)>> = pair_chunks(&inputs.pair_target)
             .into_par_iter()
-            .map(|pairs| self.fuse_chunk(inputs, pairs, &nonfinite))
+            .map(|pairs| self.fuse_chunk(inputs, pairs))
             .collect();
-        if nonfinite.load(Ordering::Relaxed) {
+        if parts.iter().any(Result::is_err) {
             inputs.rasters_finite(self.rasters_read())?;
         }
         // The chunks hold every target (each has its own pair), in order: their maps stacked
@@ -168,7 +167,6 @@ impl InteractionNetwork {
         &self,
         inputs: &NetworkInputs,
         pairs: std::ops::Range<usize>,
-        nonfinite: &AtomicBool,
     ) -> Result<(usize, Array4<f32>)> {
         let (start, end) = (pairs.start, pairs.end);
         let first_target = inputs.pair_target[start];
@@ -207,7 +205,7 @@ impl InteractionNetwork {
                                     &mut *(dr.as_mut_slice() as *mut [f32]
                                         as *mut [std::mem::MaybeUninit<f32>])
                                 };
-                                block.driving_space(self, p, nonfinite, scratch, uninit)?;
+                                block.driving_space(self, p, scratch, uninit)?;
                                 self.c_p.forward_relu_max_onto(dr, h, w, dst)?;
                             }
                             Ok(())
@@ -313,14 +311,14 @@ impl<'a> PairBlock<'a> {
         (self.pairs, self.t_obs, self.h, self.w)
     }
 
-    /// Pair `p`'s `Dr` `[T_obs, H, W]` (Eq. 14, then `h`) into `dst` (every value written):
-    /// the pair's `K'_n` and `C_n` maps made into the scratch, then Eq. 14's maps made row by
-    /// row inside the depthwise pass of `h`, so that `Dr` before `h` is never stored.
+    /// Pair `p`'s `Dr` `[T_obs, H, W]` (Eq. 14, then `h`) into `dst`: the pair's `K'_n` and
+    /// `C_n` maps made into the scratch, then Eq. 14's maps made row by row inside the
+    /// depthwise pass of `h`, so that `Dr` before `h` is never stored. Every value is written,
+    /// unless a raster value read is NaN or infinite: then an error ([`Self::fusion`]).
     fn driving_space(
         &self,
         net: &InteractionNetwork,
         p: usize,
-        nonfinite: &AtomicBool,
         scratch: &mut PairScratch,
         dst: &mut [std::mem::MaybeUninit<f32>],
     ) -> Result<()> {
@@ -363,7 +361,6 @@ impl<'a> PairBlock<'a> {
             k_n: noise.map(|m| m.0),
             c_n: noise.map(|m| m.1),
             noise_dis: self.noise_dis.get(cells).unwrap_or(&[]),
-            nonfinite,
         };
         net.h
             .depthwise_planes_into(h, w, dst, &mut scratch.pad, |plane, y, row| {

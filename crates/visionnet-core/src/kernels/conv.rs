@@ -12,6 +12,7 @@
 //! Tiles have a fixed width derived from the layer's shape alone, so the result does not
 //! depend on the number of threads.
 
+use std::convert::Infallible;
 use std::mem::MaybeUninit;
 
 use ndarray::{Array1, Array4, ArrayView4};
@@ -744,10 +745,14 @@ impl Conv2d {
         if out.is_empty() {
             return;
         }
+        let fill = |plane, y, row: &mut [f32]| -> Result<(), Infallible> {
+            fill(plane, y, row);
+            Ok(())
+        };
         out.par_chunks_mut(h * w)
             .enumerate()
             .for_each_init(Vec::new, |pad, (plane, dst)| {
-                self.depthwise_plane(plane, h, w, pad, &fill, dst)
+                let Ok(()) = self.depthwise_plane(plane, h, w, pad, &fill, dst);
             });
     }
 
@@ -757,14 +762,14 @@ impl Conv2d {
     /// and the convolution share one pass over memory. On the calling thread (for a caller
     /// that is one task of a parallel loop), into `out` (`Cin * h * w` floats, every one
     /// written), with `pad` as the padded-rows scratch; the bits of [`Self::forward`] on the
-    /// stored input.
+    /// stored input. The first error `fill` returns ends the pass and is returned.
     pub fn depthwise_planes_into(
         &self,
         h: usize,
         w: usize,
         out: &mut [MaybeUninit<f32>],
         pad: &mut Vec<f32>,
-        fill: impl Fn(usize, usize, &mut [f32]),
+        fill: impl Fn(usize, usize, &mut [f32]) -> Result<()>,
     ) -> Result<()> {
         if !self.is_same_size_depthwise() || out.len() != self.cout * h * w {
             return Err(Error::invalid(
@@ -777,23 +782,23 @@ impl Conv2d {
             ));
         }
         for (plane, dst) in out.chunks_mut(h * w).enumerate() {
-            self.depthwise_plane(plane, h, w, pad, &fill, dst);
+            self.depthwise_plane(plane, h, w, pad, &fill, dst)?;
         }
         Ok(())
     }
 
     /// One plane of the same-size depthwise pass: its zero-padded input rows written by
     /// `fill` into `pad` (sized and its border zeroed here, whatever it held), then
-    /// convolved into `dst`.
-    fn depthwise_plane(
+    /// convolved into `dst`; `fill`'s first error ends it.
+    fn depthwise_plane<E>(
         &self,
         plane: usize,
         h: usize,
         w: usize,
         pad: &mut Vec<f32>,
-        fill: &impl Fn(usize, usize, &mut [f32]),
+        fill: &impl Fn(usize, usize, &mut [f32]) -> Result<(), E>,
         dst: &mut [MaybeUninit<f32>],
-    ) {
+    ) -> Result<(), E> {
         let (k, p) = (self.kh, self.padding);
         let (hp, wp) = (h + 2 * p, w + 2 * p);
         pad.resize(hp * wp, 0.0);
@@ -813,12 +818,13 @@ impl Conv2d {
             }
         }
         for y in 0..h {
-            fill(plane, y, &mut pad[(y + p) * wp + p..][..w]);
+            fill(plane, y, &mut pad[(y + p) * wp + p..][..w])?;
         }
         let ch = plane % self.cout;
         let bias = self.bias.as_ref().map_or(0.0, |b| b[ch]);
         let wts = &self.weight[ch * k * k..(ch + 1) * k * k];
         convolve_plane(pad, wp, k, wts, bias, h, w, dst);
+        Ok(())
     }
 
     /// One task per output plane: `out[n, c] = bias[c] + sum w[c, ky, kx] * x[n, c, shifted]`.

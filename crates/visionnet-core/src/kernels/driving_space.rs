@@ -7,11 +7,10 @@
 //! ([`crate::interaction`]) calls it from inside the depthwise pass of `h`, so that Eq. 14's
 //! maps are never stored.
 
-use std::sync::atomic::{AtomicBool, Ordering};
-
 use super::activation::{exp_in_range, fused, ln_tabled, sigmoid1};
 use super::deconv::ConvTranspose2d;
 use super::has_nonfinite;
+use crate::error::{Error, Result};
 
 /// Lower bound of the normalised N-DIS before the learned exponent (SPEC §5).
 pub const DN_FLOOR: f32 = 1e-6;
@@ -55,14 +54,21 @@ pub(crate) struct DrivingSpaceTerms<'a> {
     pub k_n: Option<&'a [f32]>,
     pub c_n: Option<&'a [f32]>,
     pub noise_dis: &'a [f32],
-    /// Set when a raster value read is NaN or infinite.
-    pub nonfinite: &'a AtomicBool,
 }
 
 impl DrivingSpaceTerms<'_> {
     /// `dst[i] = σ(K_b) DB + σ(K'_n) max(DN, 1e-6)^softplus(C_n)` at flat offsets
-    /// `start..start + dst.len()`, in one pass (`a^e` as `exp(e ln a)`).
-    pub(crate) fn eval(&self, start: usize, dst: &mut [f32]) {
+    /// `start..start + dst.len()`, in one pass (`a^e` as `exp(e ln a)`). The pass reads
+    /// every B-DIS and N-DIS value of those cells that Eq. 14 uses, so it is also their check
+    /// for NaN and infinity: an error if it read one (every value of `dst` written even so).
+    pub(crate) fn eval(&self, start: usize, dst: &mut [f32]) -> Result<()> {
+        let finite = |seen: bool| {
+            if seen {
+                Err(Error::invalid("rasters", "contain NaN or infinity"))
+            } else {
+                Ok(())
+            }
+        };
         #[inline(always)]
         fn all_zero(v: &[f32]) -> bool {
             v.iter().fold(0u32, |a, &x| a | x.to_bits()) & 0x7fff_ffff == 0
@@ -72,26 +78,22 @@ impl DrivingSpaceTerms<'_> {
         /// (the same arithmetic as the general case, with `ln` of the floor computed once).
         /// `N` is a constant, so each loop is one register wide, without a remainder. With
         /// AVX-512, [`wide`] takes the whole blocks instead (the same bits), this the cells
-        /// past them.
+        /// past them. Returns whether a raster value read was NaN or infinite.
         #[inline(always)]
         fn block<const N: usize, const F: bool>(
             t: &DrivingSpaceTerms,
             at: usize,
             d: &mut [f32; N],
-        ) {
+        ) -> bool {
             let cells = at..at + N;
             let take = |a: &'_ [f32]| -> [f32; N] {
                 a[cells.clone()].try_into().expect("a block of N cells")
             };
-            let note_nonfinite = |v: &[f32; N]| {
-                if has_nonfinite(v) {
-                    t.nonfinite.store(true, Ordering::Relaxed);
-                }
-            };
+            let mut seen = false;
             *d = [0.0; N];
             if let Some(kb) = &t.k_b {
                 let b = take(t.basic_dis);
-                note_nonfinite(&b);
+                seen |= has_nonfinite(&b);
                 if !all_zero(&b) {
                     for i in 0..N {
                         if b[i] != 0.0 {
@@ -102,7 +104,7 @@ impl DrivingSpaceTerms<'_> {
             }
             if let (Some(kn), Some(cn)) = (t.k_n, t.c_n) {
                 let (kn, cn, noise_dis) = (take(kn), take(cn), take(t.noise_dis));
-                note_nonfinite(&noise_dis);
+                seen |= has_nonfinite(&noise_dis);
                 if all_zero(&noise_dis) {
                     let ln_floor = ln_tabled::<F>(DN_FLOOR);
                     for i in 0..N {
@@ -115,18 +117,22 @@ impl DrivingSpaceTerms<'_> {
                     }
                 }
             }
+            seen
         }
+        /// The cells of `dst`: blocks of 16 lanes, then the cells past the last whole block
+        /// one by one. Returns whether a raster value read was NaN or infinite.
         #[inline(always)]
-        fn body<const F: bool>(t: &DrivingSpaceTerms, start: usize, dst: &mut [f32]) {
-            // Blocks of 16 lanes, then the cells past the last whole block one by one.
+        fn body<const F: bool>(t: &DrivingSpaceTerms, start: usize, dst: &mut [f32]) -> bool {
             let (blocks, rest) = dst.as_chunks_mut::<LANES>();
             let tail = start + blocks.len() * LANES;
+            let mut seen = false;
             for (i, d) in blocks.iter_mut().enumerate() {
-                block::<LANES, F>(t, start + i * LANES, d);
+                seen |= block::<LANES, F>(t, start + i * LANES, d);
             }
             for (j, d) in rest.iter_mut().enumerate() {
-                block::<1, F>(t, tail + j, std::array::from_mut(d));
+                seen |= block::<1, F>(t, tail + j, std::array::from_mut(d));
             }
+            seen
         }
         #[cfg(target_arch = "x86_64")]
         {
@@ -193,9 +199,10 @@ impl DrivingSpaceTerms<'_> {
             /// [`body`] with the whole blocks in registers: each block's values are loaded
             /// from the maps once, with no copies of them on the stack, and its result stored
             /// once; the same operations in the same order (the B-DIS term into lanes, then
-            /// the noise term added), so the same bits.
+            /// the noise term added), so the same bits. Returns whether a raster value read
+            /// was NaN or infinite.
             #[target_feature(enable = "avx512f,avx512dq,avx512vl,fma")]
-            unsafe fn wide(t: &DrivingSpaceTerms, start: usize, dst: &mut [f32]) {
+            unsafe fn wide(t: &DrivingSpaceTerms, start: usize, dst: &mut [f32]) -> bool {
                 let (blocks, rest) = dst.as_chunks_mut::<LANES>();
                 let end = start + blocks.len() * LANES;
                 let mut seen: u16 = 0;
@@ -208,16 +215,15 @@ impl DrivingSpaceTerms<'_> {
                 for (r, b) in left.iter_mut().enumerate() {
                     seen |= group(t, start, [first + r * LANES], [b]);
                 }
-                if seen != 0 {
-                    t.nonfinite.store(true, Ordering::Relaxed);
-                }
+                let mut seen = seen != 0;
                 for (j, d) in rest.iter_mut().enumerate() {
-                    block::<1, true>(t, end + j, std::array::from_mut(d));
+                    seen |= block::<1, true>(t, end + j, std::array::from_mut(d));
                 }
+                seen
             }
             if crate::kernels::has_avx512() {
                 // SAFETY: the CPU has the features `wide` was compiled for.
-                return unsafe { wide(self, start, dst) };
+                return finite(unsafe { wide(self, start, dst) });
             }
         }
         #[cfg(target_arch = "x86_64")]
@@ -284,9 +290,10 @@ impl DrivingSpaceTerms<'_> {
                 seen
             }
             /// [`body`] at the AVX2 level: whole 8-cell blocks in registers, four at a time,
-            /// the cells past them one by one (the same bits).
+            /// the cells past them one by one (the same bits). Returns whether a raster value
+            /// read was NaN or infinite.
             #[target_feature(enable = "avx2,fma")]
-            unsafe fn wide8(t: &DrivingSpaceTerms, start: usize, dst: &mut [f32]) {
+            unsafe fn wide8(t: &DrivingSpaceTerms, start: usize, dst: &mut [f32]) -> bool {
                 const GROUP8: usize = 4;
                 let (blocks, rest) = dst.as_chunks_mut::<LANES8>();
                 let end = start + blocks.len() * LANES8;
@@ -300,23 +307,22 @@ impl DrivingSpaceTerms<'_> {
                 for (r, b) in left.iter_mut().enumerate() {
                     seen |= group8(t, start, [first + r * LANES8], [b]);
                 }
-                if seen != 0 {
-                    t.nonfinite.store(true, Ordering::Relaxed);
-                }
+                let mut seen = seen != 0;
                 for (j, d) in rest.iter_mut().enumerate() {
-                    block::<1, true>(t, end + j, std::array::from_mut(d));
+                    seen |= block::<1, true>(t, end + j, std::array::from_mut(d));
                 }
+                seen
             }
             if crate::kernels::isa::level() >= crate::kernels::Isa::Avx2 {
                 // SAFETY: the CPU has the features `wide8` was compiled for.
-                return unsafe { wide8(self, start, dst) };
+                return finite(unsafe { wide8(self, start, dst) });
             }
         }
-        if fused() {
+        finite(if fused() {
             body::<true>(self, start, dst)
         } else {
             body::<false>(self, start, dst)
-        }
+        })
     }
 }
 
@@ -500,11 +506,10 @@ mod tests {
                 k_n: Some(&kn),
                 c_n: Some(&cn),
                 noise_dis: &dn,
-                nonfinite: &AtomicBool::new(false),
             };
             for row in 0..3 {
                 let mut dst = vec![f32::NAN; w];
-                terms.eval(row * w, &mut dst);
+                terms.eval(row * w, &mut dst).expect("finite rasters");
                 for (x, &got) in dst.iter().enumerate() {
                     let i = row * w + x;
                     let want = if fused() {
@@ -513,6 +518,54 @@ mod tests {
                         noise_term::<false>(kn[i], cn[i], ln_tabled::<false>(dn[i].max(DN_FLOOR)))
                     };
                     assert_eq!(got.to_bits(), want.to_bits(), "w {w} row {row} cell {x}");
+                }
+            }
+        }
+    }
+
+    /// A NaN or an infinity in either raster, in a whole block or in the cells past the
+    /// blocks, makes the pass an error; finite rasters do not.
+    #[test]
+    fn eq14_pass_reports_nonfinite_rasters() {
+        let w = 37;
+        let kn = vec![0.5f32; w];
+        let cn = vec![-0.5f32; w];
+        let kb_last = ConvTranspose2d::new(
+            "k_b.last",
+            ndarray::Array4::from_elem((1, 1, 1, 1), 0.5),
+            None,
+            1,
+            0,
+        )
+        .expect("a 1x1 transposed convolution");
+        let hidden = vec![0.0f32; w];
+        let eval = |basic: &[f32], noise: &[f32]| {
+            let terms = DrivingSpaceTerms {
+                k_b: Some(BasicWeight {
+                    last: &kb_last,
+                    hidden: &hidden,
+                    hh: 1,
+                    hw: w,
+                    h: 1,
+                    w,
+                }),
+                basic_dis: basic,
+                k_n: Some(&kn),
+                c_n: Some(&cn),
+                noise_dis: noise,
+            };
+            terms.eval(0, &mut vec![0.0f32; w])
+        };
+        let (basic, noise) = (vec![1.0f32; w], vec![0.25f32; w]);
+        eval(&basic, &noise).expect("finite rasters");
+        for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+            for at in [0, 20, 36] {
+                let (mut b, mut n) = (basic.clone(), noise.clone());
+                b[at] = bad;
+                n[at] = bad;
+                for (b, n) in [(&b, &noise), (&basic, &n)] {
+                    let err = eval(b, n).expect_err("a value that is not finite");
+                    assert!(err.to_string().contains("NaN or infinity"), "{err}");
                 }
             }
         }
