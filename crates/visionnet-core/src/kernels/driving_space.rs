@@ -2,8 +2,9 @@
 //! cells of one pair's maps, row by row, in one pass over the rasters (the B-DIS term only
 //! where the B-DIS is nonzero, `K_b`'s last layer evaluated at those cells alone; the noise
 //! term as `exp(e ln a)` with the engine's own exponential and logarithm). The scalar
-//! [`noise_term`] is the formula; the 16-lane (AVX-512) and 8-lane (AVX2 + FMA) passes take
-//! the same steps in the same order, so the same bits. The interaction network
+//! [`noise_term`] is the formula; the vector pass ([`lanes`], written once and compiled on
+//! 16 lanes for AVX-512 and 8 for AVX2 + FMA) takes the same steps in the same order, so the
+//! same bits. The interaction network
 //! ([`crate::interaction`]) calls it from inside the depthwise pass of `h`, so that Eq. 14's
 //! maps are never stored.
 
@@ -15,7 +16,7 @@ use crate::error::{Error, Result};
 /// Lower bound of the normalised N-DIS before the learned exponent (SPEC §5).
 pub const DN_FLOOR: f32 = 1e-6;
 
-/// Block length of Eq. 14's pass (one AVX-512 register of floats).
+/// Block length of the pass without a vector level ([`portable`]).
 const LANES: usize = 16;
 
 /// `K_b` (before its sigmoid) of one pair, evaluated cell by cell: its last layer on the
@@ -69,261 +70,91 @@ impl DrivingSpaceTerms<'_> {
                 Ok(())
             }
         };
-        #[inline(always)]
-        fn all_zero(v: &[f32]) -> bool {
-            v.iter().fold(0u32, |a, &x| a | x.to_bits()) & 0x7fff_ffff == 0
-        }
-        /// The `N` cells from flat offset `at`. Where a raster block is all zero the term is
-        /// known without reading it: `σ(K_b) · 0 = 0`, and `max(0, 1e-6)^e = exp(e ln 1e-6)`
-        /// (the same arithmetic as the general case, with `ln` of the floor computed once).
-        /// `N` is a constant, so each loop is one register wide, without a remainder. With
-        /// AVX-512, [`wide`] takes the whole blocks instead (the same bits), this the cells
-        /// past them. Returns whether a raster value read was NaN or infinite.
-        #[inline(always)]
-        fn block<const N: usize, const F: bool>(
-            t: &DrivingSpaceTerms,
-            at: usize,
-            d: &mut [f32; N],
-        ) -> bool {
-            let cells = at..at + N;
-            let take = |a: &'_ [f32]| -> [f32; N] {
-                a[cells.clone()].try_into().expect("a block of N cells")
-            };
-            let mut seen = false;
-            *d = [0.0; N];
-            if let Some(kb) = &t.k_b {
-                let b = take(t.basic_dis);
-                seen |= has_nonfinite(&b);
-                if !all_zero(&b) {
-                    for i in 0..N {
-                        if b[i] != 0.0 {
-                            d[i] = sigmoid1::<F>(kb.at(at + i)) * b[i];
-                        }
-                    }
-                }
-            }
-            if let (Some(kn), Some(cn)) = (t.k_n, t.c_n) {
-                let (kn, cn, noise_dis) = (take(kn), take(cn), take(t.noise_dis));
-                seen |= has_nonfinite(&noise_dis);
-                if all_zero(&noise_dis) {
-                    let ln_floor = ln_tabled::<F>(DN_FLOOR);
-                    for i in 0..N {
-                        d[i] += noise_term::<F>(kn[i], cn[i], ln_floor);
-                    }
-                } else {
-                    for i in 0..N {
-                        let ln_dn = ln_tabled::<F>(noise_dis[i].max(DN_FLOOR));
-                        d[i] += noise_term::<F>(kn[i], cn[i], ln_dn);
-                    }
-                }
-            }
-            seen
-        }
-        /// The cells of `dst`: blocks of 16 lanes, then the cells past the last whole block
-        /// one by one. Returns whether a raster value read was NaN or infinite.
-        #[inline(always)]
-        fn body<const F: bool>(t: &DrivingSpaceTerms, start: usize, dst: &mut [f32]) -> bool {
-            let (blocks, rest) = dst.as_chunks_mut::<LANES>();
-            let tail = start + blocks.len() * LANES;
-            let mut seen = false;
-            for (i, d) in blocks.iter_mut().enumerate() {
-                seen |= block::<LANES, F>(t, start + i * LANES, d);
-            }
-            for (j, d) in rest.iter_mut().enumerate() {
-                seen |= block::<1, F>(t, tail + j, std::array::from_mut(d));
-            }
-            seen
-        }
         #[cfg(target_arch = "x86_64")]
         {
-            /// Blocks per group in [`wide`]: a group's noise terms are computed side by side
-            /// ([`noise_term_lanes_n`]), so that their long dependency chains overlap (0.99 of
-            /// the forward pass at both presets against one block at a time).
-            const GROUP: usize = 4;
-            /// [`wide`]'s work on the `G` blocks at offsets `at` (from `start`) into `out`:
-            /// returns their lanes whose B-DIS or N-DIS value is not finite.
-            #[target_feature(enable = "avx512f,avx512dq,avx512vl,fma")]
-            #[inline]
-            unsafe fn group<const G: usize>(
-                t: &DrivingSpaceTerms,
-                start: usize,
-                at: [usize; G],
-                out: [&mut [f32; LANES]; G],
-            ) -> u16 {
-                use std::arch::x86_64::*;
-                let magnitude = _mm512_set1_epi32(0x7fff_ffff);
-                let exponent = _mm512_set1_epi32(0x7f80_0000);
-                // Lanes whose value has an all-ones exponent (NaN or infinity).
-                let nonfinite =
-                    |v: __m512i| _mm512_cmpeq_epi32_mask(_mm512_and_si512(v, exponent), exponent);
-                let mut seen: u16 = 0;
-                let mut acc = [_mm512_setzero_ps(); G];
-                if let Some(kb) = &t.k_b {
-                    for (a, &at) in acc.iter_mut().zip(&at) {
-                        let db = &t.basic_dis[start + at..start + at + LANES];
-                        let b = _mm512_loadu_si512(db.as_ptr().cast());
-                        seen |= nonfinite(b);
-                        if _mm512_test_epi32_mask(b, magnitude) != 0 {
-                            let mut lanes = [0.0f32; LANES];
-                            for (l, v) in lanes.iter_mut().enumerate() {
-                                if db[l] != 0.0 {
-                                    *v = sigmoid1::<true>(kb.at(start + at + l)) * db[l];
-                                }
-                            }
-                            *a = _mm512_loadu_ps(lanes.as_ptr());
-                        }
-                    }
-                }
-                if let (Some(kn), Some(cn)) = (t.k_n, t.c_n) {
-                    let dn = at.map(|at| {
-                        let dn = t.noise_dis[start + at..start + at + LANES].as_ptr();
-                        let raw = _mm512_loadu_si512(dn.cast());
-                        seen |= nonfinite(raw);
-                        // `None`: the block's N-DIS is all zero (the floor's logarithm).
-                        (_mm512_test_epi32_mask(raw, magnitude) != 0).then_some(dn)
-                    });
-                    let terms = noise_term_lanes_n(
-                        at.map(|at| kn[start + at..start + at + LANES].as_ptr()),
-                        at.map(|at| cn[start + at..start + at + LANES].as_ptr()),
-                        dn,
-                    );
-                    for (a, term) in acc.iter_mut().zip(terms) {
-                        *a = _mm512_add_ps(*a, term);
-                    }
-                }
-                for (o, a) in out.into_iter().zip(acc) {
-                    _mm512_storeu_ps(o.as_mut_ptr(), a);
-                }
-                seen
-            }
-            /// [`body`] with the whole blocks in registers: each block's values are loaded
-            /// from the maps once, with no copies of them on the stack, and its result stored
-            /// once; the same operations in the same order (the B-DIS term into lanes, then
-            /// the noise term added), so the same bits. Returns whether a raster value read
-            /// was NaN or infinite.
-            #[target_feature(enable = "avx512f,avx512dq,avx512vl,fma")]
-            unsafe fn wide(t: &DrivingSpaceTerms, start: usize, dst: &mut [f32]) -> bool {
-                let (blocks, rest) = dst.as_chunks_mut::<LANES>();
-                let end = start + blocks.len() * LANES;
-                let mut seen: u16 = 0;
-                let (groups, left) = blocks.as_chunks_mut::<GROUP>();
-                let first = groups.len() * GROUP * LANES;
-                for (g, chunk) in groups.iter_mut().enumerate() {
-                    let at = std::array::from_fn(|b| (GROUP * g + b) * LANES);
-                    seen |= group(t, start, at, chunk.each_mut());
-                }
-                for (r, b) in left.iter_mut().enumerate() {
-                    seen |= group(t, start, [first + r * LANES], [b]);
-                }
-                let mut seen = seen != 0;
-                for (j, d) in rest.iter_mut().enumerate() {
-                    seen |= block::<1, true>(t, end + j, std::array::from_mut(d));
-                }
-                seen
-            }
-            if crate::kernels::has_avx512() {
-                // SAFETY: the CPU has the features `wide` was compiled for.
-                return finite(unsafe { wide(self, start, dst) });
-            }
-        }
-        #[cfg(target_arch = "x86_64")]
-        {
-            /// Cells per block at the AVX2 level (one register of 8 floats).
-            const LANES8: usize = 8;
-            /// [`group`] on 8-lane blocks with AVX2 and FMA: the same steps in the same
-            /// order, so the same bits; returns a mask of the blocks' lanes whose B-DIS or
-            /// N-DIS value is not finite.
-            #[target_feature(enable = "avx2,fma")]
-            #[inline]
-            unsafe fn group8<const G: usize>(
-                t: &DrivingSpaceTerms,
-                start: usize,
-                at: [usize; G],
-                out: [&mut [f32; LANES8]; G],
-            ) -> u32 {
-                use std::arch::x86_64::*;
-                let magnitude = _mm256_set1_epi32(0x7fff_ffff);
-                let exponent = _mm256_set1_epi32(0x7f80_0000);
-                // Lanes whose value has an all-ones exponent (NaN or infinity).
-                let nonfinite = |v: __m256i| {
-                    let e = _mm256_cmpeq_epi32(_mm256_and_si256(v, exponent), exponent);
-                    _mm256_movemask_ps(_mm256_castsi256_ps(e)) as u32
-                };
-                let mut seen: u32 = 0;
-                let mut acc = [_mm256_setzero_ps(); G];
-                if let Some(kb) = &t.k_b {
-                    for (a, &at) in acc.iter_mut().zip(&at) {
-                        let db = &t.basic_dis[start + at..start + at + LANES8];
-                        let b = _mm256_loadu_si256(db.as_ptr().cast());
-                        seen |= nonfinite(b);
-                        if _mm256_testz_si256(b, magnitude) == 0 {
-                            let mut lanes = [0.0f32; LANES8];
-                            for (l, v) in lanes.iter_mut().enumerate() {
-                                if db[l] != 0.0 {
-                                    *v = sigmoid1::<true>(kb.at(start + at + l)) * db[l];
-                                }
-                            }
-                            *a = _mm256_loadu_ps(lanes.as_ptr());
-                        }
-                    }
-                }
-                if let (Some(kn), Some(cn)) = (t.k_n, t.c_n) {
-                    let dn = at.map(|at| {
-                        let dn = t.noise_dis[start + at..start + at + LANES8].as_ptr();
-                        let raw = _mm256_loadu_si256(dn.cast());
-                        seen |= nonfinite(raw);
-                        // `None`: the block's N-DIS is all zero (the floor's logarithm).
-                        (_mm256_testz_si256(raw, magnitude) == 0).then_some(dn)
-                    });
-                    let terms = noise_term_lanes8_n(
-                        at.map(|at| kn[start + at..start + at + LANES8].as_ptr()),
-                        at.map(|at| cn[start + at..start + at + LANES8].as_ptr()),
-                        dn,
-                    );
-                    for (a, term) in acc.iter_mut().zip(terms) {
-                        *a = _mm256_add_ps(*a, term);
-                    }
-                }
-                for (o, a) in out.into_iter().zip(acc) {
-                    _mm256_storeu_ps(o.as_mut_ptr(), a);
-                }
-                seen
-            }
-            /// [`body`] at the AVX2 level: whole 8-cell blocks in registers, four at a time,
-            /// the cells past them one by one (the same bits). Returns whether a raster value
-            /// read was NaN or infinite.
-            #[target_feature(enable = "avx2,fma")]
-            unsafe fn wide8(t: &DrivingSpaceTerms, start: usize, dst: &mut [f32]) -> bool {
-                const GROUP8: usize = 4;
-                let (blocks, rest) = dst.as_chunks_mut::<LANES8>();
-                let end = start + blocks.len() * LANES8;
-                let mut seen: u32 = 0;
-                let (groups, left) = blocks.as_chunks_mut::<GROUP8>();
-                let first = groups.len() * GROUP8 * LANES8;
-                for (g, chunk) in groups.iter_mut().enumerate() {
-                    let at = std::array::from_fn(|b| (GROUP8 * g + b) * LANES8);
-                    seen |= group8(t, start, at, chunk.each_mut());
-                }
-                for (r, b) in left.iter_mut().enumerate() {
-                    seen |= group8(t, start, [first + r * LANES8], [b]);
-                }
-                let mut seen = seen != 0;
-                for (j, d) in rest.iter_mut().enumerate() {
-                    seen |= block::<1, true>(t, end + j, std::array::from_mut(d));
-                }
-                seen
-            }
-            if crate::kernels::isa::level() >= crate::kernels::Isa::Avx2 {
-                // SAFETY: the CPU has the features `wide8` was compiled for.
-                return finite(unsafe { wide8(self, start, dst) });
+            use crate::kernels::Isa;
+            match crate::kernels::isa::level() {
+                // SAFETY: the CPU has the features each level's pass was compiled for.
+                Isa::Avx512 => return finite(unsafe { lanes::avx512::wide(self, start, dst) }),
+                Isa::Avx2 => return finite(unsafe { lanes::avx2::wide(self, start, dst) }),
+                _ => {}
             }
         }
         finite(if fused() {
-            body::<true>(self, start, dst)
+            portable::<true>(self, start, dst)
         } else {
-            body::<false>(self, start, dst)
+            portable::<false>(self, start, dst)
         })
     }
+}
+
+/// Whether every value of `v` is zero (of either sign).
+#[inline(always)]
+fn all_zero(v: &[f32]) -> bool {
+    v.iter().fold(0u32, |a, &x| a | x.to_bits()) & 0x7fff_ffff == 0
+}
+
+/// The `N` cells from flat offset `at`. Where a raster block is all zero the term is
+/// known without reading it: `σ(K_b) · 0 = 0`, and `max(0, 1e-6)^e = exp(e ln 1e-6)`
+/// (the same arithmetic as the general case, with `ln` of the floor computed once).
+/// `N` is a constant, so each loop is one register wide, without a remainder. At the AVX2
+/// and AVX-512 levels [`lanes`] takes the whole blocks instead (the same bits), this the
+/// cells past them. Returns whether a raster value read was NaN or infinite.
+#[inline(always)]
+fn block<const N: usize, const F: bool>(
+    t: &DrivingSpaceTerms,
+    at: usize,
+    d: &mut [f32; N],
+) -> bool {
+    let cells = at..at + N;
+    let take =
+        |a: &'_ [f32]| -> [f32; N] { a[cells.clone()].try_into().expect("a block of N cells") };
+    let mut seen = false;
+    *d = [0.0; N];
+    if let Some(kb) = &t.k_b {
+        let b = take(t.basic_dis);
+        seen |= has_nonfinite(&b);
+        if !all_zero(&b) {
+            for i in 0..N {
+                if b[i] != 0.0 {
+                    d[i] = sigmoid1::<F>(kb.at(at + i)) * b[i];
+                }
+            }
+        }
+    }
+    if let (Some(kn), Some(cn)) = (t.k_n, t.c_n) {
+        let (kn, cn, noise_dis) = (take(kn), take(cn), take(t.noise_dis));
+        seen |= has_nonfinite(&noise_dis);
+        if all_zero(&noise_dis) {
+            let ln_floor = ln_tabled::<F>(DN_FLOOR);
+            for i in 0..N {
+                d[i] += noise_term::<F>(kn[i], cn[i], ln_floor);
+            }
+        } else {
+            for i in 0..N {
+                let ln_dn = ln_tabled::<F>(noise_dis[i].max(DN_FLOOR));
+                d[i] += noise_term::<F>(kn[i], cn[i], ln_dn);
+            }
+        }
+    }
+    seen
+}
+
+/// The cells of `dst` (flat offsets from `start`) without a vector level: blocks of 16
+/// cells, then the cells past the last whole block one by one. Returns whether a raster
+/// value read was NaN or infinite.
+#[inline(always)]
+fn portable<const F: bool>(t: &DrivingSpaceTerms, start: usize, dst: &mut [f32]) -> bool {
+    let (blocks, rest) = dst.as_chunks_mut::<LANES>();
+    let tail = start + blocks.len() * LANES;
+    let mut seen = false;
+    for (i, d) in blocks.iter_mut().enumerate() {
+        seen |= block::<LANES, F>(t, start + i * LANES, d);
+    }
+    for (j, d) in rest.iter_mut().enumerate() {
+        seen |= block::<1, F>(t, tail + j, std::array::from_mut(d));
+    }
+    seen
 }
 
 /// Eq. 14's noise term of one cell, `σ(k) max(DN, 1e-6)^softplus(c)` with `ln_dn = ln
@@ -335,8 +166,8 @@ impl DrivingSpaceTerms<'_> {
 /// divisions and the longer [`crate::kernels::activation::exp`] and `ln`. The arguments are
 /// clamped to `exp_in_range`'s range: `e^c` at `c < -87` is `e^-87` instead of a
 /// subnormal (1e-38 off), the power at an exponent below -87 is `e^-87` (1.6e-38 off), and
-/// `e^-k` is capped at `e^88` (`σ(k)` below 6e-39 off). [`noise_term_lanes_n`] gives the same
-/// bits on 16 cells; the test bounds the error against an f64 evaluation.
+/// `e^-k` is capped at `e^88` (`σ(k)` below 6e-39 off). [`lanes`] gives the same bits on a
+/// register of cells; the test bounds the error against an f64 evaluation.
 #[inline(always)]
 fn noise_term<const F: bool>(k: f32, c: f32, ln_dn: f32) -> f32 {
     // `x.max(-87)` with NaN passing through, as `_mm512_max_ps(-87, x)`.
@@ -351,100 +182,349 @@ fn noise_term<const F: bool>(k: f32, c: f32, ln_dn: f32) -> f32 {
     power / (1.0 + e_neg_k)
 }
 
-/// [`noise_term`] on `N` blocks of 16 cells, block `b` with `DN` all zero when `dn[b]` is
-/// `None` (the same bits); each step is taken on all the blocks before the next
-/// ([`crate::kernels::activation::lanes::exp_in_range_n`]), so that their long dependency
-/// chains overlap.
-///
-/// # Safety
-/// AVX-512F must be available; the pointers must each hold 16 floats.
+/// Eq. 14's pass on whole blocks of one vector register, written once over [`Level`] and
+/// compiled for each x86-64 level: AVX-512 (blocks of 16 cells) and AVX2 + FMA (blocks of
+/// 8). Each level's exponential and logarithm are those of
+/// [`crate::kernels::activation::lanes`] and [`crate::kernels::activation::lanes8`]; every
+/// other step is one instruction doing the scalar [`noise_term`]'s IEEE operation lane by
+/// lane, in the scalar order, so the same bits at every level.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-unsafe fn noise_term_lanes_n<const N: usize>(
-    kn: [*const f32; N],
-    cn: [*const f32; N],
-    dn: [Option<*const f32>; N],
-) -> [std::arch::x86_64::__m512; N] {
-    use crate::kernels::activation::lanes::{exp_in_range_n, ln_tabled_n};
+mod lanes {
     use std::arch::x86_64::*;
     use std::array::from_fn;
-    let k = _mm512_set1_ps;
-    let one = k(1.0);
-    let ln_dn: [__m512; N] = if dn.iter().all(Option::is_none) {
-        [k(ln_tabled::<true>(DN_FLOOR)); N]
-    } else {
-        // A block with `DN` all zero takes the floor's logarithm by the same function.
-        ln_tabled_n(from_fn(|i| match dn[i] {
-            None => k(DN_FLOOR),
-            Some(dn) => _mm512_max_ps(_mm512_loadu_ps(dn), k(DN_FLOOR)),
-        }))
-    };
-    // max / min return their second operand where either is NaN: NaN passes through.
-    let floor = |x: __m512| _mm512_max_ps(k(-87.0), x);
-    let c: [__m512; N] = from_fn(|i| _mm512_loadu_ps(cn[i]));
-    let a: [__m512; N] = exp_in_range_n(from_fn(|i| _mm512_min_ps(k(20.0), floor(c[i]))));
-    let u: [__m512; N] = from_fn(|i| _mm512_add_ps(one, a[i]));
-    let ln_u: [__m512; N] = ln_tabled_n(u);
-    let sp: [__m512; N] = from_fn(|i| {
-        let sp = _mm512_add_ps(ln_u[i], _mm512_sub_ps(a[i], _mm512_sub_ps(u[i], one)));
-        let above = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(c[i], k(20.0));
-        _mm512_mask_blend_ps(above, sp, c[i])
-    });
-    let power: [__m512; N] = exp_in_range_n(from_fn(|i| floor(_mm512_mul_ps(sp[i], ln_dn[i]))));
-    let e_neg_k: [__m512; N] = exp_in_range_n(from_fn(|i| {
-        let neg_k = _mm512_castsi512_ps(_mm512_xor_si512(
-            _mm512_castps_si512(_mm512_loadu_ps(kn[i])),
-            _mm512_set1_epi32(i32::MIN),
-        ));
-        _mm512_min_ps(k(88.0), floor(neg_k))
-    }));
-    from_fn(|i| _mm512_div_ps(power[i], _mm512_add_ps(one, e_neg_k[i])))
-}
 
-/// [`noise_term`] on `N` blocks of 8 cells with AVX2 and FMA, step by step as
-/// [`noise_term_lanes_n`] (the same bits).
-///
-/// # Safety
-/// AVX2 and FMA must be available; the pointers must each hold 8 floats.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-#[inline]
-unsafe fn noise_term_lanes8_n<const N: usize>(
-    kn: [*const f32; N],
-    cn: [*const f32; N],
-    dn: [Option<*const f32>; N],
-) -> [std::arch::x86_64::__m256; N] {
-    use crate::kernels::activation::lanes8::{exp_in_range_n, ln_tabled_n};
-    use std::arch::x86_64::*;
-    use std::array::from_fn;
-    let k = _mm256_set1_ps;
-    let one = k(1.0);
-    let ln_dn: [__m256; N] = if dn.iter().all(Option::is_none) {
-        [k(ln_tabled::<true>(DN_FLOOR)); N]
-    } else {
-        ln_tabled_n(from_fn(|i| match dn[i] {
-            None => k(DN_FLOOR),
-            Some(dn) => _mm256_max_ps(_mm256_loadu_ps(dn), k(DN_FLOOR)),
-        }))
-    };
-    // max / min return their second operand where either is NaN: NaN passes through.
-    let floor = |x: __m256| _mm256_max_ps(k(-87.0), x);
-    let c: [__m256; N] = from_fn(|i| _mm256_loadu_ps(cn[i]));
-    let a: [__m256; N] = exp_in_range_n(from_fn(|i| _mm256_min_ps(k(20.0), floor(c[i]))));
-    let u: [__m256; N] = from_fn(|i| _mm256_add_ps(one, a[i]));
-    let ln_u: [__m256; N] = ln_tabled_n(u);
-    let sp: [__m256; N] = from_fn(|i| {
-        let sp = _mm256_add_ps(ln_u[i], _mm256_sub_ps(a[i], _mm256_sub_ps(u[i], one)));
-        let above = _mm256_cmp_ps::<_CMP_GT_OQ>(c[i], k(20.0));
-        _mm256_blendv_ps(sp, c[i], above)
-    });
-    let power: [__m256; N] = exp_in_range_n(from_fn(|i| floor(_mm256_mul_ps(sp[i], ln_dn[i]))));
-    let e_neg_k: [__m256; N] = exp_in_range_n(from_fn(|i| {
-        let neg_k = _mm256_xor_ps(_mm256_loadu_ps(kn[i]), k(-0.0));
-        _mm256_min_ps(k(88.0), floor(neg_k))
-    }));
-    from_fn(|i| _mm256_div_ps(power[i], _mm256_add_ps(one, e_neg_k[i])))
+    use super::{ln_tabled, sigmoid1, DrivingSpaceTerms, DN_FLOOR};
+    use crate::kernels::activation::{lanes as lanes16, lanes8};
+
+    /// Blocks per group: a group's noise terms are computed side by side
+    /// ([`noise_term_lanes`]), so that their long dependency chains overlap.
+    const GROUP: usize = 4;
+
+    /// One register of `LANES` floats at one instruction-set level.
+    ///
+    /// # Safety
+    /// Every operation needs the level's CPU features and is meant to be inlined into a frame
+    /// compiled with them ([`wide_avx512`], [`wide_avx2`]); pointers must hold `LANES` floats.
+    trait Level {
+        type V: Copy;
+        const LANES: usize;
+        unsafe fn splat(x: f32) -> Self::V;
+        unsafe fn load(p: *const f32) -> Self::V;
+        unsafe fn store(p: *mut f32, v: Self::V);
+        unsafe fn add(a: Self::V, b: Self::V) -> Self::V;
+        unsafe fn sub(a: Self::V, b: Self::V) -> Self::V;
+        unsafe fn mul(a: Self::V, b: Self::V) -> Self::V;
+        unsafe fn div(a: Self::V, b: Self::V) -> Self::V;
+        /// `maxps(a, b)`: `b` where either is NaN.
+        unsafe fn max(a: Self::V, b: Self::V) -> Self::V;
+        /// `minps(a, b)`: `b` where either is NaN.
+        unsafe fn min(a: Self::V, b: Self::V) -> Self::V;
+        /// `-v` (the sign bit flipped).
+        unsafe fn neg(v: Self::V) -> Self::V;
+        /// `c` in the lanes where `c > limit` (ordered), else `v`.
+        unsafe fn where_above(c: Self::V, limit: f32, v: Self::V) -> Self::V;
+        /// Whether any of the floats at `p` is NaN or infinite, and whether any is not zero.
+        unsafe fn scan(p: *const f32) -> (bool, bool);
+        unsafe fn exp_in_range_n<const N: usize>(x: [Self::V; N]) -> [Self::V; N];
+        unsafe fn ln_tabled_n<const N: usize>(x: [Self::V; N]) -> [Self::V; N];
+    }
+
+    /// The AVX-512 level: blocks of 16 cells.
+    struct Avx512;
+
+    impl Level for Avx512 {
+        type V = __m512;
+        const LANES: usize = 16;
+        #[inline(always)]
+        unsafe fn splat(x: f32) -> __m512 {
+            _mm512_set1_ps(x)
+        }
+        #[inline(always)]
+        unsafe fn load(p: *const f32) -> __m512 {
+            _mm512_loadu_ps(p)
+        }
+        #[inline(always)]
+        unsafe fn store(p: *mut f32, v: __m512) {
+            _mm512_storeu_ps(p, v)
+        }
+        #[inline(always)]
+        unsafe fn add(a: __m512, b: __m512) -> __m512 {
+            _mm512_add_ps(a, b)
+        }
+        #[inline(always)]
+        unsafe fn sub(a: __m512, b: __m512) -> __m512 {
+            _mm512_sub_ps(a, b)
+        }
+        #[inline(always)]
+        unsafe fn mul(a: __m512, b: __m512) -> __m512 {
+            _mm512_mul_ps(a, b)
+        }
+        #[inline(always)]
+        unsafe fn div(a: __m512, b: __m512) -> __m512 {
+            _mm512_div_ps(a, b)
+        }
+        #[inline(always)]
+        unsafe fn max(a: __m512, b: __m512) -> __m512 {
+            _mm512_max_ps(a, b)
+        }
+        #[inline(always)]
+        unsafe fn min(a: __m512, b: __m512) -> __m512 {
+            _mm512_min_ps(a, b)
+        }
+        #[inline(always)]
+        unsafe fn neg(v: __m512) -> __m512 {
+            _mm512_castsi512_ps(_mm512_xor_si512(
+                _mm512_castps_si512(v),
+                _mm512_set1_epi32(i32::MIN),
+            ))
+        }
+        #[inline(always)]
+        unsafe fn where_above(c: __m512, limit: f32, v: __m512) -> __m512 {
+            let above = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(c, _mm512_set1_ps(limit));
+            _mm512_mask_blend_ps(above, v, c)
+        }
+        #[inline(always)]
+        unsafe fn scan(p: *const f32) -> (bool, bool) {
+            let v = _mm512_loadu_si512(p.cast());
+            let exponent = _mm512_set1_epi32(0x7f80_0000);
+            // Lanes whose value has an all-ones exponent (NaN or infinity).
+            let nonfinite = _mm512_cmpeq_epi32_mask(_mm512_and_si512(v, exponent), exponent);
+            let nonzero = _mm512_test_epi32_mask(v, _mm512_set1_epi32(0x7fff_ffff));
+            (nonfinite != 0, nonzero != 0)
+        }
+        #[inline(always)]
+        unsafe fn exp_in_range_n<const N: usize>(x: [__m512; N]) -> [__m512; N] {
+            lanes16::exp_in_range_n(x)
+        }
+        #[inline(always)]
+        unsafe fn ln_tabled_n<const N: usize>(x: [__m512; N]) -> [__m512; N] {
+            lanes16::ln_tabled_n(x)
+        }
+    }
+
+    /// The AVX2 + FMA level: blocks of 8 cells.
+    struct Avx2;
+
+    impl Level for Avx2 {
+        type V = __m256;
+        const LANES: usize = 8;
+        #[inline(always)]
+        unsafe fn splat(x: f32) -> __m256 {
+            _mm256_set1_ps(x)
+        }
+        #[inline(always)]
+        unsafe fn load(p: *const f32) -> __m256 {
+            _mm256_loadu_ps(p)
+        }
+        #[inline(always)]
+        unsafe fn store(p: *mut f32, v: __m256) {
+            _mm256_storeu_ps(p, v)
+        }
+        #[inline(always)]
+        unsafe fn add(a: __m256, b: __m256) -> __m256 {
+            _mm256_add_ps(a, b)
+        }
+        #[inline(always)]
+        unsafe fn sub(a: __m256, b: __m256) -> __m256 {
+            _mm256_sub_ps(a, b)
+        }
+        #[inline(always)]
+        unsafe fn mul(a: __m256, b: __m256) -> __m256 {
+            _mm256_mul_ps(a, b)
+        }
+        #[inline(always)]
+        unsafe fn div(a: __m256, b: __m256) -> __m256 {
+            _mm256_div_ps(a, b)
+        }
+        #[inline(always)]
+        unsafe fn max(a: __m256, b: __m256) -> __m256 {
+            _mm256_max_ps(a, b)
+        }
+        #[inline(always)]
+        unsafe fn min(a: __m256, b: __m256) -> __m256 {
+            _mm256_min_ps(a, b)
+        }
+        #[inline(always)]
+        unsafe fn neg(v: __m256) -> __m256 {
+            _mm256_xor_ps(v, _mm256_set1_ps(-0.0))
+        }
+        #[inline(always)]
+        unsafe fn where_above(c: __m256, limit: f32, v: __m256) -> __m256 {
+            let above = _mm256_cmp_ps::<_CMP_GT_OQ>(c, _mm256_set1_ps(limit));
+            _mm256_blendv_ps(v, c, above)
+        }
+        #[inline(always)]
+        unsafe fn scan(p: *const f32) -> (bool, bool) {
+            let v = _mm256_loadu_si256(p.cast());
+            let exponent = _mm256_set1_epi32(0x7f80_0000);
+            // Lanes whose value has an all-ones exponent (NaN or infinity).
+            let nonfinite = _mm256_cmpeq_epi32(_mm256_and_si256(v, exponent), exponent);
+            let nonzero = _mm256_testz_si256(v, _mm256_set1_epi32(0x7fff_ffff)) == 0;
+            (
+                _mm256_movemask_ps(_mm256_castsi256_ps(nonfinite)) != 0,
+                nonzero,
+            )
+        }
+        #[inline(always)]
+        unsafe fn exp_in_range_n<const N: usize>(x: [__m256; N]) -> [__m256; N] {
+            lanes8::exp_in_range_n(x)
+        }
+        #[inline(always)]
+        unsafe fn ln_tabled_n<const N: usize>(x: [__m256; N]) -> [__m256; N] {
+            lanes8::ln_tabled_n(x)
+        }
+    }
+
+    /// Eq. 14's pass at one level: `$module::wide` on the blocks of `$L`'s registers, every
+    /// function compiled with `$features` (closures included), so that the level's
+    /// operations are inlined into it.
+    macro_rules! pass {
+        ($module:ident, $L:ty, $features:literal) => {
+            pub(super) mod $module {
+                use super::*;
+                type L = $L;
+                type V = <$L as Level>::V;
+
+                /// [`super::noise_term`] on `N` blocks, block `b` with `DN` all zero when `dn[b]` is
+                /// `None` (the same bits); each step is taken on all the blocks before the next, so that
+                /// their long dependency chains overlap.
+                ///
+                /// # Safety
+                /// The level's features must be available (as [`Level`]); the pointers must each hold `L::LANES` floats.
+                #[target_feature(enable = $features)]
+                #[inline]
+                unsafe fn noise_term_lanes<const N: usize>(
+                    kn: [*const f32; N],
+                    cn: [*const f32; N],
+                    dn: [Option<*const f32>; N],
+                ) -> [V; N] {
+                    let k = |x: f32| L::splat(x);
+                    let one = k(1.0);
+                    let ln_dn: [V; N] = if dn.iter().all(Option::is_none) {
+                        [k(ln_tabled::<true>(DN_FLOOR)); N]
+                    } else {
+                        // A block with `DN` all zero takes the floor's logarithm by the same function.
+                        L::ln_tabled_n(from_fn(|i| match dn[i] {
+                            None => k(DN_FLOOR),
+                            Some(dn) => L::max(L::load(dn), k(DN_FLOOR)),
+                        }))
+                    };
+                    // max / min return their second operand where either is NaN: NaN passes through.
+                    let floor = |x: V| L::max(k(-87.0), x);
+                    let c: [V; N] = from_fn(|i| L::load(cn[i]));
+                    let a: [V; N] = L::exp_in_range_n(from_fn(|i| L::min(k(20.0), floor(c[i]))));
+                    let u: [V; N] = from_fn(|i| L::add(one, a[i]));
+                    let ln_u: [V; N] = L::ln_tabled_n(u);
+                    let sp: [V; N] = from_fn(|i| {
+                        let sp = L::add(ln_u[i], L::sub(a[i], L::sub(u[i], one)));
+                        L::where_above(c[i], 20.0, sp)
+                    });
+                    let power: [V; N] =
+                        L::exp_in_range_n(from_fn(|i| floor(L::mul(sp[i], ln_dn[i]))));
+                    let e_neg_k: [V; N] = L::exp_in_range_n(from_fn(|i| {
+                        L::min(k(88.0), floor(L::neg(L::load(kn[i]))))
+                    }));
+                    from_fn(|i| L::div(power[i], L::add(one, e_neg_k[i])))
+                }
+
+                /// Eq. 14 on the `G` blocks at offsets `at` (from `start`) into `out` (each `L::LANES`
+                /// floats): the B-DIS term into lanes (`K_b` cell by cell where the B-DIS is not zero),
+                /// then the noise term added; returns whether a B-DIS or N-DIS value read was NaN or
+                /// infinite.
+                ///
+                /// # Safety
+                /// The level's features must be available (as [`Level`]); every block must lie inside the pair's maps and `out`.
+                #[target_feature(enable = $features)]
+                #[inline]
+                unsafe fn group<const G: usize>(
+                    t: &DrivingSpaceTerms,
+                    start: usize,
+                    at: [usize; G],
+                    out: [*mut f32; G],
+                ) -> bool {
+                    let lanes = L::LANES;
+                    let mut seen = false;
+                    let mut acc = [L::splat(0.0); G];
+                    if let Some(kb) = &t.k_b {
+                        for (a, &at) in acc.iter_mut().zip(&at) {
+                            let db = &t.basic_dis[start + at..start + at + lanes];
+                            let (nonfinite, nonzero) = L::scan(db.as_ptr());
+                            seen |= nonfinite;
+                            if nonzero {
+                                let mut terms = [0.0f32; 16];
+                                for (l, v) in terms[..lanes].iter_mut().enumerate() {
+                                    if db[l] != 0.0 {
+                                        *v = sigmoid1::<true>(kb.at(start + at + l)) * db[l];
+                                    }
+                                }
+                                *a = L::load(terms.as_ptr());
+                            }
+                        }
+                    }
+                    if let (Some(kn), Some(cn)) = (t.k_n, t.c_n) {
+                        let dn = at.map(|at| {
+                            let dn = t.noise_dis[start + at..start + at + lanes].as_ptr();
+                            let (nonfinite, nonzero) = L::scan(dn);
+                            seen |= nonfinite;
+                            // `None`: the block's N-DIS is all zero (the floor's logarithm).
+                            nonzero.then_some(dn)
+                        });
+                        let terms = noise_term_lanes::<G>(
+                            at.map(|at| kn[start + at..start + at + lanes].as_ptr()),
+                            at.map(|at| cn[start + at..start + at + lanes].as_ptr()),
+                            dn,
+                        );
+                        for (a, term) in acc.iter_mut().zip(terms) {
+                            *a = L::add(*a, term);
+                        }
+                    }
+                    for (o, a) in out.into_iter().zip(acc) {
+                        L::store(o, a);
+                    }
+                    seen
+                }
+
+                /// The cells of `dst` (flat offsets from `start`): whole blocks in registers, [`GROUP`]
+                /// at a time, each block's values loaded from the maps once and its result stored once;
+                /// then the cells past the last whole block one by one (`block::<1>`, the same bits).
+                /// Returns whether a raster value read was NaN or infinite.
+                ///
+                /// # Safety
+                /// The level's features must be available (as [`Level`]); `start + dst.len()` must lie inside the pair's maps.
+                #[target_feature(enable = $features)]
+                pub(crate) unsafe fn wide(
+                    t: &DrivingSpaceTerms,
+                    start: usize,
+                    dst: &mut [f32],
+                ) -> bool {
+                    let lanes = L::LANES;
+                    let blocks = dst.len() / lanes;
+                    let groups = blocks / GROUP;
+                    let out = dst.as_mut_ptr();
+                    let mut seen = false;
+                    for g in 0..groups {
+                        let at: [usize; GROUP] = from_fn(|b| (GROUP * g + b) * lanes);
+                        seen |= group::<GROUP>(t, start, at, at.map(|at| out.add(at)));
+                    }
+                    for b in groups * GROUP..blocks {
+                        seen |= group::<1>(t, start, [b * lanes], [out.add(b * lanes)]);
+                    }
+                    let end = blocks * lanes;
+                    for (j, d) in dst[end..].iter_mut().enumerate() {
+                        seen |= super::super::block::<1, true>(
+                            t,
+                            start + end + j,
+                            std::array::from_mut(d),
+                        );
+                    }
+                    seen
+                }
+            }
+        };
+    }
+
+    pass!(avx512, Avx512, "avx512f,avx512dq,avx512vl,fma");
+    pass!(avx2, Avx2, "avx2,fma");
 }
 
 #[cfg(test)]
