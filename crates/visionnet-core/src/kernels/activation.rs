@@ -534,6 +534,86 @@ pub(crate) mod lanes8 {
     }
 }
 
+/// NEON copies of [`exp_in_range`] and [`ln_tabled`] on 4 lanes, for Eq. 14's pass on
+/// aarch64 (where NEON and FMA are in the baseline, so [`fused`] holds): the same operations
+/// in the same order as the scalar functions, so the same bits (checked bit for bit). The
+/// table lookups read each lane's entry (NEON has no gather); `2^n` is built from bits as in
+/// the scalar code.
+#[cfg(target_arch = "aarch64")]
+pub(crate) mod lanes4 {
+    use std::arch::aarch64::*;
+    use std::array::from_fn;
+
+    use super::{EXP6, LN2_HI, LN2_LO, LN_C, LN_INV, LOG2E};
+
+    /// [`super::exp_in_range`] of `N` registers of 4 lanes (`x` in `[-87, 88]`), each step
+    /// taken on all of them before the next, so that their dependency chains overlap.
+    ///
+    /// # Safety
+    /// NEON must be available (it is in aarch64's baseline).
+    #[inline(always)]
+    pub(crate) unsafe fn exp_in_range_n<const N: usize>(x: [float32x4_t; N]) -> [float32x4_t; N] {
+        let k = vdupq_n_f32;
+        // `vrndnq`: to nearest, ties to even, as `round_ties_even`.
+        let n: [float32x4_t; N] = from_fn(|i| vrndnq_f32(vmulq_f32(x[i], k(LOG2E))));
+        // `vfmaq_f32(c, a, b)` is `a * b + c` with one rounding, as `mul_add`.
+        let r: [float32x4_t; N] = from_fn(|i| vfmaq_f32(x[i], n[i], k(-LN2_HI)));
+        let r: [float32x4_t; N] = from_fn(|i| vfmaq_f32(r[i], n[i], k(-LN2_LO)));
+        let mut p = [k(EXP6[0]); N];
+        for &c in &EXP6[1..] {
+            p = from_fn(|i| vfmaq_f32(k(c), p[i], r[i]));
+        }
+        from_fn(|i| {
+            let bits = vshlq_n_s32::<23>(vaddq_s32(vcvtq_s32_f32(n[i]), vdupq_n_s32(127)));
+            vmulq_f32(p[i], vreinterpretq_f32_s32(bits))
+        })
+    }
+
+    /// [`super::ln_tabled`] of `N` registers of 4 positive normal lanes, step by step as
+    /// [`exp_in_range_n`].
+    ///
+    /// # Safety
+    /// NEON must be available (it is in aarch64's baseline).
+    #[inline(always)]
+    pub(crate) unsafe fn ln_tabled_n<const N: usize>(x: [float32x4_t; N]) -> [float32x4_t; N] {
+        let k = vdupq_n_f32;
+        let bits: [uint32x4_t; N] = from_fn(|i| vreinterpretq_u32_f32(x[i]));
+        let e: [float32x4_t; N] = from_fn(|i| {
+            let biased = vandq_u32(vshrq_n_u32::<23>(bits[i]), vdupq_n_u32(0xff));
+            vcvtq_f32_s32(vsubq_s32(vreinterpretq_s32_u32(biased), vdupq_n_s32(127)))
+        });
+        let m: [float32x4_t; N] = from_fn(|i| {
+            vreinterpretq_f32_u32(vorrq_u32(
+                vandq_u32(bits[i], vdupq_n_u32(0x007f_ffff)),
+                vdupq_n_u32(0x3f80_0000),
+            ))
+        });
+        // The mantissa's top five bits index the tables, lane by lane.
+        let j: [[u32; 4]; N] = from_fn(|i| {
+            let mut j = [0u32; 4];
+            vst1q_u32(
+                j.as_mut_ptr(),
+                vandq_u32(vshrq_n_u32::<18>(bits[i]), vdupq_n_u32(31)),
+            );
+            j
+        });
+        let lookup = |table: &[f32; 32], j: &[u32; 4]| {
+            let v = j.map(|j| table[j as usize]);
+            vld1q_f32(v.as_ptr())
+        };
+        let r: [float32x4_t; N] = from_fn(|i| vfmaq_f32(k(-1.0), m[i], lookup(&LN_INV, &j[i])));
+        let mut q = [k(-0.25); N];
+        for c in [1.0 / 3.0, -0.5, 1.0] {
+            q = from_fn(|i| vfmaq_f32(k(c), q[i], r[i]));
+        }
+        let poly: [float32x4_t; N] = from_fn(|i| vfmaq_f32(vmulq_f32(q[i], r[i]), e[i], k(LN2_LO)));
+        from_fn(|i| {
+            let c = lookup(&LN_C, &j[i]);
+            vaddq_f32(vfmaq_f32(c, e[i], k(LN2_HI)), poly[i])
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -675,6 +755,47 @@ mod tests {
                 ln_tabled::<true>,
                 ln3,
             );
+        }
+        #[cfg(target_arch = "aarch64")]
+        {
+            // SAFETY (the four closures): NEON is in aarch64's baseline.
+            let exp1 = |v| unsafe { lanes4::exp_in_range_n([v])[0] };
+            let exp3 = |v| unsafe { lanes4::exp_in_range_n([v, v, v])[2] };
+            let ln1 = |v| unsafe { lanes4::ln_tabled_n([v])[0] };
+            let ln3 = |v| unsafe { lanes4::ln_tabled_n([v, v, v])[2] };
+            assert_lanes4_match("exp_in_range (NEON)", &xs, exp_in_range::<true>, exp1);
+            assert_lanes4_match(
+                "exp_in_range (NEON), 3 at once",
+                &xs,
+                exp_in_range::<true>,
+                exp3,
+            );
+            assert_lanes4_match("ln_tabled (NEON)", &ys, ln_tabled::<true>, ln1);
+            assert_lanes4_match("ln_tabled (NEON), 3 at once", &ys, ln_tabled::<true>, ln3);
+        }
+    }
+
+    /// `wide` (a 4-lane NEON copy) gives `scalar`'s bits on every value of `xs`, the last
+    /// register filled up with ones.
+    #[cfg(target_arch = "aarch64")]
+    fn assert_lanes4_match(
+        name: &str,
+        xs: &[f32],
+        scalar: fn(f32) -> f32,
+        wide: impl Fn(std::arch::aarch64::float32x4_t) -> std::arch::aarch64::float32x4_t,
+    ) {
+        use std::arch::aarch64::*;
+        let mut xs = xs.to_vec();
+        xs.resize(xs.len().div_ceil(4) * 4, 1.0);
+        for chunk in xs.chunks_exact(4) {
+            let mut got = [0.0f32; 4];
+            // SAFETY: NEON is in aarch64's baseline; the buffers hold 4 floats.
+            unsafe {
+                vst1q_f32(got.as_mut_ptr(), wide(vld1q_f32(chunk.as_ptr())));
+            }
+            for (&x, &g) in chunk.iter().zip(&got) {
+                assert_eq!(g.to_bits(), scalar(x).to_bits(), "{name}({x:e})");
+            }
         }
     }
 

@@ -63,28 +63,16 @@ impl DrivingSpaceTerms<'_> {
     /// every B-DIS and N-DIS value of those cells that Eq. 14 uses, so it is also their check
     /// for NaN and infinity: an error if it read one (every value of `dst` written even so).
     pub(crate) fn eval(&self, start: usize, dst: &mut [f32]) -> Result<()> {
-        let finite = |seen: bool| {
-            if seen {
-                Err(Error::invalid("rasters", "contain NaN or infinity"))
-            } else {
-                Ok(())
-            }
+        let seen = match lanes::pass(self, start, dst) {
+            Some(seen) => seen,
+            None if fused() => portable::<true>(self, start, dst),
+            None => portable::<false>(self, start, dst),
         };
-        #[cfg(target_arch = "x86_64")]
-        {
-            use crate::kernels::Isa;
-            match crate::kernels::isa::level() {
-                // SAFETY: the CPU has the features each level's pass was compiled for.
-                Isa::Avx512 => return finite(unsafe { lanes::avx512::wide(self, start, dst) }),
-                Isa::Avx2 => return finite(unsafe { lanes::avx2::wide(self, start, dst) }),
-                _ => {}
-            }
-        }
-        finite(if fused() {
-            portable::<true>(self, start, dst)
+        if seen {
+            Err(Error::invalid("rasters", "contain NaN or infinity"))
         } else {
-            portable::<false>(self, start, dst)
-        })
+            Ok(())
+        }
     }
 }
 
@@ -183,17 +171,31 @@ fn noise_term<const F: bool>(k: f32, c: f32, ln_dn: f32) -> f32 {
 }
 
 /// Eq. 14's pass on whole blocks of one vector register, written once over [`Level`] and
-/// compiled for each x86-64 level: AVX-512 (blocks of 16 cells) and AVX2 + FMA (blocks of
-/// 8). Each level's exponential and logarithm are those of
-/// [`crate::kernels::activation::lanes`] and [`crate::kernels::activation::lanes8`]; every
-/// other step is one instruction doing the scalar [`noise_term`]'s IEEE operation lane by
-/// lane, in the scalar order, so the same bits at every level.
-#[cfg(target_arch = "x86_64")]
+/// compiled for each vector level: AVX-512 (blocks of 16 cells) and AVX2 + FMA (blocks of 8)
+/// on x86-64, NEON (blocks of 4) on aarch64. Each level's exponential and logarithm are those
+/// of `kernels::activation`'s `lanes`, `lanes8` and `lanes4`; every other step does the scalar
+/// [`noise_term`]'s IEEE operation lane by lane, in the scalar order, so the same bits at
+/// every level.
+/// Other targets have no vector pass.
+#[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
 mod lanes {
+    pub(super) fn pass(_: &super::DrivingSpaceTerms, _: usize, _: &mut [f32]) -> Option<bool> {
+        None
+    }
+}
+
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
+mod lanes {
+    #[cfg(target_arch = "aarch64")]
+    use std::arch::aarch64::*;
+    #[cfg(target_arch = "x86_64")]
     use std::arch::x86_64::*;
     use std::array::from_fn;
 
     use super::{ln_tabled, sigmoid1, DrivingSpaceTerms, DN_FLOOR};
+    #[cfg(target_arch = "aarch64")]
+    use crate::kernels::activation::lanes4;
+    #[cfg(target_arch = "x86_64")]
     use crate::kernels::activation::{lanes as lanes16, lanes8};
 
     /// Blocks per group: a group's noise terms are computed side by side
@@ -230,8 +232,10 @@ mod lanes {
     }
 
     /// The AVX-512 level: blocks of 16 cells.
+    #[cfg(target_arch = "x86_64")]
     struct Avx512;
 
+    #[cfg(target_arch = "x86_64")]
     impl Level for Avx512 {
         type V = __m512;
         const LANES: usize = 16;
@@ -303,8 +307,10 @@ mod lanes {
     }
 
     /// The AVX2 + FMA level: blocks of 8 cells.
+    #[cfg(target_arch = "x86_64")]
     struct Avx2;
 
+    #[cfg(target_arch = "x86_64")]
     impl Level for Avx2 {
         type V = __m256;
         const LANES: usize = 8;
@@ -372,6 +378,78 @@ mod lanes {
         #[inline(always)]
         unsafe fn ln_tabled_n<const N: usize>(x: [__m256; N]) -> [__m256; N] {
             lanes8::ln_tabled_n(x)
+        }
+    }
+
+    /// aarch64's NEON (in its baseline): blocks of 4 cells. `max`, `min` and the blend are
+    /// a compare and a select, to keep `maxps`' and `minps`' choice where an operand is NaN.
+    #[cfg(target_arch = "aarch64")]
+    struct Neon;
+
+    #[cfg(target_arch = "aarch64")]
+    impl Level for Neon {
+        type V = float32x4_t;
+        const LANES: usize = 4;
+        #[inline(always)]
+        unsafe fn splat(x: f32) -> float32x4_t {
+            vdupq_n_f32(x)
+        }
+        #[inline(always)]
+        unsafe fn load(p: *const f32) -> float32x4_t {
+            vld1q_f32(p)
+        }
+        #[inline(always)]
+        unsafe fn store(p: *mut f32, v: float32x4_t) {
+            vst1q_f32(p, v)
+        }
+        #[inline(always)]
+        unsafe fn add(a: float32x4_t, b: float32x4_t) -> float32x4_t {
+            vaddq_f32(a, b)
+        }
+        #[inline(always)]
+        unsafe fn sub(a: float32x4_t, b: float32x4_t) -> float32x4_t {
+            vsubq_f32(a, b)
+        }
+        #[inline(always)]
+        unsafe fn mul(a: float32x4_t, b: float32x4_t) -> float32x4_t {
+            vmulq_f32(a, b)
+        }
+        #[inline(always)]
+        unsafe fn div(a: float32x4_t, b: float32x4_t) -> float32x4_t {
+            vdivq_f32(a, b)
+        }
+        #[inline(always)]
+        unsafe fn max(a: float32x4_t, b: float32x4_t) -> float32x4_t {
+            vbslq_f32(vcgtq_f32(a, b), a, b)
+        }
+        #[inline(always)]
+        unsafe fn min(a: float32x4_t, b: float32x4_t) -> float32x4_t {
+            vbslq_f32(vcltq_f32(a, b), a, b)
+        }
+        #[inline(always)]
+        unsafe fn neg(v: float32x4_t) -> float32x4_t {
+            vnegq_f32(v)
+        }
+        #[inline(always)]
+        unsafe fn where_above(c: float32x4_t, limit: f32, v: float32x4_t) -> float32x4_t {
+            vbslq_f32(vcgtq_f32(c, vdupq_n_f32(limit)), c, v)
+        }
+        #[inline(always)]
+        unsafe fn scan(p: *const f32) -> (bool, bool) {
+            let v = vld1q_u32(p.cast());
+            let exponent = vdupq_n_u32(0x7f80_0000);
+            // Lanes whose value has an all-ones exponent (NaN or infinity).
+            let nonfinite = vceqq_u32(vandq_u32(v, exponent), exponent);
+            let nonzero = vandq_u32(v, vdupq_n_u32(0x7fff_ffff));
+            (vmaxvq_u32(nonfinite) != 0, vmaxvq_u32(nonzero) != 0)
+        }
+        #[inline(always)]
+        unsafe fn exp_in_range_n<const N: usize>(x: [float32x4_t; N]) -> [float32x4_t; N] {
+            lanes4::exp_in_range_n(x)
+        }
+        #[inline(always)]
+        unsafe fn ln_tabled_n<const N: usize>(x: [float32x4_t; N]) -> [float32x4_t; N] {
+            lanes4::ln_tabled_n(x)
         }
     }
 
@@ -523,8 +601,34 @@ mod lanes {
         };
     }
 
+    #[cfg(target_arch = "x86_64")]
     pass!(avx512, Avx512, "avx512f,avx512dq,avx512vl,fma");
+    #[cfg(target_arch = "x86_64")]
     pass!(avx2, Avx2, "avx2,fma");
+    #[cfg(target_arch = "aarch64")]
+    pass!(neon, Neon, "neon");
+
+    /// Eq. 14's vector pass at the level the kernels run at ([`wide`](avx2::wide) of that
+    /// level): whether a raster value read was NaN or infinite, or `None` at x86-64's
+    /// portable level (no vector level; aarch64's portable level has NEON in its baseline).
+    #[inline]
+    pub(super) fn pass(t: &DrivingSpaceTerms, start: usize, dst: &mut [f32]) -> Option<bool> {
+        #[cfg(target_arch = "aarch64")]
+        {
+            // SAFETY: NEON is in aarch64's baseline.
+            Some(unsafe { neon::wide(t, start, dst) })
+        }
+        #[cfg(target_arch = "x86_64")]
+        {
+            use crate::kernels::Isa;
+            match crate::kernels::isa::level() {
+                // SAFETY: the CPU has the features of the level's pass.
+                Isa::Avx512 => Some(unsafe { avx512::wide(t, start, dst) }),
+                Isa::Avx2 => Some(unsafe { avx2::wide(t, start, dst) }),
+                Isa::Portable => None,
+            }
+        }
+    }
 }
 
 #[cfg(test)]
