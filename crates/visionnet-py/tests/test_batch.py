@@ -162,12 +162,13 @@ def test_evaluate_equals_visionnet_eval(ray_local, corpus, cli, tmp_path, capsys
     for name in GOOD:
         os.symlink(corpus / name, data / "corpus" / "test" / Path(name).name)
     run = subprocess.run(
-        [str(cli), "eval", "--data", str(data), "--fold", "corpus", "--json"],
+        [str(cli), "eval", "--data", str(data), "--fold", "corpus", "--json", "--modes", "3"],
         capture_output=True, text=True, check=True)
     expected = json.loads(run.stdout)
     out = tmp_path / "out"
     files = [str(corpus / g) for g in GOOD] + [str(corpus / BAD)]
-    assert batch.main(["evaluate", *files, "--out", str(out), "--no-progress"]) == 1
+    assert batch.main(["evaluate", *files, "--out", str(out), "--no-progress",
+                       "--modes", "3"]) == 1
     printed = capsys.readouterr().out
     rows = {r["file"]: r for r in pq.read_table(out / "metrics.parquet").to_pylist()}
     by_name = {Path(f).name: r for f, r in rows.items() if f != "all"}
@@ -175,8 +176,10 @@ def test_evaluate_equals_visionnet_eval(ray_local, corpus, cli, tmp_path, capsys
     for want in [*expected["files"], expected["overall"]]:
         got = rows["all"] if want["file"] == "all" else by_name[want["file"]]
         assert got["windows"] == want["windows"] and got["targets"] == want["targets"]
-        for key in ("ade", "fde", "mse"):
+        for key in batch.FLOAT_COLUMNS:
             assert math.isclose(got[key], want[key], rel_tol=1e-12, abs_tol=1e-12), key
+    # `--modes 3` reached the evaluation: the best of three is below the single prediction.
+    assert rows["all"]["min_ade"] < rows["all"]["ade"]
     assert f"{expected['overall']['ade']:.4f}" in printed.splitlines()[-1]
     errors = pq.read_table(out / "errors.parquet").to_pylist()
     assert [e["file"] for e in errors] == [str(corpus / BAD)]

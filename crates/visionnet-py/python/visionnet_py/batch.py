@@ -15,7 +15,8 @@ and reuses it for every file it is given.
 agent at one predicted step (``file, frame, agent_id, x, y``, and ``mode, probability`` with
 ``--modes``): the same prediction as ``visionnet predict FILE`` (the last 8 frames observed).
 ``evaluate`` scores every file under the Social-GAN window protocol of ``visionnet eval``
-and writes ``DIR/metrics.parquet`` (one row per file, then the targets-weighted ``all``), and
+and writes ``DIR/metrics.parquet`` (one row per file, then the targets-weighted ``all``: the
+keys of ``visionnet eval --json``, best of ``--modes K`` in ``min_ade``/``min_fde``), and
 prints the table. Both write ``DIR/errors.parquet`` (``file, error``: the reader's message,
 ``FILE:LINE: ...``) and exit with status 1 when some file failed, 2 on bad usage.
 
@@ -45,7 +46,12 @@ from typing import Any
 import numpy as np
 
 PREDICTIONS = "predictions"
-METRIC_COLUMNS = ("windows", "targets", "ade", "fde", "mse")
+#: The per-file metrics of ``visionnet eval --json``: counts, then floats (NaN where the
+#: engine gives none).
+COUNT_COLUMNS = ("windows", "targets")
+FLOAT_COLUMNS = ("ade", "fde", "mse", "min_ade", "min_fde", "nll", "nll_outside", "col_pred",
+                 "col_gt")
+METRIC_COLUMNS = COUNT_COLUMNS + FLOAT_COLUMNS
 
 
 # --- inputs ---------------------------------------------------------------------------------
@@ -163,9 +169,11 @@ def predict_file(model: Any, path: str, modes: int | None = None) -> dict[str, n
     return columns
 
 
-def evaluate_file(model: Any, path: str, stride: int = 1) -> dict[str, Any]:
-    """ADE/FDE/MSE of `model` on one file, by the engine's own evaluation (the numbers of
-    ``visionnet eval`` for a split holding this file alone)."""
+def evaluate_file(model: Any, path: str, stride: int = 1, modes: int | None = None
+                  ) -> dict[str, Any]:
+    """The metrics of `model` on one file (:data:`METRIC_COLUMNS`; best of `modes`), by the
+    engine's own evaluation (the numbers of ``visionnet eval`` for a split holding this file
+    alone)."""
     import visionnet_py as vn
 
     vn.read_tracks(path)  # a malformed file is reported with its own path and line
@@ -175,9 +183,10 @@ def evaluate_file(model: Any, path: str, stride: int = 1) -> dict[str, Any]:
         os.symlink(os.path.abspath(path), split / Path(path).name)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # "trained on part of ...": not per file here
-            report = model.evaluate(data_dir=tmp, fold="corpus", split="test", stride=stride)
+            report = model.evaluate(data_dir=tmp, fold="corpus", split="test", stride=stride,
+                                    modes=modes or 1)
     row = report["files"][0]
-    return {key: row[key] for key in METRIC_COLUMNS}
+    return {key: math.nan if row[key] is None else row[key] for key in METRIC_COLUMNS}
 
 
 def _write_atomic(table: Any, path: Path) -> None:
@@ -215,13 +224,11 @@ class FileWorker:
                 _write_atomic(table, target)
                 summary["rows"] = table.num_rows
             else:
-                summary.update(evaluate_file(self.model, path, self.stride))
+                summary.update(evaluate_file(self.model, path, self.stride, self.modes))
         except (ValueError, OSError) as e:
             message = str(e)
             summary["error"] = message if path in message else f"{path}: {message}"
             target.unlink(missing_ok=True)  # no rows from an earlier run of a now-bad file
-        if summary["mse"] is None:
-            summary["mse"] = math.nan
         summary["seconds"] = time.perf_counter() - start
         return summary
 
@@ -253,11 +260,11 @@ def _connect(address: str | None) -> None:
 
 
 def overall(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """The targets-weighted metrics of several files (ADE and MSE are weighted by targets
-    too: every target has the same number of steps and cells)."""
+    """The targets-weighted metrics of several files: every one is a mean over targets, or
+    over their steps or cells (ADE, MSE, NLL), and every target has the same number of those."""
     targets = sum(int(r["targets"]) for r in rows)
     out = {"file": "all", "windows": sum(int(r["windows"]) for r in rows), "targets": targets}
-    for key in ("ade", "fde", "mse"):
+    for key in FLOAT_COLUMNS:
         total = sum(float(r[key]) * int(r["targets"]) for r in rows)
         out[key] = total / max(targets, 1)
     return out
@@ -336,21 +343,31 @@ def run(task: str, files: list[str], out: Path, weights: str | None = None,
             "file": pa.array([r["file"] for r in rows], pa.string()),
             "windows": pa.array([int(r["windows"]) for r in rows], pa.int64()),
             "targets": pa.array([int(r["targets"]) for r in rows], pa.int64()),
-            **{k: pa.array([float(r[k]) for r in rows], pa.float64())
-               for k in ("ade", "fde", "mse")},
+            **{k: pa.array([float(r[k]) for r in rows], pa.float64()) for k in FLOAT_COLUMNS},
         }), out / "metrics.parquet")
     return result
 
 
 def format_metrics(result: dict[str, Any]) -> str:
-    """The table ``evaluate`` prints: one line per file, then ``all``."""
+    """The table ``evaluate`` prints: one line per file, then ``all`` (the columns of
+    ``visionnet eval``'s table; collision rates in percent)."""
     rows = [r for r in result["files"] if not r["error"]] + [result["overall"]]
     width = max([4, *(len(str(r["file"])) for r in rows)])
-    lines = [f"{'file':<{width}}  {'windows':>7}  {'targets':>7}  {'ADE':>7}  {'FDE':>7}  MSE"]
+
+    def cell(r: dict[str, Any], key: str, fmt: str, scale: float = 1.0) -> str:
+        v = float(r[key])
+        return "-" if math.isnan(v) else format(v * scale, fmt)
+
+    columns = [("ADE", "ade", ".4f", 1.0), ("FDE", "fde", ".4f", 1.0),
+               ("minADE", "min_ade", ".4f", 1.0), ("minFDE", "min_fde", ".4f", 1.0),
+               ("NLL", "nll", ".3f", 1.0), ("Col-I%", "col_pred", ".2f", 100.0),
+               ("Col-II%", "col_gt", ".2f", 100.0), ("MSE", "mse", ".6f", 1.0)]
+    lines = [f"{'file':<{width}}  {'windows':>7}  {'targets':>7}  "
+             + "  ".join(f"{name:>8}" for name, *_ in columns)]
     for r in rows:
-        mse = "-" if math.isnan(float(r["mse"])) else f"{float(r['mse']):.6f}"
         lines.append(f"{r['file']:<{width}}  {int(r['windows']):>7}  {int(r['targets']):>7}  "
-                     f"{float(r['ade']):>7.4f}  {float(r['fde']):>7.4f}  {mse}")
+                     + "  ".join(f"{cell(r, key, fmt, scale):>8}"
+                                 for _, key, fmt, scale in columns))
     return "\n".join(lines)
 
 
@@ -373,6 +390,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
             p.add_argument("--modes", type=int, default=None,
                            help="K futures per agent, each with a probability (docs/modes.md)")
         else:
+            p.add_argument("--modes", type=int, default=None,
+                           help="min_ade / min_fde over K futures per target (docs/modes.md)")
             p.add_argument("--stride", type=int, default=1, help="frames between windows")
     args = ap.parse_args(argv)
     for name in ("workers", "threads", "modes", "stride"):
