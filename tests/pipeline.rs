@@ -8,7 +8,7 @@ use std::path::PathBuf;
 use visionnet_core::baselines::{ConstantVelocity, Linear};
 use visionnet_core::data::location::PROJECT_DATA;
 use visionnet_core::data::{read_tracks_path, windows};
-use visionnet_core::evaluate::{evaluate_fold, list_folds, split_files, EvalOptions};
+use visionnet_core::evaluate::{evaluate_split, list_folds, split_files, EvalOptions};
 use visionnet_core::predictor::Predictor;
 
 /// The project's copy of the folds (`data/eth_ucy`). It is part of the repository, so a
@@ -75,7 +75,7 @@ fn baselines_on_every_test_split() {
     for (fold, expected) in COUNTS {
         let mut row = format!("{fold:<8}");
         for p in [&ConstantVelocity as &dyn Predictor, &Linear] {
-            let r = evaluate_fold(p, &dir, fold, &options, &|_, _| {}).unwrap();
+            let r = evaluate_split(p, &dir, fold, "test", &options, &|_, _| {}).unwrap();
             assert_eq!(
                 (r.overall.windows, r.overall.targets),
                 expected[2],

@@ -11,7 +11,7 @@
 use std::path::Path;
 
 use visionnet_core::baselines::ConstantVelocity;
-use visionnet_core::evaluate::{evaluate_fold, EvalOptions};
+use visionnet_core::evaluate::{evaluate_split, EvalOptions};
 use visionnet_core::model::VisionNet;
 
 #[test]
@@ -22,8 +22,16 @@ fn hotel_model_beats_constant_velocity_on_a_slice_of_its_test_scene() {
     assert_eq!(model.training()["fold"], "hotel");
     let data = root.join("tests/fixtures/hotel_slice");
     let options = EvalOptions::from_config(model.config());
-    let ours = evaluate_fold(&model, &data, "hotel", &options, &|_, _| {}).unwrap();
-    let cv = evaluate_fold(&ConstantVelocity, &data, "hotel", &options, &|_, _| {}).unwrap();
+    let ours = evaluate_split(&model, &data, "hotel", "test", &options, &|_, _| {}).unwrap();
+    let cv = evaluate_split(
+        &ConstantVelocity,
+        &data,
+        "hotel",
+        "test",
+        &options,
+        &|_, _| {},
+    )
+    .unwrap();
     eprintln!(
         "hotel slice, {} targets: VisionNet ADE/FDE {:.3}/{:.3}, constant velocity {:.3}/{:.3}",
         ours.overall.targets, ours.overall.ade, ours.overall.fde, cv.overall.ade, cv.overall.fde
@@ -97,41 +105,4 @@ fn predicting_some_targets_matches_predicting_all() {
             "{s:?} {t:?}"
         );
     }
-}
-
-/// `set_dt` is the model's dt everywhere it predicts (so `predict --dt` reaches the views):
-/// the scene rasterised with the new dt by hand gives the positions `predict` gives.
-#[test]
-fn set_dt_is_the_dt_predict_uses() {
-    use visionnet_core::data::AgentHistory;
-    use visionnet_core::predictor::Predictor;
-    use visionnet_core::scene::build_inputs;
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let mut model =
-        VisionNet::from_file(&root.join("weights/visionnet-compact.safetensors")).unwrap();
-    let agents: Vec<AgentHistory> = (0..3)
-        .map(|a| AgentHistory {
-            id: a.into(),
-            positions: (0..8)
-                .map(|t| {
-                    [
-                        0.3 * t as f64 + a as f64,
-                        0.1 * (t * t) as f64 / 8.0 - a as f64,
-                    ]
-                })
-                .collect(),
-            width: 0.5,
-        })
-        .collect();
-    let before = model.predict(&agents, 12).unwrap().positions;
-    assert!(model.set_dt(0.0).is_err() && model.set_dt(f64::NAN).is_err());
-    model.set_dt(0.8).unwrap();
-    let after = model.predict(&agents, 12).unwrap().positions;
-    let scene = build_inputs(model.config(), &agents).unwrap();
-    let outputs = model.forward(&scene.inputs).unwrap();
-    let by_hand =
-        visionnet_core::decode::decode_world(model.config(), outputs.logits.view(), &scene.frames)
-            .unwrap();
-    assert_eq!(after, by_hand);
-    assert_ne!(after, before);
 }

@@ -318,17 +318,6 @@ pub fn evaluate_split(
     })
 }
 
-/// Evaluates `predictor` on a fold's `test/` split (the protocol of the paper's Table I).
-pub fn evaluate_fold(
-    predictor: &dyn Predictor,
-    dir: &Path,
-    fold: &str,
-    options: &EvalOptions,
-    progress: &dyn Fn(usize, usize),
-) -> Result<FoldReport> {
-    evaluate_split(predictor, dir, fold, "test", options, progress)
-}
-
 fn report(file: String, windows: usize, modes: usize, sums: &ErrorSums) -> FileReport {
     FileReport {
         file,
@@ -393,7 +382,7 @@ mod tests {
         assert_eq!(list_folds(&dir).unwrap(), vec!["demo".to_string()]);
         let calls = Cell::new(0);
         for p in [&ConstantVelocity as &dyn Predictor, &Linear] {
-            let r = evaluate_fold(p, &dir, "demo", &EvalOptions::default(), &|d, t| {
+            let r = evaluate_split(p, &dir, "demo", "test", &EvalOptions::default(), &|d, t| {
                 assert!(d <= t);
                 calls.set(calls.get() + 1);
             })
@@ -407,7 +396,7 @@ mod tests {
                 modes: 20,
                 ..EvalOptions::default()
             };
-            let r = evaluate_fold(p, &dir, "demo", &options, &|_, _| {}).unwrap();
+            let r = evaluate_split(p, &dir, "demo", "test", &options, &|_, _| {}).unwrap();
             assert!((r.overall.min_ade - r.overall.ade).abs() < 1e-12);
             assert!((r.overall.min_fde - r.overall.fde).abs() < 1e-12);
             assert_eq!(
@@ -418,11 +407,19 @@ mod tests {
                 modes: 0,
                 ..EvalOptions::default()
             };
-            let err = evaluate_fold(p, &dir, "demo", &zero, &|_, _| {}).unwrap_err();
+            let err = evaluate_split(p, &dir, "demo", "test", &zero, &|_, _| {}).unwrap_err();
             assert!(err.to_string().contains("modes"), "{err}");
         }
         assert!(calls.get() >= 4);
-        assert!(evaluate_fold(&Linear, &dir, "nope", &EvalOptions::default(), &|_, _| {}).is_err());
+        assert!(evaluate_split(
+            &Linear,
+            &dir,
+            "nope",
+            "test",
+            &EvalOptions::default(),
+            &|_, _| {}
+        )
+        .is_err());
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

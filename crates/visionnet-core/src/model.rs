@@ -202,19 +202,6 @@ pub struct ScenePrediction {
 }
 
 impl VisionNet {
-    /// Uses `dt` seconds per observed step (SPEC §2) in place of the file's, for tracks
-    /// recorded at another rate: speeds and accelerations are computed with it; the weights
-    /// are unchanged.
-    pub fn set_dt(&mut self, dt: f64) -> Result<()> {
-        if !(dt.is_finite() && dt > 0.0) {
-            return Err(crate::Error::Config(format!(
-                "dt {dt}: must be a positive number of seconds"
-            )));
-        }
-        self.config.dt = dt;
-        Ok(())
-    }
-
     /// An error unless the model predicts `t_future` steps.
     fn check_horizon(&self, t_future: usize) -> Result<()> {
         if t_future != self.config.t_future() {
