@@ -314,7 +314,8 @@ impl<'a> PairBlock<'a> {
     /// Pair `p`'s `Dr` `[T_obs, H, W]` (Eq. 14, then `h`) into `dst`: the pair's `K'_n` and
     /// `C_n` maps made into the scratch, then Eq. 14's maps made row by row inside the
     /// depthwise pass of `h`, so that `Dr` before `h` is never stored. Every value is written,
-    /// unless a raster value read is NaN or infinite: then an error ([`Self::fusion`]).
+    /// unless a raster value read is NaN or infinite: then an error
+    /// ([`InteractionNetwork::fusion`]).
     fn driving_space(
         &self,
         net: &InteractionNetwork,

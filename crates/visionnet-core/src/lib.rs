@@ -27,6 +27,11 @@
 //!
 //! The crate knows nothing of command lines or Python; `visionnet-cli` and `visionnet-py`
 //! are thin layers over it.
+//!
+//! The documentation of public items links to the private ones that do their work (the
+//! kernels behind a layer, the pass behind an equation), for a reader of the engine:
+//! `cargo doc --document-private-items` renders those links.
+#![allow(rustdoc::private_intra_doc_links)]
 
 pub mod baselines;
 pub mod collisions;

@@ -75,14 +75,16 @@ impl MaskNet {
     }
 
     /// `f_c(1 - x)` for rasters `x` `[N, T_obs, H, W]`, computed densely (the reference for
-    /// [`Self::forward_complement`]).
+    /// [`Self::forward_complement_sum`]).
     pub fn forward_complement_dense(&self, x: ArrayView4<f32>) -> Result<Array4<f32>> {
         let complement = x.mapv(|v| 1.0 - v);
         Self::dense(&self.conv1, &self.conv2, complement.view())
     }
 
     /// `f_c(1 - x)` for rasters `x` `[N, T_obs, H, W]`: `f_c(1)` outside the nonzero cells'
-    /// reach, the two convolutions on a window around them (see the module note).
+    /// reach, the two convolutions on a window around them (see the module note). The tests'
+    /// one-raster form of [`Self::forward_complement_sum`].
+    #[cfg(test)]
     pub fn forward_complement(&self, x: ArrayView4<f32>) -> Result<Array4<f32>> {
         let images: Vec<usize> = (0..x.shape()[0]).collect();
         self.forward_complement_sum(&[x], &images)
@@ -91,8 +93,8 @@ impl MaskNet {
     /// `f_c(1 - x_1[j]) + f_c(1 - x_2[j]) + ...` for each image index `j` of `images`, as
     /// `[images.len(), T, H, W]`, from rasters `x_r` `[P, T_obs, H, W]` (`M_c` of Eq. 19 from
     /// the pairs' B-DIS and N-DIS at the targets' own pairs). The terms are added cell by cell
-    /// in the order of `rasters`, so the result has the bits of the maps of
-    /// [`Self::forward_complement`] summed; but no image is copied out of the rasters, no
+    /// in the order of `rasters`, so the result has the bits of each raster's `f_c(1 - x)`
+    /// summed; but no image is copied out of the rasters, no
     /// term is stored as a map of its own, and each image's sum is made in one task.
     pub fn forward_complement_sum(
         &self,

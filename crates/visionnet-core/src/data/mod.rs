@@ -2,8 +2,8 @@
 //!
 //! [`tracks`] reads a tracks file (CSV with a header, or the ETH/UCY whitespace format) into
 //! sorted [`Tracks`], either whole or streamed keeping only the frames a prediction needs
-//! ([`read_frames`]); [`agent_id`] is what names an agent; [`resample`] brings a file recorded
-//! at another rate to the model's step; [`windows`] cuts tracks into the 20-frame windows of
+//! ([`read_frames`]); [`agent_id`] is what names an agent; [`resample`](mod@resample) brings a file recorded
+//! at another rate to the model's step; [`windows`](mod@windows) cuts tracks into the 20-frame windows of
 //! the Social-GAN protocol, or into the observation of the last `T_obs` frames at predict
 //! time, each agent's as an [`AgentHistory`] ([`history`]); [`location`] finds the ETH/UCY folds
 //! shipped with the project.

@@ -16,7 +16,7 @@
 //!   not hold.
 //!
 //! The resampled rows keep the input's clock: their frame ids are the input's frame ids at the
-//! sample times, rounded to whole frames, and [`Resampled::frames`] holds them exactly (they
+//! sample times, rounded to whole frames, and [`Resampled::times`] holds their times exactly (they
 //! may fall between two frames), so outputs can name frames the user recognises.
 
 use std::collections::{BTreeMap, HashMap};

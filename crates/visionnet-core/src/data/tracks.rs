@@ -8,7 +8,7 @@
 //!   pedestrian ids may be written as floats such as `780.0`.
 //!
 //! Agent ids are any non-empty token ([`AgentId`]: `ped_1`, a UUID, `12`). A `timestamp`
-//! column gives every row's time, which [`super::resample`] uses to bring the rows to the
+//! column gives every row's time, which [`resample`](mod@super::resample) uses to bring the rows to the
 //! model's step.
 //!
 //! Blank lines and lines starting with `#` are skipped; a UTF-8 byte-order mark and `\r\n`
@@ -703,7 +703,7 @@ pub struct StreamStats {
 
 /// Streams a tracks file and keeps the frames of `span` only (see [`FrameCollector`]).
 /// Fails on the first malformed row, and on an empty file. A file with a `timestamp` column
-/// is kept whole: its rows are brought to the model's step by time ([`super::resample`]), so
+/// is kept whole: its rows are brought to the model's step by time ([`resample`](mod@super::resample)), so
 /// which of them a prediction needs is known only then.
 pub fn read_frames<R: BufRead>(
     reader: R,

@@ -205,7 +205,7 @@ const EXP6: [f32; 7] = [
 /// `ln x` for positive normal `x`: `x = m 2^e` with `m` in `[1, 2)`; `m` in the interval
 /// `j` of [`LN_INV`] (the mantissa's top five bits), `r = m / c_j - 1` (`|r| < 1/64`, one
 /// fused multiply-add), `ln m = ln(1 + r) + ln c_j`, `ln(1 + r)` to degree 4 (truncation
-/// error below 2e-10). Fewer operations than [`ln`] (two table lookups in place of a
+/// error below 2e-10). Fewer operations than a general `ln` (two table lookups in place of a
 /// degree-9 polynomial and the mantissa's fold at `sqrt 2`); within 4e-8 absolute where
 /// `|ln x| <= 1/2`, 2 ulp elsewhere (test). Its 16-lane copy [`lanes::ln_tabled_n`] gives the same bits.
 #[inline(always)]

@@ -199,14 +199,14 @@ mod lanes {
     use crate::kernels::activation::{lanes as lanes16, lanes8};
 
     /// Blocks per group: a group's noise terms are computed side by side
-    /// ([`noise_term_lanes`]), so that their long dependency chains overlap.
+    /// (`noise_term_lanes`), so that their long dependency chains overlap.
     const GROUP: usize = 4;
 
     /// One register of `LANES` floats at one instruction-set level.
     ///
     /// # Safety
     /// Every operation needs the level's CPU features and is meant to be inlined into a frame
-    /// compiled with them ([`wide_avx512`], [`wide_avx2`]); pointers must hold `LANES` floats.
+    /// compiled with them (each level's `wide`); pointers must hold `LANES` floats.
     trait Level {
         type V: Copy;
         const LANES: usize;
@@ -463,7 +463,7 @@ mod lanes {
                 type L = $L;
                 type V = <$L as Level>::V;
 
-                /// [`super::noise_term`] on `N` blocks, block `b` with `DN` all zero when `dn[b]` is
+                /// [`noise_term`](super::super::noise_term) on `N` blocks, block `b` with `DN` all zero when `dn[b]` is
                 /// `None` (the same bits); each step is taken on all the blocks before the next, so that
                 /// their long dependency chains overlap.
                 ///

@@ -177,7 +177,8 @@ impl Decoder {
         self.conv_out.forward(self.upsample(z)?.view())
     }
 
-    /// [`Self::forward_block`]'s logits written into `dst`, every element.
+    /// The logits of images `z` through the layers one after another, written into `dst`,
+    /// every element.
     fn forward_block_into(&self, z: ArrayView4<f32>, dst: &mut [MaybeUninit<f32>]) -> Result<()> {
         self.conv_out
             .forward_to(self.upsample(z)?.view(), false, dst)
