@@ -1,9 +1,10 @@
 //! Winograd fast convolution for the dense layers (the decoders' and `C_p` at full
 //! resolution, the encoders' stride-1 convs at `H/4` and `H/8`): this module is the driver
 //! ([`forward`]: tasks, channel chunks, the multiply in the transform domain, where the
-//! outputs go) and each form a file of its own, [`f2`], [`f4`], [`s2`] and [`subpixel`], with
-//! its packing and its input and output transforms; what they share is in [`shared`], and no
-//! form uses another.
+//! outputs go), written once over [`WinogradForm`], and each form a file of its own, [`f2`],
+//! [`f4`], [`s2`] and [`subpixel`], with its packing and its implementation of the trait (its
+//! sizes and its input and output transforms); what they share is in [`shared`], and no form
+//! uses another.
 //!
 //! - F(2x2, 3x3) ([`f2`]) for the 3x3, stride-1, padding-1 convolutions with 8 or more input channels
 //!   (the decoders' last layer, Conv 64 -> T, `C_p` of Eq. 16, Conv 8 -> 8 on every pair,
@@ -44,16 +45,6 @@ pub(crate) mod lanes;
 pub(crate) mod s2;
 pub(crate) mod shared;
 pub(crate) mod subpixel;
-
-#[cfg(target_arch = "x86_64")]
-use f2::{input_transform, narrow_input_transform, narrow_output_transform, output_transform};
-use f2::{CHANNEL_CHUNK, COMPONENTS, CONV_COMPONENTS};
-use shared::{is_narrow, narrow_tile_rows};
-#[cfg(target_arch = "x86_64")]
-use subpixel::{
-    narrow_subpixel_input_transform, subpixel_input_transform, subpixel_output_transform,
-};
-use subpixel::{SUBPIXEL_CHANNEL_CHUNK, SUBPIXEL_INPUTS, SUBPIXEL_VMAP};
 
 #[cfg(target_arch = "x86_64")]
 use lanes::{Avx2, Avx512, Lanes};
@@ -146,27 +137,6 @@ unsafe fn accumulate_blocks<L: Lanes>(
     }
 }
 
-// ---------------------------------------------------------------------------------------
-// F(2x2, 3x3) on narrow images, `W` = 16 or 8 columns (the encoders' BasicBlock convs at
-// H/4 and H/8): a row holds too few tiles for a register, so the 16 tiles of one register
-// span `32 / W` tile rows (2 rows of 8 tiles at W = 16, 4 of 4 at W = 8), lane
-// `l = lr * W / 2 + lc` holding tile `(ty0 + lr, lc)`. The `32 / W` input rows a patch row
-// reads for those tile rows fill two registers, and each patch column is one lane
-// permutation of them; the transforms and the multiply are the wide form's. The sub-pixel
-// form reads the same 4x4 patches, and takes the same layout on narrow inputs
-// ([`narrow_subpixel_input_transform`]; its output rows stored by tile row).
-// ---------------------------------------------------------------------------------------
-
-// ---------------------------------------------------------------------------------------
-// ConvTranspose(4, 2, 1) in sub-pixel form: four 2x2 convolutions, one per output parity
-// `(a, b)`, each done as F(2x2, 2x2) (9 multiply-adds per 2x2 tile instead of 16). The tile is
-// 2x2 input positions; the four parities read 3x3 patches inside one 4x4 input patch (rows
-// and columns `-1 ..= 2` around the tile), whose transforms share five row and five column
-// combinations: `r0 - r1, r1, r2 - r1, r2, r3 - r2` (parity 0 takes the first three, parity 1
-// the last three, its first as `r1 - r2`, the sign folded into `U`). So one input transform
-// of 25 components serves 36 products.
-// ---------------------------------------------------------------------------------------
-
 /// Which Winograd form [`forward`] runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) enum Form {
@@ -183,51 +153,99 @@ pub(crate) enum Form {
     Conv3x3S2,
 }
 
-impl Form {
-    fn components(self) -> &'static [usize] {
-        match self {
-            Form::Conv3x3 => &CONV_COMPONENTS,
-            Form::Conv3x3F4 => &f4::VMAP,
-            Form::Subpixel => &SUBPIXEL_VMAP,
-            Form::Conv3x3S2 => &s2::VMAP,
-        }
-    }
+/// What differs from one Winograd form to the next, for the driver ([`forward`]): its sizes,
+/// the images it takes, and its input and output transforms over the 16 lanes of a level.
+/// Each form's file implements it on a unit struct (the narrow layouts of F(2x2, 3x3) and the
+/// sub-pixel form as structs of their own, generic over the width), and [`forward`] picks the
+/// struct for its [`Form`] once, so that the driver and the form's transforms are compiled
+/// together, for each form and level.
+#[cfg(target_arch = "x86_64")]
+pub(crate) trait WinogradForm {
+    /// Transformed input components per tile (of `V`, per channel and register).
+    const INPUTS: usize;
+    /// The component of `V` that each component of `U` and `M` takes (`VMAP.len()` products
+    /// per tile and channel pair).
+    const VMAP: &'static [usize];
+    /// Input rows (and columns) from one tile to the next.
+    const TILE: usize;
+    /// Whether it takes [`Destination::MaxOnto`]'s running max (at one tile row a register).
+    const RUNNING_MAX: bool = false;
+    /// Whether it computes a [`Shortcut`] beside.
+    const SHORTCUT: bool = false;
 
-    fn inputs(self) -> usize {
-        match self {
-            Form::Conv3x3 => COMPONENTS,
-            Form::Conv3x3F4 => f4::COMPONENTS,
-            Form::Subpixel => SUBPIXEL_INPUTS,
-            Form::Conv3x3S2 => s2::COMPONENTS,
-        }
+    /// Whether [`forward`] runs it on an `h x w` image of `cin` channels (one its layouts
+    /// cover).
+    fn fits(h: usize, w: usize, cin: usize) -> bool;
+    /// Tile rows per register on a `w`-wide image it fits.
+    fn stacked(_w: usize) -> usize {
+        1
     }
-
     /// Input channels per chunk on a `w`-wide image.
-    fn chunk(self, w: usize) -> usize {
-        match self {
-            Form::Conv3x3 => CHANNEL_CHUNK,
-            Form::Conv3x3F4 => f4::channel_chunk(w),
-            Form::Subpixel => SUBPIXEL_CHANNEL_CHUNK,
-            Form::Conv3x3S2 => s2::CHANNEL_CHUNK,
-        }
-    }
-
+    fn chunk(w: usize) -> usize;
     /// Output values of a plane of an `h x w` input.
-    fn out_plane(self, h: usize, w: usize) -> usize {
-        match self {
-            Form::Conv3x3 | Form::Conv3x3F4 => h * w,
-            Form::Subpixel => 4 * h * w,
-            Form::Conv3x3S2 => (h / 2) * (w / 2),
-        }
-    }
+    fn out_plane(h: usize, w: usize) -> usize;
 
-    /// Input rows (and columns) per tile.
-    fn tile(self) -> usize {
-        match self {
-            Form::Conv3x3F4 | Form::Conv3x3S2 => 4,
-            Form::Conv3x3 | Form::Subpixel => 2,
-        }
-    }
+    /// `V` of the 16 tiles of register `at`, input channels `channels`, into `v` as
+    /// `[component][k][16]` (`k = channels.len()`, [`INPUTS`] components); `x` is one image
+    /// `[Cin, h, w]`.
+    ///
+    /// # Safety
+    /// The features of `L`'s level must be available; the image must be one the form fits,
+    /// `x` must hold `cin * h * w` floats and `v` `INPUTS * k * 16`.
+    ///
+    /// [`INPUTS`]: WinogradForm::INPUTS
+    unsafe fn input_transform<L: Lanes>(x: *const f32, at: Register, channels: Chans, v: *mut f32);
+
+    /// `Y = Aᵀ M A + bias` of register `at` for the channel block of width `CB`, from its `m`
+    /// ([`accumulate`], `[component][CB][16]`), into the block's outputs `to`.
+    ///
+    /// # Safety
+    /// The features of `L`'s level must be available; `to` as [`Outputs`] says, for the
+    /// register's output rows.
+    unsafe fn output_transform<const CB: usize, L: Lanes>(m: *const f32, to: Outputs, at: Register);
+}
+
+/// One channel block's outputs, for [`WinogradForm::output_transform`]: `Y` plus the block's
+/// `CB` biases at `bias`, through a ReLU when `relu`, stored in the block's planes at `out`
+/// ([`WinogradForm::out_plane`] apart; the register's outputs inside them, written by no other
+/// thread); with `max` (only where [`WinogradForm::RUNNING_MAX`], at one tile row a register)
+/// each output becomes the running max of its present value (initialised) and `Y`.
+#[derive(Clone, Copy)]
+pub(crate) struct Outputs {
+    pub bias: *const f32,
+    pub out: *mut f32,
+    pub relu: bool,
+    pub max: bool,
+}
+
+/// A range of input channels.
+pub(crate) type Chans = std::ops::Range<usize>;
+
+/// The 16 tiles of one register, in an `h x w` input: from tile `tx0` of tile row `ty` on,
+/// `tiles` of them inside the image; or, on a stacked layout ([`WinogradForm::stacked`]),
+/// the tiles of the tile rows from `ty` (`tx0` 0, `tiles` 16).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Register {
+    pub h: usize,
+    pub w: usize,
+    pub ty: usize,
+    pub tx0: usize,
+    pub tiles: usize,
+}
+
+/// [`WinogradForm::output_transform`] of form `F`, as a function the channel-block dispatch
+/// can name.
+///
+/// # Safety
+/// As for [`WinogradForm::output_transform`].
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn output_transform<const CB: usize, F: WinogradForm, L: Lanes>(
+    m: *const f32,
+    to: Outputs,
+    at: Register,
+) {
+    F::output_transform::<CB, L>(m, to, at)
 }
 
 /// Where [`forward`] puts each image's output.
@@ -269,7 +287,8 @@ const BAND_ROWS: usize = 16;
 pub(crate) const MIN_WIDTH: usize = 32;
 
 /// Runs `form` on `n` images `x` `[n, cin, h, w]` with the weights `packed` by
-/// [`pack_winograd`] or [`pack_subpixel_winograd`]: one task per (image, band of
+/// [`f2::pack_winograd`], [`f4::pack`], [`s2::pack`] or
+/// [`subpixel::pack_subpixel_winograd`]: one task per (image, band of
 /// [`BAND_ROWS`] input rows); per register of 16 tiles (of a tile row, or of `32 / w` tile
 /// rows of a narrow image, or F(4x4, 3x3)'s [`shared::stacked`] rows) and chunk
 /// of input channels, one input transform shared by every channel block, and the registers
@@ -282,6 +301,9 @@ pub(crate) const MIN_WIDTH: usize = 32;
 /// sub-pixel form, what [`f4::takes`] or [`s2::fits`] for
 /// theirs; the shortcut only beside the stride-2 form into [`Destination::Each`]. A call outside
 /// them panics (the tiles would read and write outside the images).
+///
+/// The form (and on 8- and 16-wide images, its narrow layout) is chosen here, once: the
+/// rest of the driver ([`run`]) is compiled for each [`WinogradForm`].
 ///
 /// The tasks run at `level`, AVX-512 or AVX2 ([`lanes`]); both give the same bits.
 ///
@@ -305,60 +327,78 @@ pub(crate) unsafe fn forward(
     outputs: Destination,
     shortcut: Option<Shortcut>,
 ) -> Vec<f32> {
-    let narrow = matches!(form, Form::Conv3x3 | Form::Subpixel) && is_narrow(w);
-    let f4 = form == Form::Conv3x3F4;
-    let s2 = form == Form::Conv3x3S2;
-    let takes = match form {
-        Form::Conv3x3 | Form::Subpixel => {
-            h.is_multiple_of(2) && w.is_multiple_of(2) && (w >= MIN_WIDTH || narrow)
-        }
-        Form::Conv3x3F4 => f4::takes(h, w, cin),
-        Form::Conv3x3S2 => s2::fits(h, w),
+    let run = match (form, w) {
+        (Form::Conv3x3, 8) => run::<f2::F2Narrow<8>>,
+        (Form::Conv3x3, 16) => run::<f2::F2Narrow<16>>,
+        (Form::Conv3x3, _) => run::<f2::F2>,
+        (Form::Conv3x3F4, _) => run::<f4::F4>,
+        (Form::Subpixel, 8) => run::<subpixel::SubpixelNarrow<8>>,
+        (Form::Subpixel, 16) => run::<subpixel::SubpixelNarrow<16>>,
+        (Form::Subpixel, _) => run::<subpixel::Subpixel>,
+        (Form::Conv3x3S2, _) => run::<s2::S2>,
     };
+    run(
+        level, form, packed, bias, x, n, cin, cout, h, w, relu, outputs, shortcut,
+    )
+}
+
+#[cfg(target_arch = "x86_64")]
+thread_local! {
+    /// `V` of one channel chunk, `M` of every channel block, and the shortcut's `M`.
+    static TRANSFORMED: std::cell::RefCell<Buffers> =
+        const { std::cell::RefCell::new((Vec::new(), Vec::new(), Vec::new())) };
+}
+
+/// [`forward`] of form `F` (`form` its name in the panics).
+///
+/// # Safety
+/// As for [`forward`].
+#[cfg(target_arch = "x86_64")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn run<F: WinogradForm>(
+    level: Isa,
+    form: Form,
+    packed: &[f32],
+    bias: Option<&[f32]>,
+    x: &[f32],
+    n: usize,
+    cin: usize,
+    cout: usize,
+    h: usize,
+    w: usize,
+    relu: bool,
+    outputs: Destination,
+    shortcut: Option<Shortcut>,
+) -> Vec<f32> {
     assert!(
-        takes,
+        F::fits(h, w, cin),
         "{form:?} does not take a {h}x{w} image of {cin} channels"
     );
     assert!(
-        shortcut.is_none() || (s2 && matches!(outputs, Destination::Each)),
+        shortcut.is_none() || (F::SHORTCUT && matches!(outputs, Destination::Each)),
         "the shortcut runs beside the stride-2 form into its own outputs only"
     );
     // Tile rows per register: `32 / w` on the narrow F(2x2, 3x3) images; F(4x4, 3x3) on 32 or
     // 16 columns, 2 or 4 (a band's 16 input rows are 4 tile rows, so only the last band's
     // last register may lack rows, which then lie outside the image); else 1.
-    let stacked = if narrow {
-        narrow_tile_rows(w)
-    } else if f4 {
-        shared::stacked(w)
-    } else if s2 {
-        s2::stacked(w)
-    } else {
-        1
-    };
+    let stacked = F::stacked(w);
     // The images of each output, in order.
     let (max, sources): (bool, Vec<std::ops::Range<usize>>) = match outputs {
         Destination::Each | Destination::EachInto { .. } => {
             (false, (0..n).map(|i| i..i + 1).collect())
         }
         Destination::MaxOnto { .. } => {
-            let conv = matches!(form, Form::Conv3x3 | Form::Conv3x3F4);
             assert!(
-                conv && stacked == 1,
+                F::RUNNING_MAX && stacked == 1,
                 "the running max is taken by the stride-1 forms at one tile row a register"
             );
             (true, std::iter::once(0..n).collect())
         }
     };
     use rayon::prelude::*;
-    thread_local! {
-        /// `V` of one channel chunk, `M` of every channel block, and the shortcut's `M`.
-        static TRANSFORMED: std::cell::RefCell<Buffers> =
-            const { std::cell::RefCell::new((Vec::new(), Vec::new(), Vec::new())) };
-    }
-    let vmap = form.components();
     let zeros = vec![0.0f32; cout];
     let bands = h.div_ceil(BAND_ROWS);
-    let plane = form.out_plane(h, w);
+    let plane = F::out_plane(h, w);
     let len = sources.len() * cout * plane;
     let into = match outputs {
         Destination::EachInto { dst, len: given } | Destination::MaxOnto { dst, len: given } => {
@@ -377,8 +417,6 @@ pub(crate) unsafe fn forward(
         Vec::with_capacity(len)
     };
     let mut job = Job {
-        form,
-        narrow,
         stacked,
         max,
         sources,
@@ -388,9 +426,9 @@ pub(crate) unsafe fn forward(
         dst: super::SharedMut(into.unwrap_or(out.as_mut_ptr())),
         shortcut,
         blocks: channel_blocks(cout).collect(),
-        vmap,
-        chunk: form.chunk(w),
-        tile: form.tile(),
+        vmap: F::VMAP,
+        chunk: F::chunk(w),
+        tile: F::TILE,
         plane,
         cin,
         cout,
@@ -411,8 +449,8 @@ pub(crate) unsafe fn forward(
                 // CPU has: `isa::level` never exceeds it).
                 unsafe {
                     match level {
-                        Isa::Avx512 => task_avx512(&job, t / bands, t % bands, buffers),
-                        Isa::Avx2 => task_avx2(&job, t / bands, t % bands, buffers),
+                        Isa::Avx512 => task_avx512::<F>(&job, t / bands, t % bands, buffers),
+                        Isa::Avx2 => task_avx2::<F>(&job, t / bands, t % bands, buffers),
                         Isa::Portable => unreachable!("the Winograd forms run at AVX2 and above"),
                     }
                 }
@@ -432,8 +470,6 @@ type Buffers = (Vec<f32>, Vec<f32>, Vec<f32>);
 /// What every task of one [`forward`] call shares.
 #[cfg(target_arch = "x86_64")]
 struct Job<'a> {
-    form: Form,
-    narrow: bool,
     /// Tile rows per register.
     stacked: usize,
     /// Eq. 16's running max onto the outputs.
@@ -459,22 +495,32 @@ struct Job<'a> {
 
 #[cfg(target_arch = "x86_64")]
 impl Job<'_> {
-    /// Registers of 16 tiles of a band: `(tile row, first tile, tiles)` along each tile row,
-    /// or each over `stacked` tile rows from the first.
-    fn registers_of(&self, band: usize) -> Vec<(usize, usize, usize)> {
-        let tile_rows =
-            band * BAND_ROWS / self.tile..((band + 1) * BAND_ROWS).min(self.h) / self.tile;
+    /// Registers of 16 tiles of a band: along each tile row, or each over `stacked` tile rows
+    /// from the first.
+    fn registers_of(&self, band: usize) -> Vec<Register> {
+        let (h, w) = (self.h, self.w);
+        let tile_rows = band * BAND_ROWS / self.tile..((band + 1) * BAND_ROWS).min(h) / self.tile;
         if self.stacked > 1 {
             tile_rows
                 .step_by(self.stacked)
-                .map(|ty| (ty, 0, 16))
+                .map(|ty| Register {
+                    h,
+                    w,
+                    ty,
+                    tx0: 0,
+                    tiles: 16,
+                })
                 .collect()
         } else {
-            let tiles_w = self.w / self.tile;
+            let tiles_w = w / self.tile;
             let along = |ty| {
-                (0..tiles_w)
-                    .step_by(16)
-                    .map(move |tx0| (ty, tx0, (tiles_w - tx0).min(16)))
+                (0..tiles_w).step_by(16).map(move |tx0| Register {
+                    h,
+                    w,
+                    ty,
+                    tx0,
+                    tiles: (tiles_w - tx0).min(16),
+                })
             };
             tile_rows.flat_map(along).collect()
         }
@@ -487,8 +533,13 @@ impl Job<'_> {
 /// As for [`task`]; the CPU must have AVX-512F.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn task_avx512(job: &Job, target: usize, band: usize, buffers: &mut Buffers) {
-    task::<Avx512>(job, target, band, buffers)
+unsafe fn task_avx512<F: WinogradForm>(
+    job: &Job,
+    target: usize,
+    band: usize,
+    buffers: &mut Buffers,
+) {
+    task::<F, Avx512>(job, target, band, buffers)
 }
 
 /// [`task`] at the AVX2 level.
@@ -497,8 +548,8 @@ unsafe fn task_avx512(job: &Job, target: usize, band: usize, buffers: &mut Buffe
 /// As for [`task`]; the CPU must have AVX2 and FMA.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn task_avx2(job: &Job, target: usize, band: usize, buffers: &mut Buffers) {
-    task::<Avx2>(job, target, band, buffers)
+unsafe fn task_avx2<F: WinogradForm>(job: &Job, target: usize, band: usize, buffers: &mut Buffers) {
+    task::<F, Avx2>(job, target, band, buffers)
 }
 
 /// One task of [`forward`]: band `band` of the images of `job.sources[target]`, image by
@@ -512,15 +563,16 @@ unsafe fn task_avx2(job: &Job, target: usize, band: usize, buffers: &mut Buffers
 /// the outputs (once each, or in turn for the images of a group, inside one task).
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
-unsafe fn task<L: Lanes>(job: &Job, target: usize, band: usize, (v, m, m_sc): &mut Buffers) {
+unsafe fn task<F: WinogradForm, L: Lanes>(
+    job: &Job,
+    target: usize,
+    band: usize,
+    (v, m, m_sc): &mut Buffers,
+) {
     use super::direct::dispatch_block;
-    use f4::output_transform as output_transform_f4;
-    use s2::output_transform as output_transform_s2;
     use s2::shortcut_output as shortcut_output_s2;
     use s2::SHORTCUT_VMAP;
     let Job {
-        form,
-        narrow,
         max,
         cin,
         cout,
@@ -534,102 +586,58 @@ unsafe fn task<L: Lanes>(job: &Job, target: usize, band: usize, (v, m, m_sc): &m
     let products = vmap.len();
     let image_len = cin * h * w;
     let registers = job.registers_of(band);
-    let (v_len, m_len) = (form.inputs() * chunk * 16, products * cout * 16);
+    let (v_len, m_len) = (F::INPUTS * chunk * 16, products * cout * 16);
     v.resize(2 * v_len, 0.0);
     m.resize(2 * m_len, 0.0);
+    // The shortcut beside the form that computes it (none is given to another).
+    let shortcut = if F::SHORTCUT { job.shortcut } else { None };
     let sc_products = SHORTCUT_VMAP.len();
-    let sc_m_len = job.shortcut.map_or(0, |sc| sc_products * sc.cout * 16);
+    let sc_m_len = shortcut.map_or(0, |sc| sc_products * sc.cout * 16);
     m_sc.resize(2 * sc_m_len, 0.0);
-    let items: Vec<(usize, (usize, usize, usize))> = job.sources[target]
+    let items: Vec<(usize, Register)> = job.sources[target]
         .clone()
         .flat_map(|img| registers.iter().map(move |&r| (img, r)))
         .collect();
     for pair in items.chunks(2) {
         for ci0 in (0..cin).step_by(chunk) {
             let k = (cin - ci0).min(chunk);
-            for (r, &(img, (ty, tx0, _))) in pair.iter().enumerate() {
+            for (r, &(img, at)) in pair.iter().enumerate() {
                 let xs = job.x.as_ptr().add(img * image_len);
                 let vs = v.as_mut_ptr().add(r * v_len);
-                let chans = ci0..ci0 + k;
-                match form {
-                    Form::Conv3x3 if narrow => match w {
-                        8 => narrow_input_transform::<8, L>(xs, h, ty, chans, vs),
-                        _ => narrow_input_transform::<16, L>(xs, h, ty, chans, vs),
-                    },
-                    Form::Conv3x3 => input_transform::<L>(xs, h, w, ty, tx0, chans, vs),
-                    Form::Conv3x3F4 => f4::input_transform::<L>(xs, h, w, ty, tx0, chans, vs),
-                    Form::Subpixel if narrow => match w {
-                        8 => narrow_subpixel_input_transform::<8, L>(xs, h, ty, chans, vs),
-                        _ => narrow_subpixel_input_transform::<16, L>(xs, h, ty, chans, vs),
-                    },
-                    Form::Subpixel => subpixel_input_transform::<L>(xs, h, w, ty, tx0, chans, vs),
-                    Form::Conv3x3S2 => s2::input_transform::<L>(xs, h, w, ty, tx0, chans, vs),
-                }
+                F::input_transform::<L>(xs, at, ci0..ci0 + k, vs);
             }
             let (vp, regs) = (v.as_ptr(), pair.len());
             let chans = (cin, ci0, k);
             let (u, mp) = (job.packed.as_ptr(), m.as_mut_ptr());
             let blocks = job.blocks.iter().copied();
             accumulate_blocks::<L>(blocks, u, vmap, chans, vp, v_len, mp, m_len, regs);
-            if let Some(sc) = job.shortcut {
+            if let Some(sc) = shortcut {
                 let (u, mp) = (sc.packed.as_ptr(), m_sc.as_mut_ptr());
                 let blocks = channel_blocks(sc.cout);
                 let vm = SHORTCUT_VMAP.as_slice();
                 accumulate_blocks::<L>(blocks, u, vm, chans, vp, v_len, mp, sc_m_len, regs);
             }
         }
-        for (r, &(img, (ty, tx0, tiles))) in pair.iter().enumerate() {
-            if let Some(sc) = job.shortcut {
+        for (r, &(img, at)) in pair.iter().enumerate() {
+            if let Some(sc) = shortcut {
                 for (start, cb) in channel_blocks(sc.cout) {
                     let mb = m_sc.as_ptr().add(r * sc_m_len + start * sc_products * 16);
                     let b = sc.bias.as_ptr().add(start);
                     let o = sc.dst.get().add((img * sc.cout + start) * plane);
-                    dispatch_block!(
-                        cb,
-                        shortcut_output_s2::<_, L>(mb, b, o, h, w, ty, tx0, tiles)
-                    );
+                    dispatch_block!(cb, shortcut_output_s2::<_, L>(mb, b, o, at));
                 }
             }
             // Output of image `img`: its own, or the group's running max.
             let output = if max { target } else { img };
             for &(start, cb) in &job.blocks {
                 let mb = m.as_ptr().add(r * m_len + start * products * 16);
-                let b = job.bias.as_ptr().add(start);
-                let o = job.dst.get().add((output * cout + start) * plane);
-                match form {
-                    Form::Conv3x3 if narrow && w == 8 => dispatch_block!(
-                        cb,
-                        narrow_output_transform::<_, 8, L>(mb, b, o, h, ty, relu)
-                    ),
-                    Form::Conv3x3 if narrow => dispatch_block!(
-                        cb,
-                        narrow_output_transform::<_, 16, L>(mb, b, o, h, ty, relu)
-                    ),
-                    Form::Conv3x3 => dispatch_block!(
-                        cb,
-                        output_transform::<_, L>(mb, b, o, h, w, ty, tx0, tiles, relu, max)
-                    ),
-                    Form::Conv3x3F4 => dispatch_block!(
-                        cb,
-                        output_transform_f4::<_, L>(mb, b, o, h, w, ty, tx0, tiles, relu, max)
-                    ),
-                    Form::Subpixel if narrow => dispatch_block!(
-                        cb,
-                        subpixel_output_transform::<_, true, L>(
-                            mb, b, o, h, w, ty, tx0, tiles, relu
-                        )
-                    ),
-                    Form::Subpixel => dispatch_block!(
-                        cb,
-                        subpixel_output_transform::<_, false, L>(
-                            mb, b, o, h, w, ty, tx0, tiles, relu
-                        )
-                    ),
-                    Form::Conv3x3S2 => dispatch_block!(
-                        cb,
-                        output_transform_s2::<_, L>(mb, b, o, h, w, ty, tx0, tiles, relu)
-                    ),
-                }
+                let to = Outputs {
+                    bias: job.bias.as_ptr().add(start),
+                    out: job.dst.get().add((output * cout + start) * plane),
+                    relu,
+                    max,
+                };
+                dispatch_block!(cb, output_transform::<_, F, L>(mb, to, at));
             }
         }
     }
@@ -750,7 +758,8 @@ mod tests {
                 }
             };
             let relu_of = |v: f64| if relu { v.max(0.0) } else { v };
-            let start = values(seed + 4, cout * form.out_plane(h, w));
+            // The caller's map for the running max: one output's values.
+            let start = values(seed + 4, reference.len() / n);
             let want: Vec<f64> = if max {
                 // The running max from the caller's values, over the images' ReLU'd maps.
                 let plane = start.len();
@@ -830,12 +839,12 @@ mod tests {
     fn accumulate_on_two_registers_equals_each_alone() {
         fn check<L: Lanes>() {
             let (cin, ci0, k, blocks) = (21usize, 5usize, 13usize, 3usize);
-            let vmap = SUBPIXEL_VMAP;
+            let vmap = subpixel::SUBPIXEL_VMAP;
             for cb in 1..=12 {
                 let (u_block, m_block) = (vmap.len() * cin * cb, vmap.len() * cb * 16);
                 let u = values(1, blocks * u_block);
                 let v: Vec<Vec<f32>> = (0..2)
-                    .map(|r| values(2 + r, SUBPIXEL_INPUTS * k * 16))
+                    .map(|r| values(2 + r, subpixel::SUBPIXEL_INPUTS * k * 16))
                     .collect();
                 let start: Vec<Vec<f32>> =
                     (0..2).map(|r| values(4 + r, blocks * m_block)).collect();

@@ -23,24 +23,19 @@
 
 #[cfg(target_arch = "x86_64")]
 use super::lanes::Lanes;
-
-use crate::kernels::direct::channel_blocks;
 #[cfg(target_arch = "x86_64")]
-use crate::kernels::direct::lane_mask;
+use super::shared::{input_channels, output_2x2, At, Bt, Patches4};
+#[cfg(target_arch = "x86_64")]
+use super::{Chans, Outputs, Register, WinogradForm};
+
+use super::shared::identity_vmap;
+use crate::kernels::direct::channel_blocks;
 
 /// Transform components per tile (`5 x 5`).
 pub(crate) const COMPONENTS: usize = 25;
 
 /// Component `e` of `U` and `M` takes component `e` of `V`.
-pub(crate) const VMAP: [usize; COMPONENTS] = {
-    let mut v = [0; COMPONENTS];
-    let mut e = 0;
-    while e < COMPONENTS {
-        v[e] = e;
-        e += 1;
-    }
-    v
-};
+pub(crate) const VMAP: [usize; COMPONENTS] = identity_vmap();
 
 /// Input channels transformed and multiplied at a time (their `V` is 25 KiB).
 pub(crate) const CHANNEL_CHUNK: usize = 16;
@@ -85,7 +80,7 @@ const G: [[f64; 3]; 5] = [
 ];
 
 /// `Bᵀ` (`Aᵀ (G g ⊙ Bᵀ d) = ` the stride-2 correlation of 5 inputs with 3 taps, 2 outputs);
-/// [`times_bt`] writes it out.
+/// [`S2`]'s [`Bt`] writes it out.
 #[cfg_attr(not(test), allow(dead_code))]
 const BT: [[f32; 5]; 5] = [
     [0.0, 1.0, 0.0, 0.0, 0.0],
@@ -95,7 +90,7 @@ const BT: [[f32; 5]; 5] = [
     [0.0, 0.0, -1.0, 0.0, 1.0],
 ];
 
-/// `Aᵀ`; [`times_at`] writes it out.
+/// `Aᵀ`; [`S2`]'s [`At`] writes it out.
 #[cfg_attr(not(test), allow(dead_code))]
 const AT: [[f32; 5]; 2] = [[1.0, 0.0, 1.0, 1.0, 0.0], [0.0, 1.0, 0.0, 1.0, 1.0]];
 
@@ -128,192 +123,105 @@ pub(crate) fn pack_shortcut(weight: &[f32], cout: usize, cin: usize) -> Vec<f32>
     packed
 }
 
-/// `Bᵀ d` of one 5-vector (three subtractions; the rows of [`BT`]).
+/// F(2x2, 3x3) at stride 2 on the inputs it [`fits`].
 #[cfg(target_arch = "x86_64")]
-#[inline(always)]
-unsafe fn times_bt<L: Lanes>([d0, d1, d2, d3, d4]: [L::V; 5]) -> [L::V; 5] {
-    [d1, d3, L::sub(d0, d2), d2, L::sub(d4, d2)]
-}
+pub(crate) struct S2;
 
-/// `Aᵀ m` of one 5-vector (four additions; the rows of [`AT`]).
 #[cfg(target_arch = "x86_64")]
-#[inline(always)]
-unsafe fn times_at<L: Lanes>([m0, m1, m2, m3, m4]: [L::V; 5]) -> [L::V; 2] {
-    [L::add(L::add(m0, m2), m3), L::add(L::add(m1, m4), m3)]
-}
-
-/// `V = Bᵀ d B` of the 16 tiles `tx0..tx0 + 16` of tile row `ty` (output rows `2 ty`,
-/// `2 ty + 1`; input rows `4 ty - 1 ..= 4 ty + 3`), input channels `channels`, into `v` as
-/// `[component][k][16]` (`k = channels.len()`); `x` is one image `[Cin, h, w]`.
-///
-/// # Safety
-/// The features of `L`'s level must be available; `x` must hold `cin * h * w` floats and `v` `25 * k * 16`.
-#[cfg(target_arch = "x86_64")]
-#[inline(always)]
-#[allow(clippy::needless_range_loop)]
-pub(crate) unsafe fn input_transform<L: Lanes>(
-    x: *const f32,
-    h: usize,
-    w: usize,
-    ty: usize,
-    tx0: usize,
-    channels: std::ops::Range<usize>,
-    v: *mut f32,
-) {
-    let zero = L::zero();
-    let k = channels.len();
-    let c = 4 * tx0 as isize;
-    let row = |ci: usize, iy: isize| {
-        (iy >= 0 && iy < h as isize).then(|| x.add((ci * h + iy as usize) * w))
-    };
-    for (kc, ci) in channels.enumerate() {
-        // t[r] = (d[r] B): d[r] = input row 4 ty - 1 + r at the five columns of each tile.
-        // A padding row is zero. (Loops, not closures, around the vector code: a closure
-        // is not compiled for the level's frame unless it is inlined there.)
-        let mut t = [[zero; 5]; 5];
-        for (r, tr) in t.iter_mut().enumerate() {
-            let iy = (4 * ty + r) as isize - 1;
-            let cols = match (stacked(w), row(ci, iy)) {
-                (1, Some(a)) => Some(super::shared::tile_columns::<L>(a, c, w)),
-                (1, None) => None,
-                (2, _) => super::shared::stacked_columns::<2, L>(|y| row(ci, y), iy),
-                _ => super::shared::stacked_columns::<4, L>(|y| row(ci, y), iy),
-            };
-            if let Some([c0, c1, c2, c3, c4, _]) = cols {
-                *tr = times_bt::<L>([c0, c1, c2, c3, c4]);
-            }
-        }
-        for j in 0..5 {
-            let col = times_bt::<L>([t[0][j], t[1][j], t[2][j], t[3][j], t[4][j]]);
-            for (i, &val) in col.iter().enumerate() {
-                L::store(v.add(((i * 5 + j) * k + kc) * 16), val);
-            }
-        }
+impl Bt<5, 5> for S2 {
+    /// `Bᵀ d` of one 5-vector (three subtractions; the rows of [`BT`]).
+    #[inline(always)]
+    unsafe fn times_bt<L: Lanes>([d0, d1, d2, d3, d4]: [L::V; 5]) -> [L::V; 5] {
+        [d1, d3, L::sub(d0, d2), d2, L::sub(d4, d2)]
     }
 }
 
-/// `Y = Aᵀ M A + bias` (and a ReLU when `relu`) for the channel block of width `CB`, from
-/// its `m` ([`super::accumulate`], `[component][CB][16]`), stored as output rows
-/// `2 ty`, `2 ty + 1`, columns `2 tx0 ..` of the block's planes (`out`, planes
-/// `(h / 2) * (w / 2)` apart; `h x w` the input's size); `tiles` of the 16 are inside the
-/// image.
-///
-/// # Safety
-/// The features of `L`'s level must be available; `bias` holds the block's `CB` biases; the output rows must be
-/// inside the planes and written by no other thread.
 #[cfg(target_arch = "x86_64")]
-#[inline(always)]
-#[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
-pub(crate) unsafe fn output_transform<const CB: usize, L: Lanes>(
-    m: *const f32,
-    bias: *const f32,
-    out: *mut f32,
-    h: usize,
-    w: usize,
-    ty: usize,
-    tx0: usize,
-    tiles: usize,
-    relu: bool,
-) {
-    let zero = L::zero();
-    let (ho, wo) = (h / 2, w / 2);
-    for c in 0..CB {
-        let at = |i: usize, j: usize| L::load(m.add(((i * 5 + j) * CB + c) * 16));
-        // s[q][i] = Σ_j M[i][j] A[j][q]; Y[p][q] = Σ_i Aᵀ[p][i] s[q][i].
-        let mut s = [[zero; 5]; 2];
-        for i in 0..5 {
-            let row = times_at::<L>([at(i, 0), at(i, 1), at(i, 2), at(i, 3), at(i, 4)]);
-            s[0][i] = row[0];
-            s[1][i] = row[1];
-        }
-        let b = L::splat(*bias.add(c));
-        let cols = [times_at::<L>(s[0]), times_at::<L>(s[1])];
-        for p in 0..2 {
-            let mut y = [zero; 2];
-            for q in 0..2 {
-                let val = L::add(cols[q][p], b);
-                y[q] = if relu { L::max(val, zero) } else { val };
-            }
-            store_row::<L>(y, out.add(c * ho * wo), ho, wo, 2 * ty + p, tx0, tiles);
-        }
+impl At<5, 2> for S2 {
+    /// `Aᵀ m` of one 5-vector (four additions; the rows of [`AT`]).
+    #[inline(always)]
+    unsafe fn times_at<L: Lanes>([m0, m1, m2, m3, m4]: [L::V; 5]) -> [L::V; 2] {
+        [L::add(L::add(m0, m2), m3), L::add(L::add(m1, m4), m3)]
     }
 }
 
-/// Stores output row `oy` of the register's tiles from their columns `y = (Y[p][0],
-/// Y[p][1])` (tiles from `tx0`, `tiles` of the 16 inside the image); on the [`stacked`]
-/// registers (`wo` 16 or 8), rows `oy + 2 k` of tile rows `ty + k`, those inside the `ho`
-/// rows.
-///
-/// # Safety
-/// The features of `L`'s level must be available; `plane` must hold the channel's `ho * wo` outputs.
+/// `V = Bᵀ d B` of the 5x5 patches (input rows `4 ty - 1 ..= 4 ty + 3`) of the 16 tiles
+/// `tx0..tx0 + 16` of tile row `ty`, or of the [`stacked`] tile rows from `ty`: the first five
+/// of F(4x4, 3x3)'s six columns ([`Patches4`]). `Y = Aᵀ M A + bias` stored as output rows
+/// `2 ty`, `2 ty + 1`, columns `2 tx0 ..` of planes `(h / 2) * (w / 2)` (`h x w` the input's
+/// size), or in the stacked rows ([`output_2x2`]).
 #[cfg(target_arch = "x86_64")]
-#[inline(always)]
-unsafe fn store_row<L: Lanes>(
-    y: [L::V; 2],
-    plane: *mut f32,
-    ho: usize,
-    wo: usize,
-    oy: usize,
-    tx0: usize,
-    tiles: usize,
-) {
-    // Columns 2 tx and 2 tx + 1 interleaved: 2 x 16 outputs in tile order.
-    let (lo, hi) = L::interleave(y[0], y[1]);
-    if wo >= 32 {
-        let valid = 2 * tiles as isize;
-        let (m_lo, m_hi) = (lane_mask(0, valid), lane_mask(0, valid - 16));
-        let dst = plane.add(oy * wo + 2 * tx0);
-        L::store_lanes(dst, m_lo, lo);
-        L::store_lanes(dst.wrapping_add(16), m_hi, hi);
-        return;
+impl WinogradForm for S2 {
+    const INPUTS: usize = COMPONENTS;
+    const VMAP: &'static [usize] = &VMAP;
+    const TILE: usize = 4;
+    const SHORTCUT: bool = true;
+
+    fn fits(h: usize, w: usize, _cin: usize) -> bool {
+        fits(h, w)
     }
-    // Tile row `ty + k`'s `wo` outputs are values `k wo ..` of the 32.
-    let rows = 32 / wo;
-    for k in 0..rows {
-        let row = oy + 2 * k;
-        if row >= ho {
-            break;
-        }
-        let (val, at) = if k * wo < 16 {
-            (lo, k * wo)
-        } else {
-            (hi, k * wo - 16)
-        };
-        // Lanes `at .. at + wo` to the row's columns 0 .. wo (masked-off lanes are not
-        // written, so the address may lie before the row).
-        let mask = lane_mask(at as isize, (at + wo) as isize);
-        L::store_lanes(plane.add(row * wo).wrapping_sub(at), mask, val);
+
+    fn stacked(w: usize) -> usize {
+        stacked(w)
+    }
+
+    fn chunk(_w: usize) -> usize {
+        CHANNEL_CHUNK
+    }
+
+    fn out_plane(h: usize, w: usize) -> usize {
+        (h / 2) * (w / 2)
+    }
+
+    #[inline(always)]
+    unsafe fn input_transform<L: Lanes>(x: *const f32, at: Register, channels: Chans, v: *mut f32) {
+        input_channels::<Self, L, 5, 5>(&Patches4 { x, at }, channels, v)
+    }
+
+    #[inline(always)]
+    unsafe fn output_transform<const CB: usize, L: Lanes>(
+        m: *const f32,
+        to: Outputs,
+        at: Register,
+    ) {
+        let to = Outputs { max: false, ..to };
+        output_2x2::<Self, L, CB, 5>(m, to, at, (at.h / 2, at.w / 2))
+    }
+}
+
+/// The shortcut's `Aᵀ`: the identity on its 2x2 components (its outputs are `M` itself).
+#[cfg(target_arch = "x86_64")]
+struct ShortcutTile;
+
+#[cfg(target_arch = "x86_64")]
+impl At<2, 2> for ShortcutTile {
+    #[inline(always)]
+    unsafe fn times_at<L: Lanes>(m: [L::V; 2]) -> [L::V; 2] {
+        m
     }
 }
 
 /// The shortcut's outputs `Y[p][q] = M[2p + q] + bias` for the channel block of width `CB`,
-/// from its `m` (`[component][CB][16]` over [`SHORTCUT_VMAP`]), stored as in
-/// [`output_transform`].
+/// from its `m` (`[component][CB][16]` over [`SHORTCUT_VMAP`]), stored as by [`S2`]'s output
+/// transform.
 ///
 /// # Safety
-/// As for [`output_transform`].
+/// As for [`S2`]'s output transform ([`WinogradForm::output_transform`]).
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 pub(crate) unsafe fn shortcut_output<const CB: usize, L: Lanes>(
     m: *const f32,
     bias: *const f32,
     out: *mut f32,
-    h: usize,
-    w: usize,
-    ty: usize,
-    tx0: usize,
-    tiles: usize,
+    at: Register,
 ) {
-    let (ho, wo) = (h / 2, w / 2);
-    for c in 0..CB {
-        let b = L::splat(*bias.add(c));
-        for p in 0..2 {
-            let at = |q: usize| m.add(((2 * p + q) * CB + c) * 16);
-            let y = [L::add(L::load(at(0)), b), L::add(L::load(at(1)), b)];
-            store_row::<L>(y, out.add(c * ho * wo), ho, wo, 2 * ty + p, tx0, tiles);
-        }
-    }
+    let to = Outputs {
+        bias,
+        out,
+        relu: false,
+        max: false,
+    };
+    output_2x2::<ShortcutTile, L, CB, 2>(m, to, at, (at.h / 2, at.w / 2))
 }
 
 #[cfg(test)]
@@ -345,7 +253,7 @@ mod tests {
         }
     }
 
-    /// [`times_bt`] and [`times_at`] are [`BT`] and [`AT`].
+    /// [`S2`]'s [`Bt`] and [`At`] are [`BT`] and [`AT`].
     #[cfg(target_arch = "x86_64")]
     #[test]
     fn written_out_transforms_equal_the_matrices() {
@@ -354,8 +262,8 @@ mod tests {
             let d: [f32; 5] = [0.5, -1.25, 2.0, 3.5, -0.75];
             // SAFETY: the CPU has `L`'s level (checked by the caller).
             unsafe {
-                let bt = times_bt::<L>(d.map(|v| L::splat(v)));
-                let at = times_at::<L>(d.map(|v| L::splat(v)));
+                let bt = S2::times_bt::<L>(d.map(|v| L::splat(v)));
+                let at = S2::times_at::<L>(d.map(|v| L::splat(v)));
                 let lane = |v: L::V| L::to_array(v)[0];
                 for (i, row) in BT.iter().enumerate() {
                     let want: f32 = row.iter().zip(&d).map(|(a, b)| a * b).sum();

@@ -1,14 +1,24 @@
 //! The four sub-pixel 2x2 convolutions of ConvTranspose(4, 2, 1) as Winograd F(2x2, 2x2): one
 //! 5x5 input transform shared by the four output parities, 36 products per 2x2 tile of each
 //! parity's output and channel pair.
+//!
+//! One 2x2 convolution per output parity `(a, b)`, each done as F(2x2, 2x2) (9 multiply-adds
+//! per 2x2 tile instead of 16). The tile is 2x2 input positions; the four parities read 3x3
+//! patches inside one 4x4 input patch (rows and columns `-1 ..= 2` around the tile), whose
+//! transforms share five row and five column combinations: `r0 - r1, r1, r2 - r1, r2,
+//! r3 - r2` (parity 0 takes the first three, parity 1 the last three, its first as
+//! `r1 - r2`, the sign folded into `U`). So one input transform of 25 components serves 36
+//! products. The 4x4 patches are F(2x2, 3x3)'s, in the same layouts: a tile row a register
+//! ([`Subpixel`]), or on inputs 16 or 8 wide several tile rows a register
+//! ([`SubpixelNarrow`], its output rows stored by tile row).
 
 #[cfg(target_arch = "x86_64")]
 use super::lanes::Lanes;
+#[cfg(target_arch = "x86_64")]
+use super::{Chans, Outputs, Register, WinogradForm};
 
 use super::shared::*;
 use crate::kernels::direct::channel_blocks;
-#[cfg(target_arch = "x86_64")]
-use crate::kernels::direct::lane_mask;
 
 /// Products per tile of the sub-pixel form: 4 parities x 3 x 3.
 pub(crate) const SUBPIXEL_COMPONENTS: usize = 36;
@@ -79,183 +89,156 @@ pub(crate) fn pack_subpixel_winograd(
     packed
 }
 
-/// The 25 input components of the sub-pixel form for the 16 tiles `tx0..tx0 + 16` of tile
-/// row `ty` (input rows `2 ty - 1 ..= 2 ty + 2`, columns `2 tx - 1 ..= 2 tx + 2`), input
-/// channels `channels`, into `v` as `[component][k][16]`; `x` is one image `[Cin, h, w]`.
-///
-/// # Safety
-/// The features of `L`'s level must be available; `x` must hold `cin * h * w` floats and `v` `25 * k * 16`.
+/// ConvTranspose(4, 2, 1) in sub-pixel form on inputs [`MIN_WIDTH`](super::MIN_WIDTH) or
+/// more wide, a tile row a register.
 #[cfg(target_arch = "x86_64")]
-#[inline(always)]
-#[allow(clippy::needless_range_loop)]
-pub(crate) unsafe fn subpixel_input_transform<L: Lanes>(
-    x: *const f32,
-    h: usize,
-    w: usize,
-    ty: usize,
-    tx0: usize,
-    channels: std::ops::Range<usize>,
-    v: *mut f32,
-) {
-    let zero = L::zero();
-    let k = channels.len();
-    let c = 2 * tx0 as isize;
-    for (kc, ci) in channels.enumerate() {
-        let mut t = [[zero; 5]; 4];
-        for (r, tr) in t.iter_mut().enumerate() {
-            let iy = (2 * ty + r) as isize - 1;
-            if iy < 0 || iy >= h as isize {
-                continue;
-            }
-            *tr =
-                subpixel_combos::<L>(tile_columns_2::<L>(x.add((ci * h + iy as usize) * w), c, w));
-        }
-        store_subpixel_columns::<L>(&t, v, k, kc);
+pub(crate) struct Subpixel;
+
+/// ConvTranspose(4, 2, 1) in sub-pixel form on inputs `W` = 16 or 8 wide, `32 / W` tile rows
+/// a register.
+#[cfg(target_arch = "x86_64")]
+pub(crate) struct SubpixelNarrow<const W: usize>;
+
+#[cfg(target_arch = "x86_64")]
+impl Bt<4, 5> for Subpixel {
+    /// The five combinations `r0 - r1, r1, r2 - r1, r2, r3 - r2` of a row (or column) of the
+    /// 4x4 patch.
+    #[inline(always)]
+    unsafe fn times_bt<L: Lanes>(d: [L::V; 4]) -> [L::V; 5] {
+        [
+            L::sub(d[0], d[1]),
+            d[1],
+            L::sub(d[2], d[1]),
+            d[2],
+            L::sub(d[3], d[2]),
+        ]
     }
 }
 
-/// The five combinations `r0 - r1, r1, r2 - r1, r2, r3 - r2` of the sub-pixel form's 4-vector.
 #[cfg(target_arch = "x86_64")]
-#[inline(always)]
-pub(crate) unsafe fn subpixel_combos<L: Lanes>(d: [L::V; 4]) -> [L::V; 5] {
-    [
-        L::sub(d[0], d[1]),
-        d[1],
-        L::sub(d[2], d[1]),
-        d[2],
-        L::sub(d[3], d[2]),
-    ]
-}
-
-/// The column combinations of the rows' combinations `t`, stored as channel `kc` of `v`
-/// (`[component][k][16]`, component `5 i + j`).
-#[cfg(target_arch = "x86_64")]
-#[inline(always)]
-#[allow(clippy::needless_range_loop)]
-pub(crate) unsafe fn store_subpixel_columns<L: Lanes>(
-    t: &[[L::V; 5]; 4],
-    v: *mut f32,
-    k: usize,
-    kc: usize,
-) {
-    for j in 0..5 {
-        let col = subpixel_combos::<L>([t[0][j], t[1][j], t[2][j], t[3][j]]);
-        for (i, &val) in col.iter().enumerate() {
-            L::store(v.add(((i * 5 + j) * k + kc) * 16), val);
-        }
+impl At<3, 2> for Subpixel {
+    /// `Aᵀ m` of a row (or column) of one parity's 3x3 `M` (`Aᵀ = [[1, 1, 0], [0, 1, 1]]`).
+    #[inline(always)]
+    unsafe fn times_at<L: Lanes>([m0, m1, m2]: [L::V; 3]) -> [L::V; 2] {
+        [L::add(m0, m1), L::add(m1, m2)]
     }
 }
 
-/// [`subpixel_input_transform`] on inputs `W` = 16 or 8 wide, the 16 tiles spanning the tile
-/// rows `ty0 ..` as in [`narrow_input_transform`] (the same 4x4 patches).
+/// `Y_ab = Aᵀ M_ab A + bias` for the four parities of the channel block of width `CB`, from
+/// its `m` ([`super::accumulate`] with [`SUBPIXEL_VMAP`]), into `to` (without the running
+/// max): output rows `4 ty ..= 4 ty + 3` of the block's planes (`2h x 2w`, `h x w` the
+/// input's size), 4 x `tiles` columns from `4 tx0` ([`store_row_4`]); on inputs 16 or 8
+/// wide, the rows of the tile rows from `ty`, those inside the plane.
 ///
 /// # Safety
-/// The features of `L`'s level must be available; `x` must hold `cin * h * W` floats and `v` `25 * k * 16`.
+/// The features of `L`'s level must be available; `to` as [`Outputs`] says.
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
-pub(crate) unsafe fn narrow_subpixel_input_transform<const W: usize, L: Lanes>(
-    x: *const f32,
-    h: usize,
-    ty0: usize,
-    channels: std::ops::Range<usize>,
-    v: *mut f32,
-) {
-    let zero = L::zero();
-    let k = channels.len();
-    let index = narrow_index::<W, L>();
-    for (kc, ci) in channels.enumerate() {
-        let plane = x.add(ci * h * W);
-        let mut t = [[zero; 5]; 4];
-        for (r, tr) in t.iter_mut().enumerate() {
-            *tr = subpixel_combos::<L>(narrow_patch_row::<W, L>(plane, h, ty0, r, &index));
-        }
-        store_subpixel_columns::<L>(&t, v, k, kc);
-    }
-}
-
-/// `Y_ab = Aᵀ M_ab A + bias` (`Aᵀ = [[1, 1, 0], [0, 1, 1]]`, a ReLU when `relu`) for the four
-/// parities of the channel block of width `CB`, from its `m` ([`accumulate`] with
-/// [`SUBPIXEL_VMAP`]), stored as output rows `4 ty ..= 4 ty + 3` of the block's planes
-/// (`out`, `2h x 2w`, planes `4 h w` apart), 4 x `tiles` columns from `4 tx0`.
-///
-/// # Safety
-/// The features of `L`'s level must be available; `bias` holds the block's `CB` biases; the rows must be inside
-/// the planes and written by no other thread.
-#[cfg(target_arch = "x86_64")]
-#[inline(always)]
-#[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
-pub(crate) unsafe fn subpixel_output_transform<const CB: usize, const NARROW: bool, L: Lanes>(
+unsafe fn output_transform<const CB: usize, L: Lanes>(
     m: *const f32,
-    bias: *const f32,
-    out: *mut f32,
-    h: usize,
+    to: Outputs,
+    at: Register,
     w: usize,
-    ty: usize,
-    tx0: usize,
-    tiles: usize,
-    relu: bool,
 ) {
-    let zero = L::zero();
-    let wo = 2 * w;
-    let valid = 4 * tiles as isize;
-    let masks: [u16; 4] = std::array::from_fn(|q| lane_mask(0, valid - 16 * q as isize));
+    let (zero, h) = (L::zero(), at.h);
     for c in 0..CB {
-        let b = L::splat(*bias.add(c));
+        let b = L::splat(*to.bias.add(c));
         // y[a][b][p][q]: parity (a, b) at tile position (p, q).
         let mut y = [[[[zero; 2]; 2]; 2]; 2];
-        for a in 0..2 {
-            for bb in 0..2 {
-                let base = (a * 2 + bb) * 9;
-                let at = |i: usize, j: usize| L::load(m.add(((base + i * 3 + j) * CB + c) * 16));
-                let mut s = [[zero; 3]; 2];
-                for i in 0..3 {
-                    s[0][i] = L::add(at(i, 0), at(i, 1));
-                    s[1][i] = L::add(at(i, 1), at(i, 2));
-                }
-                for p in 0..2 {
-                    for q in 0..2 {
-                        let sum = L::add(s[q][p], s[q][p + 1]);
-                        let val = L::add(sum, b);
-                        y[a][bb][p][q] = if relu { L::max(val, zero) } else { val };
-                    }
-                }
+        for (a, ya) in y.iter_mut().enumerate() {
+            for (bb, yab) in ya.iter_mut().enumerate() {
+                let e0 = (a * 2 + bb) * 9;
+                *yab = output_tile::<Subpixel, L, CB, 3, 2>(m, e0, c, b, to.relu);
             }
         }
+        let plane = to.out.add(c * 4 * h * w);
         for p in 0..2 {
-            for a in 0..2 {
+            for (a, ya) in y.iter().enumerate() {
                 // Output row 4 ty + 2 p + a, columns 4 t + 2 q + b: interleave the four
                 // (q, b) vectors lane by lane.
-                let (f0, f1, f2, f3) = (y[a][0][p][0], y[a][1][p][0], y[a][0][p][1], y[a][1][p][1]);
+                let (f0, f1, f2, f3) = (ya[0][p][0], ya[1][p][0], ya[0][p][1], ya[1][p][1]);
                 let (a_lo, a_hi) = L::interleave(f0, f1);
                 let (b_lo, b_hi) = L::interleave(f2, f3);
                 let (r0, r1) = L::interleave_pairs(a_lo, b_lo);
                 let (r2, r3) = L::interleave_pairs(a_hi, b_hi);
-                let rows = [r0, r1, r2, r3];
-                if NARROW {
-                    // Tile row `ty + lr`'s `2 w` outputs are vectors `lr 2w / 16 ..` of the
-                    // four (`w` 16 or 8: whole vectors).
-                    let per_row = 2 * w / 16;
-                    for lr in 0..narrow_tile_rows(w) {
-                        let row = 4 * (ty + lr) + 2 * p + a;
-                        if row >= 2 * h {
-                            break;
-                        }
-                        let dst = out.add(c * 4 * h * w + row * wo);
-                        for q in 0..per_row {
-                            L::store(dst.add(16 * q), rows[lr * per_row + q]);
-                        }
-                    }
-                    continue;
-                }
-                let dst = out.add(c * 4 * h * w + (4 * ty + 2 * p + a) * wo + 4 * tx0);
-                for (q, &val) in rows.iter().enumerate() {
-                    L::store_lanes(dst.wrapping_add(16 * q), masks[q], val);
-                }
+                let (row, oy) = ([r0, r1, r2, r3], 4 * at.ty + 2 * p + a);
+                store_row_4::<L>(row, plane, (2 * h, 2 * w), oy, at, false);
             }
         }
     }
 }
 
-// ---------------------------------------------------------------------------------------
-// The driver both forms share.
-// ---------------------------------------------------------------------------------------
+/// The 25 input components of the 16 tiles `tx0..tx0 + 16` of tile row `ty` (input rows
+/// `2 ty - 1 ..= 2 ty + 2`, columns `2 tx - 1 ..= 2 tx + 2`, [`Patches2`]); the four parities'
+/// outputs as output rows `4 ty ..= 4 ty + 3`.
+#[cfg(target_arch = "x86_64")]
+impl WinogradForm for Subpixel {
+    const INPUTS: usize = SUBPIXEL_INPUTS;
+    const VMAP: &'static [usize] = &SUBPIXEL_VMAP;
+    const TILE: usize = 2;
+
+    fn fits(h: usize, w: usize, _cin: usize) -> bool {
+        h.is_multiple_of(2) && w.is_multiple_of(2) && w >= super::MIN_WIDTH
+    }
+
+    fn chunk(_w: usize) -> usize {
+        SUBPIXEL_CHANNEL_CHUNK
+    }
+
+    fn out_plane(h: usize, w: usize) -> usize {
+        4 * h * w
+    }
+
+    #[inline(always)]
+    unsafe fn input_transform<L: Lanes>(x: *const f32, at: Register, channels: Chans, v: *mut f32) {
+        input_channels::<Self, L, 4, 5>(&Patches2 { x, at }, channels, v)
+    }
+
+    #[inline(always)]
+    unsafe fn output_transform<const CB: usize, L: Lanes>(
+        m: *const f32,
+        to: Outputs,
+        at: Register,
+    ) {
+        output_transform::<CB, L>(m, to, at, at.w)
+    }
+}
+
+/// [`Subpixel`]'s transforms on the tile rows from `ty` of a register ([`NarrowPatches`]).
+#[cfg(target_arch = "x86_64")]
+impl<const W: usize> WinogradForm for SubpixelNarrow<W> {
+    const INPUTS: usize = SUBPIXEL_INPUTS;
+    const VMAP: &'static [usize] = &SUBPIXEL_VMAP;
+    const TILE: usize = 2;
+
+    fn fits(h: usize, w: usize, _cin: usize) -> bool {
+        h.is_multiple_of(2) && w == W
+    }
+
+    fn stacked(_w: usize) -> usize {
+        narrow_tile_rows(W)
+    }
+
+    fn chunk(_w: usize) -> usize {
+        SUBPIXEL_CHANNEL_CHUNK
+    }
+
+    fn out_plane(h: usize, _w: usize) -> usize {
+        4 * h * W
+    }
+
+    #[inline(always)]
+    unsafe fn input_transform<L: Lanes>(x: *const f32, at: Register, channels: Chans, v: *mut f32) {
+        let patches = NarrowPatches::<W, L>::new(x, at.h, at.ty);
+        input_channels::<Subpixel, L, 4, 5>(&patches, channels, v)
+    }
+
+    #[inline(always)]
+    unsafe fn output_transform<const CB: usize, L: Lanes>(
+        m: *const f32,
+        to: Outputs,
+        at: Register,
+    ) {
+        output_transform::<CB, L>(m, to, at, W)
+    }
+}
