@@ -14,7 +14,7 @@
 use super::lanes::Lanes;
 use super::MIN_WIDTH;
 #[cfg(target_arch = "x86_64")]
-use super::{Chans, Outputs, Register, WinogradForm};
+use super::{BlockOutputs, Chans, Register, WinogradForm};
 
 use super::shared::*;
 
@@ -101,7 +101,7 @@ impl WinogradForm for F2 {
     #[inline(always)]
     unsafe fn output_transform<const CB: usize, L: Lanes>(
         m: *const f32,
-        to: Outputs,
+        to: BlockOutputs,
         at: Register,
     ) {
         output_2x2::<Self, L, CB, 4>(m, to, at, (at.h, at.w))
@@ -141,9 +141,9 @@ impl<const W: usize> WinogradForm for F2Narrow<W> {
     #[inline(always)]
     unsafe fn output_transform<const CB: usize, L: Lanes>(
         m: *const f32,
-        to: Outputs,
+        to: BlockOutputs,
         at: Register,
     ) {
-        output_2x2::<F2, L, CB, 4>(m, Outputs { max: false, ..to }, at, (at.h, W))
+        output_2x2::<F2, L, CB, 4>(m, BlockOutputs { max: false, ..to }, at, (at.h, W))
     }
 }

@@ -23,7 +23,7 @@ use super::lanes::Lanes;
 #[cfg(target_arch = "x86_64")]
 use super::shared::{input_channels, output_tile, store_row_4, At, Bt, Patches4};
 #[cfg(target_arch = "x86_64")]
-use super::{Chans, Outputs, Register, WinogradForm};
+use super::{BlockOutputs, Chans, Register, WinogradForm};
 
 use super::shared::{identity_vmap, stacked};
 
@@ -194,7 +194,7 @@ impl WinogradForm for F4 {
     #[inline(always)]
     unsafe fn output_transform<const CB: usize, L: Lanes>(
         m: *const f32,
-        to: Outputs,
+        to: BlockOutputs,
         at: Register,
     ) {
         let (h, w) = (at.h, at.w);

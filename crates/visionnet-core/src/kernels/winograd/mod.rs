@@ -200,9 +200,13 @@ pub(crate) trait WinogradForm {
     /// ([`accumulate`], `[component][CB][16]`), into the block's outputs `to`.
     ///
     /// # Safety
-    /// The features of `L`'s level must be available; `to` as [`Outputs`] says, for the
+    /// The features of `L`'s level must be available; `to` as [`BlockOutputs`] says, for the
     /// register's output rows.
-    unsafe fn output_transform<const CB: usize, L: Lanes>(m: *const f32, to: Outputs, at: Register);
+    unsafe fn output_transform<const CB: usize, L: Lanes>(
+        m: *const f32,
+        to: BlockOutputs,
+        at: Register,
+    );
 }
 
 /// One channel block's outputs, for [`WinogradForm::output_transform`]: `Y` plus the block's
@@ -211,7 +215,7 @@ pub(crate) trait WinogradForm {
 /// thread); with `max` (only where [`WinogradForm::RUNNING_MAX`], at one tile row a register)
 /// each output becomes the running max of its present value (initialised) and `Y`.
 #[derive(Clone, Copy)]
-pub(crate) struct Outputs {
+pub(crate) struct BlockOutputs {
     pub bias: *const f32,
     pub out: *mut f32,
     pub relu: bool,
@@ -242,7 +246,7 @@ pub(crate) struct Register {
 #[inline(always)]
 unsafe fn output_transform<const CB: usize, F: WinogradForm, L: Lanes>(
     m: *const f32,
-    to: Outputs,
+    to: BlockOutputs,
     at: Register,
 ) {
     F::output_transform::<CB, L>(m, to, at)
@@ -631,7 +635,7 @@ unsafe fn task<F: WinogradForm, L: Lanes>(
             let output = if max { target } else { img };
             for &(start, cb) in &job.blocks {
                 let mb = m.as_ptr().add(r * m_len + start * products * 16);
-                let to = Outputs {
+                let to = BlockOutputs {
                     bias: job.bias.as_ptr().add(start),
                     out: job.dst.get().add((output * cout + start) * plane),
                     relu,

@@ -26,7 +26,7 @@ use super::lanes::Lanes;
 #[cfg(target_arch = "x86_64")]
 use super::shared::{input_channels, output_2x2, At, Bt, Patches4};
 #[cfg(target_arch = "x86_64")]
-use super::{Chans, Outputs, Register, WinogradForm};
+use super::{BlockOutputs, Chans, Register, WinogradForm};
 
 use super::shared::identity_vmap;
 use crate::kernels::direct::channel_blocks;
@@ -181,10 +181,10 @@ impl WinogradForm for S2 {
     #[inline(always)]
     unsafe fn output_transform<const CB: usize, L: Lanes>(
         m: *const f32,
-        to: Outputs,
+        to: BlockOutputs,
         at: Register,
     ) {
-        let to = Outputs { max: false, ..to };
+        let to = BlockOutputs { max: false, ..to };
         output_2x2::<Self, L, CB, 5>(m, to, at, (at.h / 2, at.w / 2))
     }
 }
@@ -215,7 +215,7 @@ pub(crate) unsafe fn shortcut_output<const CB: usize, L: Lanes>(
     out: *mut f32,
     at: Register,
 ) {
-    let to = Outputs {
+    let to = BlockOutputs {
         bias,
         out,
         relu: false,

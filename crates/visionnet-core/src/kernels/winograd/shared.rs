@@ -16,7 +16,7 @@
 #[cfg(target_arch = "x86_64")]
 use super::lanes::Lanes;
 #[cfg(target_arch = "x86_64")]
-use super::{Chans, Outputs, Register};
+use super::{BlockOutputs, Chans, Register};
 
 use crate::kernels::direct::channel_blocks;
 #[cfg(target_arch = "x86_64")]
@@ -607,12 +607,12 @@ pub(crate) unsafe fn store_row_4<L: Lanes>(
 /// `to` by [`store_row_2`], as output rows `2 ty`, `2 ty + 1` of planes `ho x wo`.
 ///
 /// # Safety
-/// The features of `L`'s level must be available; `to` as [`Outputs`] says.
+/// The features of `L`'s level must be available; `to` as [`BlockOutputs`] says.
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
 pub(crate) unsafe fn output_2x2<T: At<N, 2>, L: Lanes, const CB: usize, const N: usize>(
     m: *const f32,
-    to: Outputs,
+    to: BlockOutputs,
     at: Register,
     (ho, wo): (usize, usize),
 ) {

@@ -15,7 +15,7 @@
 #[cfg(target_arch = "x86_64")]
 use super::lanes::Lanes;
 #[cfg(target_arch = "x86_64")]
-use super::{Chans, Outputs, Register, WinogradForm};
+use super::{BlockOutputs, Chans, Register, WinogradForm};
 
 use super::shared::*;
 use crate::kernels::direct::channel_blocks;
@@ -131,12 +131,12 @@ impl At<3, 2> for Subpixel {
 /// wide, the rows of the tile rows from `ty`, those inside the plane.
 ///
 /// # Safety
-/// The features of `L`'s level must be available; `to` as [`Outputs`] says.
+/// The features of `L`'s level must be available; `to` as [`BlockOutputs`] says.
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
 unsafe fn output_transform<const CB: usize, L: Lanes>(
     m: *const f32,
-    to: Outputs,
+    to: BlockOutputs,
     at: Register,
     w: usize,
 ) {
@@ -197,7 +197,7 @@ impl WinogradForm for Subpixel {
     #[inline(always)]
     unsafe fn output_transform<const CB: usize, L: Lanes>(
         m: *const f32,
-        to: Outputs,
+        to: BlockOutputs,
         at: Register,
     ) {
         output_transform::<CB, L>(m, to, at, at.w)
@@ -236,7 +236,7 @@ impl<const W: usize> WinogradForm for SubpixelNarrow<W> {
     #[inline(always)]
     unsafe fn output_transform<const CB: usize, L: Lanes>(
         m: *const f32,
-        to: Outputs,
+        to: BlockOutputs,
         at: Register,
     ) {
         output_transform::<CB, L>(m, to, at, W)
