@@ -8,7 +8,7 @@ use visionnet_core::data::{
     FrameSpan, Observation, Resampled, Tracks,
 };
 use visionnet_core::decode::{decode_world, probability_maps};
-use visionnet_core::modes::{decode_modes, Mode};
+use visionnet_core::modes::{certain, modes_after, Mode};
 use visionnet_core::scene::build_inputs;
 use visionnet_core::standing::predict_standing;
 
@@ -129,43 +129,20 @@ pub fn run(args: &PredictArgs) -> Result<(), Failure> {
             predict_standing(&config, &targets, &mut direct)?;
             let modes = match args.modes {
                 // One pass (check_modes refused the views for K > 1): mode 1 is `direct`.
-                Some(k) if k > 1 => Some(
-                    scene
-                        .frames
-                        .iter()
-                        .enumerate()
-                        .map(|(i, frame)| {
-                            let mut modes = decode_modes(
-                                &config,
-                                outputs.logits.index_axis(ndarray::Axis(0), i),
-                                frame,
-                                k,
-                            )?;
-                            // Mode 1 is the single prediction (standing targets' included).
-                            modes[0].positions.clone_from(&direct[i]);
-                            Ok(modes)
-                        })
-                        .collect::<visionnet_core::Result<Vec<_>>>()?,
-                ),
+                Some(k) if k > 1 => Some(modes_after(
+                    &config,
+                    outputs.logits.view(),
+                    &scene.frames,
+                    &direct,
+                    k,
+                )?),
                 _ => None,
             };
             let positions = views
                 .average(&obs.agents, Prediction::positions(direct), t_future)?
                 .positions;
             // K = 1 (with or without the views): the one prediction, with all the mass.
-            let modes = modes.or_else(|| {
-                args.modes.map(|_| {
-                    positions
-                        .iter()
-                        .map(|p| {
-                            vec![Mode {
-                                positions: p.clone(),
-                                probability: 1.0,
-                            }]
-                        })
-                        .collect()
-                })
-            });
+            let modes = modes.or_else(|| args.modes.map(|_| certain(&positions)));
             Ok((scene, outputs, positions, modes))
         })
         .map_err(|e| Failure::from(anyhow::Error::new(e).context("prediction failed")))?;

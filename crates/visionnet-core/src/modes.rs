@@ -27,7 +27,7 @@
 //! [`crate::decode::decode_world`] decodes it: the single prediction `visionnet predict` makes,
 //! unchanged. The other modes follow in order of probability.
 
-use ndarray::{ArrayView2, ArrayView3};
+use ndarray::{ArrayView2, ArrayView3, ArrayView4, Axis};
 
 use crate::config::{Config, DecodeCentre};
 use crate::decode::{argmax_in, decode_map, soft_argmax_at};
@@ -147,56 +147,73 @@ pub fn decode_modes(
 }
 
 /// The `k` modes of every target of `prediction`: decoded from its logits where it has them
-/// ([`decode_modes`]; mode 1 its positions), else its one path with probability 1 (the
+/// ([`modes_after`]; mode 1 its positions), else its one path with probability 1 (the
 /// baselines, the test-time views). An error for `k = 0`.
 pub fn prediction_modes(prediction: &Prediction, k: usize) -> Result<Vec<Vec<Mode>>> {
     if k == 0 {
         return Err(Error::invalid("modes", "must be at least 1"));
     }
-    let single = |positions: &Vec<[f64; 2]>| {
-        vec![Mode {
-            positions: positions.clone(),
-            probability: 1.0,
-        }]
-    };
     match prediction
         .maps
         .as_ref()
         .and_then(|m| Some((m, m.logits.as_ref()?)))
     {
-        Some((maps, logits)) if k > 1 => {
-            if logits.shape()[0] != prediction.positions.len()
-                || maps.frames.len() != logits.shape()[0]
-            {
-                return Err(Error::invalid(
-                    "prediction",
-                    format!(
-                        "{} tracks, {} maps and {} frames",
-                        prediction.positions.len(),
-                        logits.shape()[0],
-                        maps.frames.len()
-                    ),
-                ));
-            }
-            maps.frames
-                .iter()
-                .enumerate()
-                .map(|(i, frame)| {
-                    let mut modes = decode_modes(
-                        &maps.config,
-                        logits.index_axis(ndarray::Axis(0), i),
-                        frame,
-                        k,
-                    )?;
-                    // Mode 1 is the prediction itself (constant velocity for a target standing
-                    // still under the config's `standing_speed`, [`crate::standing`]).
-                    modes[0].positions.clone_from(&prediction.positions[i]);
-                    Ok(modes)
-                })
-                .collect()
-        }
-        _ => Ok(prediction.positions.iter().map(single).collect()),
+        Some((maps, logits)) if k > 1 => modes_after(
+            &maps.config,
+            logits.view(),
+            &maps.frames,
+            &prediction.positions,
+            k,
+        ),
+        _ => Ok(certain(&prediction.positions)),
     }
+}
+
+/// The `k` modes of each target `i` of a scene from its logits `logits[i]` (`[N, T, H, W]`)
+/// and its frame ([`decode_modes`]), mode 1 being `first[i]`: the target's single prediction,
+/// which for a target standing still under the config's `standing_speed` is constant
+/// velocity ([`crate::standing`]) rather than its maps' first mode.
+pub fn modes_after(
+    config: &Config,
+    logits: ArrayView4<f32>,
+    frames: &[TargetFrame],
+    first: &[Vec<[f64; 2]>],
+    k: usize,
+) -> Result<Vec<Vec<Mode>>> {
+    if logits.shape()[0] != first.len() || frames.len() != first.len() {
+        return Err(Error::invalid(
+            "prediction",
+            format!(
+                "{} tracks, {} maps and {} frames",
+                first.len(),
+                logits.shape()[0],
+                frames.len()
+            ),
+        ));
+    }
+    frames
+        .iter()
+        .zip(first)
+        .enumerate()
+        .map(|(i, (frame, first))| {
+            let mut modes = decode_modes(config, logits.index_axis(Axis(0), i), frame, k)?;
+            modes[0].positions.clone_from(first);
+            Ok(modes)
+        })
+        .collect()
+}
+
+/// Each path as the one mode of its target, with probability 1.
+pub fn certain(paths: &[Vec<[f64; 2]>]) -> Vec<Vec<Mode>> {
+    paths
+        .iter()
+        .map(|p| {
+            vec![Mode {
+                positions: p.clone(),
+                probability: 1.0,
+            }]
+        })
+        .collect()
 }
 
 /// The local maximum of the map (no higher neighbour among the eight) among rows `rows` and
