@@ -17,7 +17,6 @@ with the scores under `training.decode_window`. The weights are untouched. Torch
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
@@ -27,7 +26,7 @@ import visionnet_py as vp
 
 from .splits import fold_files
 from .standing import with_standing
-from .weights_file import read_header, set_decoding, write_header
+from .weights_file import read_header, scores_follow_decoding, selector_parser, set_decoding, write_header
 
 __all__ = ["read_header", "score_windows", "set_decode_window", "write_header"]
 
@@ -94,12 +93,7 @@ def set_decode_window(path: str | Path, window: int, record: dict, centre: str |
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("weights", type=Path, help="weights file to score and update in place")
-    ap.add_argument("--fold", required=True, help="eth, hotel, univ, zara1, zara2 or general")
-    ap.add_argument("--data", type=Path, default=REPO / "data" / "eth_ucy")
-    ap.add_argument("--split", default="val", help="split that decides (default val; never test)")
-    ap.add_argument("--stride", type=int, default=1, help="frames between window starts (default 1)")
+    ap = selector_parser(__doc__, REPO / "data" / "eth_ucy")
     ap.add_argument("--candidates", default=",".join(map(str, CANDIDATES)), help="odd windows to try")
     ap.add_argument("--centres", default=None,
                     help="window centrings to try, comma-separated: argmax, mean (default: the file's own)")
@@ -138,9 +132,8 @@ def main(argv=None) -> int:
             "ade": {f"{k} {c}": round(v[0], 5) for (k, c), v in scores.items()},
             "fde": {f"{k} {c}": round(v[1], 5) for (k, c), v in scores.items()},
         }
-        training = json.loads(meta.get("training", "{}"))
         # The file's val scores follow its decoding where they were taken on the same windows.
-        same = args.split == "val" and training.get("val_stride") == args.stride and "val_ade" in training
+        same = scores_follow_decoding(args.weights, args.split, args.stride)
         set_decode_window(args.weights, best[0], record, best[1], scores[best][:2] if same else None)
         print(f"wrote decode_window = {best[0]}, decode_centre = {best[1]} to {args.weights}")
     return 0

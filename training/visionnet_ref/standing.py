@@ -15,8 +15,6 @@ Torch-free.
 
 from __future__ import annotations
 
-import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -24,7 +22,7 @@ import numpy as np
 import visionnet_py as vp
 
 from .splits import fold_files
-from .weights_file import read_header, set_decoding
+from .weights_file import scores_follow_decoding, selector_parser, set_decoding
 
 REPO = Path(__file__).resolve().parents[2]
 CANDIDATES = (0.05, 0.1, 0.15, 0.2, 0.3)
@@ -117,12 +115,7 @@ def parse_candidates(text: str) -> tuple[float | None, ...]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("weights", type=Path, help="weights file to score and update in place")
-    ap.add_argument("--fold", required=True, help="eth, hotel, univ, zara1, zara2 or general")
-    ap.add_argument("--data", type=Path, default=REPO / "data" / "eth_ucy")
-    ap.add_argument("--split", default="val", help="split that decides (default val; never test)")
-    ap.add_argument("--stride", type=int, default=1, help="frames between window starts (default 1)")
+    ap = selector_parser(__doc__, REPO / "data" / "eth_ucy")
     ap.add_argument(
         "--candidates",
         default=",".join(map(str, CANDIDATES)),
@@ -155,9 +148,7 @@ def main(argv=None) -> int:
             "ade": {key(s): round(v[0], 5) for s, v in scores.items()},
             "fde": {key(s): round(v[1], 5) for s, v in scores.items()},
         }
-        meta = read_header(args.weights)[0].get("__metadata__") or {}
-        training = json.loads(meta.get("training", "{}"))
-        same = args.split == "val" and training.get("val_stride") == args.stride and "val_ade" in training
+        same = scores_follow_decoding(args.weights, args.split, args.stride)
         set_standing_speed(args.weights, best, record, scores[best][:2] if same else None)
         print(f"wrote standing_speed = {best} to {args.weights}")
     return 0

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import struct
@@ -66,3 +67,25 @@ def set_decoding(
     meta["training"] = json.dumps(training)
     header["__metadata__"] = meta
     write_header(path, header, body)
+
+
+def selector_parser(description: str, data: Path) -> argparse.ArgumentParser:
+    """The command line the decoding selectors (``decode_window``, ``standing``) share: the
+    weights file to score and update, the fold, the data folder (default `data`), the split
+    that decides and the window stride; each selector adds its own candidates after these."""
+    ap = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("weights", type=Path, help="weights file to score and update in place")
+    ap.add_argument("--fold", required=True, help="eth, hotel, univ, zara1, zara2 or general")
+    ap.add_argument("--data", type=Path, default=data)
+    ap.add_argument("--split", default="val", help="split that decides (default val; never test)")
+    ap.add_argument("--stride", type=int, default=1, help="frames between window starts (default 1)")
+    return ap
+
+
+def scores_follow_decoding(path: str | Path, split: str, stride: int) -> bool:
+    """Whether the file's recorded `val_ade`/`val_fde` were taken on the windows a selector
+    scored (`split` val at the stride training validated at), so that the chosen decoding's
+    scores replace them."""
+    meta = read_header(path)[0].get("__metadata__") or {}
+    training = json.loads(meta.get("training", "{}"))
+    return split == "val" and training.get("val_stride") == stride and "val_ade" in training
