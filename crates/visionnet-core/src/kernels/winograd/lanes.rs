@@ -310,12 +310,50 @@ pub(crate) struct Avx2;
 /// them (all bits of a lane set where it is in the mask).
 #[inline(always)]
 unsafe fn half_masks(mask: u16) -> [__m256i; 2] {
-    let bits = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
-    let half = |m: u16| {
-        let m = _mm256_set1_epi32(i32::from(m & 0xff));
-        _mm256_cmpeq_epi32(_mm256_and_si256(m, bits), bits)
-    };
-    [half(mask), half(mask >> 8)]
+    [half_mask(mask & 0xff), half_mask(mask >> 8)]
+}
+
+/// The lane mask of the 8 bits `bits` (all bits of a lane set where its bit is).
+#[inline(always)]
+unsafe fn half_mask(bits: u16) -> __m256i {
+    let lanes = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
+    let m = _mm256_set1_epi32(i32::from(bits & 0xff));
+    _mm256_cmpeq_epi32(_mm256_and_si256(m, lanes), lanes)
+}
+
+/// The 8 floats at `p` where `bits` has their lane, zero elsewhere: a plain load where all
+/// 8 are wanted, none where none is (`p` then need not point anywhere).
+#[inline(always)]
+unsafe fn load_half(bits: u16, p: *const f32) -> __m256 {
+    match bits {
+        0xff => _mm256_loadu_ps(p),
+        0 => _mm256_setzero_ps(),
+        _ => _mm256_maskload_ps(p, half_mask(bits)),
+    }
+}
+
+/// `v` with the lanes that `bits` has replaced by the floats at `p`, as [`load_half`] reads
+/// them.
+#[inline(always)]
+unsafe fn load_half_onto(v: __m256, bits: u16, p: *const f32) -> __m256 {
+    match bits {
+        0xff => _mm256_loadu_ps(p),
+        0 => v,
+        _ => {
+            let m = half_mask(bits);
+            _mm256_blendv_ps(v, _mm256_maskload_ps(p, m), _mm256_castsi256_ps(m))
+        }
+    }
+}
+
+/// Stores the lanes of `v` that `bits` has at `p`, as [`load_half`] reads them.
+#[inline(always)]
+unsafe fn store_half(bits: u16, p: *mut f32, v: __m256) {
+    match bits {
+        0xff => _mm256_storeu_ps(p, v),
+        0 => {}
+        _ => _mm256_maskstore_ps(p, half_mask(bits), v),
+    }
 }
 
 /// Rotates the 8 lanes of `x` one up (`x7, x0, …, x6`).
@@ -392,24 +430,26 @@ impl Lanes for Avx2 {
     }
     #[inline(always)]
     unsafe fn load_zeroed(mask: u16, p: *const f32) -> [__m256; 2] {
-        let [lo, hi] = half_masks(mask);
-        // Masked-off lanes are not read (nor fault), so the addresses may lie outside.
+        // Masked-off lanes are not read (nor fault), so the addresses may lie outside. A
+        // half whose mask is full or empty takes a plain load or none: `vmaskmovps` costs
+        // several times a plain move on AMD's cores, and most tiles are interior.
         [
-            _mm256_maskload_ps(p, lo),
-            _mm256_maskload_ps(p.wrapping_add(8), hi),
+            load_half(mask & 0xff, p),
+            load_half(mask >> 8, p.wrapping_add(8)),
         ]
     }
     #[inline(always)]
     unsafe fn load_onto(v: [__m256; 2], mask: u16, p: *const f32) -> [__m256; 2] {
-        let m = half_masks(mask);
-        let loaded = Self::load_zeroed(mask, p);
-        halves!(|i| _mm256_blendv_ps(v[i], loaded[i], _mm256_castsi256_ps(m[i])))
+        [
+            load_half_onto(v[0], mask & 0xff, p),
+            load_half_onto(v[1], mask >> 8, p.wrapping_add(8)),
+        ]
     }
     #[inline(always)]
     unsafe fn store_lanes(p: *mut f32, mask: u16, v: [__m256; 2]) {
-        let [lo, hi] = half_masks(mask);
-        _mm256_maskstore_ps(p, lo, v[0]);
-        _mm256_maskstore_ps(p.wrapping_add(8), hi, v[1]);
+        // As `load_zeroed`: a full half is a plain store, an empty one none.
+        store_half(mask & 0xff, p, v[0]);
+        store_half(mask >> 8, p.wrapping_add(8), v[1]);
     }
     #[inline(always)]
     unsafe fn add(a: [__m256; 2], b: [__m256; 2]) -> [__m256; 2] {
