@@ -296,6 +296,30 @@ fn conv_transpose2d_matches_pytorch() -> Result<()> {
             err,
             TOL,
         );
+        // `forward_image_into`, the one-image form the K-nets' last layers take, image by
+        // image into a buffer of NaN (every output must be written), to the same tolerance.
+        let (_, cout, ho, wo) = want.dim();
+        let mut err = 0.0f32;
+        for img in 0..input.dim().0 {
+            let image = &x[img * cin * h * w..(img + 1) * cin * h * w];
+            let mut out = vec![f32::NAN; cout * ho * wo];
+            deconv.forward_image_into(image, h, w, false, &mut out)?;
+            let want = want.slice(ndarray::s![img, .., .., ..]);
+            for (&g, &e) in out.iter().zip(want.iter()) {
+                err = err.max(if g.is_nan() {
+                    f32::INFINITY
+                } else {
+                    (g - e).abs()
+                });
+            }
+        }
+        assert_close(
+            &format!("{case} forward_image_into"),
+            want.shape(),
+            want.shape(),
+            err,
+            TOL,
+        );
     }
     Ok(())
 }

@@ -139,7 +139,7 @@ impl ConvTranspose2d {
                         (SUBPIXEL_TAPS[a][t / 2], SUBPIXEL_TAPS[b][t % 2])
                     };
                     let packed = std::array::from_fn(|parity| {
-                        super::direct_avx2::pack_taps(
+                        super::direct_avx2::pack_taps::<{ super::direct_avx2::SUBPIXEL_CB }>(
                             |co, ci, t| {
                                 let ((_, ky), (_, kx)) = tap(parity, t);
                                 at(ci, co, ky, kx)
@@ -581,6 +581,30 @@ impl ConvTranspose2d {
                     self.subpixel_direct_rows(packed, g, img, rows, xs, row0, b, o, relu)
                 })
             };
+            return Ok(());
+        }
+        #[cfg(target_arch = "x86_64")]
+        if algorithm == ConvTransposeAlgorithm::SubpixelDirectAvx2 {
+            let (packed, taps) = self.packing(&self.subpixel_avx2, algorithm);
+            // SAFETY: as in `run`, for the one image of `out` (its size checked above);
+            // every output is written, so `out` needs no clearing.
+            unsafe {
+                super::direct_avx2::subpixel(
+                    packed,
+                    taps,
+                    self.bias.as_deref(),
+                    image,
+                    1,
+                    self.cin,
+                    self.cout,
+                    h,
+                    w,
+                    out,
+                )
+            };
+            if relu {
+                super::activation::relu(out);
+            }
             return Ok(());
         }
         out.copy_from_slice(&self.run(algorithm, image, 1, h, w, relu));

@@ -7,8 +7,11 @@
 //! blocks of [`CB`] output channels times 16 pixels (two 8-lane vectors), summed over input
 //! channels and taps as `acc += x[ci][y + dy][x + dx ..] * w[co][ci][tap]` (one broadcast
 //! weight, two fused multiply-adds), from a copy of each image padded with one zero row and
-//! column on each side, so that the border needs no branch. Outputs are the same sums as the
-//! other paths up to their order (the parity tests bound the difference).
+//! column on each side, so that the border needs no branch. The sub-pixel kernel computes a
+//! whole output row at once instead, both column parities in registers ([`SUBPIXEL_CB`]
+//! channels x 2 parities x 8 pixels), interleaved into contiguous stores rather than
+//! written pixel by pixel. Outputs are the same sums as the other paths up to their order
+//! (the parity tests bound the difference).
 
 use rayon::prelude::*;
 
@@ -31,22 +34,27 @@ const TAPS_3X3: [(usize, usize); 9] = [
     (2, 2),
 ];
 
-/// Weights `get(co, ci, tap)` packed as, per block of [`CB`] output channels,
-/// `[cin][tap][CB]` (a short last block padded with zeros), so that a tap's weights for the
-/// block are contiguous.
-pub(crate) fn pack_taps(
+/// Output channels a register block of the sub-pixel kernel holds ([`subpixel`]): its
+/// blocks hold both column parities of a row, 4 channels x 2 parities x 8 pixels, so that
+/// the K-nets' 4- and 8-channel layers fill whole blocks.
+pub(crate) const SUBPIXEL_CB: usize = 4;
+
+/// Weights `get(co, ci, tap)` packed as, per block of `B` output channels, `[cin][tap][B]`
+/// (a short last block padded with zeros), so that a tap's weights for the block are
+/// contiguous.
+pub(crate) fn pack_taps<const B: usize>(
     get: impl Fn(usize, usize, usize) -> f32,
     cout: usize,
     cin: usize,
     taps: usize,
 ) -> Vec<f32> {
-    let blocks = cout.div_ceil(CB);
-    let mut out = vec![0.0f32; blocks * cin * taps * CB];
+    let blocks = cout.div_ceil(B);
+    let mut out = vec![0.0f32; blocks * cin * taps * B];
     for co in 0..cout {
-        let (b, c) = (co / CB, co % CB);
+        let (b, c) = (co / B, co % B);
         for ci in 0..cin {
             for t in 0..taps {
-                out[((b * cin + ci) * taps + t) * CB + c] = get(co, ci, t);
+                out[((b * cin + ci) * taps + t) * B + c] = get(co, ci, t);
             }
         }
     }
@@ -55,7 +63,7 @@ pub(crate) fn pack_taps(
 
 /// The 3x3 weights `[cout, cin, 3, 3]` packed for [`conv3x3`].
 pub(crate) fn pack(weight: &[f32], cout: usize, cin: usize) -> Vec<f32> {
-    pack_taps(|co, ci, t| weight[(co * cin + ci) * 9 + t], cout, cin, 9)
+    pack_taps::<CB>(|co, ci, t| weight[(co * cin + ci) * 9 + t], cout, cin, 9)
 }
 
 /// Each of the `n` `[cin, h, w]` images of `x` with one zero row and column on each side and
@@ -121,9 +129,12 @@ pub(crate) unsafe fn conv3x3(
 }
 
 /// `out` `[n, cout, 2h, 2w]` = ConvTranspose(4, 2, 1) of `x` `[n, cin, h, w]` as its four
-/// 2x2 sub-pixel convolutions: `packed[parity]` from [`pack_taps`] with 4 taps, output pixel
-/// `(2m + a, 2j + b)` of parity `2a + b` reading the padded input at `(m, j) + taps[parity]`
-/// ([`padded_offset`] of each tap's shift -1, 0 or 1).
+/// 2x2 sub-pixel convolutions: `packed[parity]` from [`pack_taps`] with 4 taps and blocks of
+/// [`SUBPIXEL_CB`], output pixel `(2m + a, 2j + b)` of parity `2a + b` reading the padded
+/// input at `(m, j) + taps[parity]` ([`padded_offset`] of each tap's shift -1, 0 or 1). One
+/// task per (image, row parity `a`, channel block, input row `m`) computes output row
+/// `2m + a` whole: both column parities side by side in registers, interleaved into
+/// contiguous stores ([`SubpixelRow`]).
 ///
 /// # Safety
 /// As [`conv3x3`]; `out` must hold `n * cout * 4 * h * w` values.
@@ -140,32 +151,131 @@ pub(crate) unsafe fn subpixel(
     w: usize,
     out: &mut [f32],
 ) {
+    debug_assert_eq!(x.len(), n * cin * h * w);
     debug_assert_eq!(out.len(), n * cout * 4 * h * w);
-    let (ho, wo) = (2 * h, 2 * w);
+    let (padded, wp) = padded_images(x, n, cin, h, w);
     let dst = super::SharedMut(out.as_mut_ptr());
-    let kernels: [Kernel<'_, 4>; 4] = std::array::from_fn(|p| (packed[p].as_slice(), &taps[p]));
-    // SAFETY: the caller's contract; the pixels of parity (a, b) in output row 2m + a of
-    // channel `co` of image `img` are inside `out` and written by their task alone.
-    unsafe {
-        drive(
-            &kernels,
+    let blocks = cout.div_ceil(SUBPIXEL_CB);
+    let per_image = 2 * blocks * h;
+    let task = |task: usize| {
+        let (img, rest) = (task / per_image, task % per_image);
+        let (a, rest) = (rest / (blocks * h), rest % (blocks * h));
+        let (block, m) = (rest / h, rest % h);
+        let row = SubpixelRow {
+            packed: [&packed[2 * a], &packed[2 * a + 1]],
+            taps: [&taps[2 * a], &taps[2 * a + 1]],
             bias,
-            x,
-            n,
+            padded: &padded[img],
             cin,
             cout,
-            h,
+            hp: h + 2,
+            wp,
+            block,
+            m,
             w,
-            |img, parity, co, m, x0, values| {
-                let (a, b) = (parity / 2, parity % 2);
-                let at = dst
-                    .get()
-                    .add(((img * cout + co) * ho + 2 * m + a) * wo + 2 * x0 + b);
-                for (j, &v) in values.iter().enumerate() {
-                    *at.add(2 * j) = v;
+        };
+        // SAFETY: the CPU has AVX2 and FMA (the caller's contract); `m + 2 < hp`; output row
+        // `2m + a` of channel `co` of image `img`, `[((img * cout + co) * 2h + 2m + a) * 2w
+        // ..][..2w]`, lies inside `out` and is written by this task alone.
+        unsafe {
+            row.run(|co| {
+                dst.get()
+                    .add(((img * cout + co) * 2 * h + 2 * m + a) * 2 * w)
+            })
+        }
+    };
+    if n == 1 {
+        // One image (a pair's K-net inside the interaction network's per-target tasks):
+        // its rows in turn, without splitting work that is already parallel.
+        (0..per_image).for_each(task);
+    } else {
+        (0..n * per_image).into_par_iter().for_each(task);
+    }
+}
+
+/// One output row `2m + a` of one channel block of the sub-pixel kernel: the two kernels
+/// of its column parities (`b` = 0, 1), each packed by [`pack_taps`] in blocks of
+/// [`SUBPIXEL_CB`] with its 4 taps' offsets into the padded image.
+struct SubpixelRow<'a> {
+    packed: [&'a [f32]; 2],
+    taps: [&'a [(usize, usize); 4]; 2],
+    bias: Option<&'a [f32]>,
+    padded: &'a [f32],
+    cin: usize,
+    cout: usize,
+    hp: usize,
+    wp: usize,
+    block: usize,
+    m: usize,
+    w: usize,
+}
+
+impl SubpixelRow<'_> {
+    /// Computes the row, 8 input columns (16 output pixels) at a time: per channel, an
+    /// 8-lane accumulator per column parity, summed over input channels and taps in the
+    /// order of [`Row::run`] (so the same bits), then interleaved into the row's pixels
+    /// `2 x0 ..` at `out_row(co)` (channel `co`'s output row, `2w` floats).
+    ///
+    /// # Safety
+    /// AVX2 and FMA; the padded image as [`padded_images`] makes it, `m + 2 < hp`; each
+    /// `out_row(co)` must point to `2w` floats this call alone writes.
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn run(&self, out_row: impl Fn(usize) -> *mut f32) {
+        use std::arch::x86_64::*;
+        const B: usize = SUBPIXEL_CB;
+        let offsets: [[usize; 4]; 2] = std::array::from_fn(|b| {
+            std::array::from_fn(|t| self.taps[b][t].0 * self.wp + self.taps[b][t].1)
+        });
+        let weights: [*const f32; 2] =
+            std::array::from_fn(|b| self.packed[b].as_ptr().add(self.block * self.cin * 4 * B));
+        let c0 = self.block * B;
+        let valid = (self.cout - c0).min(B);
+        let start: [f32; B] = std::array::from_fn(|c| match self.bias {
+            Some(b) if c < valid => b[c0 + c],
+            _ => 0.0,
+        });
+        let mut x0 = 0;
+        while x0 < self.w {
+            // acc[b][c]: parity b's pixels 2 (x0 + l) + b of channel c0 + c.
+            let mut acc: [[__m256; B]; 2] =
+                std::array::from_fn(|_| std::array::from_fn(|c| _mm256_set1_ps(start[c])));
+            for ci in 0..self.cin {
+                let base = self
+                    .padded
+                    .as_ptr()
+                    .add(ci * self.hp * self.wp + self.m * self.wp + x0);
+                for b in 0..2 {
+                    let wt = weights[b].add(ci * 4 * B);
+                    for (t, &offset) in offsets[b].iter().enumerate() {
+                        let i = _mm256_loadu_ps(base.add(offset));
+                        let tap = wt.add(t * B);
+                        for (c, a) in acc[b].iter_mut().enumerate() {
+                            *a = _mm256_fmadd_ps(i, _mm256_broadcast_ss(&*tap.add(c)), *a);
+                        }
+                    }
                 }
-            },
-        )
+            }
+            let len = 2 * (self.w - x0).min(8);
+            for (c, (&even, &odd)) in acc[0].iter().zip(&acc[1]).enumerate().take(valid) {
+                // Lanes l of the two parities as pixels 2l, 2l + 1.
+                let (lo, hi) = (_mm256_unpacklo_ps(even, odd), _mm256_unpackhi_ps(even, odd));
+                let pixels = [
+                    _mm256_permute2f128_ps::<0x20>(lo, hi),
+                    _mm256_permute2f128_ps::<0x31>(lo, hi),
+                ];
+                let at = out_row(c0 + c).add(2 * x0);
+                if len == 16 {
+                    _mm256_storeu_ps(at, pixels[0]);
+                    _mm256_storeu_ps(at.add(8), pixels[1]);
+                } else {
+                    let mut values = [0.0f32; 16];
+                    _mm256_storeu_ps(values.as_mut_ptr(), pixels[0]);
+                    _mm256_storeu_ps(values.as_mut_ptr().add(8), pixels[1]);
+                    std::ptr::copy_nonoverlapping(values.as_ptr(), at, len);
+                }
+            }
+            x0 += 8;
+        }
     }
 }
 
