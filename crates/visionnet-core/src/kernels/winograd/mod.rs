@@ -467,6 +467,13 @@ unsafe fn run<F: WinogradForm>(
     out
 }
 
+/// `buffer` at least `len` long (zeros where it grows), never shorter than it was.
+fn grow(buffer: &mut Vec<f32>, len: usize) {
+    if buffer.len() < len {
+        buffer.resize(len, 0.0);
+    }
+}
+
 /// A task's scratch: `V` of one channel chunk, `M` of every channel block, the shortcut's
 /// `M` (each for two registers).
 type Buffers = (Vec<f32>, Vec<f32>, Vec<f32>);
@@ -591,13 +598,16 @@ unsafe fn task<F: WinogradForm, L: Lanes>(
     let image_len = cin * h * w;
     let registers = job.registers_of(band);
     let (v_len, m_len) = (F::INPUTS * chunk * 16, products * cout * 16);
-    v.resize(2 * v_len, 0.0);
-    m.resize(2 * m_len, 0.0);
+    // The buffers only grow: the layers take turns on a thread, and shrinking them to each
+    // task's size would zero the difference again at every regrowth (every value a task
+    // reads it has written first).
+    grow(v, 2 * v_len);
+    grow(m, 2 * m_len);
     // The shortcut beside the form that computes it (none is given to another).
     let shortcut = if F::SHORTCUT { job.shortcut } else { None };
     let sc_products = SHORTCUT_VMAP.len();
     let sc_m_len = shortcut.map_or(0, |sc| sc_products * sc.cout * 16);
-    m_sc.resize(2 * sc_m_len, 0.0);
+    grow(m_sc, 2 * sc_m_len);
     let items: Vec<(usize, Register)> = job.sources[target]
         .clone()
         .flat_map(|img| registers.iter().map(move |&r| (img, r)))

@@ -327,13 +327,18 @@ pub(crate) unsafe fn input_channels<T: Bt<P, C>, L: Lanes, const P: usize, const
     let k = channels.len();
     for (kc, ci) in channels.enumerate() {
         // t[r] = d[r] B for patch row r. (Loops, not closures, around the vector code: a
-        // closure is not compiled for the level's frame unless it is inlined there.)
-        let mut t = [[zero; C]; P];
-        for (r, tr) in t.iter_mut().enumerate() {
-            if let Some(d) = patches.row(ci, r) {
-                *tr = T::times_bt::<L>(d);
-            }
+        // closure is not compiled for the level's frame unless it is inlined there. Each
+        // row written once into uninitialised memory: a zeroed array first was a `memset`
+        // call a channel on the larger patches.)
+        let mut t = std::mem::MaybeUninit::<[[L::V; C]; P]>::uninit();
+        let rows = t.as_mut_ptr().cast::<[L::V; C]>();
+        for r in 0..P {
+            rows.add(r).write(match patches.row(ci, r) {
+                Some(d) => T::times_bt::<L>(d),
+                None => [zero; C],
+            });
         }
+        let t = t.assume_init();
         for j in 0..C {
             let mut column = [zero; P];
             for (r, d) in column.iter_mut().enumerate() {
@@ -473,27 +478,33 @@ pub(crate) unsafe fn output_tile<
     relu: bool,
 ) -> [[L::V; O]; O] {
     let zero = L::zero();
-    // s[q][i] = Σ_j M[i][j] A[j][q]; Y[p][q] = Σ_i Aᵀ[p][i] s[q][i].
-    let mut s = [[zero; N]; O];
+    // s[q][i] = Σ_j M[i][j] A[j][q]; Y[p][q] = Σ_i Aᵀ[p][i] s[q][i]. Every element of `s`,
+    // `row` and `y` is written once into uninitialised memory (zeroed arrays were `memset`
+    // calls on every tile).
+    let mut s = std::mem::MaybeUninit::<[[L::V; N]; O]>::uninit();
+    let sp = s.as_mut_ptr().cast::<L::V>();
     for i in 0..N {
-        let mut row = [zero; N];
-        for (j, mj) in row.iter_mut().enumerate() {
-            *mj = L::load(m.add(((e0 + i * N + j) * CB + c) * 16));
+        let mut row = std::mem::MaybeUninit::<[L::V; N]>::uninit();
+        let rp = row.as_mut_ptr().cast::<L::V>();
+        for j in 0..N {
+            rp.add(j).write(L::load(m.add(((e0 + i * N + j) * CB + c) * 16)));
         }
-        let row = T::times_at::<L>(row);
+        let row = T::times_at::<L>(row.assume_init());
         for q in 0..O {
-            s[q][i] = row[q];
+            sp.add(q * N + i).write(row[q]);
         }
     }
-    let mut y = [[zero; O]; O];
+    let s = s.assume_init();
+    let mut y = std::mem::MaybeUninit::<[[L::V; O]; O]>::uninit();
+    let yp = y.as_mut_ptr().cast::<L::V>();
     for q in 0..O {
         let col = T::times_at::<L>(s[q]);
         for p in 0..O {
             let val = L::add(col[p], b);
-            y[p][q] = if relu { L::max(val, zero) } else { val };
+            yp.add(p * O + q).write(if relu { L::max(val, zero) } else { val });
         }
     }
-    y
+    y.assume_init()
 }
 
 /// Stores the `Q` vectors `rows` at `dst ..`, the first `valid` values, each with `max` the

@@ -140,17 +140,16 @@ unsafe fn output_transform<const CB: usize, L: Lanes>(
     at: Register,
     w: usize,
 ) {
-    let (zero, h) = (L::zero(), at.h);
+    let h = at.h;
     for c in 0..CB {
         let b = L::splat(*to.bias.add(c));
-        // y[a][b][p][q]: parity (a, b) at tile position (p, q).
-        let mut y = [[[[zero; 2]; 2]; 2]; 2];
-        for (a, ya) in y.iter_mut().enumerate() {
-            for (bb, yab) in ya.iter_mut().enumerate() {
-                let e0 = (a * 2 + bb) * 9;
-                *yab = output_tile::<Subpixel, L, CB, 3, 2>(m, e0, c, b, to.relu);
-            }
-        }
+        // y[a][b][p][q]: parity (a, b) at tile position (p, q), its component `9 (2a + b)`
+        // on (an array literal: a zeroed array overwritten was a `memset` call a channel).
+        let tile = output_tile::<Subpixel, L, CB, 3, 2>;
+        let y = [
+            [tile(m, 0, c, b, to.relu), tile(m, 9, c, b, to.relu)],
+            [tile(m, 18, c, b, to.relu), tile(m, 27, c, b, to.relu)],
+        ];
         let plane = to.out.add(c * 4 * h * w);
         for p in 0..2 {
             for (a, ya) in y.iter().enumerate() {
