@@ -383,11 +383,12 @@ impl Conv2d {
             _ => unreachable!("{algorithm} is not a Winograd form"),
         };
         let packed = self.packing(packed, algorithm);
-        // SAFETY: the Winograd rows of the plan are AVX2 and AVX-512 rows, run at the
-        // kernels' level (which the CPU has: it never exceeds the CPU's); `packed` is the
-        // packing of `form` for this layer's `cin` and `cout`, and the plan gave `form` for
-        // this `h x w`, a size it takes; `x` is `n` contiguous `[cin, h, w]` images.
-        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the Winograd rows of the plan are AVX2 and AVX-512 rows on x86-64 and
+        // portable (NEON) rows on aarch64, run at the kernels' level (which the CPU has: it
+        // never exceeds the CPU's); `packed` is the packing of `form` for this layer's `cin`
+        // and `cout`, and the plan gave `form` for this `h x w`, a size it takes; `x` is `n`
+        // contiguous `[cin, h, w]` images.
+        #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
         unsafe {
             super::winograd::forward(
                 super::isa::level(),
@@ -405,10 +406,10 @@ impl Conv2d {
                 shortcut,
             )
         }
-        #[cfg(not(target_arch = "x86_64"))]
+        #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
         {
             let _ = (form, packed, x, n, h, w, relu, outputs, shortcut);
-            unreachable!("the Winograd forms are x86-64 rows of the plan")
+            unreachable!("the Winograd forms are x86-64 and aarch64 rows of the plan")
         }
     }
 

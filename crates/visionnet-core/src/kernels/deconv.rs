@@ -315,12 +315,12 @@ impl ConvTranspose2d {
             .output_size(h, w)
             .expect("the caller checked the input size");
         match algorithm {
-            #[cfg(target_arch = "x86_64")]
+            #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
             ConvTransposeAlgorithm::SubpixelWinograd => {
                 let packed = self.packing(&self.subpixel_winograd, algorithm);
                 // SAFETY: the plan gives the sub-pixel Winograd form only at the AVX2 and
-                // AVX-512 levels (the CPU has the one the kernels run at) and on images it
-                // takes; `packed` is its packing for this layer's
+                // AVX-512 levels on x86-64 and at the portable (NEON) level on aarch64 (the
+                // CPU has the one the kernels run at) and on images it takes; `packed` is its packing for this layer's
                 // `cin` and `cout`; `x` is `n` contiguous `[cin, h, w]` images.
                 unsafe {
                     super::winograd::forward(

@@ -67,11 +67,14 @@ impl ConvTransposeShape {
 /// A convolution algorithm; each is a plain function of [`super::conv`] or the module named.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum ConvAlgorithm {
-    /// Winograd F(2x2, 3x3) for Conv(3, 1, 1), AVX2 and AVX-512 ([`super::winograd`]).
+    /// Winograd F(2x2, 3x3) for Conv(3, 1, 1), AVX2 and AVX-512, NEON on aarch64
+    /// ([`super::winograd`]).
     WinogradF2,
-    /// Winograd F(4x4, 3x3) for Conv(3, 1, 1), AVX2 and AVX-512 ([`super::winograd::f4`]).
+    /// Winograd F(4x4, 3x3) for Conv(3, 1, 1), AVX2 and AVX-512, NEON on aarch64
+    /// ([`super::winograd::f4`]).
     WinogradF4,
-    /// Winograd F(2x2, 3x3) at stride 2 for Conv(3, 2, 1), AVX2 and AVX-512 ([`super::winograd::s2`]).
+    /// Winograd F(2x2, 3x3) at stride 2 for Conv(3, 2, 1), AVX2 and AVX-512, NEON on aarch64
+    /// ([`super::winograd::s2`]).
     WinogradS2,
     /// Direct 16-lane kernel for Conv(3, 1 or 2, 1) and Conv(1, 2, 0), AVX-512
     /// ([`super::direct`]).
@@ -119,7 +122,8 @@ impl fmt::Display for ConvAlgorithm {
 /// A transposed-convolution algorithm.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum ConvTransposeAlgorithm {
-    /// The four sub-pixel kernels as Winograd F(2x2, 2x2), AVX2 and AVX-512 ([`super::winograd`]).
+    /// The four sub-pixel kernels as Winograd F(2x2, 2x2), AVX2 and AVX-512, NEON on aarch64
+    /// ([`super::winograd`]).
     SubpixelWinograd,
     /// The four sub-pixel kernels, direct 16-lane, AVX-512 ([`super::direct`]).
     SubpixelDirectAvx512,
@@ -184,7 +188,8 @@ const WINOGRAD_MIN_CIN: usize = 8;
 
 /// Fewest input channels for the stride-2 form at AVX-512: the stems (8 or 12 channels) stay
 /// on the direct kernel, which skips the zero rows of the OGMs. (At AVX2, whose alternative
-/// is the GEMM, the form takes the stems too: half the stems' time, docs/benchmarks.md.)
+/// is the GEMM, the form takes the stems too: half the stems' time, docs/benchmarks.md; so
+/// does aarch64's portable level, whose alternative is the GEMM too.)
 const WINOGRAD_S2_MIN_CIN: usize = 16;
 
 /// Narrowest image the direct AVX-512 kernel takes: below, half its lanes would idle and
@@ -215,8 +220,20 @@ struct Row<S, A> {
 
 const AVX512: &[Isa] = &[Isa::Avx512];
 const AVX2: &[Isa] = &[Isa::Avx2];
-/// The levels the Winograd forms run at ([`super::winograd::lanes`]).
+/// The levels the Winograd forms run at ([`super::winograd::lanes`]): AVX2 and AVX-512 on
+/// x86-64; on aarch64 the portable level, whose baseline has NEON.
+#[cfg(target_arch = "x86_64")]
 const WINOGRAD: &[Isa] = &[Isa::Avx2, Isa::Avx512];
+#[cfg(target_arch = "aarch64")]
+const WINOGRAD: &[Isa] = &[Isa::Portable];
+#[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
+const WINOGRAD: &[Isa] = &[];
+/// The levels with the Winograd forms whose alternative for a stride-2 3x3 conv is the
+/// GEMM (no direct kernel): AVX2, and aarch64's portable level.
+#[cfg(target_arch = "x86_64")]
+const WINOGRAD_OVER_GEMM: &[Isa] = AVX2;
+#[cfg(not(target_arch = "x86_64"))]
+const WINOGRAD_OVER_GEMM: &[Isa] = WINOGRAD;
 const EVERY: &[Isa] = &Isa::ALL;
 
 /// The convolution table, in order of preference.
@@ -231,10 +248,10 @@ const CONV: &[ConvRow] = &[
         size: |s, h, w| super::winograd::s2::takes(h, w, s.cin),
     },
     Row {
-        // At AVX2 every stride-2 3x3 conv the layouts fit, the stems and the narrow images
-        // too: the alternative there is the GEMM, not a direct kernel.
+        // At AVX2 (and on aarch64) every stride-2 3x3 conv the layouts fit, the stems and
+        // the narrow images too: the alternative there is the GEMM, not a direct kernel.
         algorithm: ConvAlgorithm::WinogradS2,
-        levels: AVX2,
+        levels: WINOGRAD_OVER_GEMM,
         shape: |s| s.dense() && s.is(3, 2, 1),
         size: |_, h, w| super::winograd::s2::fits(h, w),
     },
@@ -466,6 +483,7 @@ mod tests {
         }
     }
 
+    #[cfg(target_arch = "x86_64")]
     #[test]
     fn the_portable_level_has_only_the_portable_rows() {
         use ConvAlgorithm::*;
@@ -490,6 +508,7 @@ mod tests {
         assert_eq!(conv_transpose(&t3, 8, 8, p), ConvTransposeAlgorithm::Col2im);
     }
 
+    #[cfg(target_arch = "x86_64")]
     #[test]
     fn the_avx512_rows_follow_the_sizes_each_form_takes() {
         use ConvAlgorithm::*;
@@ -513,6 +532,7 @@ mod tests {
         assert!(conv_rows(&fixed, a).all(|r| !r.is_winograd()));
     }
 
+    #[cfg(target_arch = "x86_64")]
     #[test]
     fn the_avx2_rows_take_the_3x3_and_sub_pixel_layers() {
         use ConvAlgorithm::*;
@@ -563,6 +583,7 @@ mod tests {
         }
     }
 
+    #[cfg(target_arch = "x86_64")]
     #[test]
     fn the_shortcut_fuses_where_both_layers_run_the_same_pass() {
         let a = Isa::Avx512;
@@ -593,5 +614,52 @@ mod tests {
             ShortcutFusion::Apart
         );
         assert_eq!(shortcut_fusion(&c, &sc, 8, 8, a), ShortcutFusion::Apart);
+    }
+
+    /// On aarch64 the portable level (NEON in its baseline) has the Winograd rows, as AVX2
+    /// has them (the stride-2 form on every image its layouts fit, the shortcut with it),
+    /// and the GEMM rows where no form takes the layer.
+    #[cfg(target_arch = "aarch64")]
+    #[test]
+    fn the_aarch64_portable_level_has_the_winograd_rows() {
+        use ConvAlgorithm::*;
+        let p = Isa::Portable;
+        assert_eq!(conv(&shape(16, 16, 3, 1, 1), 64, 64, p), WinogradF4);
+        assert_eq!(conv(&shape(16, 16, 3, 1, 1), 32, 32, p), WinogradF4);
+        assert_eq!(conv(&shape(16, 16, 3, 1, 1), 16, 16, p), WinogradF2);
+        assert_eq!(conv(&shape(16, 16, 3, 1, 1), 8, 8, p), WinogradF2);
+        assert_eq!(conv(&shape(16, 16, 3, 1, 1), 33, 33, p), Im2col);
+        assert_eq!(conv(&shape(16, 16, 3, 1, 1), 4, 4, p), Im2col);
+        assert_eq!(conv(&shape(4, 16, 3, 1, 1), 64, 64, p), Im2col);
+        assert_eq!(conv(&shape(16, 32, 3, 2, 1), 64, 64, p), WinogradS2);
+        assert_eq!(conv(&shape(8, 16, 3, 2, 1), 16, 16, p), WinogradS2);
+        assert_eq!(conv(&shape(8, 16, 3, 2, 1), 8, 8, p), Im2col);
+        assert_eq!(conv(&shape(16, 16, 1, 1, 0), 64, 64, p), Pointwise);
+        let mut fixed = shape(16, 16, 3, 1, 1);
+        fixed.same_bits_at_every_size = true;
+        assert_eq!(conv(&fixed, 64, 64, p), Im2col);
+        assert!(conv_rows(&fixed, p).all(|r| !r.is_winograd()));
+        let t = |cin| ConvTransposeShape {
+            cin,
+            cout: 16,
+            kernel: 4,
+            stride: 2,
+            padding: 1,
+        };
+        assert_eq!(
+            conv_transpose(&t(16), 8, 8, p),
+            ConvTransposeAlgorithm::SubpixelWinograd
+        );
+        assert_eq!(
+            conv_transpose(&t(8), 8, 8, p),
+            ConvTransposeAlgorithm::SubpixelGemm
+        );
+        let (c, sc) = (shape(16, 32, 3, 2, 1), shape(16, 32, 1, 2, 0));
+        assert_eq!(
+            shortcut_fusion(&c, &sc, 64, 64, p),
+            ShortcutFusion::Winograd
+        );
+        assert_eq!(shortcut_fusion(&c, &sc, 8, 8, p), ShortcutFusion::Apart);
+        assert!(takes_running_max(WinogradF2, 64) && !takes_running_max(WinogradF2, 16));
     }
 }

@@ -10,10 +10,10 @@
 //! registers, and each patch column is one lane permutation of them
 //! ([`NarrowPatches`]); the transforms and the multiply are the wide form's.
 
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 use super::lanes::Lanes;
 use super::MIN_WIDTH;
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 use super::{BlockOutputs, Chans, Register, WinogradForm};
 
 use super::shared::*;
@@ -41,14 +41,14 @@ pub(crate) fn pack_winograd(weight: &[f32], cout: usize, cin: usize) -> Vec<f32>
 pub(crate) const CONV_COMPONENTS: [usize; COMPONENTS] = identity_vmap();
 
 /// F(2x2, 3x3) on images [`MIN_WIDTH`] or more wide, a tile row a register.
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 pub(crate) struct F2;
 
 /// F(2x2, 3x3) on images `W` = 16 or 8 wide, `32 / W` tile rows a register.
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 pub(crate) struct F2Narrow<const W: usize>;
 
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 impl Bt<4, 4> for F2 {
     /// `d Bᵀ`-side combination of one row `d` of a 4x4 patch:
     /// `(d0 - d2, d1 + d2, d2 - d1, d1 - d3)`.
@@ -63,7 +63,7 @@ impl Bt<4, 4> for F2 {
     }
 }
 
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 impl At<4, 2> for F2 {
     /// `Aᵀ m` of one row (or column) `m` of the 4x4 `M`: `(m0 + m1 + m2, m1 - m2 - m3)`.
     #[inline(always)]
@@ -74,7 +74,7 @@ impl At<4, 2> for F2 {
 
 /// `V = Bᵀ d B` of the 16 tiles `tx0..tx0 + 16` of tile row `ty` ([`Patches2`]); `Y = Aᵀ M A`
 /// stored as output rows `2 ty`, `2 ty + 1`, columns `2 tx0 ..` ([`output_2x2`]).
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 impl WinogradForm for F2 {
     const INPUTS: usize = COMPONENTS;
     const VMAP: &'static [usize] = &CONV_COMPONENTS;
@@ -110,7 +110,7 @@ impl WinogradForm for F2 {
 
 /// [`F2`]'s transforms on the tile rows from `ty` of a register ([`NarrowPatches`]); the
 /// output rows past `h` not written.
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 impl<const W: usize> WinogradForm for F2Narrow<W> {
     const INPUTS: usize = COMPONENTS;
     const VMAP: &'static [usize] = &CONV_COMPONENTS;

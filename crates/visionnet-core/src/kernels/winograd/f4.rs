@@ -18,11 +18,11 @@
 //! `4 tx - 1 ..= 4 tx + 4` of the 16 tiles come from four loads split twice by parity and
 //! two lane shifts.
 
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 use super::lanes::Lanes;
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 use super::shared::{input_channels, output_tile, store_row_4, At, Bt, Patches4};
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 use super::{BlockOutputs, Chans, Register, WinogradForm};
 
 use super::shared::{identity_vmap, stacked};
@@ -110,10 +110,10 @@ pub(crate) fn pack(weight: &[f32], cout: usize, cin: usize) -> Vec<f32> {
 }
 
 /// F(4x4, 3x3) on the images it [`takes`].
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 pub(crate) struct F4;
 
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 impl Bt<6, 6> for F4 {
     /// `Bᵀ d` of one 6-vector, written out (18 operations; the rows of [`BT`]).
     #[inline(always)]
@@ -138,7 +138,7 @@ impl Bt<6, 6> for F4 {
     }
 }
 
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 impl At<6, 4> for F4 {
     /// `Aᵀ m` of one 6-vector, written out (12 operations; the rows of [`AT`]).
     #[inline(always)]
@@ -163,7 +163,7 @@ impl At<6, 4> for F4 {
 /// the [`stacked`] tile rows from `ty` ([`Patches4`]); `Y = Aᵀ M A + bias` stored as output
 /// rows `4 ty ..= 4 ty + 3`, columns `4 tx0 ..` ([`store_row_4`]), or in the stacked rows
 /// (without `max`).
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 impl WinogradForm for F4 {
     const INPUTS: usize = COMPONENTS;
     const VMAP: &'static [usize] = &VMAP;
@@ -239,10 +239,14 @@ mod tests {
 
     /// The written-out transforms are the matrices: column `j` of [`BT`] and [`AT`] is the
     /// transform of the unit vector `e_j`.
-    #[cfg(target_arch = "x86_64")]
+    #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
     #[test]
     fn the_written_out_transforms_are_the_matrices() {
-        use super::super::lanes::{Avx2, Avx512, Lanes};
+        use super::super::lanes::Lanes;
+        #[cfg(target_arch = "aarch64")]
+        use super::super::lanes::Neon;
+        #[cfg(target_arch = "x86_64")]
+        use super::super::lanes::{Avx2, Avx512};
         fn check<L: Lanes>() {
             let lanes = |v: L::V| {
                 let mut out = [0.0f32; 16];
@@ -263,11 +267,16 @@ mod tests {
                 }
             }
         }
-        if Avx512::available() {
-            check::<Avx512>();
+        #[cfg(target_arch = "x86_64")]
+        {
+            if Avx512::available() {
+                check::<Avx512>();
+            }
+            if Avx2::available() {
+                check::<Avx2>();
+            }
         }
-        if Avx2::available() {
-            check::<Avx2>();
-        }
+        #[cfg(target_arch = "aarch64")]
+        check::<Neon>();
     }
 }

@@ -13,6 +13,9 @@
 //! `target_feature` frame of its level ([`super::forward`]), and the forms, inlined there,
 //! compile to that level's instructions.
 
+#[cfg(target_arch = "aarch64")]
+use std::arch::aarch64::*;
+#[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
 
 /// 16 lanes of `f32` and the operations the forms use on them.
@@ -106,9 +109,11 @@ pub(crate) trait Lanes: Copy {
 }
 
 /// The AVX-512 level: one `zmm` register a vector.
+#[cfg(target_arch = "x86_64")]
 #[derive(Clone, Copy)]
 pub(crate) struct Avx512;
 
+#[cfg(target_arch = "x86_64")]
 impl Lanes for Avx512 {
     type V = __m512;
     type Index = __m512i;
@@ -287,6 +292,7 @@ impl Lanes for Avx512 {
 
 /// `[f(0), f(1)]` for the two halves of an AVX2 vector, written out: a closure (as
 /// `std::array::from_fn` takes) would not be compiled for the level's frame unless inlined.
+#[cfg(target_arch = "x86_64")]
 macro_rules! halves {
     (|$i:ident| $e:expr) => {
         [
@@ -303,17 +309,20 @@ macro_rules! halves {
 }
 
 /// The AVX2 level: two `ymm` registers a vector, lanes 0..8 and 8..16.
+#[cfg(target_arch = "x86_64")]
 #[derive(Clone, Copy)]
 pub(crate) struct Avx2;
 
 /// The lane masks of the two halves of a `u16` mask, as AVX2's masked loads and stores take
 /// them (all bits of a lane set where it is in the mask).
+#[cfg(target_arch = "x86_64")]
 #[inline(always)]
 unsafe fn half_masks(mask: u16) -> [__m256i; 2] {
     [half_mask(mask & 0xff), half_mask(mask >> 8)]
 }
 
 /// The lane mask of the 8 bits `bits` (all bits of a lane set where its bit is).
+#[cfg(target_arch = "x86_64")]
 #[inline(always)]
 unsafe fn half_mask(bits: u16) -> __m256i {
     let lanes = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
@@ -323,6 +332,7 @@ unsafe fn half_mask(bits: u16) -> __m256i {
 
 /// The 8 floats at `p` where `bits` has their lane, zero elsewhere: a plain load where all
 /// 8 are wanted, none where none is (`p` then need not point anywhere).
+#[cfg(target_arch = "x86_64")]
 #[inline(always)]
 unsafe fn load_half(bits: u16, p: *const f32) -> __m256 {
     match bits {
@@ -334,6 +344,7 @@ unsafe fn load_half(bits: u16, p: *const f32) -> __m256 {
 
 /// `v` with the lanes that `bits` has replaced by the floats at `p`, as [`load_half`] reads
 /// them.
+#[cfg(target_arch = "x86_64")]
 #[inline(always)]
 unsafe fn load_half_onto(v: __m256, bits: u16, p: *const f32) -> __m256 {
     match bits {
@@ -347,6 +358,7 @@ unsafe fn load_half_onto(v: __m256, bits: u16, p: *const f32) -> __m256 {
 }
 
 /// Stores the lanes of `v` that `bits` has at `p`, as [`load_half`] reads them.
+#[cfg(target_arch = "x86_64")]
 #[inline(always)]
 unsafe fn store_half(bits: u16, p: *mut f32, v: __m256) {
     match bits {
@@ -357,18 +369,21 @@ unsafe fn store_half(bits: u16, p: *mut f32, v: __m256) {
 }
 
 /// Rotates the 8 lanes of `x` one up (`x7, x0, …, x6`).
+#[cfg(target_arch = "x86_64")]
 #[inline(always)]
 unsafe fn rotate_up(x: __m256) -> __m256 {
     _mm256_permutevar8x32_ps(x, _mm256_setr_epi32(7, 0, 1, 2, 3, 4, 5, 6))
 }
 
 /// Rotates the 8 lanes of `x` one down (`x1, …, x7, x0`).
+#[cfg(target_arch = "x86_64")]
 #[inline(always)]
 unsafe fn rotate_down(x: __m256) -> __m256 {
     _mm256_permutevar8x32_ps(x, _mm256_setr_epi32(1, 2, 3, 4, 5, 6, 7, 0))
 }
 
 /// The even and odd lanes of the 16 values `a ‖ b` (8 lanes each).
+#[cfg(target_arch = "x86_64")]
 #[inline(always)]
 unsafe fn split_parity_8(a: __m256, b: __m256) -> (__m256, __m256) {
     // Per 128-bit half: (a0 a2 b0 b2 | a4 a6 b4 b6); the 64-bit quarters reordered 0, 2, 1, 3.
@@ -380,6 +395,7 @@ unsafe fn split_parity_8(a: __m256, b: __m256) -> (__m256, __m256) {
 }
 
 /// `a` and `b` (8 lanes each) lane by lane: `(a0 b0 … a3 b3, a4 b4 … a7 b7)`.
+#[cfg(target_arch = "x86_64")]
 #[inline(always)]
 unsafe fn interleave_8(a: __m256, b: __m256) -> (__m256, __m256) {
     let (lo, hi) = (_mm256_unpacklo_ps(a, b), _mm256_unpackhi_ps(a, b));
@@ -390,6 +406,7 @@ unsafe fn interleave_8(a: __m256, b: __m256) -> (__m256, __m256) {
 }
 
 /// `a` and `b` (4 pairs of lanes each) by pairs: `(a01 b01 a23 b23, a45 b45 a67 b67)`.
+#[cfg(target_arch = "x86_64")]
 #[inline(always)]
 unsafe fn interleave_pairs_8(a: __m256, b: __m256) -> (__m256, __m256) {
     let (a, b) = (_mm256_castps_pd(a), _mm256_castps_pd(b));
@@ -400,6 +417,7 @@ unsafe fn interleave_pairs_8(a: __m256, b: __m256) -> (__m256, __m256) {
     )
 }
 
+#[cfg(target_arch = "x86_64")]
 impl Lanes for Avx2 {
     type V = [__m256; 2];
     /// The index of each half, shifted so that bit 3 (which half of `lo` or `hi`) and bit 4
@@ -594,6 +612,7 @@ impl Lanes for Avx2 {
 
 /// `n <= RUN` channels `c0..c0 + n` of a block of width `CB` of [`Avx2::accumulate`]: the
 /// sums over the `k` channels of one component and one register of tiles `ve`.
+#[cfg(target_arch = "x86_64")]
 #[inline(always)]
 unsafe fn accumulate_run<const RUN: usize, const CB: usize>(
     c0: usize,
@@ -631,6 +650,379 @@ unsafe fn accumulate_run<const RUN: usize, const CB: usize>(
     }
 }
 
+/// `[f(0), f(1), f(2), f(3)]` for the four quarters of a NEON vector, written out.
+#[cfg(target_arch = "aarch64")]
+macro_rules! quarters {
+    (|$i:ident| $e:expr) => {
+        [
+            {
+                let $i = 0;
+                $e
+            },
+            {
+                let $i = 1;
+                $e
+            },
+            {
+                let $i = 2;
+                $e
+            },
+            {
+                let $i = 3;
+                $e
+            },
+        ]
+    };
+}
+
+/// The NEON level (aarch64, in its baseline, so the portable level there): four `q`
+/// registers a vector, lanes 0..4, 4..8, 8..12 and 12..16.
+///
+/// NEON has no masked loads or stores: a quarter whose mask is full takes a plain load or
+/// store, an empty one none, and a partial one goes lane by lane, so that the masked-off
+/// lanes are never read or written. `max` is a compare and a select (`b` where `a > b` is
+/// false, so where either is NaN, as `maxps`), not `fmax`, which returns the number.
+#[cfg(target_arch = "aarch64")]
+#[derive(Clone, Copy)]
+pub(crate) struct Neon;
+
+/// The 4 bits of quarter `q` of a `u16` lane mask.
+#[cfg(target_arch = "aarch64")]
+#[inline(always)]
+fn quarter_bits(mask: u16, q: usize) -> u16 {
+    (mask >> (4 * q)) & 0xf
+}
+
+/// The lane mask of the 4 bits `bits` (all bits of a lane set where its bit is).
+#[cfg(target_arch = "aarch64")]
+#[inline(always)]
+unsafe fn quarter_mask(bits: u16) -> uint32x4_t {
+    const LANES: [u32; 4] = [1, 2, 4, 8];
+    vtstq_u32(vdupq_n_u32(u32::from(bits)), vld1q_u32(LANES.as_ptr()))
+}
+
+/// `v` with the lanes that `bits` has replaced by the floats at `p`: a plain load where all 4
+/// are wanted, none where none is, else lane by lane (the other lanes' addresses not read,
+/// so `p` may point anywhere they are).
+#[cfg(target_arch = "aarch64")]
+#[inline(always)]
+unsafe fn load_quarter_onto(v: float32x4_t, bits: u16, p: *const f32) -> float32x4_t {
+    match bits {
+        0xf => vld1q_f32(p),
+        0 => v,
+        _ => {
+            let mut lanes = [0.0f32; 4];
+            vst1q_f32(lanes.as_mut_ptr(), v);
+            for (l, x) in lanes.iter_mut().enumerate() {
+                if bits & (1 << l) != 0 {
+                    *x = *p.wrapping_add(l);
+                }
+            }
+            vld1q_f32(lanes.as_ptr())
+        }
+    }
+}
+
+/// Stores the lanes of `v` that `bits` has at `p`, as [`load_quarter_onto`] reads them.
+#[cfg(target_arch = "aarch64")]
+#[inline(always)]
+unsafe fn store_quarter(bits: u16, p: *mut f32, v: float32x4_t) {
+    match bits {
+        0xf => vst1q_f32(p, v),
+        0 => {}
+        _ => {
+            let mut lanes = [0.0f32; 4];
+            vst1q_f32(lanes.as_mut_ptr(), v);
+            for (l, &x) in lanes.iter().enumerate() {
+                if bits & (1 << l) != 0 {
+                    *p.wrapping_add(l) = x;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "aarch64")]
+impl Lanes for Neon {
+    type V = [float32x4_t; 4];
+    /// The byte indices of each quarter into the 128 bytes of `lo ‖ hi`, for `tbl`: lanes of
+    /// `lo` in bytes 0..64, of `hi` in 64..128.
+    type Index = [uint8x16_t; 4];
+
+    #[cfg(test)]
+    fn available() -> bool {
+        true
+    }
+
+    #[inline(always)]
+    unsafe fn zero() -> [float32x4_t; 4] {
+        [vdupq_n_f32(0.0); 4]
+    }
+    #[inline(always)]
+    unsafe fn splat(x: f32) -> [float32x4_t; 4] {
+        [vdupq_n_f32(x); 4]
+    }
+    #[inline(always)]
+    unsafe fn load(p: *const f32) -> [float32x4_t; 4] {
+        quarters!(|q| vld1q_f32(p.add(4 * q)))
+    }
+    #[inline(always)]
+    unsafe fn store(p: *mut f32, v: [float32x4_t; 4]) {
+        vst1q_f32(p, v[0]);
+        vst1q_f32(p.add(4), v[1]);
+        vst1q_f32(p.add(8), v[2]);
+        vst1q_f32(p.add(12), v[3]);
+    }
+    #[inline(always)]
+    unsafe fn load_zeroed(mask: u16, p: *const f32) -> [float32x4_t; 4] {
+        // Masked-off lanes are not read, so their addresses may lie outside.
+        let zero = vdupq_n_f32(0.0);
+        quarters!(|q| load_quarter_onto(zero, quarter_bits(mask, q), p.wrapping_add(4 * q)))
+    }
+    #[inline(always)]
+    unsafe fn load_onto(v: [float32x4_t; 4], mask: u16, p: *const f32) -> [float32x4_t; 4] {
+        quarters!(|q| load_quarter_onto(v[q], quarter_bits(mask, q), p.wrapping_add(4 * q)))
+    }
+    #[inline(always)]
+    unsafe fn store_lanes(p: *mut f32, mask: u16, v: [float32x4_t; 4]) {
+        for (q, &vq) in v.iter().enumerate() {
+            store_quarter(quarter_bits(mask, q), p.wrapping_add(4 * q), vq);
+        }
+    }
+    #[inline(always)]
+    unsafe fn add(a: [float32x4_t; 4], b: [float32x4_t; 4]) -> [float32x4_t; 4] {
+        quarters!(|q| vaddq_f32(a[q], b[q]))
+    }
+    #[inline(always)]
+    unsafe fn sub(a: [float32x4_t; 4], b: [float32x4_t; 4]) -> [float32x4_t; 4] {
+        quarters!(|q| vsubq_f32(a[q], b[q]))
+    }
+    #[inline(always)]
+    unsafe fn max(a: [float32x4_t; 4], b: [float32x4_t; 4]) -> [float32x4_t; 4] {
+        // `a` where `a > b`, else `b` (so `b` where either is NaN), as `maxps`.
+        quarters!(|q| vbslq_f32(vcgtq_f32(a[q], b[q]), a[q], b[q]))
+    }
+    #[inline(always)]
+    unsafe fn mul_add(
+        a: [float32x4_t; 4],
+        b: [float32x4_t; 4],
+        c: [float32x4_t; 4],
+    ) -> [float32x4_t; 4] {
+        quarters!(|q| vfmaq_f32(c[q], a[q], b[q]))
+    }
+    #[inline(always)]
+    unsafe fn neg_mul_add(
+        a: [float32x4_t; 4],
+        b: [float32x4_t; 4],
+        c: [float32x4_t; 4],
+    ) -> [float32x4_t; 4] {
+        quarters!(|q| vfmsq_f32(c[q], a[q], b[q]))
+    }
+    #[inline(always)]
+    unsafe fn keep(mask: u16, v: [float32x4_t; 4]) -> [float32x4_t; 4] {
+        quarters!(|q| {
+            let m = quarter_mask(quarter_bits(mask, q));
+            vreinterpretq_f32_u32(vandq_u32(vreinterpretq_u32_f32(v[q]), m))
+        })
+    }
+    #[inline(always)]
+    unsafe fn running_max(d: [float32x4_t; 4], v: [float32x4_t; 4]) -> [float32x4_t; 4] {
+        quarters!(|q| {
+            let nan = vmvnq_u32(vceqq_f32(v[q], v[q]));
+            let take = vorrq_u32(vcgtq_f32(v[q], d[q]), nan);
+            vbslq_f32(take, v[q], d[q])
+        })
+    }
+    #[inline(always)]
+    unsafe fn split_parity(
+        a: [float32x4_t; 4],
+        b: [float32x4_t; 4],
+    ) -> ([float32x4_t; 4], [float32x4_t; 4]) {
+        let src = [a[0], a[1], a[2], a[3], b[0], b[1], b[2], b[3]];
+        (
+            quarters!(|q| vuzp1q_f32(src[2 * q], src[2 * q + 1])),
+            quarters!(|q| vuzp2q_f32(src[2 * q], src[2 * q + 1])),
+        )
+    }
+    #[inline(always)]
+    unsafe fn interleave(
+        a: [float32x4_t; 4],
+        b: [float32x4_t; 4],
+    ) -> ([float32x4_t; 4], [float32x4_t; 4]) {
+        let lanes = |i: usize| {
+            [
+                vzip1q_f32(a[i], b[i]),
+                vzip2q_f32(a[i], b[i]),
+                vzip1q_f32(a[i + 1], b[i + 1]),
+                vzip2q_f32(a[i + 1], b[i + 1]),
+            ]
+        };
+        (lanes(0), lanes(2))
+    }
+    #[inline(always)]
+    unsafe fn interleave_pairs(
+        a: [float32x4_t; 4],
+        b: [float32x4_t; 4],
+    ) -> ([float32x4_t; 4], [float32x4_t; 4]) {
+        let (a, b) = (a.map(|x| vreinterpretq_f64_f32(x)), b.map(|x| vreinterpretq_f64_f32(x)));
+        let pairs = |i: usize| {
+            [
+                vreinterpretq_f32_f64(vzip1q_f64(a[i], b[i])),
+                vreinterpretq_f32_f64(vzip2q_f64(a[i], b[i])),
+                vreinterpretq_f32_f64(vzip1q_f64(a[i + 1], b[i + 1])),
+                vreinterpretq_f32_f64(vzip2q_f64(a[i + 1], b[i + 1])),
+            ]
+        };
+        (pairs(0), pairs(2))
+    }
+    #[inline(always)]
+    unsafe fn shift_up(x: [float32x4_t; 4], before: [float32x4_t; 4]) -> [float32x4_t; 4] {
+        [
+            vextq_f32::<3>(before[3], x[0]),
+            vextq_f32::<3>(x[0], x[1]),
+            vextq_f32::<3>(x[1], x[2]),
+            vextq_f32::<3>(x[2], x[3]),
+        ]
+    }
+    #[inline(always)]
+    unsafe fn shift_down(x: [float32x4_t; 4], after: [float32x4_t; 4]) -> [float32x4_t; 4] {
+        [
+            vextq_f32::<1>(x[0], x[1]),
+            vextq_f32::<1>(x[1], x[2]),
+            vextq_f32::<1>(x[2], x[3]),
+            vextq_f32::<1>(x[3], after[0]),
+        ]
+    }
+    #[inline(always)]
+    unsafe fn index(index: &[i32; 16]) -> [uint8x16_t; 4] {
+        // Lane `l` takes float `index[l] % 32` of `lo ‖ hi`: its four bytes.
+        let mut bytes = [0u8; 64];
+        for (l, &i) in index.iter().enumerate() {
+            let first = 4 * (i as u8 & 31);
+            for (k, b) in bytes[4 * l..4 * l + 4].iter_mut().enumerate() {
+                *b = first + k as u8;
+            }
+        }
+        quarters!(|q| vld1q_u8(bytes.as_ptr().add(16 * q)))
+    }
+    #[inline(always)]
+    unsafe fn permute_zeroed(
+        mask: u16,
+        lo: [float32x4_t; 4],
+        index: [uint8x16_t; 4],
+        hi: [float32x4_t; 4],
+    ) -> [float32x4_t; 4] {
+        let table = |v: [float32x4_t; 4]| {
+            uint8x16x4_t(
+                vreinterpretq_u8_f32(v[0]),
+                vreinterpretq_u8_f32(v[1]),
+                vreinterpretq_u8_f32(v[2]),
+                vreinterpretq_u8_f32(v[3]),
+            )
+        };
+        let (lo, hi) = (table(lo), table(hi));
+        // `tbl` gives zero for an index past its 64 bytes: the bytes of `lo` from the first
+        // lookup, those of `hi` (64 less, wrapping) from the second.
+        let past_lo = vdupq_n_u8(64);
+        let picked = quarters!(|q| {
+            let from_lo = vqtbl4q_u8(lo, index[q]);
+            let from_hi = vqtbl4q_u8(hi, vsubq_u8(index[q], past_lo));
+            vreinterpretq_f32_u8(vorrq_u8(from_lo, from_hi))
+        });
+        Self::keep(mask, picked)
+    }
+
+    #[inline(always)]
+    unsafe fn accumulate<const CB: usize, const R: usize>(
+        blocks: usize,
+        v: [*const f32; R],
+        u: *const f32,
+        cin: usize,
+        ci0: usize,
+        k: usize,
+        m: [*mut f32; R],
+        first: bool,
+        vmap: &[usize],
+    ) {
+        // Thirty-two registers: half a register of tiles (lanes 0..8 or 8..16, two `q`) at a
+        // time, the block's up to 12 channels' accumulators (two `q` each, 24) in registers,
+        // and the weights four to a `q`, each multiplied from its lane.
+        let products = vmap.len();
+        for (e, &ve_index) in vmap.iter().enumerate() {
+            for b in 0..blocks {
+                let ue = u.add(b * CB * cin * products + (e * cin + ci0) * CB);
+                for r in 0..R {
+                    let ve = v[r].add(ve_index * k * 16);
+                    let me = m[r].add(b * CB * products * 16 + e * CB * 16);
+                    accumulate_half::<CB>(ve, ue, k, me, first);
+                    accumulate_half::<CB>(ve.add(8), ue, k, me.add(8), first);
+                }
+            }
+        }
+    }
+}
+
+/// `acc[c + L] += x * w[L]` (each of the two `q` of `x`, one fused multiply-add) for each
+/// lane `L` of `w` with `c + L < n`.
+#[cfg(target_arch = "aarch64")]
+macro_rules! fma_lanes {
+    ($acc:ident, $c:expr, $n:expr, $x:ident, $w:ident; $($l:literal)*) => {
+        $(
+            if $c + $l < $n {
+                let a = &mut $acc[$c + $l];
+                a[0] = vfmaq_laneq_f32::<$l>(a[0], $x[0], $w);
+                a[1] = vfmaq_laneq_f32::<$l>(a[1], $x[1], $w);
+            }
+        )*
+    };
+}
+
+/// The `CB` channels of a block of [`Neon::accumulate`] on 8 lanes of one register of tiles
+/// (`ve`, `me` at the first of them; rows of 16 lanes): the sums over the `k` channels of one
+/// component, in order.
+#[cfg(target_arch = "aarch64")]
+#[inline(always)]
+unsafe fn accumulate_half<const CB: usize>(
+    ve: *const f32,
+    ue: *const f32,
+    k: usize,
+    me: *mut f32,
+    first: bool,
+) {
+    let zero = vdupq_n_f32(0.0);
+    let mut acc = [[zero; 2]; CB];
+    if !first {
+        for (c, a) in acc.iter_mut().enumerate() {
+            let at = me.add(c * 16);
+            *a = [vld1q_f32(at), vld1q_f32(at.add(4))];
+        }
+    }
+    for kc in 0..k {
+        let x = [vld1q_f32(ve.add(kc * 16)), vld1q_f32(ve.add(kc * 16 + 4))];
+        let uc = ue.add(kc * CB);
+        for g in 0..CB.div_ceil(4) {
+            let c = 4 * g;
+            // Four weights a `q`; the block's last, partial four copied (the floats past the
+            // block's weights are not read).
+            let w = if c + 4 <= CB {
+                vld1q_f32(uc.add(c))
+            } else {
+                let mut part = [0.0f32; 4];
+                for (j, p) in part.iter_mut().enumerate().take(CB - c) {
+                    *p = *uc.add(c + j);
+                }
+                vld1q_f32(part.as_ptr())
+            };
+            fma_lanes!(acc, c, CB, x, w; 0 1 2 3);
+        }
+    }
+    for (c, a) in acc.iter().enumerate() {
+        let at = me.add(c * 16);
+        vst1q_f32(at, a[0]);
+        vst1q_f32(at.add(4), a[1]);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -641,26 +1033,23 @@ mod tests {
         })
     }
 
-    /// Each operation of [`Avx2`] against its definition written out lane by lane (and so
+    /// Each operation of level `L` against its definition written out lane by lane (and so
     /// against [`Avx512`]'s instructions, whose definitions they are), on lanes that include
-    /// a NaN and both zeros.
-    #[test]
-    fn avx2_lanes_do_what_each_operation_says() {
-        if !Avx2::available() {
-            eprintln!("skipped: no AVX2 and FMA on this CPU");
-            return;
-        }
-        let (mut a, b, c) = (values(1), values(2), values(3));
+    /// NaNs in either operand and zeros of both signs, with the lane mask `mask`.
+    fn lanes_do_what_each_operation_says<L: Lanes>(mask: u16) {
+        let (mut a, mut b, c) = (values(1), values(2), values(3));
         a[3] = f32::NAN;
         a[5] = -0.0;
-        let mask: u16 = 0b1010_0110_1100_0011;
+        b[5] = 0.0;
+        a[6] = 0.0;
+        b[6] = -0.0;
+        b[9] = f32::NAN;
         let on = |l: usize| mask & (1 << l) != 0;
         let index: [i32; 16] = std::array::from_fn(|l| ((l * 7 + 3) % 32) as i32);
         let cat: Vec<f32> = a.iter().chain(&b).copied().collect();
-        // SAFETY: the CPU has AVX2 and FMA (checked above); every pointer covers 16 floats,
-        // the masked ones where their masks have lanes.
+        // SAFETY: the CPU has `L`'s level (checked by the caller); every pointer covers 16
+        // floats, the masked ones where their masks have lanes.
         unsafe {
-            type L = Avx2;
             let (va, vb, vc) = (
                 L::load(a.as_ptr()),
                 L::load(b.as_ptr()),
@@ -673,7 +1062,11 @@ mod tests {
                     if x[l].is_nan() && want[l].is_nan() {
                         continue;
                     }
-                    assert_eq!(x[l].to_bits(), want[l].to_bits(), "{what}, lane {l}");
+                    assert_eq!(
+                        x[l].to_bits(),
+                        want[l].to_bits(),
+                        "{what}, lane {l}, mask {mask:#06x}"
+                    );
                 }
             };
             let each = |f: &dyn Fn(usize) -> f32| -> [f32; 16] { std::array::from_fn(f) };
@@ -746,6 +1139,36 @@ mod tests {
             let perm = L::permute_zeroed(mask, va, L::index(&index), vb);
             let want = each(&|l| if on(l) { cat[index[l] as usize] } else { 0.0 });
             same(got(perm), want, "permute_zeroed");
+        }
+    }
+
+    /// Lane masks with quarters and halves full, empty and partial.
+    const MASKS: [u16; 6] = [
+        0b1010_0110_1100_0011,
+        0xffff,
+        0,
+        0x0ff0,
+        0xf00f,
+        0b0111_1000_0001_1110,
+    ];
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn avx2_lanes_do_what_each_operation_says() {
+        if !Avx2::available() {
+            eprintln!("skipped: no AVX2 and FMA on this CPU");
+            return;
+        }
+        for mask in MASKS {
+            lanes_do_what_each_operation_says::<Avx2>(mask);
+        }
+    }
+
+    #[cfg(target_arch = "aarch64")]
+    #[test]
+    fn neon_lanes_do_what_each_operation_says() {
+        for mask in MASKS {
+            lanes_do_what_each_operation_says::<Neon>(mask);
         }
     }
 }

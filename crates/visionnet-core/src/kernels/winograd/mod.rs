@@ -40,14 +40,18 @@
 
 pub(crate) mod f2;
 pub(crate) mod f4;
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 pub(crate) mod lanes;
 pub(crate) mod s2;
 pub(crate) mod shared;
 pub(crate) mod subpixel;
 
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
+use lanes::Lanes;
+#[cfg(target_arch = "aarch64")]
+use lanes::Neon;
 #[cfg(target_arch = "x86_64")]
-use lanes::{Avx2, Avx512, Lanes};
+use lanes::{Avx2, Avx512};
 
 use super::direct::channel_blocks;
 use super::Isa;
@@ -56,7 +60,7 @@ use super::Isa;
 ///
 /// # Safety
 /// As for [`Lanes::accumulate`].
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 pub(crate) unsafe fn accumulate<const CB: usize, const R: usize, L: Lanes>(
@@ -83,7 +87,7 @@ pub(crate) unsafe fn accumulate<const CB: usize, const R: usize, L: Lanes>(
 ///
 /// # Safety
 /// As for [`accumulate`], for every block.
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 unsafe fn accumulate_blocks<L: Lanes>(
@@ -159,7 +163,7 @@ pub(crate) enum Form {
 /// sub-pixel form as structs of their own, generic over the width), and [`forward`] picks the
 /// struct for its [`Form`] once, so that the driver and the form's transforms are compiled
 /// together, for each form and level.
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 pub(crate) trait WinogradForm {
     /// Transformed input components per tile (of `V`, per channel and register).
     const INPUTS: usize;
@@ -242,7 +246,7 @@ pub(crate) struct Register {
 ///
 /// # Safety
 /// As for [`WinogradForm::output_transform`].
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 #[inline(always)]
 unsafe fn output_transform<const CB: usize, F: WinogradForm, L: Lanes>(
     m: *const f32,
@@ -314,7 +318,7 @@ pub(crate) const MIN_WIDTH: usize = 32;
 /// # Safety
 /// The CPU must have `level`, AVX2 or AVX-512; `x` must hold `n * cin * h * w` floats,
 /// `packed` the packing of `form` for `cin` and `cout`, `bias` (if any) `cout` values.
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) unsafe fn forward(
     level: Isa,
@@ -346,7 +350,7 @@ pub(crate) unsafe fn forward(
     )
 }
 
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 thread_local! {
     /// `V` of one channel chunk, `M` of every channel block, and the shortcut's `M`.
     static TRANSFORMED: std::cell::RefCell<Buffers> =
@@ -357,7 +361,7 @@ thread_local! {
 ///
 /// # Safety
 /// As for [`forward`].
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 #[allow(clippy::too_many_arguments)]
 unsafe fn run<F: WinogradForm>(
     level: Isa,
@@ -452,10 +456,17 @@ unsafe fn run<F: WinogradForm>(
                 // SAFETY: as the caller promised, at the level the kernels run at (which the
                 // CPU has: `isa::level` never exceeds it).
                 unsafe {
+                    #[cfg(target_arch = "x86_64")]
                     match level {
                         Isa::Avx512 => task_avx512::<F>(&job, t / bands, t % bands, buffers),
                         Isa::Avx2 => task_avx2::<F>(&job, t / bands, t % bands, buffers),
                         Isa::Portable => unreachable!("the Winograd forms run at AVX2 and above"),
+                    }
+                    // NEON is in aarch64's baseline: its one level, the portable one.
+                    #[cfg(target_arch = "aarch64")]
+                    match level {
+                        Isa::Portable => task_neon::<F>(&job, t / bands, t % bands, buffers),
+                        _ => unreachable!("aarch64 has the portable level only"),
                     }
                 }
             })
@@ -472,7 +483,7 @@ unsafe fn run<F: WinogradForm>(
 type Buffers = (Vec<f32>, Vec<f32>, Vec<f32>);
 
 /// What every task of one [`forward`] call shares.
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 struct Job<'a> {
     /// Tile rows per register.
     stacked: usize,
@@ -497,7 +508,7 @@ struct Job<'a> {
     relu: bool,
 }
 
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 impl Job<'_> {
     /// Registers of 16 tiles of a band: along each tile row, or each over `stacked` tile rows
     /// from the first.
@@ -556,6 +567,16 @@ unsafe fn task_avx2<F: WinogradForm>(job: &Job, target: usize, band: usize, buff
     task::<F, Avx2>(job, target, band, buffers)
 }
 
+/// [`task`] at aarch64's portable level, on NEON (in the target's baseline).
+///
+/// # Safety
+/// As for [`task`].
+#[cfg(target_arch = "aarch64")]
+#[target_feature(enable = "neon")]
+unsafe fn task_neon<F: WinogradForm>(job: &Job, target: usize, band: usize, buffers: &mut Buffers) {
+    task::<F, Neon>(job, target, band, buffers)
+}
+
 /// One task of [`forward`]: band `band` of the images of `job.sources[target]`, image by
 /// image (so a running max takes the images in order at every output), two registers at a
 /// time (their `V` and `M` side by side, so that each weight loaded serves 32 tiles,
@@ -565,7 +586,7 @@ unsafe fn task_avx2<F: WinogradForm>(job: &Job, target: usize, band: usize, buff
 /// As for [`forward`], with `L`'s level available. Each task writes the output rows of its
 /// own outputs (its images', or its group's) and band only, so the tasks together write all
 /// the outputs (once each, or in turn for the images of a group, inside one task).
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 #[inline(always)]
 unsafe fn task<F: WinogradForm, L: Lanes>(
     job: &Job,
@@ -704,16 +725,22 @@ mod tests {
     /// Every form, on every layout of the 16 tiles it has (a tile row a register with a
     /// partial last register, the narrow and the stacked rows), two images (one task each,
     /// or two a task), with and without ReLU, and Eq. 16's running max onto the caller's
-    /// map: at AVX2, the sums written out in f64 within rounding; at AVX-512, where the CPU
-    /// has it, the same bits as at AVX2.
-    #[cfg(target_arch = "x86_64")]
+    /// map: at AVX2 (on aarch64, at NEON, the portable level), the sums written out in f64
+    /// within rounding; at AVX-512, where the CPU has it, the same bits as at AVX2.
+    #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
     #[test]
     fn every_form_computes_its_layer_and_the_levels_agree_bit_for_bit() {
-        if !lanes::Avx2::available() {
-            eprintln!("skipped: no AVX2 and FMA on this CPU");
-            return;
-        }
-        let avx512 = lanes::Avx512::available();
+        // The level checked against the sums: AVX2 on x86-64, NEON on aarch64.
+        #[cfg(target_arch = "x86_64")]
+        let (base, avx512) = {
+            if !lanes::Avx2::available() {
+                eprintln!("skipped: no AVX2 and FMA on this CPU");
+                return;
+            }
+            (Isa::Avx2, lanes::Avx512::available())
+        };
+        #[cfg(target_arch = "aarch64")]
+        let (base, avx512) = (Isa::Portable, false);
         // (form, cin, cout, h, w, relu, running max)
         let cases = [
             (Form::Conv3x3, 16, 8, 6, 34, true, false),
@@ -814,7 +841,7 @@ mod tests {
                     out
                 }
             };
-            let got = run(Isa::Avx2);
+            let got = run(base);
             assert_eq!(got.len(), want.len(), "case {case} ({form:?})");
             for (o, (&g, &r)) in got.iter().zip(&want).enumerate() {
                 let tol = 2e-5 * (cin as f64 * 9.0).sqrt() * r.abs().max(1.0);
@@ -838,7 +865,7 @@ mod tests {
     /// the bits it gets alone (one register, one block): overwriting (`first`) and adding
     /// onto earlier sums, a channel range starting inside `Cin`, every block width, and a
     /// component map that reuses components.
-    #[cfg(target_arch = "x86_64")]
+    #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
     #[test]
     fn accumulate_on_two_registers_equals_each_alone() {
         fn check<L: Lanes>() {
@@ -902,11 +929,16 @@ mod tests {
                 }
             }
         }
-        if Avx512::available() {
-            check::<Avx512>();
+        #[cfg(target_arch = "x86_64")]
+        {
+            if Avx512::available() {
+                check::<Avx512>();
+            }
+            if Avx2::available() {
+                check::<Avx2>();
+            }
         }
-        if Avx2::available() {
-            check::<Avx2>();
-        }
+        #[cfg(target_arch = "aarch64")]
+        check::<Neon>();
     }
 }

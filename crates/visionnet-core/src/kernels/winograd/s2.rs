@@ -21,11 +21,11 @@
 //! ([`super::shared::tile_columns`]), and the multiply and the driver are those of
 //! [`super`].
 
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 use super::lanes::Lanes;
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 use super::shared::{input_channels, output_2x2, At, Bt, Patches4};
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 use super::{BlockOutputs, Chans, Register, WinogradForm};
 
 use super::shared::identity_vmap;
@@ -124,10 +124,10 @@ pub(crate) fn pack_shortcut(weight: &[f32], cout: usize, cin: usize) -> Vec<f32>
 }
 
 /// F(2x2, 3x3) at stride 2 on the inputs it [`fits`].
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 pub(crate) struct S2;
 
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 impl Bt<5, 5> for S2 {
     /// `Bᵀ d` of one 5-vector (three subtractions; the rows of [`BT`]).
     #[inline(always)]
@@ -136,7 +136,7 @@ impl Bt<5, 5> for S2 {
     }
 }
 
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 impl At<5, 2> for S2 {
     /// `Aᵀ m` of one 5-vector (four additions; the rows of [`AT`]).
     #[inline(always)]
@@ -150,7 +150,7 @@ impl At<5, 2> for S2 {
 /// of F(4x4, 3x3)'s six columns ([`Patches4`]). `Y = Aᵀ M A + bias` stored as output rows
 /// `2 ty`, `2 ty + 1`, columns `2 tx0 ..` of planes `(h / 2) * (w / 2)` (`h x w` the input's
 /// size), or in the stacked rows ([`output_2x2`]).
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 impl WinogradForm for S2 {
     const INPUTS: usize = COMPONENTS;
     const VMAP: &'static [usize] = &VMAP;
@@ -190,10 +190,10 @@ impl WinogradForm for S2 {
 }
 
 /// The shortcut's `Aᵀ`: the identity on its 2x2 components (its outputs are `M` itself).
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 struct ShortcutTile;
 
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 impl At<2, 2> for ShortcutTile {
     #[inline(always)]
     unsafe fn times_at<L: Lanes>(m: [L::V; 2]) -> [L::V; 2] {
@@ -207,7 +207,7 @@ impl At<2, 2> for ShortcutTile {
 ///
 /// # Safety
 /// As for [`S2`]'s output transform ([`WinogradForm::output_transform`]).
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 #[inline(always)]
 pub(crate) unsafe fn shortcut_output<const CB: usize, L: Lanes>(
     m: *const f32,
@@ -254,10 +254,14 @@ mod tests {
     }
 
     /// [`S2`]'s [`Bt`] and [`At`] are [`BT`] and [`AT`].
-    #[cfg(target_arch = "x86_64")]
+    #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
     #[test]
     fn written_out_transforms_equal_the_matrices() {
-        use super::super::lanes::{Avx2, Avx512, Lanes};
+        use super::super::lanes::Lanes;
+        #[cfg(target_arch = "aarch64")]
+        use super::super::lanes::Neon;
+        #[cfg(target_arch = "x86_64")]
+        use super::super::lanes::{Avx2, Avx512};
         fn check<L: Lanes>() {
             let d: [f32; 5] = [0.5, -1.25, 2.0, 3.5, -0.75];
             // SAFETY: the CPU has `L`'s level (checked by the caller).
@@ -275,11 +279,16 @@ mod tests {
                 }
             }
         }
-        if Avx512::available() {
-            check::<Avx512>();
+        #[cfg(target_arch = "x86_64")]
+        {
+            if Avx512::available() {
+                check::<Avx512>();
+            }
+            if Avx2::available() {
+                check::<Avx2>();
+            }
         }
-        if Avx2::available() {
-            check::<Avx2>();
-        }
+        #[cfg(target_arch = "aarch64")]
+        check::<Neon>();
     }
 }

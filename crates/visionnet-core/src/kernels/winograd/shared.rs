@@ -13,13 +13,13 @@
 //!   of Eq. 16 where asked; [`output_2x2`] is the whole output transform of the forms with
 //!   2x2 output tiles (F(2x2, 3x3), the stride-2 form and its shortcut).
 
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 use super::lanes::Lanes;
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 use super::{BlockOutputs, Chans, Register};
 
 use crate::kernels::direct::channel_blocks;
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 use crate::kernels::direct::lane_mask;
 
 /// The width from which the 4-column tiles take a tile row a register: 16 tiles of 4 input
@@ -68,7 +68,7 @@ pub(crate) fn pack_3x3(weight: &[f32], cout: usize, cin: usize, g: &[[f64; 3]]) 
 }
 
 /// 16 lanes of `row` from column `c0` (which may be negative), zero outside `0..w`.
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 #[inline(always)]
 pub(crate) unsafe fn load_cols<L: Lanes>(row: *const f32, c0: isize, w: usize) -> L::V {
     let mask = lane_mask(-c0, w as isize - c0);
@@ -90,7 +90,7 @@ pub(crate) fn stacked(w: usize) -> usize {
 
 /// The six input columns `4 tx - 1 ..= 4 tx + 4` of the 16 tiles `tx` from `c / 4` (`c` a
 /// multiple of 4) of one input row, zero outside `0..w`.
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 #[inline(always)]
 pub(crate) unsafe fn tile_columns<L: Lanes>(row: *const f32, c: isize, w: usize) -> [L::V; 6] {
     let q = [
@@ -108,7 +108,7 @@ pub(crate) unsafe fn tile_columns<L: Lanes>(row: *const f32, c: isize, w: usize)
 
 /// The six patch columns of 16 tiles from the 64 columns `q` of one row (as four
 /// registers), `before` the 16 columns before them and `after` the 16 after.
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 #[inline(always)]
 unsafe fn columns_of<L: Lanes>(q: [L::V; 4], before: L::V, after: L::V) -> [L::V; 6] {
     let (e01, o01) = L::split_parity(q[0], q[1]);
@@ -126,7 +126,7 @@ unsafe fn columns_of<L: Lanes>(q: [L::V; 4], before: L::V, after: L::V) -> [L::V
 /// [`tile_columns`] for the [`stacked`] layout of `R` rows: input row `iy + 4 k` (of tile row
 /// `ty + k`; `row` gives `None` for a padding row) in columns `64 k / R ..`; each row's outer
 /// columns are the zero padding. `None` when all `R` rows are padding.
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 #[inline(always)]
 pub(crate) unsafe fn stacked_columns<const R: usize, L: Lanes>(
     row: impl Fn(isize) -> Option<*const f32>,
@@ -163,7 +163,7 @@ pub(crate) unsafe fn stacked_columns<const R: usize, L: Lanes>(
 
 /// The four input columns `2 tx - 1 ..= 2 tx + 2` of the 16 tiles `tx` from `c / 2` (`c`
 /// even) of one input row, zero outside `0..w`: three 32-column loads split by parity.
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 #[inline(always)]
 pub(crate) unsafe fn tile_columns_2<L: Lanes>(row: *const f32, c: isize, w: usize) -> [L::V; 4] {
     let (left, _) = L::split_parity(
@@ -193,7 +193,7 @@ pub(crate) const fn narrow_tile_rows(w: usize) -> usize {
 /// Patch row `r` of the tile rows `ty0 ..` of one `[h, W]` plane: input rows
 /// `2 (ty0 + k) - 1 + r` for `k < 32 / W`, row `k` at lanes `k W ..` of the pair, zero
 /// outside `0..h`.
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 #[inline(always)]
 pub(crate) unsafe fn narrow_rows<const W: usize, L: Lanes>(
     plane: *const f32,
@@ -239,7 +239,7 @@ pub(crate) const fn narrow_columns(w: usize) -> [([i32; 16], u16); 4] {
 }
 
 /// [`narrow_columns`]' lane permutations in registers.
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 #[inline(always)]
 pub(crate) unsafe fn narrow_index<const W: usize, L: Lanes>() -> [L::Index; 4] {
     let columns = const { narrow_columns(W) };
@@ -253,7 +253,7 @@ pub(crate) unsafe fn narrow_index<const W: usize, L: Lanes>() -> [L::Index; 4] {
 
 /// The four columns of patch row `r` of the 16 tiles of tile rows `ty0 ..` of one `[h, W]`
 /// plane (`index` from [`narrow_index`]), zero outside the image.
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 #[inline(always)]
 pub(crate) unsafe fn narrow_patch_row<const W: usize, L: Lanes>(
     plane: *const f32,
@@ -274,7 +274,7 @@ pub(crate) unsafe fn narrow_patch_row<const W: usize, L: Lanes>(
 /// A form's one-dimensional input transform `Bᵀ`: `P` values of a patch row (or column) to
 /// `C` combinations. [`input_channels`] applies it to each row of the patches and then to
 /// each column of the rows' combinations.
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 pub(crate) trait Bt<const P: usize, const C: usize> {
     /// `Bᵀ d` of the 16 tiles' values `d`.
     ///
@@ -285,7 +285,7 @@ pub(crate) trait Bt<const P: usize, const C: usize> {
 
 /// A form's one-dimensional output transform `Aᵀ`: `N` components to `O` outputs.
 /// [`output_tile`] applies it to each row of `M` and then to each column of the results.
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 pub(crate) trait At<const N: usize, const O: usize> {
     /// `Aᵀ m` of the 16 tiles' values `m`.
     ///
@@ -296,7 +296,7 @@ pub(crate) trait At<const N: usize, const O: usize> {
 
 /// Where a form's input transform reads its `P x P` patches for the 16 tiles of a register:
 /// one layout of the tiles over the image.
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 pub(crate) trait PatchRows<L: Lanes, const P: usize> {
     /// Patch row `r` of input channel `ci`, its `P` columns for each tile; `None` where the
     /// whole row is the zero padding.
@@ -315,7 +315,7 @@ pub(crate) trait PatchRows<L: Lanes, const P: usize> {
 /// # Safety
 /// The features of `L`'s level must be available; `patches` must read inside its image for
 /// every channel of `channels`, and `v` hold `C * C * k * 16` floats.
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 #[inline(always)]
 #[allow(clippy::needless_range_loop)]
 pub(crate) unsafe fn input_channels<T: Bt<P, C>, L: Lanes, const P: usize, const C: usize>(
@@ -350,13 +350,13 @@ pub(crate) unsafe fn input_channels<T: Bt<P, C>, L: Lanes, const P: usize, const
 /// form on images [`MIN_WIDTH`](super::MIN_WIDTH) or more wide): register `at`'s tiles
 /// `tx0 ..` of tile row `ty`, patch row `r` input row `2 ty - 1 + r` at columns
 /// `2 tx - 1 ..= 2 tx + 2` ([`tile_columns_2`]) of one image `x` `[Cin, h, w]`.
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 pub(crate) struct Patches2 {
     pub x: *const f32,
     pub at: Register,
 }
 
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 impl<L: Lanes> PatchRows<L, 4> for Patches2 {
     #[inline(always)]
     unsafe fn row(&self, ci: usize, r: usize) -> Option<[L::V; 4]> {
@@ -374,7 +374,7 @@ impl<L: Lanes> PatchRows<L, 4> for Patches2 {
 /// spanning `32 / W` tile rows from `ty0` (lane `l = lr * W / 2 + lc` tile `(ty0 + lr, lc)`):
 /// each patch row one lane permutation of the input rows it reads ([`narrow_patch_row`]);
 /// `x` is one image `[Cin, h, W]`.
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 pub(crate) struct NarrowPatches<const W: usize, L: Lanes> {
     x: *const f32,
     h: usize,
@@ -382,7 +382,7 @@ pub(crate) struct NarrowPatches<const W: usize, L: Lanes> {
     index: [L::Index; 4],
 }
 
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 impl<const W: usize, L: Lanes> NarrowPatches<W, L> {
     /// The patches of tile rows `ty0 ..` of `x`, with the lane permutations of width `W`.
     ///
@@ -395,7 +395,7 @@ impl<const W: usize, L: Lanes> NarrowPatches<W, L> {
     }
 }
 
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 impl<const W: usize, L: Lanes> PatchRows<L, 4> for NarrowPatches<W, L> {
     #[inline(always)]
     unsafe fn row(&self, ci: usize, r: usize) -> Option<[L::V; 4]> {
@@ -415,13 +415,13 @@ impl<const W: usize, L: Lanes> PatchRows<L, 4> for NarrowPatches<W, L> {
 /// input row `4 ty - 1 + r` at columns `4 tx - 1 ..` ([`tile_columns`]); on the narrower
 /// images the [`stacked`] rows from `ty` ([`stacked_columns`]). `x` is one image
 /// `[Cin, h, w]`.
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 pub(crate) struct Patches4 {
     pub x: *const f32,
     pub at: Register,
 }
 
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 impl<L: Lanes> PatchRows<L, 6> for Patches4 {
     #[inline(always)]
     unsafe fn row(&self, ci: usize, r: usize) -> Option<[L::V; 6]> {
@@ -439,7 +439,7 @@ impl<L: Lanes> PatchRows<L, 6> for Patches4 {
     }
 }
 
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 impl<L: Lanes> PatchRows<L, 5> for Patches4 {
     /// The first five of the six columns.
     #[inline(always)]
@@ -456,7 +456,7 @@ impl<L: Lanes> PatchRows<L, 5> for Patches4 {
 ///
 /// # Safety
 /// The features of `L`'s level must be available; `m` must hold the components.
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 #[inline(always)]
 #[allow(clippy::needless_range_loop)]
 pub(crate) unsafe fn output_tile<
@@ -502,7 +502,7 @@ pub(crate) unsafe fn output_tile<
 /// # Safety
 /// The features of `L`'s level must be available; the `valid` floats at `dst` must be
 /// outputs (initialised, with `max`) written by no other thread.
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 #[inline(always)]
 unsafe fn store_valid<L: Lanes, const Q: usize>(
     rows: [L::V; Q],
@@ -534,7 +534,7 @@ unsafe fn store_valid<L: Lanes, const Q: usize>(
 /// # Safety
 /// The features of `L`'s level must be available; `plane` must hold the channel's `ho * wo`
 /// outputs (initialised, with `max`), written by no other thread.
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 #[inline(always)]
 pub(crate) unsafe fn store_row_2<L: Lanes>(
     y: [L::V; 2],
@@ -578,7 +578,7 @@ pub(crate) unsafe fn store_row_2<L: Lanes>(
 /// # Safety
 /// The features of `L`'s level must be available; `plane` must hold the channel's `ho * wo`
 /// outputs (initialised, with `max`), written by no other thread.
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 #[inline(always)]
 pub(crate) unsafe fn store_row_4<L: Lanes>(
     rows: [L::V; 4],
@@ -608,7 +608,7 @@ pub(crate) unsafe fn store_row_4<L: Lanes>(
 ///
 /// # Safety
 /// The features of `L`'s level must be available; `to` as [`BlockOutputs`] says.
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 #[inline(always)]
 pub(crate) unsafe fn output_2x2<T: At<N, 2>, L: Lanes, const CB: usize, const N: usize>(
     m: *const f32,

@@ -12,9 +12,9 @@
 //! ([`Subpixel`]), or on inputs 16 or 8 wide several tile rows a register
 //! ([`SubpixelNarrow`], its output rows stored by tile row).
 
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 use super::lanes::Lanes;
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 use super::{BlockOutputs, Chans, Register, WinogradForm};
 
 use super::shared::*;
@@ -91,15 +91,15 @@ pub(crate) fn pack_subpixel_winograd(
 
 /// ConvTranspose(4, 2, 1) in sub-pixel form on inputs [`MIN_WIDTH`](super::MIN_WIDTH) or
 /// more wide, a tile row a register.
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 pub(crate) struct Subpixel;
 
 /// ConvTranspose(4, 2, 1) in sub-pixel form on inputs `W` = 16 or 8 wide, `32 / W` tile rows
 /// a register.
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 pub(crate) struct SubpixelNarrow<const W: usize>;
 
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 impl Bt<4, 5> for Subpixel {
     /// The five combinations `r0 - r1, r1, r2 - r1, r2, r3 - r2` of a row (or column) of the
     /// 4x4 patch.
@@ -115,7 +115,7 @@ impl Bt<4, 5> for Subpixel {
     }
 }
 
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 impl At<3, 2> for Subpixel {
     /// `Aᵀ m` of a row (or column) of one parity's 3x3 `M` (`Aᵀ = [[1, 1, 0], [0, 1, 1]]`).
     #[inline(always)]
@@ -132,7 +132,7 @@ impl At<3, 2> for Subpixel {
 ///
 /// # Safety
 /// The features of `L`'s level must be available; `to` as [`BlockOutputs`] says.
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 #[inline(always)]
 unsafe fn output_transform<const CB: usize, L: Lanes>(
     m: *const f32,
@@ -171,7 +171,7 @@ unsafe fn output_transform<const CB: usize, L: Lanes>(
 /// The 25 input components of the 16 tiles `tx0..tx0 + 16` of tile row `ty` (input rows
 /// `2 ty - 1 ..= 2 ty + 2`, columns `2 tx - 1 ..= 2 tx + 2`, [`Patches2`]); the four parities'
 /// outputs as output rows `4 ty ..= 4 ty + 3`.
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 impl WinogradForm for Subpixel {
     const INPUTS: usize = SUBPIXEL_INPUTS;
     const VMAP: &'static [usize] = &SUBPIXEL_VMAP;
@@ -205,7 +205,7 @@ impl WinogradForm for Subpixel {
 }
 
 /// [`Subpixel`]'s transforms on the tile rows from `ty` of a register ([`NarrowPatches`]).
-#[cfg(target_arch = "x86_64")]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 impl<const W: usize> WinogradForm for SubpixelNarrow<W> {
     const INPUTS: usize = SUBPIXEL_INPUTS;
     const VMAP: &'static [usize] = &SUBPIXEL_VMAP;
