@@ -378,7 +378,8 @@ fn help_documents_exit_codes_and_built_in_weights() {
 
 /// `visionnet info` prints the kernel plan: every conv and transposed conv of the built-in
 /// model with its input on the 64-cell grid and its algorithm, the portable rows only at the
-/// portable level, and the level's own rows above it.
+/// portable level (on aarch64 with the Winograd forms, on NEON), and the level's own rows
+/// above it.
 #[test]
 fn info_prints_the_kernel_plan_of_each_level() {
     let plan = |isa: &str| {
@@ -402,6 +403,11 @@ fn info_prints_the_kernel_plan_of_each_level() {
     };
     let out = row(&portable, "prediction.decode_p.conv_out");
     assert_eq!(out["input"], serde_json::json!([64, 64]));
+    // On aarch64 the portable level runs the Winograd forms on NEON; on x86-64 it has the
+    // portable rows only.
+    #[cfg(target_arch = "aarch64")]
+    assert_eq!(out["algorithm"], "winograd F(4x4,3x3)");
+    #[cfg(not(target_arch = "aarch64"))]
     assert_eq!(out["algorithm"], "im2col gemm");
     assert_eq!(row(&portable, "interaction.h")["algorithm"], "depthwise");
     assert_eq!(row(&portable, "interaction.k_b.fc")["algorithm"], "gemm");
@@ -411,7 +417,9 @@ fn info_prints_the_kernel_plan_of_each_level() {
     );
     for p in &portable {
         let a = p["algorithm"].as_str().unwrap();
-        assert!(!a.contains("avx") && !a.contains("winograd"), "{p}");
+        assert!(!a.contains("avx"), "{p}");
+        #[cfg(not(target_arch = "aarch64"))]
+        assert!(!a.contains("winograd"), "{p}");
     }
     // At AVX2 the Winograd forms, the direct AVX2 kernel where none takes the layer.
     let (level, avx2) = plan("avx2");

@@ -4,7 +4,9 @@
 //!
 //! - [`Isa::Portable`]: the code the compiler makes for the build's target, no run-time
 //!   dispatch (any CPU the binary runs on; the only level off x86-64, where aarch64's
-//!   baseline gives the loops NEON and fused multiply-adds). On x86-64 the math functions
+//!   baseline gives the loops NEON and fused multiply-adds, and the hand-written NEON code
+//!   runs at this level: the Winograd forms on four 4-lane registers
+//!   ([`super::winograd`]) and Eq. 14's pass on 4-lane blocks). On x86-64 the math functions
 //!   take their unfused form there ([`crate::kernels::activation`]), so that no multiply-add
 //!   is a call to `fmaf`;
 //! - [`Isa::Avx2`]: x86-64-v3, AVX2 and FMA: the elementwise loops and the scalar fallbacks

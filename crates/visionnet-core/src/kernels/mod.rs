@@ -7,7 +7,9 @@
 //! so outputs are bit-identical whatever the size of the rayon pool.
 //!
 //! Off x86-64 only the portable level exists: the x86 kernels' modules still compile there
-//! (their packing and geometry helpers are plain code), but nothing calls them.
+//! (their packing and geometry helpers are plain code), but nothing calls them. On aarch64
+//! the portable level also runs the Winograd forms, on NEON ([`winograd`]), and Eq. 14's
+//! pass ([`driving_space`]).
 #![cfg_attr(
     not(target_arch = "x86_64"),
     allow(dead_code, unused_imports, unused_macros)

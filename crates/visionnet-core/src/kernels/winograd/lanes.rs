@@ -1,13 +1,17 @@
 //! The 16 lanes the Winograd forms compute on, at each instruction-set level: one AVX-512
-//! register ([`Avx512`]), or two AVX2 registers side by side ([`Avx2`]).
+//! register ([`Avx512`]), or two AVX2 registers side by side ([`Avx2`]) on x86-64; four NEON
+//! registers ([`Neon`]) on aarch64, where NEON is in the target's baseline and the forms run
+//! at the portable level.
 //!
 //! A form is written once, over [`Lanes`]: 16 tiles a vector, the lane masks as `u16`, the
 //! lane shuffles its input and output layouts need. Each level's operations are the
 //! instructions of that level doing the same IEEE arithmetic lane by lane (add, subtract,
-//! fused multiply-add, max), so a form gives the same bits at both levels; only
-//! [`Lanes::accumulate`], the multiply in the transform domain, is blocked differently, for
-//! the registers each level has (32 of 16 lanes, 16 of 8), with the same sums in the same
-//! order.
+//! fused multiply-add, max as `maxps` chooses), so a form gives the same bits at every
+//! level; only [`Lanes::accumulate`], the multiply in the transform domain, is blocked
+//! differently, for the registers each level has (32 of 16 lanes, 16 of 8, 32 of 4), with
+//! the same sums in the same order. NEON has no masked loads or stores: there a quarter of
+//! a mask that is full takes a plain load or store, an empty one none, a partial one goes
+//! lane by lane, so that masked-off lanes are never touched, as on the x86 levels.
 //!
 //! Every operation is `#[inline(always)]`: the driver runs each task inside a
 //! `target_feature` frame of its level ([`super::forward`]), and the forms, inlined there,
@@ -21,8 +25,8 @@ use std::arch::x86_64::*;
 /// 16 lanes of `f32` and the operations the forms use on them.
 ///
 /// # Safety
-/// Every operation needs the CPU features of its level (AVX-512F, or AVX2 and FMA), and is
-/// meant to be inlined into a frame compiled with them. Pointer arguments follow the
+/// Every operation needs the CPU features of its level (AVX-512F, AVX2 and FMA, or NEON), and
+/// is meant to be inlined into a frame compiled with them. Pointer arguments follow the
 /// intrinsics': `load`/`store` touch 16 floats, the masked forms only the lanes of the mask
 /// (the others may lie outside any allocation).
 pub(crate) trait Lanes: Copy {
@@ -864,7 +868,10 @@ impl Lanes for Neon {
         a: [float32x4_t; 4],
         b: [float32x4_t; 4],
     ) -> ([float32x4_t; 4], [float32x4_t; 4]) {
-        let (a, b) = (a.map(|x| vreinterpretq_f64_f32(x)), b.map(|x| vreinterpretq_f64_f32(x)));
+        let (a, b) = (
+            a.map(|x| vreinterpretq_f64_f32(x)),
+            b.map(|x| vreinterpretq_f64_f32(x)),
+        );
         let pairs = |i: usize| {
             [
                 vreinterpretq_f32_f64(vzip1q_f64(a[i], b[i])),
@@ -1169,6 +1176,106 @@ mod tests {
     fn neon_lanes_do_what_each_operation_says() {
         for mask in MASKS {
             lanes_do_what_each_operation_says::<Neon>(mask);
+        }
+    }
+
+    /// [`Neon`]'s masked loads and stores touch no masked-off lane: a page readable and
+    /// writable between two pages that are neither, and masks of lanes `lo..16` from `lo`
+    /// floats before the page's start, and of lanes `0..hi` up to its end (the other lanes'
+    /// addresses in the guard pages, where a read or write would fault).
+    #[cfg(all(target_arch = "aarch64", target_os = "linux"))]
+    #[test]
+    fn neon_masked_lanes_are_neither_read_nor_written() {
+        use std::ffi::c_void;
+        extern "C" {
+            fn mmap(
+                a: *mut c_void,
+                len: usize,
+                prot: i32,
+                flags: i32,
+                fd: i32,
+                o: i64,
+            ) -> *mut c_void;
+            fn mprotect(a: *mut c_void, len: usize, prot: i32) -> i32;
+            fn munmap(a: *mut c_void, len: usize) -> i32;
+            fn sysconf(name: i32) -> i64;
+        }
+        const PROT_NONE: i32 = 0;
+        const PROT_READ_WRITE: i32 = 3;
+        const MAP_PRIVATE_ANONYMOUS: i32 = 0x02 | 0x20;
+        const SC_PAGESIZE: i32 = 30;
+        type L = Neon;
+        // SAFETY: the mapping is the test's own; the masked operations touch only the lanes
+        // of their masks, which lie inside the middle page (what the test checks).
+        unsafe {
+            let page = sysconf(SC_PAGESIZE) as usize;
+            let base = mmap(
+                std::ptr::null_mut(),
+                3 * page,
+                PROT_READ_WRITE,
+                MAP_PRIVATE_ANONYMOUS,
+                -1,
+                0,
+            );
+            assert_ne!(base as isize, -1, "mmap");
+            let base = base.cast::<u8>();
+            assert_eq!(mprotect(base.cast(), page, PROT_NONE), 0);
+            assert_eq!(mprotect(base.add(2 * page).cast(), page, PROT_NONE), 0);
+            let start = base.add(page).cast::<f32>();
+            let floats = page / 4;
+            for i in 0..floats {
+                *start.add(i) = i as f32 + 1.0;
+            }
+            let end = start.add(floats);
+            let fill = L::splat(-7.0);
+            let from_start = |lo: usize| ((0xffffu32 << lo) as u16, start.wrapping_sub(lo));
+            let to_end = |hi: usize| (((1u32 << hi) - 1) as u16, end.wrapping_sub(hi));
+            for lo in 0..=16usize {
+                let (mask, p) = from_start(lo);
+                let want: [f32; 16] =
+                    std::array::from_fn(|l| if l >= lo { (l - lo) as f32 + 1.0 } else { 0.0 });
+                assert_eq!(L::to_array(L::load_zeroed(mask, p)), want, "lanes {lo}..16");
+                let onto = want.map(|x| if x == 0.0 { -7.0 } else { x });
+                assert_eq!(
+                    L::to_array(L::load_onto(fill, mask, p)),
+                    onto,
+                    "lanes {lo}..16"
+                );
+            }
+            for hi in 0..=16usize {
+                let (mask, p) = to_end(hi);
+                let want: [f32; 16] = std::array::from_fn(|l| {
+                    if l < hi {
+                        (floats - hi + l) as f32 + 1.0
+                    } else {
+                        0.0
+                    }
+                });
+                assert_eq!(L::to_array(L::load_zeroed(mask, p)), want, "lanes 0..{hi}");
+                let onto = want.map(|x| if x == 0.0 { -7.0 } else { x });
+                assert_eq!(
+                    L::to_array(L::load_onto(fill, mask, p)),
+                    onto,
+                    "lanes 0..{hi}"
+                );
+            }
+            // Stores: float `i` of the first 16 is last written by the store from `15 - i`
+            // floats before the start, float `floats - 1 - j` by the store of `j + 1` lanes
+            // up to the end.
+            for lo in 0..=16usize {
+                let (mask, p) = from_start(lo);
+                L::store_lanes(p, mask, L::splat(100.0 + lo as f32));
+            }
+            for hi in (0..=16usize).rev() {
+                let (mask, p) = to_end(hi);
+                L::store_lanes(p, mask, L::splat(200.0 + hi as f32));
+            }
+            for i in 0..16 {
+                assert_eq!(*start.add(i), 100.0 + (15 - i) as f32, "float {i}");
+                let j = floats - 1 - i;
+                assert_eq!(*start.add(j), 200.0 + (i + 1) as f32, "float {j}");
+            }
+            assert_eq!(munmap(base.cast(), 3 * page), 0);
         }
     }
 }

@@ -29,7 +29,9 @@
 //! parity tests.
 //!
 //! Each form is written once over the 16 lanes of [`lanes::Lanes`], one AVX-512 register or
-//! two AVX2 registers, and runs at both levels with the same arithmetic (so the same bits).
+//! two AVX2 registers on x86-64, four NEON registers on aarch64 (its portable level, NEON
+//! being in the target's baseline), and runs at every level with the same arithmetic (so the
+//! same bits).
 //!
 //! Vectorised over 16 tiles of a tile row: the four input columns of 16 consecutive tiles are
 //! deinterleaved from the input rows in registers. Input channels go in chunks, so that their
@@ -313,10 +315,11 @@ pub(crate) const MIN_WIDTH: usize = 32;
 /// The form (and on 8- and 16-wide images, its narrow layout) is chosen here, once: the
 /// rest of the driver ([`run`]) is compiled for each [`WinogradForm`].
 ///
-/// The tasks run at `level`, AVX-512 or AVX2 ([`lanes`]); both give the same bits.
+/// The tasks run at `level`, AVX-512 or AVX2 on x86-64, the portable level (NEON) on aarch64
+/// ([`lanes`]); all give the same bits.
 ///
 /// # Safety
-/// The CPU must have `level`, AVX2 or AVX-512; `x` must hold `n * cin * h * w` floats,
+/// The CPU must have `level`, AVX2 or AVX-512 on x86-64 (on aarch64 the portable level); `x` must hold `n * cin * h * w` floats,
 /// `packed` the packing of `form` for `cin` and `cout`, `bias` (if any) `cout` values.
 #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 #[allow(clippy::too_many_arguments)]
