@@ -1,6 +1,6 @@
 //! The 16 lanes the Winograd forms compute on, at each instruction-set level: one AVX-512
 //! register ([`Avx512`]), or two AVX2 registers side by side ([`Avx2`]) on x86-64; four NEON
-//! registers ([`Neon`]) on aarch64, where NEON is in the target's baseline and the forms run
+//! registers (`Neon`) on aarch64, where NEON is in the target's baseline and the forms run
 //! at the portable level.
 //!
 //! A form is written once, over [`Lanes`]: 16 tiles a vector, the lane masks as `u16`, the
