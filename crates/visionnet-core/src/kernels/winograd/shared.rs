@@ -487,7 +487,8 @@ pub(crate) unsafe fn output_tile<
         let mut row = std::mem::MaybeUninit::<[L::V; N]>::uninit();
         let rp = row.as_mut_ptr().cast::<L::V>();
         for j in 0..N {
-            rp.add(j).write(L::load(m.add(((e0 + i * N + j) * CB + c) * 16)));
+            rp.add(j)
+                .write(L::load(m.add(((e0 + i * N + j) * CB + c) * 16)));
         }
         let row = T::times_at::<L>(row.assume_init());
         for q in 0..O {
@@ -501,7 +502,8 @@ pub(crate) unsafe fn output_tile<
         let col = T::times_at::<L>(s[q]);
         for p in 0..O {
             let val = L::add(col[p], b);
-            yp.add(p * O + q).write(if relu { L::max(val, zero) } else { val });
+            yp.add(p * O + q)
+                .write(if relu { L::max(val, zero) } else { val });
         }
     }
     y.assume_init()
