@@ -242,11 +242,7 @@ mod tests {
     #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
     #[test]
     fn the_written_out_transforms_are_the_matrices() {
-        use super::super::lanes::Lanes;
-        #[cfg(target_arch = "aarch64")]
-        use super::super::lanes::Neon;
-        #[cfg(target_arch = "x86_64")]
-        use super::super::lanes::{Avx2, Avx512};
+        use super::super::lanes::{at_every_level, Lanes};
         fn check<L: Lanes>() {
             let lanes = |v: L::V| {
                 let mut out = [0.0f32; 16];
@@ -267,16 +263,6 @@ mod tests {
                 }
             }
         }
-        #[cfg(target_arch = "x86_64")]
-        {
-            if Avx512::available() {
-                check::<Avx512>();
-            }
-            if Avx2::available() {
-                check::<Avx2>();
-            }
-        }
-        #[cfg(target_arch = "aarch64")]
-        check::<Neon>();
+        at_every_level!(check);
     }
 }

@@ -112,6 +112,28 @@ pub(crate) trait Lanes: Copy {
     }
 }
 
+/// Runs the generic test function `$check::<L>()` at every level of [`Lanes`] this CPU
+/// has: AVX-512 and AVX2 where present on x86-64, NEON on aarch64.
+#[cfg(test)]
+macro_rules! at_every_level {
+    ($check:ident) => {{
+        #[cfg(target_arch = "x86_64")]
+        {
+            use $crate::kernels::winograd::lanes::{Avx2, Avx512, Lanes};
+            if <Avx512 as Lanes>::available() {
+                $check::<Avx512>();
+            }
+            if <Avx2 as Lanes>::available() {
+                $check::<Avx2>();
+            }
+        }
+        #[cfg(target_arch = "aarch64")]
+        $check::<$crate::kernels::winograd::lanes::Neon>();
+    }};
+}
+#[cfg(test)]
+pub(crate) use at_every_level;
+
 /// The AVX-512 level: one `zmm` register a vector.
 #[cfg(target_arch = "x86_64")]
 #[derive(Clone, Copy)]

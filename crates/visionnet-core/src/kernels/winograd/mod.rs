@@ -942,16 +942,6 @@ mod tests {
                 }
             }
         }
-        #[cfg(target_arch = "x86_64")]
-        {
-            if Avx512::available() {
-                check::<Avx512>();
-            }
-            if Avx2::available() {
-                check::<Avx2>();
-            }
-        }
-        #[cfg(target_arch = "aarch64")]
-        check::<Neon>();
+        lanes::at_every_level!(check);
     }
 }

@@ -257,11 +257,7 @@ mod tests {
     #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
     #[test]
     fn written_out_transforms_equal_the_matrices() {
-        use super::super::lanes::Lanes;
-        #[cfg(target_arch = "aarch64")]
-        use super::super::lanes::Neon;
-        #[cfg(target_arch = "x86_64")]
-        use super::super::lanes::{Avx2, Avx512};
+        use super::super::lanes::{at_every_level, Lanes};
         fn check<L: Lanes>() {
             let d: [f32; 5] = [0.5, -1.25, 2.0, 3.5, -0.75];
             // SAFETY: the CPU has `L`'s level (checked by the caller).
@@ -279,16 +275,6 @@ mod tests {
                 }
             }
         }
-        #[cfg(target_arch = "x86_64")]
-        {
-            if Avx512::available() {
-                check::<Avx512>();
-            }
-            if Avx2::available() {
-                check::<Avx2>();
-            }
-        }
-        #[cfg(target_arch = "aarch64")]
-        check::<Neon>();
+        at_every_level!(check);
     }
 }
