@@ -105,27 +105,39 @@ pub(crate) unsafe fn conv3x3(
     w: usize,
     out: &mut [f32],
 ) {
+    debug_assert_eq!(x.len(), n * cin * h * w);
     debug_assert_eq!(out.len(), n * cout * h * w);
     let dst = super::SharedMut(out.as_mut_ptr());
-    let kernels = [(packed, &TAPS_3X3)];
-    // SAFETY: the caller's contract; output row `y` of channel `co` of image `img` is
-    // `[(img * cout + co) * h + y] * w ..` inside `out`, written by its task alone.
-    unsafe {
-        drive(
-            &kernels,
+    let (padded, wp) = padded_images(x, n, cin, h, w);
+    let blocks = cout.div_ceil(CB);
+    let per_image = blocks * h;
+    // One task per (image, channel block, row), so the result does not depend on the
+    // number of threads.
+    (0..n * per_image).into_par_iter().for_each(|task| {
+        let (img, rest) = (task / per_image, task % per_image);
+        let (block, y) = (rest / h, rest % h);
+        let row = Row {
+            packed,
             bias,
-            x,
-            n,
+            padded: &padded[img],
             cin,
             cout,
-            h,
+            hp: h + 2,
+            wp,
+            block,
+            y,
             w,
-            |img, _, co, y, x0, values| {
+        };
+        // SAFETY: the CPU has AVX2 and FMA (the caller's contract); `y + 2 < hp`; output
+        // row `y` of channel `co` of image `img` is `[((img * cout + co) * h + y) * w ..]`
+        // inside `out`, written by this task alone.
+        unsafe {
+            row.run(|co, x0, values| {
                 let at = dst.get().add(((img * cout + co) * h + y) * w + x0);
                 std::ptr::copy_nonoverlapping(values.as_ptr(), at, values.len());
-            },
-        )
-    }
+            })
+        }
+    });
 }
 
 /// `out` `[n, cout, 2h, 2w]` = ConvTranspose(4, 2, 1) of `x` `[n, cin, h, w]` as its four
@@ -212,8 +224,8 @@ struct SubpixelRow<'a> {
 
 impl SubpixelRow<'_> {
     /// Computes the row, 8 input columns (16 output pixels) at a time: per channel, an
-    /// 8-lane accumulator per column parity, summed over input channels and taps in the
-    /// order of [`Row::run`] (so the same bits), then interleaved into the row's pixels
+    /// 8-lane accumulator per column parity, from the bias, one fused multiply-add per input
+    /// channel and tap (channels outer, taps in packed order), then interleaved into the row's pixels
     /// `2 x0 ..` at `out_row(co)` (channel `co`'s output row, `2w` floats).
     ///
     /// # Safety
@@ -230,10 +242,7 @@ impl SubpixelRow<'_> {
             std::array::from_fn(|b| self.packed[b].as_ptr().add(self.block * self.cin * 4 * B));
         let c0 = self.block * B;
         let valid = (self.cout - c0).min(B);
-        let start: [f32; B] = std::array::from_fn(|c| match self.bias {
-            Some(b) if c < valid => b[c0 + c],
-            _ => 0.0,
-        });
+        let start = block_bias::<B>(self.bias, c0, valid);
         let mut x0 = 0;
         while x0 < self.w {
             // acc[b][c]: parity b's pixels 2 (x0 + l) + b of channel c0 + c.
@@ -279,9 +288,14 @@ impl SubpixelRow<'_> {
     }
 }
 
-/// One kernel of [`drive`]: weights packed by [`pack_taps`] and their `T` taps' offsets into
-/// the padded image, in packed order (`T` a constant, so that the tap loop unrolls).
-type Kernel<'a, const T: usize> = (&'a [f32], &'a [(usize, usize); T]);
+/// The starting values of a register block's `B` accumulators: the bias of its `valid`
+/// channels from `c0`, zero for the rest (and without a bias).
+fn block_bias<const B: usize>(bias: Option<&[f32]>, c0: usize, valid: usize) -> [f32; B] {
+    std::array::from_fn(|c| match bias {
+        Some(b) if c < valid => b[c0 + c],
+        _ => 0.0,
+    })
+}
 
 /// The offset into a padded image ([`padded_images`]) of an input shift of -1, 0 or 1.
 pub(crate) fn padded_offset(shift: isize) -> usize {
@@ -289,58 +303,9 @@ pub(crate) fn padded_offset(shift: isize) -> usize {
     (shift + 1) as usize
 }
 
-/// Every output row of every kernel of `kernels` (packed weights and their taps, all for
-/// `cout` and `cin`) on the `n` images of `x`, one task per (image, kernel, channel block,
-/// row), so the result does not depend on the number of threads; each row's values go to
-/// `store(img, kernel, co, y, x0, values)`.
-///
-/// # Safety
-/// AVX2 and FMA; `x` must hold `n * cin * h * w` values; `store` must write each
-/// (img, kernel, co, y, x0) to its own place.
-#[allow(clippy::too_many_arguments)]
-unsafe fn drive<const T: usize>(
-    kernels: &[Kernel<'_, T>],
-    bias: Option<&[f32]>,
-    x: &[f32],
-    n: usize,
-    cin: usize,
-    cout: usize,
-    h: usize,
-    w: usize,
-    store: impl Fn(usize, usize, usize, usize, usize, &[f32]) + Sync,
-) {
-    debug_assert_eq!(x.len(), n * cin * h * w);
-    let (padded, wp) = padded_images(x, n, cin, h, w);
-    let blocks = cout.div_ceil(CB);
-    let per_image = kernels.len() * blocks * h;
-    (0..n * per_image).into_par_iter().for_each(|task| {
-        let (img, rest) = (task / per_image, task % per_image);
-        let (kernel, rest) = (rest / (blocks * h), rest % (blocks * h));
-        let (block, y) = (rest / h, rest % h);
-        let (packed, taps) = kernels[kernel];
-        let row = Row {
-            packed,
-            taps,
-            bias,
-            padded: &padded[img],
-            cin,
-            cout,
-            hp: h + 2,
-            wp,
-            block,
-            y,
-            w,
-        };
-        // SAFETY: the CPU has AVX2 and FMA (the caller's contract); `y + 2 < hp`.
-        unsafe { row.run(|co, x0, values| store(img, kernel, co, y, x0, values)) }
-    });
-}
-
-/// One output row of one channel block.
-struct Row<'a, const T: usize> {
+/// One output row of one channel block of [`conv3x3`].
+struct Row<'a> {
     packed: &'a [f32],
-    /// Offsets into the padded image, in packed weight order.
-    taps: &'a [(usize, usize); T],
     bias: Option<&'a [f32]>,
     padded: &'a [f32],
     cin: usize,
@@ -352,7 +317,7 @@ struct Row<'a, const T: usize> {
     w: usize,
 }
 
-impl<const T: usize> Row<'_, T> {
+impl Row<'_> {
     /// Computes the row, 16 pixels at a time, handing each channel's values to
     /// `store(co, x0, values)` (`values` the pixels `x0..` that exist).
     ///
@@ -361,17 +326,13 @@ impl<const T: usize> Row<'_, T> {
     #[target_feature(enable = "avx2,fma")]
     unsafe fn run(&self, mut store: impl FnMut(usize, usize, &[f32])) {
         use std::arch::x86_64::*;
-        let ntaps = T;
+        let ntaps = TAPS_3X3.len();
         // The taps' offsets from a row's start, made once a row.
-        let offsets: [usize; T] =
-            std::array::from_fn(|t| self.taps[t].0 * self.wp + self.taps[t].1);
+        let offsets: [usize; 9] = std::array::from_fn(|t| TAPS_3X3[t].0 * self.wp + TAPS_3X3[t].1);
         let weights = self.packed.as_ptr().add(self.block * self.cin * ntaps * CB);
         let c0 = self.block * CB;
         let valid = (self.cout - c0).min(CB);
-        let start: [f32; CB] = std::array::from_fn(|c| match self.bias {
-            Some(b) if c < valid => b[c0 + c],
-            _ => 0.0,
-        });
+        let start = block_bias::<CB>(self.bias, c0, valid);
         let mut x0 = 0;
         while x0 < self.w {
             let mut acc: [[__m256; 2]; CB] = std::array::from_fn(|c| [_mm256_set1_ps(start[c]); 2]);
