@@ -347,29 +347,8 @@ impl ConvTranspose2d {
             }
             #[cfg(target_arch = "x86_64")]
             ConvTransposeAlgorithm::SubpixelDirectAvx2 => {
-                let (packed, taps) = self.packing(&self.subpixel_avx2, algorithm);
                 let mut out = vec![0.0f32; n * self.cout * ho * wo];
-                // SAFETY: the plan gives this kernel only at the AVX2 level (AVX2 and FMA
-                // present), for ConvTranspose(4, 2, 1), packed for this layer's `cout` and
-                // `cin`; `x` holds `n` `[cin, h, w]` images and `out` their `[cout, 2h, 2w]`
-                // outputs.
-                unsafe {
-                    super::direct_avx2::subpixel(
-                        packed,
-                        taps,
-                        self.bias.as_deref(),
-                        x,
-                        n,
-                        self.cin,
-                        self.cout,
-                        h,
-                        w,
-                        &mut out,
-                    )
-                };
-                if relu {
-                    super::activation::relu(&mut out);
-                }
+                self.forward_subpixel_avx2(x, n, h, w, relu, &mut out);
                 out
             }
             ConvTransposeAlgorithm::SubpixelGemm => {
@@ -585,30 +564,55 @@ impl ConvTranspose2d {
         }
         #[cfg(target_arch = "x86_64")]
         if algorithm == ConvTransposeAlgorithm::SubpixelDirectAvx2 {
-            let (packed, taps) = self.packing(&self.subpixel_avx2, algorithm);
-            // SAFETY: as in `run`, for the one image of `out` (its size checked above);
-            // every output is written, so `out` needs no clearing.
-            unsafe {
-                super::direct_avx2::subpixel(
-                    packed,
-                    taps,
-                    self.bias.as_deref(),
-                    image,
-                    1,
-                    self.cin,
-                    self.cout,
-                    h,
-                    w,
-                    out,
-                )
-            };
-            if relu {
-                super::activation::relu(out);
-            }
+            // Every output is written, so `out` needs no clearing and no copy.
+            self.forward_subpixel_avx2(image, 1, h, w, relu, out);
             return Ok(());
         }
         out.copy_from_slice(&self.run(algorithm, image, 1, h, w, relu));
         Ok(())
+    }
+
+    /// [`ConvTransposeAlgorithm::SubpixelDirectAvx2`] of the `n` images `x` into `out` (their
+    /// `[cout, 2h, 2w]` outputs, every value written), with the ReLU where asked.
+    #[cfg(target_arch = "x86_64")]
+    fn forward_subpixel_avx2(
+        &self,
+        x: &[f32],
+        n: usize,
+        h: usize,
+        w: usize,
+        relu: bool,
+        out: &mut [f32],
+    ) {
+        let algorithm = ConvTransposeAlgorithm::SubpixelDirectAvx2;
+        let (packed, taps) = self.packing(&self.subpixel_avx2, algorithm);
+        assert_eq!(x.len(), n * self.cin * h * w, "{}: input size", self.name);
+        assert_eq!(
+            out.len(),
+            n * self.cout * 4 * h * w,
+            "{}: output size",
+            self.name
+        );
+        // SAFETY: the plan gives this kernel only at the AVX2 level (AVX2 and FMA present),
+        // for ConvTranspose(4, 2, 1), packed for this layer's `cout` and `cin` (`packing`
+        // checked it is this algorithm's); the sizes of `x` and `out` are checked above.
+        unsafe {
+            super::direct_avx2::subpixel(
+                packed,
+                taps,
+                self.bias.as_deref(),
+                x,
+                n,
+                self.cin,
+                self.cout,
+                h,
+                w,
+                out,
+            )
+        };
+        if relu {
+            super::activation::relu(out);
+        }
     }
 
     /// ConvTranspose(4, 2, 1) as four 2x2 convolutions, one per output parity: per task
