@@ -24,7 +24,8 @@ export PYTHONPATH="crates/visionnet-py/python:training${PYTHONPATH:+:$PYTHONPATH
 # `N` is the scored weights at N epochs (the average where the run had --ema by then),
 # `N-raw` the raw weights beside an average. "-": none. Last, each file's decoder centring
 # (argmax or mean) is chosen on val (visionnet_ref.decode_window), then the speed below which
-# a target is predicted by constant velocity (visionnet_ref.standing).
+# a target is predicted by constant velocity (visionnet_ref.standing), then the weights by which
+# each future step mixes the decoded positions with constant velocity (visionnet_ref.cv_blend).
 recipes="
 general   2        cosine                   reverse                                            4,5+ema              -
 eth       2        cosine                   reverse                                            4,5+ema,6+ema,7+ema  5,6,7
@@ -63,4 +64,7 @@ while read -r fold epochs schedule augmentation then soup; do
         --centres argmax,mean --threads "$THREADS"
     # People standing still by constant velocity below the speed val prefers (or none).
     python3 -m visionnet_ref.standing "$out" --fold "$fold" --stride 10 --threads "$THREADS"
+    # The decoded positions mixed with constant velocity, a weight per future step, on every
+    # val window (stride 1).
+    python3 -m visionnet_ref.cv_blend "$out" --fold "$fold" --threads "$THREADS"
 done <<< "$recipes"

@@ -5,10 +5,11 @@ from __future__ import annotations
 import dataclasses
 import json
 
-FORMAT_VERSION = 5  # 2: `decode_centre` (files of version 1 decode at the argmax);
+FORMAT_VERSION = 6  # 2: `decode_centre` (files of version 1 decode at the argmax);
 # 3: `future_frame`, `future_anchor` (files before it predict in the target frame);
 # 4: `cv_prior` (files before it add no prior to the logits);
-# 5: `standing_speed` (files before it decode every target from its maps)
+# 5: `standing_speed` (files before it decode every target from its maps);
+# 6: `cv_blend` (files before it use the decoded positions unmixed)
 
 
 @dataclasses.dataclass
@@ -46,6 +47,9 @@ class Config:
     # velocity, not decoded from their maps (None: none). A decoding setting, chosen on val by
     # `visionnet_ref.standing`; the network and its losses do not see it.
     standing_speed: float | None = None
+    # The decoded positions' share at each future step, constant velocity taking the rest
+    # (None: unmixed). A decoding setting, chosen on val by `visionnet_ref.cv_blend`.
+    cv_blend: list[float] | None = None
 
     @property
     def t_future(self) -> int:
@@ -69,6 +73,7 @@ class Config:
         d.setdefault("future_anchor", None)
         d.setdefault("cv_prior", None)
         d.setdefault("standing_speed", None)
+        d.setdefault("cv_blend", None)
         return cls(**d)
 
 

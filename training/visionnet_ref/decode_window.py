@@ -7,7 +7,8 @@ centred on the argmax cell (`decode_centre` `argmax`) or moved onto its own expe
 (`mean`; docs/DESIGN.md). Both are decoding settings, not weights: this tool runs the engine
 once per val window (`visionnet_py.Model.forward`), decodes the logits with every candidate
 (`visionnet_py.decode`; the targets standing still under the file's `standing_speed` by constant
-velocity, as the engine predicts them), and writes the one with the lowest val ADE into the file's `config`,
+velocity and the positions mixed by its `cv_blend`, as the engine predicts them), and writes
+the one with the lowest val ADE into the file's `config`,
 with the scores under `training.decode_window`. The weights are untouched. Torch-free.
 
     python3 -m visionnet_ref.decode_window weights/visionnet-compact-zara1.safetensors --fold zara1
@@ -24,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import visionnet_py as vp
 
+from .cv_blend import blend
 from .splits import fold_files
 from .standing import with_standing
 from .weights_file import read_header, scores_follow_decoding, selector_parser, set_decoding, write_header
@@ -44,6 +46,8 @@ def score_windows(
     """`{(window, centre): (ADE, FDE, targets)}` of the model on the windows of `files` at `stride`."""
     model = vp.Model(str(weights), threads=threads)
     cfg = dict(model.config)
+    mix, cfg["cv_blend"], standing = cfg.get("cv_blend"), None, cfg.get("standing_speed")
+    cfg["standing_speed"] = None
     t_obs, t_pred = cfg["t_obs"], cfg["t_pred"]
     keys = [(k, c) for k in candidates for c in centres]
     errors: dict[tuple[int, str], list[np.ndarray]] = {key: [] for key in keys}
@@ -57,8 +61,10 @@ def score_windows(
                 pred = vp.decode(out["logits"], out["origin"], out["heading"],
                                  config={**cfg, "decode_window": k, "decode_centre": c},
                                  advance=out.get("advance"))
-                # As the file decodes: its standing targets by constant velocity.
-                pred = with_standing(pred, history, cfg.get("standing_speed"), cfg["dt"])
+                # As the file decodes: its standing targets by constant velocity, then its mix
+                # with constant velocity.
+                pred = blend(with_standing(pred, history, standing, cfg["dt"]),
+                             history, mix)
                 errors[(k, c)].append(np.linalg.norm(pred - pos[:, t_obs:], axis=-1))
     scores = {}
     for k, parts in errors.items():

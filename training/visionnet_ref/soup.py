@@ -31,22 +31,24 @@ from pathlib import Path
 import numpy as np
 import visionnet_py as vp
 
+from .cv_blend import set_cv_blend
 from .decode_window import set_decode_window
 from .splits import fold_files, val_data_dir
 from .standing import set_standing_speed
 from .weights_file import read_header, write_header
 
 REPO = Path(__file__).resolve().parents[2]
-DECODING_KEYS = ("decode_window", "decode_centre", "standing_speed")
+DECODING_KEYS = ("decode_window", "decode_centre", "standing_speed", "cv_blend")
 
 
 def decoding_of(config: dict) -> dict:
     """The decoding settings of a config (`decode_centre` absent, format_version 1: argmax;
-    `standing_speed` absent, before version 5: none)."""
+    `standing_speed` absent, before version 5, and `cv_blend`, before version 6: none)."""
     return {
         "decode_window": config["decode_window"],
         "decode_centre": config.get("decode_centre", "argmax"),
         "standing_speed": config.get("standing_speed"),
+        "cv_blend": config.get("cv_blend"),
     }
 
 
@@ -149,6 +151,7 @@ def main(argv=None) -> int:
                 note = {"note": "scored as the last input"}
                 set_decode_window(scored, decoding["decode_window"], note, decoding["decode_centre"])
                 set_standing_speed(scored, decoding["standing_speed"], note)
+                set_cv_blend(scored, decoding["cv_blend"], note)
             s = score_val(scored, val_dir, args.val_stride, args.threads)
             scores.append(s)
             note = " (decoded as the last input)" if scored != p else ""

@@ -54,9 +54,12 @@ def score_speeds(
     threads: int | None,
 ) -> dict[float | None, tuple[float, float, int, int]]:
     """`{speed: (ADE, FDE, targets, standing targets)}` on the windows of `files` at `stride`."""
+    from .cv_blend import blend
+
     model = vp.Model(str(weights), threads=threads)
     cfg = dict(model.config)
     cfg["standing_speed"] = None
+    mix, cfg["cv_blend"] = cfg.get("cv_blend"), None
     t_obs, t_pred, dt = cfg["t_obs"], cfg["t_pred"], cfg["dt"]
     errors: dict[float | None, list[np.ndarray]] = {s: [] for s in candidates}
     standing: dict[float | None, int] = dict.fromkeys(candidates, 0)
@@ -69,7 +72,8 @@ def score_speeds(
             decoded = vp.decode(out["logits"], out["origin"], out["heading"], config=cfg, advance=out.get("advance"))
             step = np.linalg.norm(history[:, -1] - history[:, -2], axis=-1)
             for s in candidates:
-                pred = with_standing(decoded, history, s, dt)
+                # As the file would decode, its `cv_blend` (if any) after the standing targets.
+                pred = blend(with_standing(decoded, history, s, dt), history, mix)
                 errors[s].append(np.linalg.norm(pred - pos[:, t_obs:], axis=-1))
                 standing[s] += 0 if s is None else int((step < s * dt).sum())
     scores = {}

@@ -1,5 +1,5 @@
 """Reading and rewriting the metadata of a safetensors weights file without touching its tensors
-(the decoding settings chosen on val: `decode_window`, `standing_speed`)."""
+(the decoding settings chosen on val: `decode_window`, `standing_speed`, `cv_blend`)."""
 
 from __future__ import annotations
 

@@ -3,6 +3,7 @@
 use std::fmt::Write as _;
 
 use anyhow::{anyhow, Context};
+use visionnet_core::cv_blend::constant_velocity_decoding;
 use visionnet_core::data::{
     most_common_step, observation, read_frames_path, resample, AgentHistory, AgentId, Clock,
     FrameSpan, Observation, Resampled, Tracks,
@@ -10,7 +11,6 @@ use visionnet_core::data::{
 use visionnet_core::decode::{decode_world, probability_maps};
 use visionnet_core::modes::{certain, modes_after, Mode};
 use visionnet_core::scene::build_inputs;
-use visionnet_core::standing::predict_standing;
 
 use crate::common::{
     check_output_path, load_model, print_stdout, write_atomic, Failure, InputContext,
@@ -126,7 +126,7 @@ pub fn run(args: &PredictArgs) -> Result<(), Failure> {
             let outputs = model.forward(&scene.inputs)?;
             let mut direct = decode_world(&config, outputs.logits.view(), &scene.frames)?;
             let targets: Vec<&AgentHistory> = obs.agents.iter().collect();
-            predict_standing(&config, &targets, &mut direct)?;
+            constant_velocity_decoding(&config, &targets, &mut direct)?;
             let modes = match args.modes {
                 // One pass (check_modes refused the views for K > 1): mode 1 is `direct`.
                 Some(k) if k > 1 => Some(modes_after(

@@ -11,8 +11,8 @@ use crate::error::{Error, Result};
 /// `future_frame` and `future_anchor`; files without them predict in the target frame on the
 /// observed grid, as before. Version 4 added `cv_prior`; files without it add no prior to the
 /// logits. Version 5 added `standing_speed`; files without it decode every target from its
-/// maps.
-pub const FORMAT_VERSION: u32 = 5;
+/// maps. Version 6 added `cv_blend`; files without it use the decoded positions unmixed.
+pub const FORMAT_VERSION: u32 = 6;
 
 /// The oldest `format_version` this engine reads.
 pub const OLDEST_FORMAT_VERSION: u32 = 1;
@@ -106,6 +106,12 @@ pub struct Config {
     /// on val, like `decode_window`: the maps are unchanged.
     #[serde(default)]
     pub standing_speed: Option<f64>,
+    /// The decoded positions' share at each future step, constant velocity taking the rest:
+    /// step `t` is `w_t p_t + (1 - w_t) c_t` (absent before version 6, or `null`: the decoded
+    /// positions as they are; [`crate::cv_blend`]). `T_pred - T_obs` weights in `[0, 1]`. A
+    /// decoding setting chosen on val, like `standing_speed`: the maps are unchanged.
+    #[serde(default)]
+    pub cv_blend: Option<Vec<f64>>,
 }
 
 impl Config {
@@ -144,6 +150,7 @@ impl Config {
             future_anchor: None,
             cv_prior: None,
             standing_speed: None,
+            cv_blend: None,
         }
     }
 
@@ -247,6 +254,24 @@ impl Config {
                 ));
             }
         }
+        if let Some(w) = &self.cv_blend {
+            if w.len() != self.t_future() {
+                return fail(format!(
+                    "cv_blend has {} weights, the model predicts {} steps",
+                    w.len(),
+                    self.t_future()
+                ));
+            }
+            if let Some((t, v)) = w
+                .iter()
+                .enumerate()
+                .find(|(_, v)| !(0.0..=1.0).contains(*v))
+            {
+                return fail(format!(
+                    "cv_blend[{t}] = {v} must lie in [0, 1] (the decoded positions' share)"
+                ));
+            }
+        }
         if !(self.width.is_finite() && self.width > 0.0) {
             return fail(format!("width = {} must be positive", self.width));
         }
@@ -337,6 +362,35 @@ mod tests {
             v["standing_speed"] = bad;
             let err = Config::from_json(&v.to_string()).unwrap_err().to_string();
             assert!(err.contains("standing_speed"), "{err}");
+        }
+    }
+
+    #[test]
+    fn a_config_without_cv_blend_mixes_nothing_and_a_bad_one_is_refused() {
+        let mut v: serde_json::Value = serde_json::from_str(&Config::compact().to_json()).unwrap();
+        v.as_object_mut().unwrap().remove("cv_blend");
+        assert_eq!(Config::from_json(&v.to_string()).unwrap().cv_blend, None);
+        let weights: Vec<f64> = (0..12).map(|t| t as f64 / 16.0).collect();
+        v["cv_blend"] = serde_json::json!(weights);
+        assert_eq!(
+            Config::from_json(&v.to_string()).unwrap().cv_blend,
+            Some(weights)
+        );
+        for (bad, says) in [
+            (serde_json::json!(vec![0.5; 11]), "11 weights"),
+            (serde_json::json!(vec![0.5; 13]), "13 weights"),
+            (
+                serde_json::json!([0.5, 1.5, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5]),
+                "cv_blend[1] = 1.5",
+            ),
+            (
+                serde_json::json!([0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5, -0.1]),
+                "cv_blend[11] = -0.1",
+            ),
+        ] {
+            v["cv_blend"] = bad;
+            let err = Config::from_json(&v.to_string()).unwrap_err().to_string();
+            assert!(err.contains(says), "{err}");
         }
     }
 

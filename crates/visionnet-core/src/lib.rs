@@ -20,6 +20,7 @@
 //! | losses, Eq. 22-24 and `L_ce` (§6) | [`loss`] |
 //! | decoding to positions (§7) | [`decode`] |
 //! | people standing still, by constant velocity | [`standing`] |
+//! | the decoded positions mixed with constant velocity, step by step | [`cv_blend`] |
 //! | several futures with probabilities | [`modes`] |
 //! | ADE / FDE / MSE and baselines (§7) | [`metrics`], [`baselines`] |
 //! | evaluation of a fold | [`evaluate`] |
@@ -36,6 +37,7 @@
 pub mod baselines;
 pub mod collisions;
 pub mod config;
+pub mod cv_blend;
 pub mod data;
 pub mod decode;
 pub mod error;

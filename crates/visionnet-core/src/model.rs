@@ -215,7 +215,8 @@ impl VisionNet {
 
     /// Rasterises the observed histories (every agent a target, SPEC §1), runs the network
     /// and decodes the predicted OGMs to world positions (SPEC §7), people standing still by
-    /// constant velocity where the config says so ([`crate::standing`]).
+    /// constant velocity and the positions mixed with it where the config says so
+    /// ([`crate::cv_blend::constant_velocity_decoding`]).
     pub fn predict_scene(&self, agents: &[crate::data::AgentHistory]) -> Result<ScenePrediction> {
         self.predict_scene_for(agents, None)
     }
@@ -235,7 +236,7 @@ impl VisionNet {
             Some(t) => t.iter().map(|&i| &agents[i]).collect(),
             None => agents.iter().collect(),
         };
-        crate::standing::predict_standing(&self.config, &predicted, &mut positions)?;
+        crate::cv_blend::constant_velocity_decoding(&self.config, &predicted, &mut positions)?;
         Ok(ScenePrediction {
             positions,
             outputs,

@@ -172,7 +172,8 @@ pub fn prediction_modes(prediction: &Prediction, k: usize) -> Result<Vec<Vec<Mod
 /// The `k` modes of each target `i` of a scene from its logits `logits[i]` (`[N, T, H, W]`)
 /// and its frame ([`decode_modes`]), mode 1 being `first[i]`: the target's single prediction,
 /// which for a target standing still under the config's `standing_speed` is constant
-/// velocity ([`crate::standing`]) rather than its maps' first mode.
+/// velocity ([`crate::standing`]) rather than its maps' first mode, and under `cv_blend`
+/// mixed with constant velocity ([`crate::cv_blend`]).
 pub fn modes_after(
     config: &Config,
     logits: ArrayView4<f32>,

@@ -123,7 +123,9 @@ impl Model {
         self.pool.current_num_threads()
     }
 
-    /// Predicted world positions `[N, T, 2]` of every agent of one scene; `mirror` and
+    /// Predicted world positions `[N, T, 2]` of every agent of one scene (decoded, people
+    /// standing still by constant velocity and mixed with it as the file's `standing_speed`
+    /// and `cv_blend` say, as `visionnet predict` does); `mirror` and
     /// `turn_standing` average over test-time views (`visionnet predict --mirror
     /// --turn-standing`). With `modes=K`, `(positions [N, K, T, 2], probabilities [N, K])`
     /// of `K` futures per agent decoded from the maps (`visionnet predict --modes`).

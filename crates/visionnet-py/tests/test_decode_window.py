@@ -16,6 +16,7 @@ from conftest import HOTEL_SLICE, HOTEL_WEIGHTS, REPO, straight_scene
 
 sys.path.insert(0, str(REPO / "training"))
 from visionnet_ref import decode_window as dw  # noqa: E402
+from visionnet_ref.cv_blend import blend  # noqa: E402
 
 
 def test_scores_match_the_engine_evaluator(hotel_copy) -> None:
@@ -42,7 +43,9 @@ def test_centre_key_and_format_version(tmp_path) -> None:
     header, body = dw.read_header(v1)
     meta = header["__metadata__"]
     config = json.loads(meta["config"])
-    config.pop("decode_centre", None)
+    # The keys of later versions go too: a version 1 file has none of them.
+    for key in ("decode_centre", "standing_speed", "cv_blend"):
+        config.pop(key, None)
     meta.update(config=json.dumps(config), format_version="1")
     raw = json.dumps(header, separators=(",", ":")).encode()
     raw += b" " * (-len(raw) % 8)
@@ -86,7 +89,9 @@ def test_rewrite_changes_only_the_window(hotel_copy) -> None:
     np.testing.assert_array_equal(out_b["logits"], out_a["logits"])
     cfg13 = {**before.config, "decode_window": 13}
     expect = vn.decode(out_b["logits"], out_b["origin"], out_b["heading"], config=cfg13)
-    np.testing.assert_array_equal(after.predict(scene), expect)
+    # Mixed with constant velocity by the file's `cv_blend` (no target stands still here).
+    expect = blend(expect, scene, before.config["cv_blend"])
+    np.testing.assert_allclose(after.predict(scene), expect, rtol=0, atol=1e-12)
 
 
 def test_bad_inputs_are_named(hotel_copy, tmp_path) -> None:

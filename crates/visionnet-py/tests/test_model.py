@@ -60,7 +60,13 @@ def test_forward_keys_and_decode(model: vn.Model) -> None:
     np.testing.assert_allclose(out["origin"], history[:, -1, :])
     assert out["heading"].shape == (n,)
     decoded = vn.decode(out["logits"], out["origin"], out["heading"])
-    np.testing.assert_array_equal(decoded, model.predict(history))
+    # `predict` mixes the decoded positions with constant velocity by the file's `cv_blend`
+    # (no target of this scene stands still).
+    w = np.asarray(model.config["cv_blend"])[None, :, None]
+    step = history[:, -1] - history[:, -2]
+    cv = history[:, -1:] + np.arange(1, t + 1)[None, :, None] * step[:, None, :]
+    mixed = w * decoded + (1.0 - w) * cv
+    np.testing.assert_allclose(mixed, model.predict(history), rtol=0, atol=1e-12)
     again = model.forward_inputs(
         out["input_ogm"],
         out["features"],

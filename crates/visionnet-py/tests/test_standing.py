@@ -15,7 +15,7 @@ from conftest import HOTEL_SLICE, REPO, straight_scene
 
 sys.path.insert(0, str(REPO / "training"))
 from visionnet_ref import standing as st  # noqa: E402
-from visionnet_ref.weights_file import read_header  # noqa: E402
+from visionnet_ref.weights_file import read_header, write_header  # noqa: E402
 
 
 def test_scores_match_the_engine_evaluator(hotel_copy) -> None:
@@ -60,8 +60,15 @@ def test_only_the_standing_targets_take_constant_velocity(hotel_copy) -> None:
 
 
 def test_format_version_and_bad_speeds(hotel_copy) -> None:
+    # The copy made a version 4 file (without the keys of versions 5 and 6).
+    header, body = read_header(hotel_copy)
+    config = json.loads(header["__metadata__"]["config"])
+    config.pop("cv_blend", None)
+    header["__metadata__"].update(config=json.dumps(config), format_version="4")
+    write_header(hotel_copy, header, body)
     st.set_standing_speed(hotel_copy, None, {})
     meta = read_header(hotel_copy)[0]["__metadata__"]
+    assert meta["format_version"] == "4"
     assert "standing_speed" not in json.loads(meta["config"])
     assert vn.Model(hotel_copy, threads=1).config["standing_speed"] is None
     st.set_standing_speed(hotel_copy, 0.1, {"chosen": 0.1}, val=(0.25, 0.5))
