@@ -2,9 +2,9 @@
 //! format version 6; docs/DESIGN.md "Mixing with constant velocity").
 //!
 //! With `cv_blend = [w_1, ..., w_T]`, future step `t` of every target is
-//! `w_t p_t + (1 - w_t) c_t`: `p_t` the position decoded from its maps (or constant velocity
-//! for a target standing still, [`crate::standing`]) and `c_t` constant velocity's
-//! ([`constant_velocity`]). The network's first steps are limited by the decoder's sub-cell
+//! `w_t p_t + (1 - w_t) c_t`: `p_t` the position decoded from its maps and `c_t` constant
+//! velocity's ([`constant_velocity`]); a target standing still under `standing_speed`
+//! ([`crate::standing`]) takes `c_t` itself. The network's first steps are limited by the decoder's sub-cell
 //! precision (0.25 m cells) while the extrapolation of the last observed step is within a few
 //! centimetres there; its later steps know about turns, slowing down and other people, which
 //! constant velocity does not. On every fold's val files the mix beat both at every step but
@@ -16,19 +16,25 @@ use crate::baselines::constant_velocity;
 use crate::config::Config;
 use crate::data::AgentHistory;
 use crate::error::{Error, Result};
+use crate::standing::is_standing;
 
-/// `positions[i]` (target `i`'s decoded world positions, `T` steps) mixed with constant
-/// velocity by `weights` (the decoded positions' share at each step; [`Config::cv_blend`]).
-/// An error where the counts of targets and predictions, or a prediction's steps and the
-/// weights, differ.
-pub fn blend_with_constant_velocity(
-    weights: &[f64],
+/// The decoding settings that take constant velocity, applied to `positions[i]` (target
+/// `i`'s decoded world positions, `T` steps) in one pass: a target standing still under
+/// `standing_speed` ([`crate::standing`]) takes constant velocity's positions, every other
+/// target is mixed with them by `cv_blend`; nothing where the config has neither. What every
+/// decoded prediction goes through (`predict`, `eval`, the bindings). An error where the
+/// counts of targets and predictions, or a prediction's steps and the weights, differ.
+pub fn constant_velocity_decoding(
+    config: &Config,
     targets: &[&AgentHistory],
     positions: &mut [Vec<[f64; 2]>],
 ) -> Result<()> {
+    if config.standing_speed.is_none() && config.cv_blend.is_none() {
+        return Ok(());
+    }
     if targets.len() != positions.len() {
         return Err(Error::invalid(
-            "cv_blend",
+            "prediction",
             format!(
                 "{} targets and {} predictions",
                 targets.len(),
@@ -37,7 +43,7 @@ pub fn blend_with_constant_velocity(
         ));
     }
     for (i, (agent, p)) in targets.iter().zip(positions.iter_mut()).enumerate() {
-        if p.len() != weights.len() {
+        if let Some(weights) = config.cv_blend.as_ref().filter(|w| w.len() != p.len()) {
             return Err(Error::invalid(
                 "cv_blend",
                 format!(
@@ -47,33 +53,30 @@ pub fn blend_with_constant_velocity(
                 ),
             ));
         }
-        let cv = constant_velocity(&agent.positions, p.len());
-        if cv.len() != p.len() {
-            // No observed position: nothing to extrapolate, the decoded positions stay.
-            continue;
-        }
-        for ((q, c), &w) in p.iter_mut().zip(&cv).zip(weights) {
-            for k in 0..2 {
-                q[k] = w * q[k] + (1.0 - w) * c[k];
-            }
+        if config
+            .standing_speed
+            .is_some_and(|v| is_standing(&agent.positions, v, config.dt))
+        {
+            *p = constant_velocity(&agent.positions, p.len());
+        } else if let Some(weights) = &config.cv_blend {
+            mix(weights, &constant_velocity(&agent.positions, p.len()), p);
         }
     }
     Ok(())
 }
 
-/// The decoding settings that take constant velocity, in order: targets standing still under
-/// `standing_speed` ([`crate::standing::predict_standing`]), then the step-by-step mix of
-/// `cv_blend`. What every decoded prediction goes through (`predict`, `eval`, the bindings).
-pub fn constant_velocity_decoding(
-    config: &Config,
-    targets: &[&AgentHistory],
-    positions: &mut [Vec<[f64; 2]>],
-) -> Result<()> {
-    crate::standing::predict_standing(config, targets, positions)?;
-    if let Some(weights) = &config.cv_blend {
-        blend_with_constant_velocity(weights, targets, positions)?;
+/// `p[t] = w_t p[t] + (1 - w_t) cv[t]`, `weights` the decoded positions' share at each step
+/// ([`Config::cv_blend`]; as long as `p`). A `cv` of another length (a target with no
+/// observed position has nothing to extrapolate) leaves `p` as it is.
+fn mix(weights: &[f64], cv: &[[f64; 2]], p: &mut [[f64; 2]]) {
+    if cv.len() != p.len() {
+        return;
     }
-    Ok(())
+    for ((q, c), &w) in p.iter_mut().zip(cv).zip(weights) {
+        for k in 0..2 {
+            q[k] = w * q[k] + (1.0 - w) * c[k];
+        }
+    }
 }
 
 #[cfg(test)]
@@ -95,7 +98,11 @@ mod tests {
         let a = agent((0..8).map(|i| [i as f64, 0.0]).collect());
         let decoded: Vec<[f64; 2]> = (1..=3).map(|t| [7.0, t as f64]).collect();
         let mut p = vec![decoded.clone()];
-        blend_with_constant_velocity(&[0.0, 1.0, 0.25], &[&a], &mut p).unwrap();
+        let config = Config {
+            cv_blend: Some(vec![0.0, 1.0, 0.25]),
+            ..Config::compact()
+        };
+        constant_velocity_decoding(&config, &[&a], &mut p).unwrap();
         assert_eq!(p[0][0], [8.0, 0.0]);
         assert_eq!(p[0][1], decoded[1]);
         // 0.25 (7, 3) + 0.75 (10, 0).
@@ -113,9 +120,13 @@ mod tests {
         };
         constant_velocity_decoding(&config, &[&a], &mut p).unwrap();
         assert_eq!(p, decoded);
-        let err = blend_with_constant_velocity(&[0.5], &[&a], &mut p).unwrap_err();
+        let blend = |weights: Vec<f64>| Config {
+            cv_blend: Some(weights),
+            ..config.clone()
+        };
+        let err = constant_velocity_decoding(&blend(vec![0.5]), &[&a], &mut p).unwrap_err();
         assert!(err.to_string().contains("cv_blend"), "{err}");
-        let err = blend_with_constant_velocity(&[0.5, 0.5], &[], &mut p).unwrap_err();
+        let err = constant_velocity_decoding(&blend(vec![0.5, 0.5]), &[], &mut p).unwrap_err();
         assert!(err.to_string().contains("1 predictions"), "{err}");
     }
 
@@ -130,5 +141,43 @@ mod tests {
         let mut p = vec![vec![[9.0, 9.0]; 12]];
         constant_velocity_decoding(&config, &[&still], &mut p).unwrap();
         assert_eq!(p[0], vec![[2.0, 1.0]; 12]);
+    }
+
+    #[test]
+    fn a_standing_target_gets_constant_velocity_and_a_moving_one_keeps_its_maps() {
+        let config = Config {
+            standing_speed: Some(0.1),
+            ..Config::compact()
+        };
+        // dt 0.4: 0.1 m/s is a step of 0.04 m.
+        let still = agent(vec![[1.0, 2.0], [1.0, 2.0], [1.03, 2.0]]);
+        let walking = agent(vec![[0.0, 0.0], [0.5, 0.0]]);
+        let decoded = vec![vec![[9.0, 9.0]; 3], vec![[7.0, 7.0]; 3]];
+        let mut p = decoded.clone();
+        constant_velocity_decoding(&config, &[&still, &walking], &mut p).unwrap();
+        let close =
+            |a: [f64; 2], b: [f64; 2]| (a[0] - b[0]).abs() < 1e-12 && (a[1] - b[1]).abs() < 1e-12;
+        for (k, q) in p[0].iter().enumerate() {
+            assert!(close(*q, [1.03 + 0.03 * (k + 1) as f64, 2.0]), "{q:?}");
+        }
+        assert_eq!(p[1], decoded[1]);
+        // Without the key every target keeps its decoded positions.
+        let mut q = decoded.clone();
+        constant_velocity_decoding(&Config::compact(), &[&still, &walking], &mut q).unwrap();
+        assert_eq!(q, decoded);
+    }
+
+    #[test]
+    fn mismatched_counts_are_an_error() {
+        let config = Config {
+            standing_speed: Some(0.1),
+            ..Config::compact()
+        };
+        let a = agent(vec![[0.0, 0.0], [0.0, 0.0]]);
+        let mut p = vec![vec![[0.0, 0.0]; 12]; 2];
+        let err = constant_velocity_decoding(&config, &[&a], &mut p)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("1 targets and 2 predictions"), "{err}");
     }
 }
