@@ -25,7 +25,7 @@ import visionnet_py as vp
 
 from .splits import fold_files
 from .standing import constant_velocity, with_standing
-from .weights_file import read_header, selector_parser, set_decoding
+from .weights_file import forward_windows, read_header, selector_parser, set_decoding
 
 REPO = Path(__file__).resolve().parents[2]
 # The config key `cv_blend` came with format_version 6.
@@ -34,16 +34,23 @@ BLEND_FORMAT_VERSION = 6
 GRID = tuple(round(1.0 - 0.05 * k, 2) for k in range(21))
 
 
-def blend(decoded: np.ndarray, history: np.ndarray, weights) -> np.ndarray:
-    """`decoded` `[N, T, 2]` mixed with the constant velocity of `history` `[N, T_obs, 2]`: step
-    `t` is `w_t decoded_t + (1 - w_t) cv_t` (the engine's rule; `None`: `decoded` itself)."""
+def mix(decoded: np.ndarray, cv: np.ndarray, weights) -> np.ndarray:
+    """`w_t decoded_t + (1 - w_t) cv_t` for `[N, T, 2]` positions, `weights` one per step or one
+    for every step (`None`: `decoded` itself)."""
     if weights is None:
         return decoded
     w = np.asarray(weights, dtype=np.float64)
-    if w.shape != (decoded.shape[1],):
-        raise ValueError(f"cv_blend has {w.size} weights, the predictions {decoded.shape[1]} steps")
-    w = w[None, :, None]
-    return w * decoded + (1.0 - w) * constant_velocity(history, decoded.shape[1])
+    if w.ndim:
+        w = w[None, :, None]
+    return w * decoded + (1.0 - w) * cv
+
+
+def blend(decoded: np.ndarray, history: np.ndarray, weights) -> np.ndarray:
+    """`decoded` `[N, T, 2]` mixed with the constant velocity of `history` `[N, T_obs, 2]`: step
+    `t` is `w_t decoded_t + (1 - w_t) cv_t` (the engine's rule; `None`: `decoded` itself)."""
+    if weights is not None and np.shape(weights) != (decoded.shape[1],):
+        raise ValueError(f"cv_blend has {np.size(weights)} weights, the predictions {decoded.shape[1]} steps")
+    return mix(decoded, constant_velocity(history, decoded.shape[1]), weights)
 
 
 def collect(
@@ -55,19 +62,14 @@ def collect(
     model = vp.Model(str(weights), threads=threads)
     cfg = dict(model.config)
     cfg["cv_blend"] = None
-    standing, t_obs, t_pred, dt = cfg.get("standing_speed"), cfg["t_obs"], cfg["t_pred"], cfg["dt"]
+    standing, dt = cfg.get("standing_speed"), cfg["dt"]
     cfg["standing_speed"] = None
     decoded, cv, truth = [], [], []
-    for f in files:
-        tracks = vp.read_tracks(str(f))
-        for win in vp.windows(tracks, t_obs=t_obs, t_pred=t_pred, stride=stride, default_width=cfg["width"]):
-            pos = win["positions"]
-            history = np.ascontiguousarray(pos[:, :t_obs])
-            out = model.forward(history, win["widths"])
-            pred = vp.decode(out["logits"], out["origin"], out["heading"], config=cfg, advance=out.get("advance"))
-            decoded.append(with_standing(pred, history, standing, dt))
-            cv.append(constant_velocity(history, t_pred - t_obs))
-            truth.append(pos[:, t_obs:])
+    for history, future, out in forward_windows(model, files, stride):
+        pred = vp.decode(out["logits"], out["origin"], out["heading"], config=cfg, advance=out.get("advance"))
+        decoded.append(with_standing(pred, history, standing, dt))
+        cv.append(constant_velocity(history, future.shape[1]))
+        truth.append(future)
     if not decoded:
         raise ValueError(f"no windows in {[str(f) for f in files]} at stride {stride}")
     return np.concatenate(decoded), np.concatenate(cv), np.concatenate(truth)
@@ -77,7 +79,7 @@ def choose(decoded: np.ndarray, cv: np.ndarray, truth: np.ndarray) -> tuple[list
     """The weight of each step with the lowest mean error (ties to the larger), and the mean
     error `[len(GRID), T]` of every weight at every step."""
     errors = np.stack([
-        np.linalg.norm(w * decoded + (1.0 - w) * cv - truth, axis=-1).mean(axis=0) for w in GRID
+        np.linalg.norm(mix(decoded, cv, w) - truth, axis=-1).mean(axis=0) for w in GRID
     ])
     best = errors.argmin(axis=0)  # the first minimum: the largest weight among ties
     return [GRID[k] for k in best], errors
@@ -85,8 +87,7 @@ def choose(decoded: np.ndarray, cv: np.ndarray, truth: np.ndarray) -> tuple[list
 
 def scores(decoded: np.ndarray, cv: np.ndarray, truth: np.ndarray, weights) -> tuple[float, float]:
     """(ADE, FDE) of `decoded` mixed with `cv` by `weights` (`None`: unmixed)."""
-    w = np.ones(decoded.shape[1]) if weights is None else np.asarray(weights, dtype=np.float64)
-    e = np.linalg.norm(w[None, :, None] * decoded + (1.0 - w[None, :, None]) * cv - truth, axis=-1)
+    e = np.linalg.norm(mix(decoded, cv, weights) - truth, axis=-1)
     return float(e.mean()), float(e[:, -1].mean())
 
 

@@ -28,7 +28,14 @@ import visionnet_py as vp
 from .cv_blend import blend
 from .splits import fold_files
 from .standing import with_standing
-from .weights_file import read_header, scores_follow_decoding, selector_parser, set_decoding, write_header
+from .weights_file import (
+    forward_windows,
+    read_header,
+    scores_follow_decoding,
+    selector_parser,
+    set_decoding,
+    write_header,
+)
 
 __all__ = ["read_header", "score_windows", "set_decode_window", "write_header"]
 
@@ -48,24 +55,17 @@ def score_windows(
     cfg = dict(model.config)
     mix, cfg["cv_blend"], standing = cfg.get("cv_blend"), None, cfg.get("standing_speed")
     cfg["standing_speed"] = None
-    t_obs, t_pred = cfg["t_obs"], cfg["t_pred"]
     keys = [(k, c) for k in candidates for c in centres]
     errors: dict[tuple[int, str], list[np.ndarray]] = {key: [] for key in keys}
-    for f in files:
-        tracks = vp.read_tracks(str(f))
-        for win in vp.windows(tracks, t_obs=t_obs, t_pred=t_pred, stride=stride, default_width=cfg["width"]):
-            pos = win["positions"]
-            history = np.ascontiguousarray(pos[:, :t_obs])
-            out = model.forward(history, win["widths"])
-            for k, c in keys:
-                pred = vp.decode(out["logits"], out["origin"], out["heading"],
-                                 config={**cfg, "decode_window": k, "decode_centre": c},
-                                 advance=out.get("advance"))
-                # As the file decodes: its standing targets by constant velocity, then its mix
-                # with constant velocity.
-                pred = blend(with_standing(pred, history, standing, cfg["dt"]),
-                             history, mix)
-                errors[(k, c)].append(np.linalg.norm(pred - pos[:, t_obs:], axis=-1))
+    for history, future, out in forward_windows(model, files, stride):
+        for k, c in keys:
+            pred = vp.decode(out["logits"], out["origin"], out["heading"],
+                             config={**cfg, "decode_window": k, "decode_centre": c},
+                             advance=out.get("advance"))
+            # As the file decodes: its standing targets by constant velocity, then its mix
+            # with constant velocity.
+            pred = blend(with_standing(pred, history, standing, cfg["dt"]), history, mix)
+            errors[(k, c)].append(np.linalg.norm(pred - future, axis=-1))
     scores = {}
     for k, parts in errors.items():
         if not parts:

@@ -22,7 +22,7 @@ import numpy as np
 import visionnet_py as vp
 
 from .splits import fold_files
-from .weights_file import scores_follow_decoding, selector_parser, set_decoding
+from .weights_file import forward_windows, scores_follow_decoding, selector_parser, set_decoding
 
 REPO = Path(__file__).resolve().parents[2]
 CANDIDATES = (0.05, 0.1, 0.15, 0.2, 0.3)
@@ -60,22 +60,17 @@ def score_speeds(
     cfg = dict(model.config)
     cfg["standing_speed"] = None
     mix, cfg["cv_blend"] = cfg.get("cv_blend"), None
-    t_obs, t_pred, dt = cfg["t_obs"], cfg["t_pred"], cfg["dt"]
+    dt = cfg["dt"]
     errors: dict[float | None, list[np.ndarray]] = {s: [] for s in candidates}
     standing: dict[float | None, int] = dict.fromkeys(candidates, 0)
-    for f in files:
-        tracks = vp.read_tracks(str(f))
-        for win in vp.windows(tracks, t_obs=t_obs, t_pred=t_pred, stride=stride, default_width=cfg["width"]):
-            pos = win["positions"]
-            history = np.ascontiguousarray(pos[:, :t_obs])
-            out = model.forward(history, win["widths"])
-            decoded = vp.decode(out["logits"], out["origin"], out["heading"], config=cfg, advance=out.get("advance"))
-            step = np.linalg.norm(history[:, -1] - history[:, -2], axis=-1)
-            for s in candidates:
-                # As the file would decode, its `cv_blend` (if any) after the standing targets.
-                pred = blend(with_standing(decoded, history, s, dt), history, mix)
-                errors[s].append(np.linalg.norm(pred - pos[:, t_obs:], axis=-1))
-                standing[s] += 0 if s is None else int((step < s * dt).sum())
+    for history, future, out in forward_windows(model, files, stride):
+        decoded = vp.decode(out["logits"], out["origin"], out["heading"], config=cfg, advance=out.get("advance"))
+        step = np.linalg.norm(history[:, -1] - history[:, -2], axis=-1)
+        for s in candidates:
+            # As the file would decode, its `cv_blend` (if any) after the standing targets.
+            pred = blend(with_standing(decoded, history, s, dt), history, mix)
+            errors[s].append(np.linalg.norm(pred - future, axis=-1))
+            standing[s] += 0 if s is None else int((step < s * dt).sum())
     scores = {}
     for s, parts in errors.items():
         if not parts:

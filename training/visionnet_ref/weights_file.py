@@ -1,5 +1,6 @@
 """Reading and rewriting the metadata of a safetensors weights file without touching its tensors
-(the decoding settings chosen on val: `decode_window`, `standing_speed`, `cv_blend`)."""
+(the decoding settings chosen on val: `decode_window`, `standing_speed`, `cv_blend`), and what the
+selectors of those settings share: their command line and one engine pass per window."""
 
 from __future__ import annotations
 
@@ -8,8 +9,11 @@ import json
 import os
 import struct
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
+
+import numpy as np
+import visionnet_py as vp
 
 
 def read_header(path: str | Path) -> tuple[dict, bytes]:
@@ -89,3 +93,17 @@ def scores_follow_decoding(path: str | Path, split: str, stride: int) -> bool:
     meta = read_header(path)[0].get("__metadata__") or {}
     training = json.loads(meta.get("training", "{}"))
     return split == "val" and training.get("val_stride") == stride and "val_ade" in training
+
+
+def forward_windows(model: vp.Model, files: list[Path], stride: int) -> Iterator[tuple[np.ndarray, np.ndarray, dict]]:
+    """Every window of `files` at `stride` (the model's `t_obs`, `t_pred` and default width) run
+    through the engine once: `(history [N, T_obs, 2], future [N, T, 2], out)`, `out` the window's
+    `model.forward` dict."""
+    cfg = model.config
+    t_obs = cfg["t_obs"]
+    for f in files:
+        tracks = vp.read_tracks(str(f))
+        for win in vp.windows(tracks, t_obs=t_obs, t_pred=cfg["t_pred"], stride=stride, default_width=cfg["width"]):
+            pos = win["positions"]
+            history = np.ascontiguousarray(pos[:, :t_obs])
+            yield history, pos[:, t_obs:], model.forward(history, win["widths"])
