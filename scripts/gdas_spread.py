@@ -19,6 +19,7 @@ import visionnet_py as vp
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "training"))
 from visionnet_ref.splits import fold_files  # noqa: E402
+from visionnet_ref.weights_file import forward_windows  # noqa: E402
 
 
 def main() -> None:
@@ -31,16 +32,10 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=None)
     args = ap.parse_args()
     model = vp.Model(args.weights, threads=args.threads)
-    cfg = model.config
     d, md = [], []
-    for f in fold_files(args.data, args.fold, args.split):
-        for win in vp.windows(
-            vp.read_tracks(str(f)), t_obs=cfg["t_obs"], t_pred=cfg["t_pred"], stride=args.stride,
-            default_width=cfg["width"],
-        ):
-            out = model.forward(np.ascontiguousarray(win["positions"][:, : cfg["t_obs"]]), win["widths"])
-            d.append(out["gdas"])
-            md.append(out["gdas"] * out["mask"])
+    for _, _, out in forward_windows(model, fold_files(args.data, args.fold, args.split), args.stride):
+        d.append(out["gdas"])
+        md.append(out["gdas"] * out["mask"])
     if not d:
         raise SystemExit(f"no windows at stride {args.stride}")
     print(f"{args.fold} {args.split}, stride {args.stride}, {sum(len(x) for x in d)} targets")
