@@ -6,8 +6,9 @@
 
 `--isa` gives a row per instruction-set level of the engine (each level its own process,
 VISIONNET_ISA set, timed in the same rounds or turns as the peers); `--peers-isa avx2` sets
-ONEDNN_MAX_CPU_ISA and MKL_ENABLE_INSTRUCTIONS for the torch and ORT processes (PyTorch
-honours them; ONNX Runtime's MLAS picks its kernels from the CPU).
+ONEDNN_MAX_CPU_ISA, MKL_ENABLE_INSTRUCTIONS and ATEN_CPU_CAPABILITY for the torch and ORT
+processes (PyTorch honours them, and the header prints the levels it reports under them;
+ONNX Runtime's MLAS picks its kernels from the CPU).
 
 For each preset (weights: tests/fixtures/network_<preset>.weights.safetensors, the parity
 fixtures) and each scene size, the Rust timing program (examples/bench_predict.rs) draws a
@@ -289,6 +290,19 @@ def network_flops(preset: str, n: int, p: int) -> float:
     return p * per_pair + n * per_target
 
 
+def torch_levels(env: dict) -> str:
+    """What PyTorch runs under `env`, as it reports it: ATen's vector level and oneDNN's ISA line."""
+    probe = ("import torch\n"
+             "print('aten', torch.backends.cpu.get_cpu_capability())\n"
+             "torch.nn.functional.conv2d(torch.zeros(1, 32, 32, 32), torch.zeros(64, 32, 3, 3), padding=1)\n")
+    run = subprocess.run([sys.executable, "-c", probe], env=dict(env, ONEDNN_VERBOSE="1"),
+                         capture_output=True, text=True)
+    lines = (run.stdout + run.stderr).splitlines()
+    aten = next((ln.split()[1] for ln in lines if ln.startswith("aten ")), "?")
+    isa = next((ln.split("isa:")[1] for ln in lines if "isa:" in ln), "?")
+    return f"ATen {aten}, oneDNN {isa}"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
@@ -347,9 +361,11 @@ def main() -> None:
     wu = str(args.warmup)
     peers_env = None
     if args.peers_isa:
-        peers_env = dict(os.environ, ONEDNN_MAX_CPU_ISA="AVX2", MKL_ENABLE_INSTRUCTIONS="AVX2")
-        print("# PyTorch limited to AVX2 (ONEDNN_MAX_CPU_ISA, MKL_ENABLE_INSTRUCTIONS); ONNX Runtime's MLAS "
-              "picks its kernels from the CPU and has no such switch")
+        peers_env = dict(os.environ, ONEDNN_MAX_CPU_ISA="AVX2", MKL_ENABLE_INSTRUCTIONS="AVX2",
+                         ATEN_CPU_CAPABILITY="avx2")
+        print("# PyTorch limited to AVX2 (ONEDNN_MAX_CPU_ISA, MKL_ENABLE_INSTRUCTIONS, ATEN_CPU_CAPABILITY): "
+              f"{torch_levels(peers_env)}; ONNX Runtime's MLAS picks its kernels from the CPU and has no such "
+              "switch")
 
     def level_env(isa):
         env = dict(os.environ)

@@ -1,6 +1,8 @@
-//! Single-precision GEMM shared by the convolution, transposed convolution and linear
-//! kernels: a thin wrapper over the `gemm` crate (AVX-512 micro-kernels, run on the calling
-//! thread; callers parallelise over images or tiles with rayon).
+//! Single-precision GEMM of the convolution and transposed-convolution GEMM paths (im2col and
+//! its transpose): a thin wrapper over the `gemm` crate (run on the calling thread; callers
+//! parallelise over images or tiles with rayon). The crate picks its micro-kernels from the
+//! CPU (AVX-512, FMA or scalar) whatever `VISIONNET_ISA` says, so the plan gives these paths
+//! only to layers no level's own kernels take.
 //!
 //! Shapes: `c[m x n] = a[m x k] · b[k x n]` (+ the old `c` when accumulating), row-major with
 //! leading dimensions, or arbitrary row/column strides through [`sgemm_raw`].

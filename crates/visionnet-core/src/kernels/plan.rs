@@ -154,13 +154,16 @@ impl fmt::Display for ConvTransposeAlgorithm {
     }
 }
 
-/// A linear-layer algorithm.
+/// A linear-layer algorithm: the packed kernel of [`super::linear`] at each level.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum LinearAlgorithm {
-    /// The weights packed in column chunks of 64 outputs, AVX-512 ([`super::linear`]).
+    /// Column chunks of 64 outputs, 6 rows x 4 vectors of 16 lanes (AVX-512).
     PackedAvx512,
-    /// One GEMM per block of rows: any level.
-    Gemm,
+    /// Column chunks of 64 outputs, 3 rows x 4 vectors of 8 lanes per half chunk (AVX2 + FMA).
+    PackedAvx2,
+    /// Column chunks of 64 outputs, one row of 32 sums at a time, vectorised by the compiler
+    /// for the baseline target (the portable level).
+    Packed,
 }
 
 impl LinearAlgorithm {
@@ -168,7 +171,8 @@ impl LinearAlgorithm {
     pub fn name(self) -> &'static str {
         match self {
             LinearAlgorithm::PackedAvx512 => "packed avx512",
-            LinearAlgorithm::Gemm => "gemm",
+            LinearAlgorithm::PackedAvx2 => "packed avx2",
+            LinearAlgorithm::Packed => "packed",
         }
     }
 }
@@ -177,7 +181,8 @@ impl LinearAlgorithm {
 pub fn linear(isa: Isa) -> LinearAlgorithm {
     match isa {
         Isa::Avx512 => LinearAlgorithm::PackedAvx512,
-        Isa::Avx2 | Isa::Portable => LinearAlgorithm::Gemm,
+        Isa::Avx2 => LinearAlgorithm::PackedAvx2,
+        Isa::Portable => LinearAlgorithm::Packed,
     }
 }
 
