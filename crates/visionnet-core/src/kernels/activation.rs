@@ -454,8 +454,8 @@ pub(crate) mod lanes {
 
 /// AVX2 + FMA copies of [`exp_in_range`] and [`ln_tabled`] on 8 lanes, for Eq. 14's pass at
 /// the AVX2 level: the same operations in the same order as the scalar functions, so the same
-/// bits (checked bit for bit). The table lookups are gathers; `2^n` is built from bits as in
-/// the scalar code.
+/// bits (checked bit for bit). The table lookups are permutes of the table held in four
+/// registers ([`lookup32`]), not gathers; `2^n` is built from bits as in the scalar code.
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod lanes8 {
     use std::arch::x86_64::*;
@@ -517,10 +517,7 @@ pub(crate) mod lanes8 {
         // The mantissa's top five bits index the tables.
         let j: [__m256i; N] =
             from_fn(|i| _mm256_and_si256(_mm256_srli_epi32::<18>(bits[i]), _mm256_set1_epi32(31)));
-        let r: [__m256; N] = from_fn(|i| {
-            let inv = _mm256_i32gather_ps::<4>(LN_INV.as_ptr(), j[i]);
-            _mm256_fmadd_ps(m[i], inv, k(-1.0))
-        });
+        let r: [__m256; N] = from_fn(|i| _mm256_fmadd_ps(m[i], lookup32(&LN_INV, j[i]), k(-1.0)));
         let mut q = [k(-0.25); N];
         for c in [1.0 / 3.0, -0.5, 1.0] {
             q = from_fn(|i| _mm256_fmadd_ps(q[i], r[i], k(c)));
@@ -528,9 +525,27 @@ pub(crate) mod lanes8 {
         let poly: [__m256; N] =
             from_fn(|i| _mm256_fmadd_ps(e[i], k(LN2_LO), _mm256_mul_ps(q[i], r[i])));
         from_fn(|i| {
-            let c = _mm256_i32gather_ps::<4>(LN_C.as_ptr(), j[i]);
+            let c = lookup32(&LN_C, j[i]);
             _mm256_add_ps(_mm256_fmadd_ps(e[i], k(LN2_HI), c), poly[i])
         })
+    }
+
+    /// `t[j]` in each lane (`j` in `0..32`): the table as four registers of 8, each permuted by
+    /// `j`'s low three bits (`vpermps`), then blended by bit 3 and bit 4 (moved to the sign
+    /// bit). Exact, like a gather, in a handful of single-cycle instructions, where AMD's
+    /// cores run an 8-lane gather as a long microcoded sequence.
+    ///
+    /// # Safety
+    /// AVX2 must be available.
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    unsafe fn lookup32(t: &[f32; 32], j: __m256i) -> __m256 {
+        let part = |o: usize| _mm256_permutevar8x32_ps(_mm256_loadu_ps(t.as_ptr().add(o)), j);
+        let bit3 = _mm256_castsi256_ps(_mm256_slli_epi32::<28>(j));
+        let bit4 = _mm256_castsi256_ps(_mm256_slli_epi32::<27>(j));
+        let low = _mm256_blendv_ps(part(0), part(8), bit3);
+        let high = _mm256_blendv_ps(part(16), part(24), bit3);
+        _mm256_blendv_ps(low, high, bit4)
     }
 }
 
