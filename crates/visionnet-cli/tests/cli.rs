@@ -410,7 +410,7 @@ fn info_prints_the_kernel_plan_of_each_level() {
     #[cfg(not(target_arch = "aarch64"))]
     assert_eq!(out["algorithm"], "im2col gemm");
     assert_eq!(row(&portable, "interaction.h")["algorithm"], "depthwise");
-    assert_eq!(row(&portable, "interaction.k_b.fc")["algorithm"], "gemm");
+    assert_eq!(row(&portable, "interaction.k_b.fc")["algorithm"], "packed");
     assert_eq!(
         row(&portable, "prediction.decode_p.deconv1")["input"],
         serde_json::json!([8, 8])
@@ -434,6 +434,7 @@ fn info_prints_the_kernel_plan_of_each_level() {
             "winograd F(2x2,3x3) stride 2"
         );
         assert_eq!(algorithm("prediction.f_c.conv1"), "direct avx2");
+        assert_eq!(algorithm("interaction.k_b.fc"), "packed avx2");
     }
     let (_, text_plan) = {
         let (code, out, err) = run(bin().arg("info").env("VISIONNET_ISA", "portable"));

@@ -455,7 +455,7 @@ pub(crate) mod lanes {
 /// AVX2 + FMA copies of [`exp_in_range`] and [`ln_tabled`] on 8 lanes, for Eq. 14's pass at
 /// the AVX2 level: the same operations in the same order as the scalar functions, so the same
 /// bits (checked bit for bit). The table lookups are permutes of the table held in four
-/// registers ([`lookup32`]), not gathers; `2^n` is built from bits as in the scalar code.
+/// registers (`lookup32` below), not gathers; `2^n` is built from bits as in the scalar code.
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod lanes8 {
     use std::arch::x86_64::*;
