@@ -760,3 +760,55 @@ fn shifted_copy(plane: &[f32], h: usize, w: usize, dy: isize, dx: isize, row: &m
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The direct AVX2 sub-pixel kernel against GEMM + col2im (which takes every shape) on
+    /// widths below, at and past its blocks of 16 and 8 input columns, with a short last
+    /// channel block, to 1e-5. Runs where the kernels are at the AVX2 level (the test script
+    /// runs the unit tests at every level; elsewhere the layer holds no AVX2 packing).
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn the_avx2_subpixel_kernel_matches_col2im() {
+        if super::super::isa::level() != Isa::Avx2 {
+            eprintln!(
+                "skipped: the kernels run at {:?}, not AVX2",
+                super::super::isa::level()
+            );
+            return;
+        }
+        let value = |k: usize| ((k * 7919 % 1013) as f32 / 1013.0) - 0.5;
+        for (n, cin, cout, h, w) in [
+            (1, 16, 4, 16, 16),
+            (2, 3, 6, 5, 24),
+            (1, 4, 8, 3, 40),
+            (1, 2, 5, 4, 8),
+            (1, 1, 1, 1, 5),
+        ] {
+            let weight = Array4::from_shape_fn((cin, cout, 4, 4), |(a, b, c, d)| {
+                value(((a * cout + b) * 4 + c) * 4 + d)
+            });
+            let bias = Array1::from_shape_fn(cout, |k| value(k + 5));
+            let deconv = ConvTranspose2d::new("t", weight, Some(bias), 2, 1).unwrap();
+            let x: Vec<f32> = (0..n * cin * h * w).map(|k| value(k + 11)).collect();
+            let got = deconv.run(
+                ConvTransposeAlgorithm::SubpixelDirectAvx2,
+                &x,
+                n,
+                h,
+                w,
+                false,
+            );
+            let want = deconv.run(ConvTransposeAlgorithm::Col2im, &x, n, h, w, false);
+            assert_eq!(got.len(), n * cout * 4 * h * w);
+            for (k, (&g, &e)) in got.iter().zip(&want).enumerate() {
+                assert!(
+                    (g - e).abs() < 1e-5,
+                    "{n} {cin} {cout} {h} {w}: [{k}] {g} vs {e}"
+                );
+            }
+        }
+    }
+}

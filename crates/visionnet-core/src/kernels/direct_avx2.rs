@@ -223,10 +223,12 @@ struct SubpixelRow<'a> {
 }
 
 impl SubpixelRow<'_> {
-    /// Computes the row, 8 input columns (16 output pixels) at a time: per channel, an
-    /// 8-lane accumulator per column parity, from the bias, one fused multiply-add per input
-    /// channel and tap (channels outer, taps in packed order), then interleaved into the row's pixels
-    /// `2 x0 ..` at `out_row(co)` (channel `co`'s output row, `2w` floats).
+    /// Computes the row, 16 input columns (32 output pixels) at a time while they last, then
+    /// 8: per channel, an 8-lane accumulator per column parity and block of 8 columns, from
+    /// the bias, one fused multiply-add per input channel and tap (channels outer, taps in
+    /// packed order; at 16 columns each weight broadcast feeds both blocks), then interleaved
+    /// into the row's pixels `2 x0 ..` at `out_row(co)` (channel `co`'s output row, `2w`
+    /// floats).
     ///
     /// # Safety
     /// AVX2 and FMA; the padded image as [`padded_images`] makes it, `m + 2 < hp`; each
@@ -244,6 +246,50 @@ impl SubpixelRow<'_> {
         let valid = (self.cout - c0).min(B);
         let start = block_bias::<B>(self.bias, c0, valid);
         let mut x0 = 0;
+        while x0 + 16 <= self.w {
+            // Two blocks of 8 input columns side by side, one parity after the other: each
+            // weight broadcast serves 16 columns. Every accumulator takes its multiply-adds
+            // in the order of the one-block loop below (channels outer, taps in packed
+            // order), so the same bits.
+            let mut acc: [[[__m256; B]; 2]; 2] = [[[_mm256_setzero_ps(); B]; 2]; 2];
+            for b in 0..2 {
+                let mut sums: [[__m256; B]; 2] =
+                    std::array::from_fn(|_| std::array::from_fn(|c| _mm256_set1_ps(start[c])));
+                for ci in 0..self.cin {
+                    let base = self
+                        .padded
+                        .as_ptr()
+                        .add(ci * self.hp * self.wp + self.m * self.wp + x0);
+                    let wt = weights[b].add(ci * 4 * B);
+                    for (t, &offset) in offsets[b].iter().enumerate() {
+                        let i = [
+                            _mm256_loadu_ps(base.add(offset)),
+                            _mm256_loadu_ps(base.add(offset + 8)),
+                        ];
+                        let tap = wt.add(t * B);
+                        let [s0, s1] = &mut sums;
+                        for (c, (a0, a1)) in s0.iter_mut().zip(s1.iter_mut()).enumerate() {
+                            let k = _mm256_broadcast_ss(&*tap.add(c));
+                            *a0 = _mm256_fmadd_ps(i[0], k, *a0);
+                            *a1 = _mm256_fmadd_ps(i[1], k, *a1);
+                        }
+                    }
+                }
+                // acc[half][b][c]: half `half` of the 16 columns, parity b, channel c0 + c.
+                for (half, sums) in sums.into_iter().enumerate() {
+                    acc[half][b] = sums;
+                }
+            }
+            for (half, acc) in acc.iter().enumerate() {
+                for (c, (&even, &odd)) in acc[0].iter().zip(&acc[1]).enumerate().take(valid) {
+                    let (lo, hi) = (_mm256_unpacklo_ps(even, odd), _mm256_unpackhi_ps(even, odd));
+                    let at = out_row(c0 + c).add(2 * (x0 + 8 * half));
+                    _mm256_storeu_ps(at, _mm256_permute2f128_ps::<0x20>(lo, hi));
+                    _mm256_storeu_ps(at.add(8), _mm256_permute2f128_ps::<0x31>(lo, hi));
+                }
+            }
+            x0 += 16;
+        }
         while x0 < self.w {
             // acc[b][c]: parity b's pixels 2 (x0 + l) + b of channel c0 + c.
             let mut acc: [[__m256; B]; 2] =
