@@ -774,7 +774,7 @@ mod tests {
     fn the_avx2_subpixel_kernel_matches_col2im() {
         if super::super::isa::level() != Isa::Avx2 {
             eprintln!(
-                "skipped: the kernels run at {:?}, not AVX2",
+                "skipped: the kernels run at {}, not avx2",
                 super::super::isa::level()
             );
             return;
