@@ -224,101 +224,80 @@ struct SubpixelRow<'a> {
 
 impl SubpixelRow<'_> {
     /// Computes the row, 16 input columns (32 output pixels) at a time while they last, then
-    /// 8: per channel, an 8-lane accumulator per column parity and block of 8 columns, from
-    /// the bias, one fused multiply-add per input channel and tap (channels outer, taps in
-    /// packed order; at 16 columns each weight broadcast feeds both blocks), then interleaved
-    /// into the row's pixels `2 x0 ..` at `out_row(co)` (channel `co`'s output row, `2w`
-    /// floats).
+    /// 8 ([`Self::columns`]), into the row's pixels at `out_row(co)` (channel `co`'s output
+    /// row, `2w` floats).
     ///
     /// # Safety
     /// AVX2 and FMA; the padded image as [`padded_images`] makes it, `m + 2 < hp`; each
     /// `out_row(co)` must point to `2w` floats this call alone writes.
     #[target_feature(enable = "avx2,fma")]
     unsafe fn run(&self, out_row: impl Fn(usize) -> *mut f32) {
-        use std::arch::x86_64::*;
-        const B: usize = SUBPIXEL_CB;
-        let offsets: [[usize; 4]; 2] = std::array::from_fn(|b| {
-            std::array::from_fn(|t| self.taps[b][t].0 * self.wp + self.taps[b][t].1)
-        });
-        let weights: [*const f32; 2] =
-            std::array::from_fn(|b| self.packed[b].as_ptr().add(self.block * self.cin * 4 * B));
-        let c0 = self.block * B;
-        let valid = (self.cout - c0).min(B);
-        let start = block_bias::<B>(self.bias, c0, valid);
         let mut x0 = 0;
         while x0 + 16 <= self.w {
-            // Two blocks of 8 input columns side by side, one parity after the other: each
-            // weight broadcast serves 16 columns. Every accumulator takes its multiply-adds
-            // in the order of the one-block loop below (channels outer, taps in packed
-            // order), so the same bits.
-            let mut acc: [[[__m256; B]; 2]; 2] = [[[_mm256_setzero_ps(); B]; 2]; 2];
-            for b in 0..2 {
-                let mut sums: [[__m256; B]; 2] =
-                    std::array::from_fn(|_| std::array::from_fn(|c| _mm256_set1_ps(start[c])));
-                for ci in 0..self.cin {
-                    let base = self
-                        .padded
-                        .as_ptr()
-                        .add(ci * self.hp * self.wp + self.m * self.wp + x0);
-                    let wt = weights[b].add(ci * 4 * B);
-                    for (t, &offset) in offsets[b].iter().enumerate() {
-                        let i = [
-                            _mm256_loadu_ps(base.add(offset)),
-                            _mm256_loadu_ps(base.add(offset + 8)),
-                        ];
-                        let tap = wt.add(t * B);
-                        let [s0, s1] = &mut sums;
-                        for (c, (a0, a1)) in s0.iter_mut().zip(s1.iter_mut()).enumerate() {
-                            let k = _mm256_broadcast_ss(&*tap.add(c));
-                            *a0 = _mm256_fmadd_ps(i[0], k, *a0);
-                            *a1 = _mm256_fmadd_ps(i[1], k, *a1);
-                        }
-                    }
-                }
-                // acc[half][b][c]: half `half` of the 16 columns, parity b, channel c0 + c.
-                for (half, sums) in sums.into_iter().enumerate() {
-                    acc[half][b] = sums;
-                }
-            }
-            for (half, acc) in acc.iter().enumerate() {
-                for (c, (&even, &odd)) in acc[0].iter().zip(&acc[1]).enumerate().take(valid) {
-                    let (lo, hi) = (_mm256_unpacklo_ps(even, odd), _mm256_unpackhi_ps(even, odd));
-                    let at = out_row(c0 + c).add(2 * (x0 + 8 * half));
-                    _mm256_storeu_ps(at, _mm256_permute2f128_ps::<0x20>(lo, hi));
-                    _mm256_storeu_ps(at.add(8), _mm256_permute2f128_ps::<0x31>(lo, hi));
-                }
-            }
+            self.columns::<2>(x0, &out_row);
             x0 += 16;
         }
         while x0 < self.w {
-            // acc[b][c]: parity b's pixels 2 (x0 + l) + b of channel c0 + c.
-            let mut acc: [[__m256; B]; 2] =
+            self.columns::<1>(x0, &out_row);
+            x0 += 8;
+        }
+    }
+
+    /// `NB` blocks of 8 input columns from `x0` (those inside the row stored): per channel
+    /// and column parity, an 8-lane accumulator per block, from the bias, one fused
+    /// multiply-add per input channel and tap (channels outer, taps in packed order; each
+    /// weight broadcast feeds the `NB` blocks), one parity after the other; then the two
+    /// parities interleaved into pixels `2 x0 ..`. Each accumulator's order is the same
+    /// whatever `NB`, so the same bits.
+    ///
+    /// # Safety
+    /// As [`Self::run`]; `x0 < w`.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn columns<const NB: usize>(&self, x0: usize, out_row: &impl Fn(usize) -> *mut f32) {
+        use std::arch::x86_64::*;
+        const B: usize = SUBPIXEL_CB;
+        let c0 = self.block * B;
+        let valid = (self.cout - c0).min(B);
+        let start = block_bias::<B>(self.bias, c0, valid);
+        // sums[b][block][c]: parity b's pixels 2 (x0 + 8 block + l) + b of channel c0 + c.
+        let sums: [[[__m256; B]; NB]; 2] = std::array::from_fn(|b| {
+            let offsets: [usize; 4] =
+                std::array::from_fn(|t| self.taps[b][t].0 * self.wp + self.taps[b][t].1);
+            let weights = self.packed[b].as_ptr().add(self.block * self.cin * 4 * B);
+            let mut acc: [[__m256; B]; NB] =
                 std::array::from_fn(|_| std::array::from_fn(|c| _mm256_set1_ps(start[c])));
             for ci in 0..self.cin {
                 let base = self
                     .padded
                     .as_ptr()
                     .add(ci * self.hp * self.wp + self.m * self.wp + x0);
-                for b in 0..2 {
-                    let wt = weights[b].add(ci * 4 * B);
-                    for (t, &offset) in offsets[b].iter().enumerate() {
-                        let i = _mm256_loadu_ps(base.add(offset));
-                        let tap = wt.add(t * B);
-                        for (c, a) in acc[b].iter_mut().enumerate() {
-                            *a = _mm256_fmadd_ps(i, _mm256_broadcast_ss(&*tap.add(c)), *a);
+                let wt = weights.add(ci * 4 * B);
+                for (t, &offset) in offsets.iter().enumerate() {
+                    let i: [__m256; NB] =
+                        std::array::from_fn(|n| _mm256_loadu_ps(base.add(offset + 8 * n)));
+                    let tap = wt.add(t * B);
+                    for c in 0..B {
+                        let k = _mm256_broadcast_ss(&*tap.add(c));
+                        for (a, &i) in acc.iter_mut().zip(&i) {
+                            a[c] = _mm256_fmadd_ps(i, k, a[c]);
                         }
                     }
                 }
             }
-            let len = 2 * (self.w - x0).min(8);
-            for (c, (&even, &odd)) in acc[0].iter().zip(&acc[1]).enumerate().take(valid) {
+            acc
+        });
+        for (n, (evens, odds)) in sums[0].iter().zip(&sums[1]).enumerate() {
+            let x = x0 + 8 * n;
+            let len = 2 * (self.w - x).min(8);
+            for (c, (&even, &odd)) in evens.iter().zip(odds).enumerate().take(valid) {
                 // Lanes l of the two parities as pixels 2l, 2l + 1.
                 let (lo, hi) = (_mm256_unpacklo_ps(even, odd), _mm256_unpackhi_ps(even, odd));
                 let pixels = [
                     _mm256_permute2f128_ps::<0x20>(lo, hi),
                     _mm256_permute2f128_ps::<0x31>(lo, hi),
                 ];
-                let at = out_row(c0 + c).add(2 * x0);
+                let at = out_row(c0 + c).add(2 * x);
                 if len == 16 {
                     _mm256_storeu_ps(at, pixels[0]);
                     _mm256_storeu_ps(at.add(8), pixels[1]);
@@ -329,7 +308,6 @@ impl SubpixelRow<'_> {
                     std::ptr::copy_nonoverlapping(values.as_ptr(), at, len);
                 }
             }
-            x0 += 8;
         }
     }
 }
