@@ -5,11 +5,12 @@ from __future__ import annotations
 import dataclasses
 import json
 
-FORMAT_VERSION = 6  # 2: `decode_centre` (files of version 1 decode at the argmax);
+FORMAT_VERSION = 7  # 2: `decode_centre` (files of version 1 decode at the argmax);
 # 3: `future_frame`, `future_anchor` (files before it predict in the target frame);
 # 4: `cv_prior` (files before it add no prior to the logits);
 # 5: `standing_speed` (files before it decode every target from its maps);
-# 6: `cv_blend` (files before it use the decoded positions unmixed)
+# 6: `cv_blend` (files before it use the decoded positions unmixed);
+# 7: `clearance` (files before it leave the predictions where they are decoded)
 
 
 @dataclasses.dataclass
@@ -50,6 +51,9 @@ class Config:
     # The decoded positions' share at each future step, constant velocity taking the rest
     # (None: unmixed). A decoding setting, chosen on val by `visionnet_ref.cv_blend`.
     cv_blend: list[float] | None = None
+    # The distance in metres the predictions of two targets of one scene are pushed apart to
+    # (None: left as decoded). A decoding setting, chosen on val by `visionnet_ref.clearance`.
+    clearance: float | None = None
 
     @property
     def t_future(self) -> int:
@@ -74,6 +78,7 @@ class Config:
         d.setdefault("cv_prior", None)
         d.setdefault("standing_speed", None)
         d.setdefault("cv_blend", None)
+        d.setdefault("clearance", None)
         return cls(**d)
 
 

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import visionnet_py as vp
 
+from .clearance import set_clearance
 from .cv_blend import set_cv_blend
 from .decode_window import set_decode_window
 from .splits import fold_files, val_data_dir
@@ -38,17 +39,19 @@ from .standing import set_standing_speed
 from .weights_file import read_header, write_header
 
 REPO = Path(__file__).resolve().parents[2]
-DECODING_KEYS = ("decode_window", "decode_centre", "standing_speed", "cv_blend")
+DECODING_KEYS = ("decode_window", "decode_centre", "standing_speed", "cv_blend", "clearance")
 
 
 def decoding_of(config: dict) -> dict:
     """The decoding settings of a config (`decode_centre` absent, format_version 1: argmax;
-    `standing_speed` absent, before version 5, and `cv_blend`, before version 6: none)."""
+    `standing_speed` absent, before version 5, `cv_blend`, before version 6, and `clearance`,
+    before version 7: none)."""
     return {
         "decode_window": config["decode_window"],
         "decode_centre": config.get("decode_centre", "argmax"),
         "standing_speed": config.get("standing_speed"),
         "cv_blend": config.get("cv_blend"),
+        "clearance": config.get("clearance"),
     }
 
 
@@ -152,6 +155,7 @@ def main(argv=None) -> int:
                 set_decode_window(scored, decoding["decode_window"], note, decoding["decode_centre"])
                 set_standing_speed(scored, decoding["standing_speed"], note)
                 set_cv_blend(scored, decoding["cv_blend"], note)
+                set_clearance(scored, decoding["clearance"], note)
             s = score_val(scored, val_dir, args.val_stride, args.threads)
             scores.append(s)
             note = " (decoded as the last input)" if scored != p else ""

@@ -51,6 +51,19 @@ pub fn load_model(path: Option<&Path>) -> Result<VisionNet, Failure> {
     }
 }
 
+/// The `--clearance M` flag, where given: `Some(None)` for 0 (the predictions left as
+/// predicted), `Some(Some(M))` for a positive distance, an input error for anything else.
+pub fn clearance_flag(flag: Option<f64>) -> Result<Option<Option<f64>>, Failure> {
+    match flag {
+        None => Ok(None),
+        Some(0.0) => Ok(Some(None)),
+        Some(c) if c.is_finite() && c > 0.0 => Ok(Some(Some(c))),
+        Some(c) => Err(Failure::input(anyhow::anyhow!(
+            "--clearance {c}: must be a distance in metres, positive (or 0: none)"
+        ))),
+    }
+}
+
 /// Writes `text` to standard output; a closed pipe (`| head`) is not an error worth a message.
 pub fn print_stdout(text: &str) -> Result<(), Failure> {
     let mut out = std::io::stdout().lock();

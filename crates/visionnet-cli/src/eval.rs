@@ -12,7 +12,7 @@ use visionnet_core::Config;
 
 use std::fmt::Write as _;
 
-use crate::common::{load_model, print_stdout, Failure, InputContext};
+use crate::common::{clearance_flag, load_model, print_stdout, Failure, InputContext};
 use visionnet_core::data::default_data_dir;
 
 /// The folds of the ETH/UCY leave-one-out protocol (data/eth_ucy).
@@ -98,9 +98,12 @@ pub fn run(args: &EvalArgs) -> Result<(), Failure> {
         return Err(Failure::input(anyhow!("--stride must be at least 1")));
     }
     check_modes(args.modes, args.mirror, args.turn_standing)?;
+    // The network's own clearance unless the flag says otherwise (for a baseline, none).
+    let clearance = clearance_flag(args.clearance)?.unwrap_or(options.clearance);
     let options = EvalOptions {
         stride: args.stride,
         modes: args.modes,
+        clearance,
         ..options
     };
     // With neither view asked for, this is the predictor itself.
@@ -135,9 +138,13 @@ pub fn run(args: &EvalArgs) -> Result<(), Failure> {
 
 fn table(report: &FoldReport) -> String {
     let mut out = String::new();
+    let apart = match report.clearance {
+        Some(c) => format!(", predictions kept {c} m apart"),
+        None => String::new(),
+    };
     let _ = writeln!(
         out,
-        "{} on {}/{}",
+        "{} on {}/{}{apart}",
         report.predictor, report.fold, report.split
     );
     let k = report.overall.modes;

@@ -116,8 +116,14 @@ pub struct EvalArgs {
     /// maps), except K = 1.
     #[arg(long, value_name = "K", default_value_t = 1)]
     pub modes: usize,
+    /// Keep every two predicted paths of a window at least M metres apart, at each step and
+    /// half-way between steps (docs/DESIGN.md, "Keeping the predictions apart"); 0: leave
+    /// them as predicted. Default: the weights file's `clearance` for the network (`visionnet
+    /// info` shows it), none for the baselines; given, it applies to either.
+    #[arg(long, value_name = "M")]
+    pub clearance: Option<f64>,
     /// Print the report as JSON on stdout (keys under `overall` and per file: ade, fde, mse,
-    /// modes, min_ade, min_fde, nll, nll_outside, col_pred, col_gt).
+    /// modes, min_ade, min_fde, nll, nll_outside, col_pred, col_gt; `clearance` at the top).
     #[arg(long)]
     pub json: bool,
     /// Worker threads (default: $RAYON_NUM_THREADS, else all CPUs).
@@ -198,6 +204,11 @@ pub struct PredictArgs {
     /// or --turn-standing, except K = 1.
     #[arg(long, value_name = "K")]
     pub modes: Option<usize>,
+    /// Keep every two predicted paths at least M metres apart, at each step and half-way
+    /// between steps (docs/DESIGN.md, "Keeping the predictions apart"); 0: leave them as
+    /// decoded. Default: the weights file's `clearance` (`visionnet info` shows it).
+    #[arg(long, value_name = "M")]
+    pub clearance: Option<f64>,
     /// Write every agent's predicted OGMs to FILE (safetensors): `probability` [N, T, H, W],
     /// the softmax of each step's map (sums to 1 per map), with each map's world placement
     /// (origin, heading, cell size) in the metadata (docs/modes.md).

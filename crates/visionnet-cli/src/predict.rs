@@ -11,9 +11,11 @@ use visionnet_core::data::{
 use visionnet_core::decode::{decode_world, probability_maps};
 use visionnet_core::modes::{certain, modes_after, Mode};
 use visionnet_core::scene::build_inputs;
+use visionnet_core::separation::keep_apart;
 
 use crate::common::{
-    check_output_path, load_model, print_stdout, write_atomic, Failure, InputContext,
+    check_output_path, clearance_flag, load_model, print_stdout, write_atomic, Failure,
+    InputContext,
 };
 use crate::render::{render_target, RenderTarget};
 use crate::{Format, PredictArgs};
@@ -45,6 +47,8 @@ pub fn run(args: &PredictArgs) -> Result<(), Failure> {
     }
     let model = load_model(args.weights.as_deref())?;
     let config = model.config().clone();
+    // The file's own clearance unless the flag says otherwise.
+    let clearance = clearance_flag(args.clearance)?.unwrap_or(config.clearance);
     if let Some(k) = args.modes.filter(|&k| k > config.grid * config.grid) {
         return Err(Failure::input(anyhow!(
             "--modes {k}: more than the {} cells of the model's {} x {} maps",
@@ -127,20 +131,24 @@ pub fn run(args: &PredictArgs) -> Result<(), Failure> {
             let mut direct = decode_world(&config, outputs.logits.view(), &scene.frames)?;
             let targets: Vec<&AgentHistory> = obs.agents.iter().collect();
             constant_velocity_decoding(&config, &targets, &mut direct)?;
+            let mut positions = views
+                .average(&obs.agents, Prediction::positions(direct), t_future)?
+                .positions;
+            // The whole scene's final prediction kept apart, after any view average.
+            if let Some(c) = clearance {
+                keep_apart(&mut positions, c);
+            }
             let modes = match args.modes {
-                // One pass (check_modes refused the views for K > 1): mode 1 is `direct`.
+                // One pass (check_modes refused the views for K > 1): mode 1 is `positions`.
                 Some(k) if k > 1 => Some(modes_after(
                     &config,
                     outputs.logits.view(),
                     &scene.frames,
-                    &direct,
+                    &positions,
                     k,
                 )?),
                 _ => None,
             };
-            let positions = views
-                .average(&obs.agents, Prediction::positions(direct), t_future)?
-                .positions;
             // K = 1 (with or without the views): the one prediction, with all the mass.
             let modes = modes.or_else(|| args.modes.map(|_| certain(&positions)));
             Ok((scene, outputs, positions, modes))

@@ -12,7 +12,8 @@ use crate::error::{Error, Result};
 /// observed grid, as before. Version 4 added `cv_prior`; files without it add no prior to the
 /// logits. Version 5 added `standing_speed`; files without it decode every target from its
 /// maps. Version 6 added `cv_blend`; files without it use the decoded positions unmixed.
-pub const FORMAT_VERSION: u32 = 6;
+/// Version 7 added `clearance`; files without it leave the predictions where they are decoded.
+pub const FORMAT_VERSION: u32 = 7;
 
 /// The oldest `format_version` this engine reads.
 pub const OLDEST_FORMAT_VERSION: u32 = 1;
@@ -112,6 +113,12 @@ pub struct Config {
     /// decoding setting chosen on val, like `standing_speed`: the maps are unchanged.
     #[serde(default)]
     pub cv_blend: Option<Vec<f64>>,
+    /// The distance in metres the predictions of two targets of one scene are pushed apart to,
+    /// at every future step and half-way between steps (absent before version 7, or `null`:
+    /// left as decoded; [`crate::separation`]). A decoding setting chosen on val, like
+    /// `cv_blend`, applied after it: the maps are unchanged.
+    #[serde(default)]
+    pub clearance: Option<f64>,
 }
 
 impl Config {
@@ -151,6 +158,7 @@ impl Config {
             cv_prior: None,
             standing_speed: None,
             cv_blend: None,
+            clearance: None,
         }
     }
 
@@ -272,6 +280,13 @@ impl Config {
                 ));
             }
         }
+        if let Some(c) = self.clearance {
+            if !(c.is_finite() && c > 0.0) {
+                return fail(format!(
+                    "clearance = {c} must be a positive distance in metres"
+                ));
+            }
+        }
         if !(self.width.is_finite() && self.width > 0.0) {
             return fail(format!("width = {} must be positive", self.width));
         }
@@ -362,6 +377,23 @@ mod tests {
             v["standing_speed"] = bad;
             let err = Config::from_json(&v.to_string()).unwrap_err().to_string();
             assert!(err.contains("standing_speed"), "{err}");
+        }
+    }
+
+    #[test]
+    fn a_config_without_clearance_moves_nothing_and_a_bad_one_is_refused() {
+        let mut v: serde_json::Value = serde_json::from_str(&Config::compact().to_json()).unwrap();
+        v.as_object_mut().unwrap().remove("clearance");
+        assert_eq!(Config::from_json(&v.to_string()).unwrap().clearance, None);
+        v["clearance"] = 0.4.into();
+        assert_eq!(
+            Config::from_json(&v.to_string()).unwrap().clearance,
+            Some(0.4)
+        );
+        for bad in [serde_json::json!(0.0), serde_json::json!(-0.4)] {
+            v["clearance"] = bad;
+            let err = Config::from_json(&v.to_string()).unwrap_err().to_string();
+            assert!(err.contains("clearance = "), "{err}");
         }
     }
 

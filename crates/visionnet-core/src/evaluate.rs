@@ -37,6 +37,9 @@ pub struct EvalOptions {
     pub default_width: f64,
     /// Modes per target for min-ADE / min-FDE (at least 1; 1: the single prediction).
     pub modes: usize,
+    /// Each window's predictions kept this many metres apart before they are scored
+    /// ([`crate::separation::keep_apart`]; `None`: as predicted). A model's own `clearance`.
+    pub clearance: Option<f64>,
 }
 
 impl EvalOptions {
@@ -48,6 +51,7 @@ impl EvalOptions {
             stride: 1,
             default_width: config.width,
             modes: 1,
+            clearance: config.clearance,
         }
     }
 }
@@ -92,6 +96,8 @@ pub struct FoldReport {
     pub predictor: String,
     pub fold: String,
     pub split: String,
+    /// The distance the predictions were kept apart before scoring (`None`: as predicted).
+    pub clearance: Option<f64>,
     pub files: Vec<FileReport>,
     pub overall: FileReport,
 }
@@ -175,10 +181,10 @@ fn score_window(
     predictor: &dyn Predictor,
     agents: &[AgentHistory],
     futures: &[Vec<[f64; 2]>],
-    modes: usize,
+    options: &EvalOptions,
 ) -> Result<ErrorSums> {
     let t_future = futures.first().map_or(0, |f| f.len());
-    let prediction = predictor.predict(agents, t_future)?;
+    let mut prediction = predictor.predict(agents, t_future)?;
     if prediction.positions.len() != agents.len()
         || prediction.positions.iter().any(|p| p.len() != t_future)
     {
@@ -192,11 +198,14 @@ fn score_window(
             ),
         ));
     }
+    if let Some(c) = options.clearance {
+        crate::separation::keep_apart(&mut prediction.positions, c);
+    }
     let mut sums = ErrorSums::default();
     for (p, t) in prediction.positions.iter().zip(futures) {
         sums.add_track(p, t);
     }
-    let all_modes = prediction_modes(&prediction, modes)?;
+    let all_modes = prediction_modes(&prediction, options.modes)?;
     for (m, t) in all_modes.iter().zip(futures) {
         sums.add_modes(m.iter().map(|m| m.positions.as_slice()), t);
     }
@@ -288,7 +297,7 @@ pub fn evaluate_split(
                         predictor,
                         &w.histories(options.t_obs),
                         &w.futures(options.t_obs),
-                        options.modes,
+                        options,
                     )
                 })
                 .collect();
@@ -313,6 +322,7 @@ pub fn evaluate_split(
         predictor: predictor.name(),
         fold: fold.to_string(),
         split: split.to_string(),
+        clearance: options.clearance,
         overall: report("all".into(), total, options.modes, &overall),
         files: reports,
     })

@@ -59,6 +59,7 @@ pub mod prior;
 pub mod profile;
 pub mod raster;
 pub mod scene;
+pub mod separation;
 pub mod standing;
 pub mod threads;
 pub mod views;

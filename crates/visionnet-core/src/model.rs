@@ -216,7 +216,10 @@ impl VisionNet {
     /// Rasterises the observed histories (every agent a target, SPEC §1), runs the network
     /// and decodes the predicted OGMs to world positions (SPEC §7), people standing still by
     /// constant velocity and the positions mixed with it where the config says so
-    /// ([`crate::cv_blend::constant_velocity_decoding`]).
+    /// ([`crate::cv_blend::constant_velocity_decoding`]). The config's `clearance` is a
+    /// setting of the whole scene's final prediction, so it comes after any view average:
+    /// the callers apply it ([`crate::separation::keep_apart`]; `predict`, `eval`, the
+    /// bindings).
     pub fn predict_scene(&self, agents: &[crate::data::AgentHistory]) -> Result<ScenePrediction> {
         self.predict_scene_for(agents, None)
     }

@@ -214,3 +214,53 @@ pub fn ade_fde(pred: &Bound<'_, PyAny>, gt: &Bound<'_, PyAny>) -> PyResult<(f64,
     }
     Ok((sums.ade(), sums.fde()))
 }
+
+/// The predictions of one scene, `[N, T, 2]` world positions, pushed apart until every two
+/// are at least `clearance` metres apart at each step and half-way between steps (the
+/// engine's rule for the config key `clearance`, `visionnet predict --clearance`); a new
+/// array.
+#[pyfunction]
+pub fn keep_apart<'py>(
+    py: Python<'py>,
+    positions: &Bound<'py, PyAny>,
+    clearance: f64,
+) -> PyResult<Bound<'py, PyAny>> {
+    let array = FloatArray::extract(
+        positions,
+        "positions",
+        &[Dim::Any("N"), Dim::Any("T"), Dim::Is(2)],
+    )?;
+    let t = array.shape()[1];
+    visionnet_core::separation::check_clearance(clearance, "clearance").py_err()?;
+    let mut tracks = tracks_of(&array);
+    visionnet_core::separation::keep_apart(&mut tracks, clearance);
+    Ok(positions_array(&tracks, t).into_pyarray(py).into_any())
+}
+
+/// TrajNet++'s collisions of one window's predictions, both `[N, T, 2]` (every agent of the
+/// window, the same order): `(col_pred, col_gt)`, two `[N]` bool arrays, whether agent `i`'s
+/// prediction comes within 0.2 m of another's prediction (Col-I) or of another's true path
+/// (Col-II), as `visionnet eval` counts them.
+#[pyfunction]
+pub fn collisions<'py>(
+    py: Python<'py>,
+    pred: &Bound<'py, PyAny>,
+    gt: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let predicted = FloatArray::extract(pred, "pred", &[Dim::Any("N"), Dim::Any("T"), Dim::Is(2)])?;
+    let shape = predicted.shape();
+    let truth = FloatArray::extract(
+        gt,
+        "gt",
+        &[Dim::Is(shape[0]), Dim::Is(shape[1]), Dim::Is(2)],
+    )?;
+    let (col_pred, col_gt): (Vec<bool>, Vec<bool>) =
+        visionnet_core::collisions::window_collisions(&tracks_of(&predicted), &tracks_of(&truth))
+            .into_iter()
+            .unzip();
+    let pair = (
+        numpy::PyArray1::from_vec(py, col_pred),
+        numpy::PyArray1::from_vec(py, col_gt),
+    );
+    Ok(pair.into_pyobject(py)?.into_any())
+}

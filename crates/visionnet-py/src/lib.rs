@@ -35,5 +35,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(functions::decode, m)?)?;
     m.add_function(wrap_pyfunction!(functions::evaluate, m)?)?;
     m.add_function(wrap_pyfunction!(functions::ade_fde, m)?)?;
+    m.add_function(wrap_pyfunction!(functions::keep_apart, m)?)?;
+    m.add_function(wrap_pyfunction!(functions::collisions, m)?)?;
     Ok(())
 }

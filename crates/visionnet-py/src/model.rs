@@ -12,6 +12,7 @@ use visionnet_core::model::{Outputs, VisionNet};
 use visionnet_core::modes::prediction_modes;
 use visionnet_core::predictor::{Prediction, Predictor};
 use visionnet_core::scene::{build_ground_truth, build_inputs};
+use visionnet_core::separation::keep_apart;
 use visionnet_core::threads::build_pool;
 use visionnet_core::Config;
 
@@ -125,7 +126,7 @@ impl Model {
 
     /// Predicted world positions `[N, T, 2]` of every agent of one scene (decoded, people
     /// standing still by constant velocity and mixed with it as the file's `standing_speed`
-    /// and `cv_blend` say, as `visionnet predict` does); `mirror` and
+    /// and `cv_blend` say, then kept its `clearance` apart, as `visionnet predict` does); `mirror` and
     /// `turn_standing` average over test-time views (`visionnet predict --mirror
     /// --turn-standing`). With `modes=K`, `(positions [N, K, T, 2], probabilities [N, K])`
     /// of `K` futures per agent decoded from the maps (`visionnet predict --modes`).
@@ -152,7 +153,10 @@ impl Model {
                 .run(py, |net| -> visionnet_core::Result<_> {
                     let averaged = views.over(net, net.config().dt)?;
                     let direct = net.predict(&agents, t)?;
-                    let direct = averaged.average(&agents, direct, t)?;
+                    let mut direct = averaged.average(&agents, direct, t)?;
+                    if let Some(c) = net.config().clearance {
+                        keep_apart(&mut direct.positions, c);
+                    }
                     prediction_modes(&direct, k)
                 })
                 .py_err()?;
@@ -175,7 +179,12 @@ impl Model {
             .run(py, |net| {
                 let averaged = views.over(net, net.config().dt)?;
                 let direct = Prediction::positions(net.predict_scene(&agents)?.positions);
-                Ok(averaged.average(&agents, direct, t)?.positions)
+                let mut positions = averaged.average(&agents, direct, t)?.positions;
+                // The scene's final prediction kept apart, after any view average.
+                if let Some(c) = net.config().clearance {
+                    keep_apart(&mut positions, c);
+                }
+                Ok(positions)
             })
             .py_err()?;
         Ok(positions_array(&positions, t).into_pyarray(py).into_any())

@@ -35,9 +35,18 @@ def straight_scene(n: int, seed: int = 0, t_obs: int = 8, t_future: int = 0) -> 
 
 @pytest.fixture
 def hotel_copy(tmp_path: Path) -> Path:
-    """A copy of the hotel fold's shipped weights file, for tests that rewrite its metadata."""
+    """A copy of the hotel fold's shipped weights file, for tests that rewrite its metadata,
+    without its `clearance`: the selectors of the settings before it (`decode_window`,
+    `standing_speed`, `cv_blend`) score the positions before the predictions are kept apart,
+    as `training/train_all.sh` runs them, the clearance last."""
+    import sys
+
+    sys.path.insert(0, str(REPO / "training"))
+    from visionnet_ref.clearance import set_clearance
+
     dst = tmp_path / "hotel.safetensors"
     shutil.copyfile(HOTEL_WEIGHTS, dst)
+    set_clearance(dst, None, {"note": "removed for the tests"})
     return dst
 
 

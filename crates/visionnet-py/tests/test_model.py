@@ -66,6 +66,9 @@ def test_forward_keys_and_decode(model: vn.Model) -> None:
     step = history[:, -1] - history[:, -2]
     cv = history[:, -1:] + np.arange(1, t + 1)[None, :, None] * step[:, None, :]
     mixed = w * decoded + (1.0 - w) * cv
+    # ...and then keeps the predictions the file's `clearance` apart.
+    if model.config["clearance"] is not None:
+        mixed = vn.keep_apart(mixed, model.config["clearance"])
     np.testing.assert_allclose(mixed, model.predict(history), rtol=0, atol=1e-12)
     again = model.forward_inputs(
         out["input_ogm"],

@@ -60,10 +60,11 @@ def test_only_the_standing_targets_take_constant_velocity(hotel_copy) -> None:
 
 
 def test_format_version_and_bad_speeds(hotel_copy) -> None:
-    # The copy made a version 4 file (without the keys of versions 5 and 6).
+    # The copy made a version 4 file (without the keys of versions 5 to 7).
     header, body = read_header(hotel_copy)
     config = json.loads(header["__metadata__"]["config"])
     config.pop("cv_blend", None)
+    config.pop("clearance", None)
     header["__metadata__"].update(config=json.dumps(config), format_version="4")
     write_header(hotel_copy, header, body)
     st.set_standing_speed(hotel_copy, None, {})

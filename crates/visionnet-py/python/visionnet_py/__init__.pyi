@@ -364,3 +364,16 @@ def evaluate(
 
 def ade_fde(pred: FloatArray, gt: FloatArray) -> tuple[float, float]:
     """ADE and FDE (metres) of predicted against true positions, both ``[N, T, 2]``."""
+
+def keep_apart(positions: FloatArray, clearance: float) -> npt.NDArray[np.float64]:
+    """The predictions of one scene, ``[N, T, 2]``, pushed apart until every two are at least
+    ``clearance`` metres apart at each step and half-way between steps: the engine's rule for a
+    weights file's ``clearance`` (``visionnet predict --clearance``). A new array."""
+
+def collisions(
+    pred: FloatArray, gt: FloatArray
+) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
+    """TrajNet++'s Col-I and Col-II of one window, both arrays ``[N, T, 2]`` of every agent in
+    the same order: whether each agent's prediction comes within 0.2 m of another agent's
+    prediction, and of another agent's true path (``visionnet eval``'s ``col_pred``,
+    ``col_gt``)."""

@@ -1,0 +1,111 @@
+"""The predictions of one scene kept apart (config `clearance`, format_version 7): the engine's
+rule from Python (`keep_apart`) on hand-made paths, TrajNet++'s collisions (`collisions`) as
+`visionnet eval` counts them, a file with the key predicting what the rule makes of the same
+file's predictions without it (mode 1 too), and the selector of the reference
+(`training/visionnet_ref/clearance.py`). Torch-free."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import numpy as np
+import pytest
+import visionnet_py as vn
+from conftest import HOTEL_SLICE, REPO, straight_scene
+
+sys.path.insert(0, str(REPO / "training"))
+from visionnet_ref import clearance as cl  # noqa: E402
+from visionnet_ref.weights_file import read_header, write_header  # noqa: E402
+
+
+def side_by_side(gap: float) -> np.ndarray:
+    """Two walkers `gap` metres apart across their common heading along x, 12 steps."""
+    x = 0.5 * np.arange(1, 13, dtype=np.float64)
+    return np.stack([np.stack([x, np.zeros(12)], -1), np.stack([x, np.full(12, gap)], -1)])
+
+
+def test_keep_apart_pushes_both_half_way_and_leaves_distant_paths() -> None:
+    near = side_by_side(0.1)
+    kept = vn.keep_apart(near, 0.4)
+    np.testing.assert_allclose(np.linalg.norm(kept[0] - kept[1], axis=-1), 0.4, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(kept.mean(axis=0), near.mean(axis=0), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(near, side_by_side(0.1))  # a new array; the input is kept
+    far = side_by_side(0.5)
+    np.testing.assert_array_equal(vn.keep_apart(far, 0.4), far)
+    for bad in (0.0, -0.4, float("nan")):
+        with pytest.raises(ValueError, match="clearance"):
+            vn.keep_apart(near, bad)
+    with pytest.raises(ValueError, match="positions"):
+        vn.keep_apart(np.zeros((2, 12, 3)), 0.4)
+
+
+def test_collisions_read_predictions_for_col_i_and_truths_for_col_ii() -> None:
+    # Predictions: A and B 0.19 m apart (they collide), C 3 m off. Truths: B far away, C
+    # through A's prediction and A's through C's, so that C collides only with a true path.
+    pred = np.concatenate([side_by_side(0.19), side_by_side(0.0)[:1] + [0.0, 3.0]])
+    truth = pred.copy()
+    truth[0] = pred[2] + [0.0, 0.1]
+    truth[1] = pred[1] + [0.0, -5.0]
+    truth[2] = pred[0] + [0.0, 0.05]
+    col_pred, col_gt = vn.collisions(pred, truth)
+    assert col_pred.tolist() == [True, True, False]
+    assert col_gt.tolist() == [True, True, True]
+    col_pred, _ = vn.collisions(side_by_side(0.21), side_by_side(0.21))
+    assert col_pred.tolist() == [False, False]
+    with pytest.raises(ValueError, match="gt"):
+        vn.collisions(pred, truth[:2])
+
+
+def without_clearance(path) -> None:
+    header, body = read_header(path)
+    config = json.loads(header["__metadata__"]["config"])
+    config.pop("clearance", None)
+    header["__metadata__"].update(config=json.dumps(config), format_version="6")
+    write_header(path, header, body)
+
+
+def test_a_file_with_a_clearance_predicts_its_predictions_kept_apart(hotel_copy) -> None:
+    scene = straight_scene(6, seed=2)
+    # Agents 0 and 1 walk side by side, 0.15 m apart.
+    scene[1] = scene[0] + [0.1, 0.11]
+    without_clearance(hotel_copy)
+    model = vn.Model(hotel_copy, threads=1)
+    assert model.config["clearance"] is None
+    plain = model.predict(scene)
+    cl.set_clearance(hotel_copy, 0.5, {"chosen": 0.5})
+    meta = read_header(hotel_copy)[0]["__metadata__"]
+    assert meta["format_version"] == "7"
+    model = vn.Model(hotel_copy, threads=1)
+    assert model.config["clearance"] == 0.5
+    got = model.predict(scene)
+    np.testing.assert_allclose(got, vn.keep_apart(plain, 0.5), rtol=0, atol=1e-12)
+    assert np.abs(got - plain).max() > 1e-3
+    assert not vn.collisions(got, got)[0].any()
+    # Mode 1 is the prediction.
+    positions, _ = model.predict(scene, modes=3)
+    np.testing.assert_allclose(positions[:, 0], got, rtol=0, atol=1e-12)
+    # Removing the key restores the file's predictions.
+    cl.set_clearance(hotel_copy, None, {})
+    np.testing.assert_array_equal(vn.Model(hotel_copy, threads=1).predict(scene), plain)
+    with pytest.raises(ValueError, match=r"clearance = -0.1"):
+        cl.set_clearance(hotel_copy, -0.1, {})
+
+
+def test_the_selector_scores_what_the_evaluator_scores(hotel_copy) -> None:
+    files = sorted((HOTEL_SLICE / "hotel" / "test").iterdir())
+    without_clearance(hotel_copy)
+    windows = cl.collect(hotel_copy, files, stride=20, threads=1)
+    for c in (None, 0.45):
+        if c is not None:
+            cl.set_clearance(hotel_copy, c, {"chosen": c})
+        r = vn.evaluate(
+            HOTEL_SLICE, "hotel", weights=hotel_copy, split="test", stride=20, threads=1
+        )
+        s = cl.scores(windows, c)
+        assert sum(len(p) for p, _ in windows) == r["overall"]["targets"] > 0
+        for key in ("ade", "fde", "col_pred", "col_gt"):
+            assert s[key] == pytest.approx(r["overall"][key], rel=1e-9), key
+    table = {None: {"ade": 1.0}, 0.25: {"ade": 1.001}, 0.3: {"ade": 1.002}, 0.35: {"ade": 1.004}}
+    assert cl.choose(table, 0.0025) == 0.3
+    assert cl.choose(table, 0.0005) is None

@@ -1,0 +1,154 @@
+"""Chooses a trained model's `clearance` (config key of format_version 7) on its val files.
+
+The decoded positions of the targets of one scene are pushed apart until every two are at
+least `clearance` metres apart at each future step and half-way between steps
+(`crates/visionnet-core/src/separation.rs`, docs/DESIGN.md "Keeping the predictions apart").
+The wider the clearance, the fewer predictions run into each other or into the others' true
+paths (TrajNet++'s Col-I and Col-II), and the further some move from where their maps put
+them. This tool predicts every val window once as the file decodes it without a clearance
+(`visionnet_py.Model.predict`), applies each clearance of a grid with the engine's own rule
+(`visionnet_py.keep_apart`), scores ADE, FDE and the collision rates (`visionnet_py.collisions`,
+as `visionnet eval` counts them), and takes the widest clearance whose val ADE is within
+`--ade-cost` (default 0.25%) of the ADE without one. The clearance goes into the file's
+`config` with the scores under `training.clearance`; the network's weights are untouched.
+Torch-free.
+
+    python3 -m visionnet_ref.clearance weights/visionnet-compact-zara1.safetensors --fold zara1
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import visionnet_py as vp
+
+from .splits import fold_files
+from .weights_file import read_header, selector_parser, set_decoding
+
+REPO = Path(__file__).resolve().parents[2]
+# The config key `clearance` came with format_version 7.
+CLEARANCE_FORMAT_VERSION = 7
+# The clearances tried (metres): from just over TrajNet++'s collision distance (0.2 m) up by 0.05 m.
+GRID = tuple(round(0.25 + 0.05 * k, 2) for k in range(8))
+
+
+def collect(weights: str | Path, files: list[Path], stride: int, threads: int | None):
+    """`[(predicted [N, T, 2], truth [N, T, 2])]`, one per val window of `files` at `stride`:
+    the positions as the file decodes them without its `clearance`, and the true futures."""
+    with tempfile.TemporaryDirectory() as tmp:
+        plain = Path(tmp) / "plain.safetensors"
+        shutil.copyfile(weights, plain)
+        set_clearance(plain, None, {"note": "scored without a clearance"})
+        model = vp.Model(str(plain), threads=threads)
+        cfg = model.config
+        out = []
+        for f in files:
+            tracks = vp.read_tracks(str(f))
+            for win in vp.windows(tracks, t_obs=cfg["t_obs"], t_pred=cfg["t_pred"], stride=stride,
+                                  default_width=cfg["width"]):
+                pos = win["positions"]
+                history = np.ascontiguousarray(pos[:, : cfg["t_obs"]])
+                out.append((model.predict(history, win["widths"]), np.ascontiguousarray(pos[:, cfg["t_obs"]:])))
+    if not out:
+        raise ValueError(f"no windows in {[str(f) for f in files]} at stride {stride}")
+    return out
+
+
+def scores(windows, clearance: float | None) -> dict:
+    """ADE, FDE, Col-I and Col-II (fractions of targets) of `windows` kept `clearance` apart
+    (`None`: as predicted)."""
+    errors, col_pred, col_gt = [], [], []
+    for pred, truth in windows:
+        if clearance is not None:
+            pred = vp.keep_apart(pred, clearance)
+        errors.append(np.linalg.norm(pred - truth, axis=-1))
+        a, b = vp.collisions(pred, truth)
+        col_pred.append(a)
+        col_gt.append(b)
+    e = np.concatenate(errors)
+    return {
+        "ade": float(e.mean()),
+        "fde": float(e[:, -1].mean()),
+        "col_pred": float(np.concatenate(col_pred).mean()),
+        "col_gt": float(np.concatenate(col_gt).mean()),
+    }
+
+
+def choose(table: dict[float | None, dict], ade_cost: float) -> float | None:
+    """The widest clearance of `table` (scores by clearance, `None` the scores without one)
+    whose ADE is within `ade_cost` (a fraction) of the ADE without one; `None` if there is
+    none."""
+    limit = table[None]["ade"] * (1.0 + ade_cost)
+    fit = [c for c in table if c is not None and table[c]["ade"] <= limit]
+    return max(fit) if fit else None
+
+
+def set_clearance(
+    path: str | Path, clearance: float | None, record: dict, val: tuple[float, float] | None = None
+) -> None:
+    """Writes `clearance` into the file's config (removing the key for `None`) and `record`
+    under `training.clearance`, atomically. Setting one lifts the file to format_version 7, the
+    version that has the key. `val` replaces the training metadata's `val_ade`/`val_fde`."""
+    if clearance is not None and not (np.isfinite(clearance) and clearance > 0):
+        raise ValueError(f"clearance = {clearance} must be a positive distance in metres")
+
+    def edit(config: dict) -> int | None:
+        if clearance is None:
+            config.pop("clearance", None)
+            return None
+        config["clearance"] = float(clearance)
+        return CLEARANCE_FORMAT_VERSION
+
+    set_decoding(path, edit, "clearance", record, val)
+
+
+def main(argv=None) -> int:
+    ap = selector_parser(__doc__, REPO / "data" / "eth_ucy")
+    ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--ade-cost", type=float, default=0.0025,
+                    help="the val ADE a clearance may add, as a fraction of the ADE without (default 0.0025)")
+    ap.add_argument("--dry-run", action="store_true", help="print the scores, change nothing")
+    args = ap.parse_args(argv)
+    if args.split == "test":
+        ap.error("the clearance is chosen on val or train, never on test")
+    files = fold_files(args.data, args.fold, args.split)
+    windows = collect(args.weights, files, args.stride, args.threads)
+    table = {c: scores(windows, c) for c in (None, *GRID)}
+    chosen = choose(table, args.ade_cost)
+    print(f"{args.split} at stride {args.stride}, {sum(len(p) for p, _ in windows)} targets")
+    for c, s in table.items():
+        mark = " <- chosen" if c == chosen else ""
+        name = "none" if c is None else f"{c:.2f} m"
+        print(f"  {name:>7}  ADE {s['ade']:.4f} FDE {s['fde']:.4f}  "
+              f"Col-I {100 * s['col_pred']:5.2f}%  Col-II {100 * s['col_gt']:5.2f}%{mark}")
+    if not args.dry_run:
+        record = {
+            "chosen": chosen,
+            "selected_on": args.split,
+            "stride": args.stride,
+            "files": [f.name for f in files],
+            "ade_cost": args.ade_cost,
+            "scores": [{"clearance": c, **{k: round(v, 5) for k, v in s.items()}} for c, s in table.items()],
+        }
+        # The val scores training recorded, re-taken as the file now decodes, on the windows
+        # training validated on.
+        training = json.loads((read_header(args.weights)[0].get("__metadata__") or {}).get("training", "{}"))
+        val = None
+        if args.split == "val" and "val_ade" in training and training.get("val_stride"):
+            stride = int(training["val_stride"])
+            again = table if stride == args.stride else {
+                c: scores(collect(args.weights, files, stride, args.threads), c) for c in {None, chosen}}
+            val = (again[chosen]["ade"], again[chosen]["fde"])
+            record["val_stride_scores"] = {"stride": stride, "ade": round(val[0], 5), "fde": round(val[1], 5)}
+        set_clearance(args.weights, chosen, record, val)
+        print(f"wrote clearance = {chosen} to {args.weights}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
