@@ -31,11 +31,11 @@ pub const MAX_SWEEPS: usize = 10;
 /// metres apart both at `t` and half-way between `t - 1` and `t` (module note), or
 /// [`MAX_SWEEPS`] sweeps have been made: in a crowd packed tighter than the clearance allows,
 /// a pair can stay a little short. Step by step from the first: a step's positions move, the
-/// earlier steps stay. Two predictions at
-/// exactly the same point have no line between them and are left as they are. Nothing
-/// happens for fewer than two targets or a `clearance` that is not positive.
+/// earlier steps stay. Two predictions at exactly the same point have no line between them
+/// and are left as they are. Nothing happens for fewer than two targets or a `clearance` that
+/// is not a positive finite distance ([`check_clearance`] says why to a caller).
 pub fn keep_apart(positions: &mut [Vec<[f64; 2]>], clearance: f64) {
-    if positions.len() < 2 || clearance.is_nan() || clearance <= 0.0 {
+    if positions.len() < 2 || check_clearance(clearance, "clearance").is_err() {
         return;
     }
     let steps = positions.iter().map(Vec::len).min().unwrap_or(0);
@@ -156,6 +156,7 @@ mod tests {
         keep_apart(&mut p[..1], 0.4);
         keep_apart(&mut p, 0.0);
         keep_apart(&mut p, f64::NAN);
+        keep_apart(&mut p, f64::INFINITY);
         assert_eq!(p, before);
     }
 
