@@ -18,7 +18,6 @@ Torch-free.
 
 from __future__ import annotations
 
-import json
 import shutil
 import sys
 import tempfile
@@ -28,7 +27,7 @@ import numpy as np
 import visionnet_py as vp
 
 from .splits import fold_files
-from .weights_file import read_header, selector_parser, set_decoding
+from .weights_file import recorded_val_stride, selector_parser, set_decoding, windows_of
 
 REPO = Path(__file__).resolve().parents[2]
 # The config key `clearance` came with format_version 7.
@@ -45,15 +44,8 @@ def collect(weights: str | Path, files: list[Path], stride: int, threads: int | 
         shutil.copyfile(weights, plain)
         set_clearance(plain, None, {"note": "scored without a clearance"})
         model = vp.Model(str(plain), threads=threads)
-        cfg = model.config
-        out = []
-        for f in files:
-            tracks = vp.read_tracks(str(f))
-            for win in vp.windows(tracks, t_obs=cfg["t_obs"], t_pred=cfg["t_pred"], stride=stride,
-                                  default_width=cfg["width"]):
-                pos = win["positions"]
-                history = np.ascontiguousarray(pos[:, : cfg["t_obs"]])
-                out.append((model.predict(history, win["widths"]), np.ascontiguousarray(pos[:, cfg["t_obs"]:])))
+        out = [(model.predict(history, widths), np.ascontiguousarray(future))
+               for history, future, widths in windows_of(model, files, stride)]
     if not out:
         raise ValueError(f"no windows in {[str(f) for f in files]} at stride {stride}")
     return out
@@ -137,13 +129,12 @@ def main(argv=None) -> int:
         }
         # The val scores training recorded, re-taken as the file now decodes, on the windows
         # training validated on.
-        training = json.loads((read_header(args.weights)[0].get("__metadata__") or {}).get("training", "{}"))
         val = None
-        if args.split == "val" and "val_ade" in training and training.get("val_stride"):
-            stride = int(training["val_stride"])
-            again = table if stride == args.stride else {
-                c: scores(collect(args.weights, files, stride, args.threads), c) for c in {None, chosen}}
-            val = (again[chosen]["ade"], again[chosen]["fde"])
+        stride = recorded_val_stride(args.weights, args.split)
+        if stride is not None:
+            s = table[chosen] if stride == args.stride else scores(
+                collect(args.weights, files, stride, args.threads), chosen)
+            val = (s["ade"], s["fde"])
             record["val_stride_scores"] = {"stride": stride, "ade": round(val[0], 5), "fde": round(val[1], 5)}
         set_clearance(args.weights, chosen, record, val)
         print(f"wrote clearance = {chosen} to {args.weights}")

@@ -16,7 +16,6 @@ written. The network's weights are untouched. Torch-free.
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -25,7 +24,7 @@ import visionnet_py as vp
 
 from .splits import fold_files
 from .standing import constant_velocity, with_standing
-from .weights_file import forward_windows, read_header, selector_parser, set_decoding
+from .weights_file import forward_windows, recorded_val_stride, selector_parser, set_decoding
 
 REPO = Path(__file__).resolve().parents[2]
 # The config key `cv_blend` came with format_version 6.
@@ -153,11 +152,9 @@ def main(argv=None) -> int:
         }
         # The val scores training recorded, re-taken as the file now decodes, on the windows
         # training validated on.
-        meta = read_header(args.weights)[0].get("__metadata__") or {}
-        training = json.loads(meta.get("training", "{}"))
         val = None
-        if args.split == "val" and "val_ade" in training and training.get("val_stride"):
-            stride = int(training["val_stride"])
+        stride = recorded_val_stride(args.weights, args.split)
+        if stride is not None:
             val = scores(*collect(args.weights, files, stride, args.threads), chosen)
             record["val_stride_scores"] = {"stride": stride, "ade": round(val[0], 5), "fde": round(val[1], 5)}
         set_cv_blend(args.weights, chosen, record, val)

@@ -86,24 +86,38 @@ def selector_parser(description: str, data: Path) -> argparse.ArgumentParser:
     return ap
 
 
+def recorded_val_stride(path: str | Path, split: str) -> int | None:
+    """The window stride at which training validated, where the file records val scores there
+    and a selector decides on `split` val (`None` otherwise): the windows on which a selector
+    re-takes `val_ade`/`val_fde` as the file will decode."""
+    meta = read_header(path)[0].get("__metadata__") or {}
+    training = json.loads(meta.get("training", "{}"))
+    if split == "val" and "val_ade" in training and training.get("val_stride"):
+        return int(training["val_stride"])
+    return None
+
+
 def scores_follow_decoding(path: str | Path, split: str, stride: int) -> bool:
     """Whether the file's recorded `val_ade`/`val_fde` were taken on the windows a selector
     scored (`split` val at the stride training validated at), so that the chosen decoding's
     scores replace them."""
-    meta = read_header(path)[0].get("__metadata__") or {}
-    training = json.loads(meta.get("training", "{}"))
-    return split == "val" and training.get("val_stride") == stride and "val_ade" in training
+    return recorded_val_stride(path, split) == stride
 
 
-def forward_windows(model: vp.Model, files: list[Path], stride: int) -> Iterator[tuple[np.ndarray, np.ndarray, dict]]:
-    """Every window of `files` at `stride` (the model's `t_obs`, `t_pred` and default width) run
-    through the engine once: `(history [N, T_obs, 2], future [N, T, 2], out)`, `out` the window's
-    `model.forward` dict."""
+def windows_of(model: vp.Model, files: list[Path], stride: int) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Every window of `files` at `stride`, with the model's `t_obs`, `t_pred` and default width:
+    `(history [N, T_obs, 2], future [N, T, 2], widths [N])`."""
     cfg = model.config
     t_obs = cfg["t_obs"]
     for f in files:
         tracks = vp.read_tracks(str(f))
         for win in vp.windows(tracks, t_obs=t_obs, t_pred=cfg["t_pred"], stride=stride, default_width=cfg["width"]):
             pos = win["positions"]
-            history = np.ascontiguousarray(pos[:, :t_obs])
-            yield history, pos[:, t_obs:], model.forward(history, win["widths"])
+            yield np.ascontiguousarray(pos[:, :t_obs]), pos[:, t_obs:], win["widths"]
+
+
+def forward_windows(model: vp.Model, files: list[Path], stride: int) -> Iterator[tuple[np.ndarray, np.ndarray, dict]]:
+    """Every window of `files` at `stride` ([`windows_of`]) run through the engine once:
+    `(history [N, T_obs, 2], future [N, T, 2], out)`, `out` the window's `model.forward` dict."""
+    for history, future, widths in windows_of(model, files, stride):
+        yield history, future, model.forward(history, widths)
