@@ -198,9 +198,12 @@ pub fn evaluate<'py>(
     report_to_py(py, report, fold, split)
 }
 
-/// `(ADE, FDE)` of predicted against true positions, both `[N, T, 2]`.
-#[pyfunction]
-pub fn ade_fde(pred: &Bound<'_, PyAny>, gt: &Bound<'_, PyAny>) -> PyResult<(f64, f64)> {
+/// Per-agent paths of world positions, `paths[i][t]`.
+type Paths = Vec<Vec<[f64; 2]>>;
+
+/// Predicted and true positions, `pred` `[N, T, 2]` and `gt` of the same shape, as per-agent
+/// tracks; a `ValueError` naming the argument otherwise.
+fn predicted_and_truth(pred: &Bound<'_, PyAny>, gt: &Bound<'_, PyAny>) -> PyResult<(Paths, Paths)> {
     let predicted = FloatArray::extract(pred, "pred", &[Dim::Any("N"), Dim::Any("T"), Dim::Is(2)])?;
     let shape = predicted.shape();
     let truth = FloatArray::extract(
@@ -208,8 +211,15 @@ pub fn ade_fde(pred: &Bound<'_, PyAny>, gt: &Bound<'_, PyAny>) -> PyResult<(f64,
         "gt",
         &[Dim::Is(shape[0]), Dim::Is(shape[1]), Dim::Is(2)],
     )?;
+    Ok((tracks_of(&predicted), tracks_of(&truth)))
+}
+
+/// `(ADE, FDE)` of predicted against true positions, both `[N, T, 2]`.
+#[pyfunction]
+pub fn ade_fde(pred: &Bound<'_, PyAny>, gt: &Bound<'_, PyAny>) -> PyResult<(f64, f64)> {
+    let (predicted, truth) = predicted_and_truth(pred, gt)?;
     let mut sums = ErrorSums::default();
-    for (p, t) in tracks_of(&predicted).iter().zip(&tracks_of(&truth)) {
+    for (p, t) in predicted.iter().zip(&truth) {
         sums.add_track(p, t);
     }
     Ok((sums.ade(), sums.fde()))
@@ -247,15 +257,9 @@ pub fn collisions<'py>(
     pred: &Bound<'py, PyAny>,
     gt: &Bound<'py, PyAny>,
 ) -> PyResult<Bound<'py, PyAny>> {
-    let predicted = FloatArray::extract(pred, "pred", &[Dim::Any("N"), Dim::Any("T"), Dim::Is(2)])?;
-    let shape = predicted.shape();
-    let truth = FloatArray::extract(
-        gt,
-        "gt",
-        &[Dim::Is(shape[0]), Dim::Is(shape[1]), Dim::Is(2)],
-    )?;
+    let (predicted, truth) = predicted_and_truth(pred, gt)?;
     let (col_pred, col_gt): (Vec<bool>, Vec<bool>) =
-        visionnet_core::collisions::window_collisions(&tracks_of(&predicted), &tracks_of(&truth))
+        visionnet_core::collisions::window_collisions(&predicted, &truth)
             .into_iter()
             .unzip();
     let pair = (
