@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 mod common;
-use common::{bin, repo, run};
+use common::{bin, repo, run, tiny_fold};
 
 fn example() -> PathBuf {
     repo().join("examples/zara_crossing.csv")
@@ -63,17 +63,8 @@ fn predict_keeps_the_paths_apart_and_defaults_to_the_files_clearance() {
 
 #[test]
 fn eval_clearance_applies_to_a_baseline_with_the_hand_computed_result() {
-    let dir = tempfile::tempdir().unwrap();
-    let test = dir.path().join("tiny/test");
-    std::fs::create_dir_all(&test).unwrap();
     // Three walkers over 21 frames, two of them 0.15 m apart side by side: two windows.
-    let mut text = String::from("frame,agent_id,x,y\n");
-    for f in 0..21 {
-        for (a, y) in [0.0, 0.15, 3.0].iter().enumerate() {
-            text += &format!("{},{},{},{}\n", f * 10, a, 0.4 * f as f64, y);
-        }
-    }
-    std::fs::write(test.join("a.csv"), text).unwrap();
+    let dir = tiny_fold();
     let eval = |extra: &[&str]| -> serde_json::Value {
         let (code, out, err) = run(bin()
             .args([

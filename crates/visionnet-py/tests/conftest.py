@@ -6,9 +6,11 @@ need it skip where Ray is not installed)."""
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +18,10 @@ import pytest
 import visionnet_py as vn
 
 REPO = Path(__file__).resolve().parents[3]
+sys.path.insert(0, str(REPO / "training"))
+from visionnet_ref.clearance import set_clearance  # noqa: E402
+from visionnet_ref.weights_file import read_header, write_header  # noqa: E402
+
 FIXTURES = REPO / "tests" / "fixtures"
 DATA = REPO / "data" / "eth_ucy"
 # The last quarter of the hotel test scene, and the hotel fold's shipped model.
@@ -33,17 +39,23 @@ def straight_scene(n: int, seed: int = 0, t_obs: int = 8, t_future: int = 0) -> 
     return np.ascontiguousarray(start + t * step)
 
 
+def as_older_file(path: Path, format_version: int, *keys: str) -> None:
+    """Rewrites a weights file's metadata in place as a file of `format_version` has it: without
+    the config `keys` (those that came after that version)."""
+    header, body = read_header(path)
+    config = json.loads(header["__metadata__"]["config"])
+    for key in keys:
+        config.pop(key, None)
+    header["__metadata__"].update(config=json.dumps(config), format_version=str(format_version))
+    write_header(path, header, body)
+
+
 @pytest.fixture
 def hotel_copy(tmp_path: Path) -> Path:
     """A copy of the hotel fold's shipped weights file, for tests that rewrite its metadata,
     without its `clearance`: the selectors of the settings before it (`decode_window`,
     `standing_speed`, `cv_blend`) score the positions before the predictions are kept apart,
     as `training/train_all.sh` runs them, the clearance last."""
-    import sys
-
-    sys.path.insert(0, str(REPO / "training"))
-    from visionnet_ref.clearance import set_clearance
-
     dst = tmp_path / "hotel.safetensors"
     shutil.copyfile(HOTEL_WEIGHTS, dst)
     set_clearance(dst, None, {"note": "removed for the tests"})

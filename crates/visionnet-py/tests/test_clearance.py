@@ -6,17 +6,16 @@ file's predictions without it (mode 1 too), and the selector of the reference
 
 from __future__ import annotations
 
-import json
 import sys
 
 import numpy as np
 import pytest
 import visionnet_py as vn
-from conftest import HOTEL_SLICE, REPO, straight_scene
+from conftest import HOTEL_SLICE, REPO, as_older_file, straight_scene
 
 sys.path.insert(0, str(REPO / "training"))
 from visionnet_ref import clearance as cl  # noqa: E402
-from visionnet_ref.weights_file import read_header, write_header  # noqa: E402
+from visionnet_ref.weights_file import read_header  # noqa: E402
 
 
 def side_by_side(gap: float) -> np.ndarray:
@@ -57,19 +56,11 @@ def test_collisions_read_predictions_for_col_i_and_truths_for_col_ii() -> None:
         vn.collisions(pred, truth[:2])
 
 
-def without_clearance(path) -> None:
-    header, body = read_header(path)
-    config = json.loads(header["__metadata__"]["config"])
-    config.pop("clearance", None)
-    header["__metadata__"].update(config=json.dumps(config), format_version="6")
-    write_header(path, header, body)
-
-
 def test_a_file_with_a_clearance_predicts_its_predictions_kept_apart(hotel_copy) -> None:
     scene = straight_scene(6, seed=2)
     # Agents 0 and 1 walk side by side, 0.15 m apart.
     scene[1] = scene[0] + [0.1, 0.11]
-    without_clearance(hotel_copy)
+    as_older_file(hotel_copy, 6, "clearance")
     model = vn.Model(hotel_copy, threads=1)
     assert model.config["clearance"] is None
     plain = model.predict(scene)
@@ -94,7 +85,7 @@ def test_a_file_with_a_clearance_predicts_its_predictions_kept_apart(hotel_copy)
 
 def test_the_selector_scores_what_the_evaluator_scores(hotel_copy) -> None:
     files = sorted((HOTEL_SLICE / "hotel" / "test").iterdir())
-    without_clearance(hotel_copy)
+    as_older_file(hotel_copy, 6, "clearance")
     windows = cl.collect(hotel_copy, files, stride=20, threads=1)
     for c in (None, 0.45):
         if c is not None:

@@ -11,12 +11,12 @@ import sys
 import numpy as np
 import pytest
 import visionnet_py as vn
-from conftest import HOTEL_SLICE, REPO, straight_scene
+from conftest import HOTEL_SLICE, REPO, as_older_file, straight_scene
 
 sys.path.insert(0, str(REPO / "training"))
 from visionnet_ref import cv_blend as cb  # noqa: E402
 from visionnet_ref import standing as st  # noqa: E402
-from visionnet_ref.weights_file import read_header, write_header  # noqa: E402
+from visionnet_ref.weights_file import read_header  # noqa: E402
 
 WEIGHTS = [0.0, 0.25, 0.5, 0.6, 0.7, 0.75, 0.8, 0.85, 0.9, 0.95, 1.0, 1.0]
 
@@ -72,11 +72,7 @@ def test_the_engine_mixes_after_the_standing_targets(hotel_copy) -> None:
 
 def test_format_version_and_bad_weights(hotel_copy) -> None:
     # The copy made a version 5 file (without the keys of versions 6 and 7).
-    header, body = read_header(hotel_copy)
-    config = json.loads(header["__metadata__"]["config"])
-    config.pop("clearance", None)
-    header["__metadata__"].update(config=json.dumps(config), format_version="5")
-    write_header(hotel_copy, header, body)
+    as_older_file(hotel_copy, 5, "cv_blend", "clearance")
     cb.set_cv_blend(hotel_copy, None, {})
     assert read_header(hotel_copy)[0]["__metadata__"]["format_version"] == "5"
     meta = read_header(hotel_copy)[0]["__metadata__"]

@@ -11,11 +11,11 @@ import sys
 import numpy as np
 import pytest
 import visionnet_py as vn
-from conftest import HOTEL_SLICE, REPO, straight_scene
+from conftest import HOTEL_SLICE, REPO, as_older_file, straight_scene
 
 sys.path.insert(0, str(REPO / "training"))
 from visionnet_ref import standing as st  # noqa: E402
-from visionnet_ref.weights_file import read_header, write_header  # noqa: E402
+from visionnet_ref.weights_file import read_header  # noqa: E402
 
 
 def test_scores_match_the_engine_evaluator(hotel_copy) -> None:
@@ -61,12 +61,7 @@ def test_only_the_standing_targets_take_constant_velocity(hotel_copy) -> None:
 
 def test_format_version_and_bad_speeds(hotel_copy) -> None:
     # The copy made a version 4 file (without the keys of versions 5 to 7).
-    header, body = read_header(hotel_copy)
-    config = json.loads(header["__metadata__"]["config"])
-    config.pop("cv_blend", None)
-    config.pop("clearance", None)
-    header["__metadata__"].update(config=json.dumps(config), format_version="4")
-    write_header(hotel_copy, header, body)
+    as_older_file(hotel_copy, 4, "cv_blend", "clearance")
     st.set_standing_speed(hotel_copy, None, {})
     meta = read_header(hotel_copy)[0]["__metadata__"]
     assert meta["format_version"] == "4"
