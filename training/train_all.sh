@@ -26,7 +26,8 @@ export PYTHONPATH="crates/visionnet-py/python:training${PYTHONPATH:+:$PYTHONPATH
 # (argmax or mean) is chosen on val (visionnet_ref.decode_window), then the speed below which
 # a target is predicted by constant velocity (visionnet_ref.standing), then the weights by which
 # each future step mixes the decoded positions with constant velocity (visionnet_ref.cv_blend),
-# then the distance the predictions of one scene are kept apart (visionnet_ref.clearance).
+# then the distance the predictions of one scene are kept apart, people standing still holding
+# their place (visionnet_ref.clearance).
 recipes="
 general   2        cosine                   reverse                                            4,5+ema              -
 eth       2        cosine                   reverse                                            4,5+ema,6+ema,7+ema  5,6,7
@@ -69,6 +70,6 @@ while read -r fold epochs schedule augmentation then soup; do
     # val window (stride 1).
     python3 -m visionnet_ref.cv_blend "$out" --fold "$fold" --threads "$THREADS"
     # The predictions kept apart by the widest clearance that costs at most 0.25% of val ADE,
-    # on every val window.
+    # on every val window, the targets standing still holding their place.
     python3 -m visionnet_ref.clearance "$out" --fold "$fold" --threads "$THREADS"
 done <<< "$recipes"

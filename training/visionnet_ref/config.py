@@ -5,12 +5,13 @@ from __future__ import annotations
 import dataclasses
 import json
 
-FORMAT_VERSION = 7  # 2: `decode_centre` (files of version 1 decode at the argmax);
+FORMAT_VERSION = 8  # 2: `decode_centre` (files of version 1 decode at the argmax);
 # 3: `future_frame`, `future_anchor` (files before it predict in the target frame);
 # 4: `cv_prior` (files before it add no prior to the logits);
 # 5: `standing_speed` (files before it decode every target from its maps);
 # 6: `cv_blend` (files before it use the decoded positions unmixed);
-# 7: `clearance` (files before it leave the predictions where they are decoded)
+# 7: `clearance` (files before it leave the predictions where they are decoded);
+# 8: `clearance_holds_standing` (files before it push every target alike)
 
 
 @dataclasses.dataclass
@@ -54,6 +55,9 @@ class Config:
     # The distance in metres the predictions of two targets of one scene are pushed apart to
     # (None: left as decoded). A decoding setting, chosen on val by `visionnet_ref.clearance`.
     clearance: float | None = None
+    # Under `clearance`, targets standing still under `standing_speed` hold their place and a
+    # moving target makes the whole room (False: every target gives way alike).
+    clearance_holds_standing: bool = False
 
     @property
     def t_future(self) -> int:
@@ -79,6 +83,7 @@ class Config:
         d.setdefault("standing_speed", None)
         d.setdefault("cv_blend", None)
         d.setdefault("clearance", None)
+        d.setdefault("clearance_holds_standing", False)
         return cls(**d)
 
 

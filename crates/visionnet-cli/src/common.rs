@@ -5,6 +5,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use visionnet_core::model::VisionNet;
+use visionnet_core::separation::Clearance;
 
 /// The built-in weights (see `--help`).
 pub const BUILTIN_WEIGHTS: &[u8] = include_bytes!("../../../weights/visionnet-compact.safetensors");
@@ -53,7 +54,7 @@ pub fn load_model(path: Option<&Path>) -> Result<VisionNet, Failure> {
 
 /// The `--clearance M` flag, where given: `Some(None)` for 0 (the predictions left as
 /// predicted), `Some(Some(M))` for a positive distance, an input error for anything else.
-pub fn clearance_flag(flag: Option<f64>) -> Result<Option<Option<f64>>, Failure> {
+fn clearance_flag(flag: Option<f64>) -> Result<Option<Option<f64>>, Failure> {
     match flag {
         None => Ok(None),
         Some(0.0) => Ok(Some(None)),
@@ -62,6 +63,22 @@ pub fn clearance_flag(flag: Option<f64>) -> Result<Option<Option<f64>>, Failure>
             "--clearance {c}: must be a distance in metres, positive (or 0: none)"
         ))),
     }
+}
+
+/// The clearance to keep the predictions apart by: `own` (a weights file's setting) without
+/// the flag, none for `--clearance 0`, and for `--clearance M` the distance `M` with `own`'s
+/// rule of who holds their place (a baseline, which has none: every target gives way; `dt`
+/// its step).
+pub fn clearance_of(
+    flag: Option<f64>,
+    own: Option<Clearance>,
+    dt: f64,
+) -> Result<Option<Clearance>, Failure> {
+    Ok(match clearance_flag(flag)? {
+        None => own,
+        Some(None) => None,
+        Some(Some(d)) => Some(own.map_or(Clearance::plain(d, dt), |c| c.at(d))),
+    })
 }
 
 /// Writes `text` to standard output; a closed pipe (`| head`) is not an error worth a message.

@@ -12,7 +12,7 @@ use visionnet_core::Config;
 
 use std::fmt::Write as _;
 
-use crate::common::{clearance_flag, load_model, print_stdout, Failure, InputContext};
+use crate::common::{clearance_of, load_model, print_stdout, Failure, InputContext};
 use visionnet_core::data::default_data_dir;
 
 /// The folds of the ETH/UCY leave-one-out protocol (data/eth_ucy).
@@ -99,7 +99,7 @@ pub fn run(args: &EvalArgs) -> Result<(), Failure> {
     }
     check_modes(args.modes, args.mirror, args.turn_standing)?;
     // The network's own clearance unless the flag says otherwise (for a baseline, none).
-    let clearance = clearance_flag(args.clearance)?.unwrap_or(options.clearance);
+    let clearance = clearance_of(args.clearance, options.clearance, dt)?;
     let options = EvalOptions {
         stride: args.stride,
         modes: args.modes,
@@ -138,9 +138,12 @@ pub fn run(args: &EvalArgs) -> Result<(), Failure> {
 
 fn table(report: &FoldReport) -> String {
     let mut out = String::new();
-    let apart = match report.clearance {
-        Some(c) => format!(", predictions kept {c} m apart"),
-        None => String::new(),
+    let apart = match (report.clearance, report.clearance_holds_below) {
+        (Some(c), Some(v)) => format!(
+            ", predictions kept {c} m apart (targets slower than {v} m/s holding their place)"
+        ),
+        (Some(c), None) => format!(", predictions kept {c} m apart"),
+        (None, _) => String::new(),
     };
     let _ = writeln!(
         out,

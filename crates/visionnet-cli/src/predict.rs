@@ -11,11 +11,10 @@ use visionnet_core::data::{
 use visionnet_core::decode::{decode_world, probability_maps};
 use visionnet_core::modes::{certain, modes_after, Mode};
 use visionnet_core::scene::build_inputs;
-use visionnet_core::separation::keep_apart;
+use visionnet_core::separation::Clearance;
 
 use crate::common::{
-    check_output_path, clearance_flag, load_model, print_stdout, write_atomic, Failure,
-    InputContext,
+    check_output_path, clearance_of, load_model, print_stdout, write_atomic, Failure, InputContext,
 };
 use crate::render::{render_target, RenderTarget};
 use crate::{Format, PredictArgs};
@@ -48,7 +47,7 @@ pub fn run(args: &PredictArgs) -> Result<(), Failure> {
     let model = load_model(args.weights.as_deref())?;
     let config = model.config().clone();
     // The file's own clearance unless the flag says otherwise.
-    let clearance = clearance_flag(args.clearance)?.unwrap_or(config.clearance);
+    let clearance = clearance_of(args.clearance, Clearance::of_config(&config), config.dt)?;
     if let Some(k) = args.modes.filter(|&k| k > config.grid * config.grid) {
         return Err(Failure::input(anyhow!(
             "--modes {k}: more than the {} cells of the model's {} x {} maps",
@@ -136,7 +135,7 @@ pub fn run(args: &PredictArgs) -> Result<(), Failure> {
                 .positions;
             // The whole scene's final prediction kept apart, after any view average.
             if let Some(c) = clearance {
-                keep_apart(&mut positions, c);
+                c.apply(&obs.agents, &mut positions);
             }
             let modes = match args.modes {
                 // One pass (check_modes refused the views for K > 1): mode 1 is `positions`.

@@ -79,6 +79,8 @@ fn eval_clearance_applies_to_a_baseline_with_the_hand_computed_result() {
     assert!((plain["col_pred"].as_f64().unwrap() - 2.0 / 3.0).abs() < 1e-12);
     let kept = eval(&["--clearance", "0.3"]);
     assert_eq!(kept["clearance"].as_f64(), Some(0.3));
+    // A baseline has no standing targets of its own to hold.
+    assert!(kept["clearance_holds_below"].is_null());
     assert!(eval(&[])["clearance"].is_null());
     let kept = &kept["overall"];
     // The two close walkers are each moved 0.075 m aside: 0.3 m from each other's
@@ -92,6 +94,41 @@ fn eval_clearance_applies_to_a_baseline_with_the_hand_computed_result() {
         kept["ade"]
     );
     assert!((kept["fde"].as_f64().unwrap() - 0.05).abs() < 1e-9);
+}
+
+#[test]
+fn eval_names_the_networks_rule_of_who_holds_their_place() {
+    // The built-in file's own setting, as `info` shows it, and a `--clearance` keeps the rule.
+    let (code, info, err) = run(bin().args(["info", "--json"]));
+    assert_eq!(code, 0, "{err}");
+    let info: serde_json::Value = serde_json::from_str(&info).unwrap();
+    let config = &info["config"];
+    let holds = config["clearance_holds_standing"]
+        .as_bool()
+        .unwrap_or(false);
+    let expected = if holds {
+        config["standing_speed"].as_f64()
+    } else {
+        None
+    };
+    let dir = tiny_fold();
+    for extra in [&[][..], &["--clearance", "0.7"][..]] {
+        let (code, out, err) = run(bin()
+            .args(["eval", "--fold", "tiny", "--json", "--data"])
+            .arg(dir.path())
+            .args(extra));
+        assert_eq!(code, 0, "{err}");
+        let report: serde_json::Value = serde_json::from_str(&out).unwrap();
+        if config["clearance"].is_null() && extra.is_empty() {
+            assert!(report["clearance_holds_below"].is_null());
+        } else {
+            assert_eq!(
+                report["clearance_holds_below"].as_f64(),
+                expected,
+                "{extra:?}"
+            );
+        }
+    }
 }
 
 #[test]

@@ -13,7 +13,8 @@ use crate::error::{Error, Result};
 /// logits. Version 5 added `standing_speed`; files without it decode every target from its
 /// maps. Version 6 added `cv_blend`; files without it use the decoded positions unmixed.
 /// Version 7 added `clearance`; files without it leave the predictions where they are decoded.
-pub const FORMAT_VERSION: u32 = 7;
+/// Version 8 added `clearance_holds_standing`; files without it push every target alike.
+pub const FORMAT_VERSION: u32 = 8;
 
 /// The oldest `format_version` this engine reads.
 pub const OLDEST_FORMAT_VERSION: u32 = 1;
@@ -119,6 +120,11 @@ pub struct Config {
     /// `cv_blend`, applied after it: the maps are unchanged.
     #[serde(default)]
     pub clearance: Option<f64>,
+    /// Under `clearance`, a target standing still under `standing_speed` holds its place and
+    /// a moving one that comes too close makes the whole room (absent before version 8, or
+    /// `false`: every target gives way alike; [`crate::separation`]). Needs both settings.
+    #[serde(default)]
+    pub clearance_holds_standing: bool,
 }
 
 impl Config {
@@ -159,6 +165,7 @@ impl Config {
             standing_speed: None,
             cv_blend: None,
             clearance: None,
+            clearance_holds_standing: false,
         }
     }
 
@@ -287,6 +294,15 @@ impl Config {
                 ));
             }
         }
+        if self.clearance_holds_standing
+            && (self.clearance.is_none() || self.standing_speed.is_none())
+        {
+            return fail(
+                "clearance_holds_standing: only with a clearance and a standing_speed (the \
+                 targets it holds)"
+                    .into(),
+            );
+        }
         if !(self.width.is_finite() && self.width > 0.0) {
             return fail(format!("width = {} must be positive", self.width));
         }
@@ -378,6 +394,33 @@ mod tests {
             let err = Config::from_json(&v.to_string()).unwrap_err().to_string();
             assert!(err.contains("standing_speed"), "{err}");
         }
+    }
+
+    #[test]
+    fn holding_standing_targets_is_off_without_the_key_and_needs_both_settings() {
+        let mut v: serde_json::Value = serde_json::from_str(&Config::compact().to_json()).unwrap();
+        v.as_object_mut()
+            .unwrap()
+            .remove("clearance_holds_standing");
+        assert!(
+            !Config::from_json(&v.to_string())
+                .unwrap()
+                .clearance_holds_standing
+        );
+        v["clearance_holds_standing"] = true.into();
+        let err = Config::from_json(&v.to_string()).unwrap_err().to_string();
+        assert!(err.contains("clearance_holds_standing"), "{err}");
+        v["clearance"] = 0.4.into();
+        assert!(
+            Config::from_json(&v.to_string()).is_err(),
+            "no standing_speed"
+        );
+        v["standing_speed"] = 0.1.into();
+        assert!(
+            Config::from_json(&v.to_string())
+                .unwrap()
+                .clearance_holds_standing
+        );
     }
 
     #[test]

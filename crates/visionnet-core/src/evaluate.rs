@@ -25,6 +25,7 @@ use crate::metrics::{nll_at, ErrorSums};
 use crate::modes::prediction_modes;
 use crate::predictor::Predictor;
 use crate::scene::build_ground_truth;
+use crate::separation::Clearance;
 
 /// Protocol settings of an evaluation.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -38,8 +39,9 @@ pub struct EvalOptions {
     /// Modes per target for min-ADE / min-FDE (at least 1; 1: the single prediction).
     pub modes: usize,
     /// Each window's predictions kept this many metres apart before they are scored
-    /// ([`crate::separation::keep_apart`]; `None`: as predicted). A model's own `clearance`.
-    pub clearance: Option<f64>,
+    /// ([`crate::separation::Clearance`]; `None`: as predicted). A model's own `clearance`
+    /// and `clearance_holds_standing`.
+    pub clearance: Option<Clearance>,
 }
 
 impl EvalOptions {
@@ -51,7 +53,7 @@ impl EvalOptions {
             stride: 1,
             default_width: config.width,
             modes: 1,
-            clearance: config.clearance,
+            clearance: Clearance::of_config(config),
         }
     }
 }
@@ -98,6 +100,9 @@ pub struct FoldReport {
     pub split: String,
     /// The distance the predictions were kept apart before scoring (`None`: as predicted).
     pub clearance: Option<f64>,
+    /// The speed (m/s) under which a target standing still held its place in that
+    /// (`None`: every target gave way, or no clearance).
+    pub clearance_holds_below: Option<f64>,
     pub files: Vec<FileReport>,
     pub overall: FileReport,
 }
@@ -199,7 +204,7 @@ fn score_window(
         ));
     }
     if let Some(c) = options.clearance {
-        crate::separation::keep_apart(&mut prediction.positions, c);
+        c.apply(agents, &mut prediction.positions);
     }
     let mut sums = ErrorSums::default();
     for (p, t) in prediction.positions.iter().zip(futures) {
@@ -322,7 +327,8 @@ pub fn evaluate_split(
         predictor: predictor.name(),
         fold: fold.to_string(),
         split: split.to_string(),
-        clearance: options.clearance,
+        clearance: options.clearance.map(|c| c.distance),
+        clearance_holds_below: options.clearance.and_then(|c| c.hold_below),
         overall: report("all".into(), total, options.modes, &overall),
         files: reports,
     })

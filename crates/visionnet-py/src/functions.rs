@@ -228,22 +228,32 @@ pub fn ade_fde(pred: &Bound<'_, PyAny>, gt: &Bound<'_, PyAny>) -> PyResult<(f64,
 /// The predictions of one scene, `[N, T, 2]` world positions, pushed apart until every two
 /// are at least `clearance` metres apart at each step and half-way between steps (the
 /// engine's rule for the config key `clearance`, `visionnet predict --clearance`); a new
-/// array.
+/// array. `held`, `N` booleans, names the targets that hold their place (the rule of
+/// `clearance_holds_standing`): a moving target makes all the room it needs from them.
 #[pyfunction]
+#[pyo3(signature = (positions, clearance, held=None))]
 pub fn keep_apart<'py>(
     py: Python<'py>,
     positions: &Bound<'py, PyAny>,
     clearance: f64,
+    held: Option<Vec<bool>>,
 ) -> PyResult<Bound<'py, PyAny>> {
     let array = FloatArray::extract(
         positions,
         "positions",
         &[Dim::Any("N"), Dim::Any("T"), Dim::Is(2)],
     )?;
-    let t = array.shape()[1];
+    let (n, t) = (array.shape()[0], array.shape()[1]);
     visionnet_core::separation::check_clearance(clearance, "clearance").py_err()?;
+    if let Some(h) = held.as_ref().filter(|h| h.len() != n) {
+        return Err(value_error(format!(
+            "held: {} values for {n} targets",
+            h.len()
+        )));
+    }
+    let held = held.unwrap_or_default();
     let mut tracks = tracks_of(&array);
-    visionnet_core::separation::keep_apart(&mut tracks, clearance);
+    visionnet_core::separation::keep_apart(&mut tracks, clearance, &held);
     Ok(positions_array(&tracks, t).into_pyarray(py).into_any())
 }
 

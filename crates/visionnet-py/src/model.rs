@@ -12,7 +12,7 @@ use visionnet_core::model::{Outputs, VisionNet};
 use visionnet_core::modes::prediction_modes;
 use visionnet_core::predictor::{Prediction, Predictor};
 use visionnet_core::scene::{build_ground_truth, build_inputs};
-use visionnet_core::separation::keep_apart;
+use visionnet_core::separation::Clearance;
 use visionnet_core::threads::build_pool;
 use visionnet_core::Config;
 
@@ -126,7 +126,8 @@ impl Model {
 
     /// Predicted world positions `[N, T, 2]` of every agent of one scene (decoded, people
     /// standing still by constant velocity and mixed with it as the file's `standing_speed`
-    /// and `cv_blend` say, then kept its `clearance` apart, as `visionnet predict` does); `mirror` and
+    /// and `cv_blend` say, then kept apart as its `clearance` and `clearance_holds_standing` say, as
+    /// `visionnet predict` does); `mirror` and
     /// `turn_standing` average over test-time views (`visionnet predict --mirror
     /// --turn-standing`). With `modes=K`, `(positions [N, K, T, 2], probabilities [N, K])`
     /// of `K` futures per agent decoded from the maps (`visionnet predict --modes`).
@@ -154,8 +155,8 @@ impl Model {
                     let averaged = views.over(net, net.config().dt)?;
                     let direct = net.predict(&agents, t)?;
                     let mut direct = averaged.average(&agents, direct, t)?;
-                    if let Some(c) = net.config().clearance {
-                        keep_apart(&mut direct.positions, c);
+                    if let Some(c) = Clearance::of_config(net.config()) {
+                        c.apply(&agents, &mut direct.positions);
                     }
                     prediction_modes(&direct, k)
                 })
@@ -181,8 +182,8 @@ impl Model {
                 let direct = Prediction::positions(net.predict_scene(&agents)?.positions);
                 let mut positions = averaged.average(&agents, direct, t)?.positions;
                 // The scene's final prediction kept apart, after any view average.
-                if let Some(c) = net.config().clearance {
-                    keep_apart(&mut positions, c);
+                if let Some(c) = Clearance::of_config(net.config()) {
+                    c.apply(&agents, &mut positions);
                 }
                 Ok(positions)
             })

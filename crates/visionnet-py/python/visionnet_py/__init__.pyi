@@ -9,7 +9,7 @@ A missing file raises ``OSError`` (``FileNotFoundError``). Heavy work runs with 
 """
 
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any, Literal, overload
 
 import numpy as np
@@ -365,10 +365,22 @@ def evaluate(
 def ade_fde(pred: FloatArray, gt: FloatArray) -> tuple[float, float]:
     """ADE and FDE (metres) of predicted against true positions, both ``[N, T, 2]``."""
 
-def keep_apart(positions: FloatArray, clearance: float) -> npt.NDArray[np.float64]:
+def keep_apart(
+    positions: FloatArray,
+    clearance: float,
+    held: Sequence[bool] | npt.NDArray[np.bool_] | None = None,
+) -> npt.NDArray[np.float64]:
     """The predictions of one scene, ``[N, T, 2]``, pushed apart until every two are at least
     ``clearance`` metres apart at each step and half-way between steps: the engine's rule for a
-    weights file's ``clearance`` (``visionnet predict --clearance``). A new array."""
+    weights file's ``clearance`` (``visionnet predict --clearance``). ``held``, one boolean per
+    target, names those that hold their place (a file's ``clearance_holds_standing``: the
+    targets standing still under its ``standing_speed``); a moving target makes all the room
+    it needs from them, and two held targets share it. A new array.
+
+    Raises:
+        ValueError: ``positions`` is not ``[N, T, 2]``, ``clearance`` is not a positive
+            distance, or ``held`` does not have ``N`` values.
+    """
 
 def collisions(
     pred: FloatArray, gt: FloatArray
