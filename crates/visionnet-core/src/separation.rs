@@ -1,5 +1,5 @@
-//! Predicted paths kept apart (config `clearance`, format version 7; docs/DESIGN.md "Keeping
-//! the predictions apart").
+//! Predicted paths kept apart (config `clearance`, format version 7, and
+//! `clearance_holds_standing`, 8; docs/DESIGN.md "Keeping the predictions apart").
 //!
 //! Each target's positions are decoded from its own maps, so nothing stops two targets'
 //! predictions from landing on the same spot: two people walking side by side, whose maps
@@ -22,7 +22,7 @@
 //! (format version 8): a moving target that comes too close to it makes the whole room, and
 //! two standing targets share it as before. Where a person stands is the surest part of a
 //! prediction, and groups of people standing together are closer than the clearance: on
-//! every fold's val files holding them lowered the ADE, Col-I and Col-II at once
+//! the val files of all six shipped models holding them lowered the ADE and Col-II
 //! (docs/training.md, Round 12).
 //!
 //! The cost is `O(N^2)` distance tests per sweep and step for `N` targets, at most
