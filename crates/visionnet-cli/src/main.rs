@@ -119,11 +119,13 @@ pub struct EvalArgs {
     /// Keep every two predicted paths of a window at least M metres apart, at each step and
     /// half-way between steps (docs/DESIGN.md, "Keeping the predictions apart"); 0: leave
     /// them as predicted. Default: the weights file's `clearance` for the network (`visionnet
-    /// info` shows it), none for the baselines; given, it applies to either.
+    /// info` shows it; with `clearance_holds_standing`, people standing still hold their
+    /// place, also at M), none for the baselines; given, it applies to either.
     #[arg(long, value_name = "M")]
     pub clearance: Option<f64>,
     /// Print the report as JSON on stdout (keys under `overall` and per file: ade, fde, mse,
-    /// modes, min_ade, min_fde, nll, nll_outside, col_pred, col_gt; `clearance` at the top).
+    /// modes, min_ade, min_fde, nll, nll_outside, col_pred, col_gt; `clearance` and
+    /// `clearance_holds_below` at the top).
     #[arg(long)]
     pub json: bool,
     /// Worker threads (default: $RAYON_NUM_THREADS, else all CPUs).
@@ -206,7 +208,8 @@ pub struct PredictArgs {
     pub modes: Option<usize>,
     /// Keep every two predicted paths at least M metres apart, at each step and half-way
     /// between steps (docs/DESIGN.md, "Keeping the predictions apart"); 0: leave them as
-    /// decoded. Default: the weights file's `clearance` (`visionnet info` shows it).
+    /// decoded. Default: the weights file's `clearance` (`visionnet info` shows it); people
+    /// standing still hold their place where the file says `clearance_holds_standing`.
     #[arg(long, value_name = "M")]
     pub clearance: Option<f64>,
     /// Write every agent's predicted OGMs to FILE (safetensors): `probability` [N, T, H, W],
