@@ -197,14 +197,19 @@ mod tests {
         (a[0] - b[0]).hypot(a[1] - b[1])
     }
 
+    /// Two walkers `gap` metres apart, side by side along x at 0.5 m a step, 12 steps.
+    fn side_by_side(gap: f64) -> Vec<Vec<[f64; 2]>> {
+        vec![
+            line([0.0, 0.0], [0.5, 0.0], 12),
+            line([0.0, gap], [0.5, 0.0], 12),
+        ]
+    }
+
     #[test]
     fn side_by_side_walkers_end_a_clearance_apart_about_their_mean() {
         // Two walkers 0.1 m apart, side by side along x: pushed to 0.4 m at every step, each
         // by 0.15 m, their mean path where it was.
-        let mut p = vec![
-            line([0.0, 0.0], [0.5, 0.0], 12),
-            line([0.0, 0.1], [0.5, 0.0], 12),
-        ];
+        let mut p = side_by_side(0.1);
         let before = p.clone();
         assert!(collide(&p[0], &p[1]));
         keep_apart(&mut p, 0.4, &[]);
@@ -267,10 +272,7 @@ mod tests {
     #[test]
     fn a_held_target_stays_and_the_other_makes_the_whole_room() {
         // Side by side 0.1 m apart; target 0 held: target 1 alone moves, by 0.3 m.
-        let mut p = vec![
-            line([0.0, 0.0], [0.5, 0.0], 12),
-            line([0.0, 0.1], [0.5, 0.0], 12),
-        ];
+        let mut p = side_by_side(0.1);
         let before = p.clone();
         keep_apart(&mut p, 0.4, &[true, false]);
         assert_eq!(p[0], before[0]);
