@@ -29,6 +29,7 @@ import numpy as np
 import visionnet_py as vp
 
 from .splits import fold_files
+from .standing import standing_still
 from .weights_file import recorded_val_stride, selector_parser, set_decoding, windows_of
 
 REPO = Path(__file__).resolve().parents[2]
@@ -50,13 +51,7 @@ def collect(weights: str | Path, files: list[Path], stride: int, threads: int | 
         set_clearance(plain, None, {"note": "scored without a clearance"})
         model = vp.Model(str(plain), threads=threads)
         speed, dt = model.config.get("standing_speed"), model.config["dt"]
-
-        def standing(history: np.ndarray) -> np.ndarray:
-            if speed is None:
-                return np.zeros(len(history), dtype=bool)
-            return np.linalg.norm(history[:, -1] - history[:, -2], axis=-1) < speed * dt
-
-        out = [(model.predict(history, widths), np.ascontiguousarray(future), standing(history))
+        out = [(model.predict(history, widths), np.ascontiguousarray(future), standing_still(history, speed, dt))
                for history, future, widths in windows_of(model, files, stride)]
     if not out:
         raise ValueError(f"no windows in {[str(f) for f in files]} at stride {stride}")

@@ -37,12 +37,20 @@ def constant_velocity(history: np.ndarray, t_future: int) -> np.ndarray:
     return history[:, -1:, :] + k * step[:, None, :]
 
 
+def standing_still(history: np.ndarray, speed: float | None, dt: float) -> np.ndarray:
+    """`[N]` booleans: the targets of `history` `[N, T_obs, 2]` whose last step is shorter than
+    `speed * dt` metres (the engine's `standing::is_standing`; `None`: none of them)."""
+    if speed is None:
+        return np.zeros(len(history), dtype=bool)
+    return np.linalg.norm(history[:, -1] - history[:, -2], axis=-1) < speed * dt
+
+
 def with_standing(decoded: np.ndarray, history: np.ndarray, speed: float | None, dt: float) -> np.ndarray:
     """`decoded` with the targets whose last step is shorter than `speed * dt` metres replaced by
     constant velocity (the engine's rule; `None`: `decoded` itself)."""
     if speed is None:
         return decoded
-    still = np.linalg.norm(history[:, -1] - history[:, -2], axis=-1) < speed * dt
+    still = standing_still(history, speed, dt)
     return np.where(still[:, None, None], constant_velocity(history, decoded.shape[1]), decoded)
 
 
@@ -65,12 +73,11 @@ def score_speeds(
     standing: dict[float | None, int] = dict.fromkeys(candidates, 0)
     for history, future, out in forward_windows(model, files, stride):
         decoded = vp.decode(out["logits"], out["origin"], out["heading"], config=cfg, advance=out.get("advance"))
-        step = np.linalg.norm(history[:, -1] - history[:, -2], axis=-1)
         for s in candidates:
             # As the file would decode, its `cv_blend` (if any) after the standing targets.
             pred = blend(with_standing(decoded, history, s, dt), history, mix)
             errors[s].append(np.linalg.norm(pred - future, axis=-1))
-            standing[s] += 0 if s is None else int((step < s * dt).sum())
+            standing[s] += int(standing_still(history, s, dt).sum())
     scores = {}
     for s, parts in errors.items():
         if not parts:
