@@ -30,7 +30,7 @@ import visionnet_py as vp
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "training"))
 from visionnet_ref import clearance as cl  # noqa: E402
-from visionnet_ref.cv_blend import GRID, collect  # noqa: E402
+from visionnet_ref.cv_blend import GRID, collect, mix  # noqa: E402
 from visionnet_ref.splits import fold_files  # noqa: E402
 
 DATA = REPO / "data" / "eth_ucy"
@@ -46,28 +46,31 @@ def ade_fde(pred: np.ndarray, truth: np.ndarray) -> str:
     return f"{e.mean():.4f} / {e[:, -1].mean():.4f}"
 
 
+def scaled(cv, scales):
+    """Constant velocity `[N, T, 2]` with its displacement at step `t` scaled by `scales[t]`
+    (`x + s_t (cv_t - x)`, `x` the last observed position)."""
+    step = cv[:, 1] - cv[:, 0]
+    last = (cv[:, 0] - step)[:, None]
+    return last + np.asarray(scales, dtype=np.float64)[None, :, None] * (cv - last)
+
+
 def mixed(decoded, cv, weights, scales=None):
-    """`w_t decoded_t + (1 - w_t) (x + s_t (cv_t - x))`, `x` the last observed position."""
-    w = np.asarray(weights)[None, :, None]
-    if scales is not None:
-        step = cv[:, 1] - cv[:, 0]
-        last = cv[:, 0] - step
-        cv = last[:, None] + np.asarray(scales)[None, :, None] * (cv - last[:, None])
-    return w * decoded + (1.0 - w) * cv
+    """`cv_blend`'s mix (`visionnet_ref.cv_blend.mix`) with constant velocity scaled by `scales`."""
+    return mix(decoded, cv if scales is None else scaled(cv, scales), weights)
 
 
 def choose_blend(decoded, cv, truth, scales=(1.0,), groups=None):
     """Per step, the (weight, scale) with the lowest mean error; with `groups` (a file index
     per target), the lowest mean over files of the error relative to constant velocity's."""
+    steps = decoded.shape[1]
+    candidates = {s: scaled(cv, [s] * steps) for s in scales}
     chosen_w, chosen_s = [], []
-    for t in range(decoded.shape[1]):
+    for t in range(steps):
         ref = np.linalg.norm(cv[:, t] - truth[:, t], axis=-1)
         best = None
-        for s in scales:
-            step = cv[:, 1] - cv[:, 0]
-            c = cv[:, 0] - step + s * (t + 1) * step
+        for s, c in candidates.items():
             for w in GRID:
-                e = np.linalg.norm(w * decoded[:, t] + (1 - w) * c - truth[:, t], axis=-1)
+                e = np.linalg.norm(mix(decoded[:, t], c[:, t], w) - truth[:, t], axis=-1)
                 if groups is None:
                     obj = e.mean()
                 else:
