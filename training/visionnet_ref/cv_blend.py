@@ -24,7 +24,7 @@ import visionnet_py as vp
 
 from .splits import fold_files
 from .standing import constant_velocity, with_standing
-from .weights_file import forward_windows, recorded_val_stride, selector_parser, set_decoding
+from .weights_file import decode_only, forward_windows, recorded_val_stride, selector_parser, set_decoding
 
 REPO = Path(__file__).resolve().parents[2]
 # The config key `cv_blend` came with format_version 6.
@@ -59,10 +59,8 @@ def collect(
     the positions as the file decodes them without its `cv_blend` (standing targets by constant
     velocity under its `standing_speed`), constant velocity's, and the true future."""
     model = vp.Model(str(weights), threads=threads)
-    cfg = dict(model.config)
-    cfg["cv_blend"] = None
-    standing, dt = cfg.get("standing_speed"), cfg["dt"]
-    cfg["standing_speed"] = None
+    standing, dt = model.config.get("standing_speed"), model.config["dt"]
+    cfg = decode_only(model.config)
     decoded, cv, truth = [], [], []
     for history, future, out in forward_windows(model, files, stride):
         pred = vp.decode(out["logits"], out["origin"], out["heading"], config=cfg, advance=out.get("advance"))

@@ -29,6 +29,7 @@ from .cv_blend import blend
 from .splits import fold_files
 from .standing import with_standing
 from .weights_file import (
+    decode_only,
     forward_windows,
     read_header,
     scores_follow_decoding,
@@ -52,9 +53,8 @@ def score_windows(
 ) -> dict[tuple[int, str], tuple[float, float, int]]:
     """`{(window, centre): (ADE, FDE, targets)}` of the model on the windows of `files` at `stride`."""
     model = vp.Model(str(weights), threads=threads)
-    cfg = dict(model.config)
-    mix, cfg["cv_blend"], standing = cfg.get("cv_blend"), None, cfg.get("standing_speed")
-    cfg["standing_speed"] = None
+    mix, standing = model.config.get("cv_blend"), model.config.get("standing_speed")
+    cfg = decode_only(model.config)
     keys = [(k, c) for k in candidates for c in centres]
     errors: dict[tuple[int, str], list[np.ndarray]] = {key: [] for key in keys}
     for history, future, out in forward_windows(model, files, stride):

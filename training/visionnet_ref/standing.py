@@ -22,7 +22,7 @@ import numpy as np
 import visionnet_py as vp
 
 from .splits import fold_files
-from .weights_file import forward_windows, scores_follow_decoding, selector_parser, set_decoding
+from .weights_file import decode_only, forward_windows, scores_follow_decoding, selector_parser, set_decoding
 
 REPO = Path(__file__).resolve().parents[2]
 CANDIDATES = (0.05, 0.1, 0.15, 0.2, 0.3)
@@ -65,10 +65,8 @@ def score_speeds(
     from .cv_blend import blend
 
     model = vp.Model(str(weights), threads=threads)
-    cfg = dict(model.config)
-    cfg["standing_speed"] = None
-    mix, cfg["cv_blend"] = cfg.get("cv_blend"), None
-    dt = cfg["dt"]
+    mix, dt = model.config.get("cv_blend"), model.config["dt"]
+    cfg = decode_only(model.config)
     errors: dict[float | None, list[np.ndarray]] = {s: [] for s in candidates}
     standing: dict[float | None, int] = dict.fromkeys(candidates, 0)
     for history, future, out in forward_windows(model, files, stride):
@@ -98,7 +96,9 @@ def set_standing_speed(
 
     def edit(config: dict) -> int | None:
         if speed is None:
+            # With no one standing still there is no one for the clearance to hold.
             config.pop("standing_speed", None)
+            config.pop("clearance_holds_standing", None)
             return None
         config["standing_speed"] = speed
         return STANDING_FORMAT_VERSION

@@ -73,6 +73,15 @@ def set_decoding(
     write_header(path, header, body)
 
 
+def decode_only(config: dict) -> dict:
+    """A copy of a model's `config` for `visionnet_py.decode` in a selector: the settings the
+    engine applies to the decoded positions afterwards (`standing_speed`, `cv_blend`,
+    `clearance`, `clearance_holds_standing`) turned off, for the selector to apply itself."""
+    cfg = dict(config)
+    cfg.update(standing_speed=None, cv_blend=None, clearance=None, clearance_holds_standing=False)
+    return cfg
+
+
 def selector_parser(description: str, data: Path) -> argparse.ArgumentParser:
     """The command line the decoding selectors (``decode_window``, ``standing``) share: the
     weights file to score and update, the fold, the data folder (default `data`), the split

@@ -16,6 +16,7 @@ from conftest import HOTEL_SLICE, REPO, as_older_file, straight_scene
 
 sys.path.insert(0, str(REPO / "training"))
 from visionnet_ref import clearance as cl  # noqa: E402
+from visionnet_ref import cv_blend, decode_window, standing  # noqa: E402
 from visionnet_ref.weights_file import read_header  # noqa: E402
 
 
@@ -132,3 +133,27 @@ def test_the_selector_scores_what_the_evaluator_scores(hotel_copy) -> None:
     table = {None: {"ade": 1.0}, 0.25: {"ade": 1.001}, 0.3: {"ade": 1.002}, 0.35: {"ade": 1.004}}
     assert cl.choose(table, 0.0025) == 0.3
     assert cl.choose(table, 0.0005) is None
+
+
+def test_the_other_selectors_read_a_file_whose_clearance_holds_standing_targets(hotel_copy) -> None:
+    """The selectors decode without the settings applied after decoding, so a version 8 file
+    scores as the same file without its clearance; and a file whose standing speed is removed
+    holds no one."""
+    files = sorted((HOTEL_SLICE / "hotel" / "test").iterdir())
+    before = (
+        cv_blend.collect(hotel_copy, files, 20, 1),
+        standing.score_speeds(hotel_copy, files, (None, 0.1), 20, 1),
+        decode_window.score_windows(hotel_copy, files, (5, 7), 20, 1),
+    )
+    cl.set_clearance(hotel_copy, 0.4, {"chosen": 0.4}, hold=True)
+    after = (
+        cv_blend.collect(hotel_copy, files, 20, 1),
+        standing.score_speeds(hotel_copy, files, (None, 0.1), 20, 1),
+        decode_window.score_windows(hotel_copy, files, (5, 7), 20, 1),
+    )
+    for a, b in zip(before[0], after[0]):
+        np.testing.assert_array_equal(a, b)
+    assert before[1:] == after[1:]
+    standing.set_standing_speed(hotel_copy, None, {})
+    config = vn.Model(hotel_copy, threads=1).config
+    assert config["standing_speed"] is None and config["clearance_holds_standing"] is False
