@@ -200,8 +200,8 @@ pub struct PredictArgs {
     #[arg(long, value_name = "SPEED")]
     pub turn_standing: Option<f64>,
     /// K futures per agent, each a path of 12 steps with a probability (the K sum to 1),
-    /// decoded from the predicted maps: the peaks of the last step's map after non-maximum
-    /// suppression, most probable first, mode 1 the single prediction (docs/modes.md). CSV
+    /// decoded from the predicted maps: the endpoints spread over the last step's map (its
+    /// weighted k-medians), most probable first, mode 1 the single prediction (docs/modes.md). CSV
     /// gains `mode` and `probability` columns, JSON a `modes` list per agent. Not with --mirror
     /// or --turn-standing, except K = 1.
     #[arg(long, value_name = "K")]

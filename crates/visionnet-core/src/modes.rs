@@ -1,46 +1,39 @@
 //! Several futures per target from its predicted maps: `K` trajectories of `T` steps, each
 //! with a probability, most of the maps' information instead of one point per step.
 //!
-//! The last step's map holds where the agent may end up. Its cells, highest logit first, are
-//! the candidate endpoints, each kept greedily unless within [`NMS_RADIUS_M`] of one already
-//! kept (non-maximum suppression), until `K` are kept: the first is the map's highest peak,
-//! then come the other peaks and the flanks of the peaks, in the order of their logits. A
-//! mode's probability is the softmax mass of the last map's cells nearest its endpoint (every
-//! cell goes to its nearest kept endpoint), so the probabilities of the `K` modes sum to 1.
+//! Mode 1 is the single prediction `visionnet predict` makes, unchanged: the last map's
+//! highest peak decoded at every step as [`crate::decode::decode_world`] decodes it, or, in
+//! [`modes_after`], the target's final single prediction (constant velocity for someone
+//! standing still, the `cv_blend` mix, the clearance).
 //!
-//! An endpoint that is a peak of its own (a local maximum of the logits: no higher neighbour
-//! among the eight) is a distinct future, and it is followed back through the earlier steps'
-//! maps, so that the mode is a path and not `K` independent points: at step `t` the search
-//! starts from the straight line between the agent's last observed position and the mode's
-//! position at step `t + 1` (the point `(t + 1) / (t + 2)` of the way along it), takes the
-//! nearest local maximum within [`SEARCH_RADIUS_M`] of it, and decodes there with the
-//! soft-argmax window of the model's `decode_window` centred on that cell. (Not moved to its
-//! own mean as `decode_centre = "mean"` would: on a map with two peaks the moving window
-//! slides from the weaker to the stronger, so every mode would end on mode 1.)
+//! The last step's map holds where the agent may end up, and best-of-`K` scores the endpoint
+//! nearest the truth; so the `K` endpoints are placed where they leave the agent, on average
+//! over that map, nearest one of them: a weighted k-medians of the map's softmax over its
+//! cells, mode 1's end held fixed. They start from the map's cells by logit, each kept
+//! greedily unless within [`NMS_RADIUS_M`] of one already kept (non-maximum suppression: the
+//! peaks, then the flanks of the peaks), and each iteration gives every cell to its nearest
+//! endpoint and moves every endpoint but mode 1's one Weiszfeld step towards the geometric
+//! median of its cells ([`MEDIAN_STEPS`] at most). A mode's probability is the softmax mass
+//! of the last map's cells nearest its endpoint, so the `K` probabilities sum to 1.
 //!
-//! An endpoint on the flank of a peak is a variation of that future (faster, slower, more to
-//! one side): it ends at its cell's centre (a window there would slide back up the flank), and
-//! its path leaves mode 1's in proportion to time, `first(s) + (s + 1) / T * (end -
-//! first(T))` in the target frame, as a path that drifts steadily from mode 1 would.
-//!
-//! Mode 1 is the last map's highest peak, decoded at every step exactly as
-//! [`crate::decode::decode_world`] decodes it: the single prediction `visionnet predict` makes,
-//! unchanged. The other modes follow in order of probability.
+//! A mode's path leaves mode 1's in proportion to time and ends at its endpoint,
+//! `first(s) + (s + 1) / T * (end - first(T))` in the target frame: a future that drifts
+//! steadily from mode 1 (faster, slower, to one side, turning off). On the val splits this
+//! did better than following a peak back through the earlier steps' maps, and better than
+//! placing each step's positions by the same medians on that step's map (docs/modes.md).
+//! The other modes follow mode 1 in order of probability.
 
 use ndarray::{ArrayView2, ArrayView3, ArrayView4, Axis};
 
-use crate::config::{Config, DecodeCentre};
-use crate::decode::{argmax_in, decode_map, soft_argmax_at};
+use crate::config::Config;
+use crate::decode::{argmax_in, decode_map};
 use crate::error::{Error, Result};
 use crate::frame::{Grid, TargetFrame};
 use crate::predictor::Prediction;
 
-/// Two kept endpoints are at least this far apart (metres; 3 cells of `compact`). Chosen on
-/// the val splits for `K = 20` (docs/modes.md).
-pub const NMS_RADIUS_M: f64 = 0.75;
-
-/// How far from the straight-line guess a mode's earlier positions are searched (metres).
-pub const SEARCH_RADIUS_M: f64 = 1.0;
+/// The endpoints start at least this far apart (metres; 2 cells of `compact`), before the
+/// medians move them. Chosen on the val splits for `K = 20` (docs/modes.md).
+pub const NMS_RADIUS_M: f64 = 0.5;
 
 /// One predicted future of a target.
 #[derive(Debug, Clone, PartialEq)]
@@ -60,6 +53,19 @@ pub fn decode_modes(
     frame: &TargetFrame,
     k: usize,
 ) -> Result<Vec<Mode>> {
+    modes_from(config, logits, frame, k, None)
+}
+
+/// [`decode_modes`] with mode 1 given (`first`, world positions, one per step) instead of
+/// decoded from the maps: the endpoints are placed around its end and the other modes leave
+/// its path. `None`: mode 1 as the maps decode it.
+fn modes_from(
+    config: &Config,
+    logits: ArrayView3<f32>,
+    frame: &TargetFrame,
+    k: usize,
+    first: Option<&[[f64; 2]]>,
+) -> Result<Vec<Mode>> {
     let (t, h, w) = logits.dim();
     if k == 0 {
         return Err(Error::invalid("modes", "must be at least 1"));
@@ -77,71 +83,67 @@ pub fn decode_modes(
             format!("{k}: more than the {} cells of a {h} x {w} map", h * w),
         ));
     }
+    if let Some(f) = first.filter(|f| f.len() != t) {
+        return Err(Error::invalid(
+            "modes",
+            format!("mode 1 has {} steps and the maps {t}", f.len()),
+        ));
+    }
     let grid = Grid::future(config);
     let last = logits.index_axis(ndarray::Axis(0), t - 1);
-    let peaks = endpoints(last, (NMS_RADIUS_M / grid.cell).max(1.0), k);
-    let mass = masses(last, &peaks);
     let (window, centre) = (config.decode_window, config.decode_centre);
-    let search = (SEARCH_RADIUS_M / grid.cell).ceil() as usize;
-    // Mode 1: the single prediction, in the target frame (step `s`'s map is offset by its
-    // origin).
-    let first: Vec<[f64; 2]> = (0..t)
-        .map(|s| {
-            let q = decode_map(
-                &grid,
-                window,
-                centre,
-                logits.index_axis(ndarray::Axis(0), s),
-            );
-            let o = frame.future_origin(s);
-            [q[0] + o[0], q[1] + o[1]]
-        })
+    // Mode 1 in the target frame: the given path, or the single prediction as the maps decode
+    // it (step `s`'s map is offset by its origin).
+    let first: Vec<[f64; 2]> = match first {
+        Some(path) => path.iter().map(|&p| frame.to_local(p)).collect(),
+        None => (0..t)
+            .map(|s| {
+                let q = decode_map(
+                    &grid,
+                    window,
+                    centre,
+                    logits.index_axis(ndarray::Axis(0), s),
+                );
+                let o = frame.future_origin(s);
+                [q[0] + o[0], q[1] + o[1]]
+            })
+            .collect(),
+    };
+    // The endpoints in the last map's coordinates: mode 1's end, then the others, started
+    // from the suppressed cells and moved to the medians of the mass nearest them.
+    let o = frame.future_origin(t - 1);
+    let end1 = [first[t - 1][0] - o[0], first[t - 1][1] - o[1]];
+    let cells = endpoints(last, (NMS_RADIUS_M / grid.cell).max(1.0), k);
+    let mut ends: Vec<[f64; 2]> = std::iter::once(end1)
+        .chain(cells[1..].iter().map(|&(h, w)| grid.centre(h, w)))
         .collect();
-    let mut modes: Vec<Mode> = peaks
+    Support::of(last, &grid, SUPPORT_FLOOR).medians(&mut ends);
+    let mass = Support::of(last, &grid, 0.0).masses(&ends);
+    let mut modes: Vec<Mode> = ends
         .iter()
         .zip(&mass)
         .enumerate()
-        .map(|(m, (&peak, &probability))| {
-            // Positions in the target frame (future step `s`'s map is offset by its origin).
-            let mut local = vec![[0.0f64; 2]; t];
-            if m == 0 {
-                local.clone_from(&first);
-            } else if !is_local_max(last, peak.0, peak.1) {
-                // An endpoint on the flank of a peak: its cell's centre, reached by a path
-                // that leaves mode 1's in proportion to time.
-                let o = frame.future_origin(t - 1);
-                let c = grid.centre(peak.0, peak.1);
-                let end = [c[0] + o[0], c[1] + o[1]];
-                let off = [end[0] - first[t - 1][0], end[1] - first[t - 1][1]];
-                for (s, q) in local.iter_mut().enumerate() {
+        .map(|(m, (&end, &probability))| {
+            // Positions in the target frame: mode 1's, or a path that leaves it in proportion
+            // to time and ends at the mode's endpoint.
+            let end = [end[0] + o[0], end[1] + o[1]];
+            let off = [end[0] - first[t - 1][0], end[1] - first[t - 1][1]];
+            let local: Vec<[f64; 2]> = (0..t)
+                .map(|s| {
+                    if m == 0 {
+                        return first[s];
+                    }
                     let f = (s + 1) as f64 / t as f64;
-                    *q = [first[s][0] + f * off[0], first[s][1] + f * off[1]];
-                }
-            }
-            let followed = m > 0 && is_local_max(last, peak.0, peak.1);
-            for s in (0..t).rev().filter(|_| followed) {
-                let map = logits.index_axis(ndarray::Axis(0), s);
-                let o = frame.future_origin(s);
-                let q = if s == t - 1 {
-                    soft_argmax_at(&grid, window, DecodeCentre::Argmax, map, peak, map[peak])
-                } else {
-                    let next = local[s + 1];
-                    let f = (s + 1) as f64 / (s + 2) as f64;
-                    let guess = [f * next[0] - o[0], f * next[1] - o[1]];
-                    let (rows, cols) = around(&grid, guess, search);
-                    let best = nearest_peak(map, &grid, guess, rows.clone(), cols.clone())
-                        .unwrap_or_else(|| argmax_in(map, rows, cols).0);
-                    soft_argmax_at(&grid, window, DecodeCentre::Argmax, map, best, map[best])
-                };
-                local[s] = [q[0] + o[0], q[1] + o[1]];
-            }
+                    [first[s][0] + f * off[0], first[s][1] + f * off[1]]
+                })
+                .collect();
             Mode {
                 positions: local.iter().map(|&q| frame.to_world(q)).collect(),
                 probability,
             }
         })
         .collect();
-    // Mode 1 stays first; the rest by probability (a stable sort keeps ties in peak order).
+    // Mode 1 stays first; the rest by probability (a stable sort keeps ties in their order).
     modes[1..].sort_by(|a, b| b.probability.total_cmp(&a.probability));
     Ok(modes)
 }
@@ -197,7 +199,9 @@ pub fn modes_after(
         .zip(first)
         .enumerate()
         .map(|(i, (frame, first))| {
-            let mut modes = decode_modes(config, logits.index_axis(Axis(0), i), frame, k)?;
+            let mut modes =
+                modes_from(config, logits.index_axis(Axis(0), i), frame, k, Some(first))?;
+            // To the bit (the frame's round trip may move it by an ulp).
             modes[0].positions.clone_from(first);
             Ok(modes)
         })
@@ -215,59 +219,6 @@ pub fn certain(paths: &[Vec<[f64; 2]>]) -> Vec<Vec<Mode>> {
             }]
         })
         .collect()
-}
-
-/// The local maximum of the map (no higher neighbour among the eight) among rows `rows` and
-/// columns `cols` nearest the local position `q`; `None` if there is none. A maximum, not the
-/// region's highest cell: near a stronger mode the region's highest cell is on that mode's
-/// flank, at the region's edge.
-fn nearest_peak(
-    map: ArrayView2<f32>,
-    grid: &Grid,
-    q: [f64; 2],
-    rows: std::ops::Range<usize>,
-    cols: std::ops::Range<usize>,
-) -> Option<(usize, usize)> {
-    let mut best: Option<((usize, usize), f64)> = None;
-    for h in rows {
-        for w in cols.clone() {
-            if !is_local_max(map, h, w) {
-                continue;
-            }
-            let c = grid.centre(h, w);
-            let d = (c[0] - q[0]).powi(2) + (c[1] - q[1]).powi(2);
-            if best.is_none_or(|(_, bd)| d < bd) {
-                best = Some(((h, w), d));
-            }
-        }
-    }
-    best.map(|(cell, _)| cell)
-}
-
-/// Whether cell `(h, w)` is finite and no lower than any of its eight neighbours (NaN
-/// neighbours count as lower).
-fn is_local_max(map: ArrayView2<f32>, h: usize, w: usize) -> bool {
-    let (rows, cols) = map.dim();
-    let v = map[[h, w]];
-    if !v.is_finite() {
-        return false;
-    }
-    (h.saturating_sub(1)..(h + 2).min(rows)).all(|y| {
-        (w.saturating_sub(1)..(w + 2).min(cols)).all(|x| map[[y, x]] <= v || map[[y, x]].is_nan())
-    })
-}
-
-/// Rows and columns within `radius` cells of the cell holding the local position `q`
-/// (clamped into the grid when `q` lies outside it).
-fn around(
-    grid: &Grid,
-    q: [f64; 2],
-    radius: usize,
-) -> (std::ops::Range<usize>, std::ops::Range<usize>) {
-    let clamp = |f: f64| (f.floor().max(0.0) as usize).min(grid.size - 1);
-    let (h, w) = (clamp(grid.row_f(q[0])), clamp(grid.col_f(q[1])));
-    let span = |c: usize| c.saturating_sub(radius)..(c + radius + 1).min(grid.size);
-    (span(h), span(w))
 }
 
 /// `k` endpoint cells of the map (at most its number of cells), at least `radius` cells
@@ -323,36 +274,112 @@ fn endpoints(map: ArrayView2<f32>, radius: f64, k: usize) -> Vec<(usize, usize)>
     kept
 }
 
-/// The softmax mass of the map's cells nearest each peak (ties to the earlier peak); NaN
-/// cells weigh nothing. Sums to 1 (all cells `-inf` or NaN: the first peak takes it all).
-fn masses(map: ArrayView2<f32>, peaks: &[(usize, usize)]) -> Vec<f64> {
-    let (rows, cols) = map.dim();
-    let top = map
-        .iter()
-        .filter(|v| !v.is_nan())
-        .fold(f32::NEG_INFINITY, |m, &v| m.max(v));
-    let mut mass = vec![0.0f64; peaks.len()];
-    if !top.is_finite() {
-        mass[0] = 1.0;
-        return mass;
-    }
-    for h in 0..rows {
-        for w in 0..cols {
-            let v = map[[h, w]];
-            if v.is_nan() {
-                continue;
+/// A map's cells below this share of its most probable cell's probability are left out of
+/// the endpoints' medians (not of their masses): what keeps the medians' work to the cells
+/// that hold the map's mass (chosen with the iteration's length on the val splits,
+/// docs/modes.md).
+pub const SUPPORT_FLOOR: f64 = 1e-4;
+
+/// Steps of the medians' iteration (each assigns every cell to its nearest endpoint, then
+/// moves every endpoint but mode 1's one Weiszfeld step towards the median of its cells); it
+/// stops earlier once no endpoint moves by more than [`SETTLED_M`].
+pub const MEDIAN_STEPS: usize = 15;
+
+/// An iteration in which no endpoint moves further than this (metres) is the last.
+pub const SETTLED_M: f64 = 1e-3;
+
+/// A map as a distribution over its cells' centres (local metres): the softmax probability
+/// (unnormalised) of every cell holding at least `floor` of the top cell's; NaN cells weigh
+/// nothing, and a map with no finite cell has no support.
+struct Support {
+    points: Vec<[f64; 2]>,
+    weights: Vec<f64>,
+}
+
+impl Support {
+    fn of(map: ArrayView2<f32>, grid: &Grid, floor: f64) -> Self {
+        let top = map
+            .iter()
+            .filter(|v| !v.is_nan())
+            .fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+        let mut support = Support {
+            points: Vec::new(),
+            weights: Vec::new(),
+        };
+        if !top.is_finite() {
+            return support;
+        }
+        for ((h, w), &v) in map.indexed_iter() {
+            let weight = ((v - top) as f64).exp();
+            if weight >= floor {
+                support.points.push(grid.centre(h, w));
+                support.weights.push(weight);
             }
-            let nearest = (0..peaks.len())
-                .min_by_key(|&j| {
-                    let (dy, dx) = (peaks[j].0.abs_diff(h), peaks[j].1.abs_diff(w));
-                    dy * dy + dx * dx
-                })
-                .expect("at least one peak");
-            mass[nearest] += ((v - top) as f64).exp();
+        }
+        support
+    }
+
+    /// The endpoint nearest `q` (ties to the earlier) and its squared distance.
+    fn nearest(ends: &[[f64; 2]], q: [f64; 2]) -> (usize, f64) {
+        let mut best = (0, f64::INFINITY);
+        for (j, e) in ends.iter().enumerate() {
+            let d = (e[0] - q[0]).powi(2) + (e[1] - q[1]).powi(2);
+            if d < best.1 {
+                best = (j, d);
+            }
+        }
+        best
+    }
+
+    /// Moves every endpoint but the first (mode 1's, which stays) to the weighted median of
+    /// the cells nearest it: the geometric median minimises the mean distance from the
+    /// endpoint to where the map puts the agent, so the set of endpoints is the one that
+    /// leaves the agent, on average over the map, nearest one of them (a weighted k-medians
+    /// with one centre fixed, each iteration one Weiszfeld step). An endpoint with no cell
+    /// stays.
+    fn medians(&self, ends: &mut [[f64; 2]]) {
+        let k = ends.len();
+        let mut sums = vec![[0.0f64; 3]; k];
+        for _ in 0..MEDIAN_STEPS {
+            sums.iter_mut().for_each(|s| *s = [0.0; 3]);
+            for (q, &w) in self.points.iter().zip(&self.weights) {
+                let (j, d2) = Self::nearest(ends, *q);
+                // Weiszfeld's weight `w / distance`, the distance floored at a millimetre so
+                // that an endpoint on a cell's centre does not divide by zero.
+                let f = w / d2.sqrt().max(1e-3);
+                sums[j][0] += f * q[0];
+                sums[j][1] += f * q[1];
+                sums[j][2] += f;
+            }
+            let mut moved = 0.0f64;
+            for (e, s) in ends.iter_mut().zip(&sums).skip(1) {
+                if s[2] > 0.0 {
+                    let next = [s[0] / s[2], s[1] / s[2]];
+                    moved = moved.max((next[0] - e[0]).hypot(next[1] - e[1]));
+                    *e = next;
+                }
+            }
+            if moved <= SETTLED_M {
+                break;
+            }
         }
     }
-    let total: f64 = mass.iter().sum();
-    mass.iter().map(|m| m / total).collect()
+
+    /// The probability nearest each endpoint (ties to the earlier), summing to 1; with no
+    /// support, all of it on the first.
+    fn masses(&self, ends: &[[f64; 2]]) -> Vec<f64> {
+        let mut mass = vec![0.0f64; ends.len()];
+        for (q, &w) in self.points.iter().zip(&self.weights) {
+            mass[Self::nearest(ends, *q).0] += w;
+        }
+        let total: f64 = mass.iter().sum();
+        if total > 0.0 {
+            mass.iter_mut().for_each(|m| *m /= total);
+        } else {
+            mass[0] = 1.0;
+        }
+        mass
+    }
 }
 
 #[cfg(test)]
@@ -384,11 +411,29 @@ mod tests {
         (a[0] - b[0]).abs() <= tol && (a[1] - b[1]).abs() <= tol
     }
 
-    /// Two futures, going on (weight 0.7) and turning left (0.3, 0.2 rad a step), both walking at 1 m/s in
-    /// the target frame: the two modes are the two paths at every step, in that order, with
-    /// probabilities near their weights; mode 1 is the single prediction to the bit.
+    /// `path`'s positions leave `first`'s in proportion to time, ending at `path`'s end (in
+    /// `frame`'s local coordinates).
+    fn fans_from(frame: &TargetFrame, first: &[[f64; 2]], path: &[[f64; 2]]) -> bool {
+        let t = first.len();
+        let local = |p: [f64; 2]| frame.to_local(p);
+        let (f_end, end) = (local(first[t - 1]), local(path[t - 1]));
+        (0..t).all(|s| {
+            let f = (s + 1) as f64 / t as f64;
+            let q = local(first[s]);
+            let want = [
+                q[0] + f * (end[0] - f_end[0]),
+                q[1] + f * (end[1] - f_end[1]),
+            ];
+            close(local(path[s]), want, 1e-9)
+        })
+    }
+
+    /// Two futures, going on (weight 0.7) and turning left (0.3, 0.2 rad a step), both walking
+    /// at 1 m/s in the target frame: the two modes end on the two futures' ends, in that
+    /// order, with probabilities near their weights; mode 2's path leaves mode 1's in
+    /// proportion to time; mode 1 is the single prediction to the bit.
     #[test]
-    fn two_futures_give_two_paths_with_their_weights() {
+    fn two_futures_give_two_modes_with_their_weights() {
         let config = Config::compact();
         let t = config.t_future();
         let straight: Vec<[f64; 2]> = (1..=t).map(|s| [0.4 * s as f64, 0.0]).collect();
@@ -403,18 +448,17 @@ mod tests {
         let modes = decode_modes(&config, logits.view(), &frame, 2).unwrap();
         assert_eq!(modes.len(), 2);
         for (mode, path) in modes.iter().zip([&straight, &turn]) {
-            // From the fourth step the blobs are 1.25 m apart or more (4 sigma), from the sixth
-            // 2.7 m, more than the decoder's window (1.75 m); until then the window around
-            // each takes in the flank of the other, which biases it by up to 0.21 m.
-            for (s, &p) in path.iter().enumerate().skip(3) {
-                let tol = if s < 5 { 0.25 } else { 0.05 };
-                assert!(
-                    close(frame.to_local(mode.positions[s]), p, tol),
-                    "step {s}: {:?} against {p:?}",
-                    frame.to_local(mode.positions[s])
-                );
-            }
+            // The blobs' ends are 3.7 m apart, so each endpoint's cells are one blob's: the
+            // geometric median of a blob sampled at the cells' centres lies on a centre or
+            // between two, within half a cell (0.125 m) of the blob's centre.
+            let end = frame.to_local(mode.positions[t - 1]);
+            assert!(
+                close(end, path[t - 1], 0.13),
+                "{end:?} against {:?}",
+                path[t - 1]
+            );
         }
+        assert!(fans_from(&frame, &modes[0].positions, &modes[1].positions));
         assert!((modes[0].probability - 0.7).abs() < 0.05, "{:?}", modes[0]);
         assert!((modes[1].probability - 0.3).abs() < 0.05, "{:?}", modes[1]);
         let single = decode_world(
@@ -423,6 +467,45 @@ mod tests {
             &[frame],
         );
         assert_eq!(modes[0].positions, single.unwrap()[0]);
+    }
+
+    /// Mode 1 given (as `modes_after` gives it, here the single prediction moved 0.3 m to
+    /// one side): it is mode 1 to the bit, the other modes leave it in proportion to time, and
+    /// the second future's mode still ends on it.
+    #[test]
+    fn a_given_mode_1_is_kept_and_the_others_leave_it() {
+        let config = Config::compact();
+        let t = config.t_future();
+        let straight: Vec<[f64; 2]> = (1..=t).map(|s| [0.4 * s as f64, 0.0]).collect();
+        let right: Vec<[f64; 2]> = (1..=t).map(|s| [0.4 * s as f64, -0.3 * s as f64]).collect();
+        let logits = mixture(&config, &[(0.6, straight.clone()), (0.4, right.clone())]);
+        let frame = TargetFrame::new([1.0, 2.0], -0.7);
+        let first: Vec<[f64; 2]> = straight
+            .iter()
+            .map(|q| frame.to_world([q[0], q[1] + 0.3]))
+            .collect();
+        let logits4 = logits.view().insert_axis(ndarray::Axis(0));
+        let modes = modes_after(&config, logits4, &[frame], std::slice::from_ref(&first), 3)
+            .unwrap()
+            .remove(0);
+        assert_eq!(modes.len(), 3);
+        assert_eq!(modes[0].positions, first);
+        for mode in &modes[1..] {
+            assert!(fans_from(&frame, &first, &mode.positions));
+        }
+        let ends: Vec<[f64; 2]> = modes
+            .iter()
+            .map(|m| frame.to_local(m.positions[t - 1]))
+            .collect();
+        assert!(
+            ends.iter().any(|&e| close(e, right[t - 1], 0.13)),
+            "{ends:?} against {:?}",
+            right[t - 1]
+        );
+        let total: f64 = modes.iter().map(|m| m.probability).sum();
+        assert!((total - 1.0).abs() < 1e-9, "{total}");
+        let short = vec![first[0]; t - 1];
+        assert!(modes_after(&config, logits4, &[frame], &[short], 3).is_err());
     }
 
     /// With one mode, the single prediction and all the mass; with more modes than peaks,
@@ -456,9 +539,10 @@ mod tests {
     }
 
     /// Maps in the frame anchored on constant velocity: the modes come back in the world
-    /// the same way the single prediction does.
+    /// the same way the single prediction does, mode 2 ending on the second future's end in
+    /// its map's own frame.
     #[test]
-    fn anchored_maps_are_followed_in_their_own_frames() {
+    fn anchored_maps_are_decoded_in_their_own_frames() {
         let config = Config {
             future_frame: crate::config::FutureFrame::ConstantVelocity,
             ..Config::compact()
@@ -470,11 +554,10 @@ mod tests {
         let right: Vec<[f64; 2]> = (1..=t).map(|s| [0.0, -0.4 * s as f64]).collect();
         let logits = mixture(&config, &[(0.6, on), (0.4, right.clone())]);
         let modes = decode_modes(&config, logits.view(), &frame, 2).unwrap();
-        // From the fourth step the two blobs are 1.6 m apart or more.
-        for (s, &q) in right.iter().enumerate().skip(3) {
-            let want = frame.future_to_world(s, q);
-            assert!(close(modes[1].positions[s], want, 0.05), "step {s}");
-        }
+        // Within half a cell of the blob's centre (as in the test of two futures).
+        let end = frame.future_to_local(t - 1, modes[1].positions[t - 1]);
+        assert!(close(end, right[t - 1], 0.13), "{end:?}");
+        assert!(fans_from(&frame, &modes[0].positions, &modes[1].positions));
         let single = decode_world(
             &config,
             logits.view().insert_axis(ndarray::Axis(0)),
@@ -513,48 +596,68 @@ mod tests {
         assert!(err.to_string().contains("modes"), "{err}");
     }
 
-    /// On a map of one future, the modes after the first are its flanks: each ends on its
-    /// endpoint cell's centre, at least the suppression radius from the others, and leaves
-    /// mode 1's path in proportion to time.
+    /// On a map of one future, the modes after the first share its mass around mode 1: the
+    /// medians leave the agent nearer its nearest endpoint, on average over the map, than the
+    /// suppressed cells they start from; every endpoint is the geometric median of the cells
+    /// nearest it to within the iteration's tolerance; and every path leaves mode 1's in
+    /// proportion to time.
     #[test]
-    fn flank_modes_fan_out_from_mode_1() {
+    fn the_medians_cover_a_future_better_than_the_suppressed_cells() {
         let config = Config::compact();
         let t = config.t_future();
         let path: Vec<[f64; 2]> = (1..=t).map(|s| [0.4 * s as f64, 0.05 * s as f64]).collect();
         let logits = mixture(&config, &[(1.0, path)]);
         let frame = TargetFrame::new([3.0, 4.0], 1.1);
-        let modes = decode_modes(&config, logits.view(), &frame, 5).unwrap();
+        let k = 5;
+        let modes = decode_modes(&config, logits.view(), &frame, k).unwrap();
+        for mode in &modes[1..] {
+            assert!(fans_from(&frame, &modes[0].positions, &mode.positions));
+        }
         let grid = Grid::future(&config);
-        let first: Vec<[f64; 2]> = modes[0]
-            .positions
-            .iter()
-            .map(|&p| frame.to_local(p))
-            .collect();
+        let last = logits.index_axis(ndarray::Axis(0), t - 1);
+        let support = Support::of(last, &grid, 0.0);
+        let cost = |ends: &[[f64; 2]]| -> f64 {
+            let total: f64 = support.weights.iter().sum();
+            support
+                .points
+                .iter()
+                .zip(&support.weights)
+                .map(|(&q, &w)| w * Support::nearest(ends, q).1.sqrt())
+                .sum::<f64>()
+                / total
+        };
         let ends: Vec<[f64; 2]> = modes
             .iter()
             .map(|m| frame.to_local(m.positions[t - 1]))
             .collect();
-        for (i, a) in ends.iter().enumerate() {
-            for b in &ends[..i] {
-                assert!(
-                    (a[0] - b[0]).hypot(a[1] - b[1]) >= NMS_RADIUS_M - 0.2,
-                    "{a:?} {b:?}"
-                );
+        let cells: Vec<[f64; 2]> = endpoints(last, NMS_RADIUS_M / grid.cell, k)
+            .iter()
+            .map(|&(h, w)| grid.centre(h, w))
+            .collect();
+        assert!(
+            cost(&ends) < 0.9 * cost(&cells),
+            "{} against {}",
+            cost(&ends),
+            cost(&cells)
+        );
+        // Near the median of each endpoint's cells: the gradient of their mean distance from
+        // it is a small part of their mass (what 15 Weiszfeld steps leave, on cells below the
+        // floor too).
+        for (j, e) in ends.iter().enumerate().skip(1) {
+            let mut g = [0.0f64; 2];
+            for (&q, &w) in support.points.iter().zip(&support.weights) {
+                let (nearest, d2) = Support::nearest(&ends, q);
+                if nearest == j && d2 > 1e-12 {
+                    let d = d2.sqrt();
+                    g[0] += w * (e[0] - q[0]) / d;
+                    g[1] += w * (e[1] - q[1]) / d;
+                }
             }
-        }
-        for mode in &modes[1..] {
-            let local: Vec<[f64; 2]> = mode.positions.iter().map(|&p| frame.to_local(p)).collect();
-            let end = local[t - 1];
-            let (h, w) = grid.cell_of(end).unwrap();
-            assert!(close(grid.centre(h, w), end, 1e-9), "{end:?}");
-            for s in 0..t {
-                let f = (s + 1) as f64 / t as f64;
-                let want = [
-                    first[s][0] + f * (end[0] - first[t - 1][0]),
-                    first[s][1] + f * (end[1] - first[t - 1][1]),
-                ];
-                assert!(close(local[s], want, 1e-9), "step {s}");
-            }
+            let mass: f64 = modes[j].probability * support.weights.iter().sum::<f64>();
+            assert!(
+                g[0].hypot(g[1]) < 0.15 * mass,
+                "endpoint {j}: {g:?}, mass {mass}"
+            );
         }
     }
 }
