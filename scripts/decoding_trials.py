@@ -4,6 +4,7 @@ One engine pass per window, the shipped files' own decoding otherwise. Torch-fre
     python3 scripts/decoding_trials.py scaled-cv eth hotel univ zara1 zara2
     python3 scripts/decoding_trials.py scene-weights eth hotel univ zara1 zara2
     python3 scripts/decoding_trials.py growing-clearance zara1
+    python3 scripts/decoding_trials.py smoothed-cv eth hotel univ zara1 zara2
 
 - `scaled-cv`: `cv_blend` mixes the decoded positions with constant velocity; here constant
   velocity's displacement at each step is also scaled by a factor chosen on val with the
@@ -14,6 +15,9 @@ One engine pass per window, the shipped files' own decoding otherwise. Torch-fre
 - `growing-clearance`: a clearance that grows with the future step, `c0 + c1 (t - 1)`,
   beside the constant one, with `visionnet_py.keep_apart`'s rule step by step (every target
   giving way, format_version 7's rule).
+- `smoothed-cv`: `cv_blend`'s partner extrapolates the mean of the last `k` observed steps
+  instead of the last one (`k = 1` is constant velocity), for people standing still too;
+  `k` and the weights chosen on val together.
 
 Each prints val (which would decide) and test (which may not) beside the shipped rule.
 """
@@ -32,6 +36,8 @@ sys.path.insert(0, str(REPO / "training"))
 from visionnet_ref import clearance as cl  # noqa: E402
 from visionnet_ref.cv_blend import GRID, collect, mix  # noqa: E402
 from visionnet_ref.splits import fold_files  # noqa: E402
+from visionnet_ref.standing import standing_still  # noqa: E402
+from visionnet_ref.weights_file import decode_only, forward_windows  # noqa: E402
 
 DATA = REPO / "data" / "eth_ucy"
 SCALES = tuple(round(0.5 + 0.02 * k, 2) for k in range(36))  # 0.50 ... 1.20
@@ -177,16 +183,61 @@ def growing_clearance(folds: list[str]) -> None:
                 print(f"  {c0:.2f} {c1:.2f}   {fmt(cl.scores(kept, None))}", flush=True)
 
 
+def smoothed(history: np.ndarray, k: int, steps: int) -> np.ndarray:
+    """`[N, steps, 2]`: the last observed position moved on by the mean of the last `k`
+    observed steps at every future step (`k = 1`: constant velocity)."""
+    step = (history[:, -1] - history[:, -1 - k]) / k
+    return history[:, -1:] + np.arange(1, steps + 1, dtype=np.float64)[None, :, None] * step[:, None]
+
+
+def smoothed_cv(folds: list[str]) -> None:
+    steps = None
+    for fold in folds:
+        model = vp.Model(weights_file(fold), threads=1)
+        speed, dt, cfg = model.config.get("standing_speed"), model.config["dt"], decode_only(model.config)
+        parts = {}
+        for split in ("val", "test"):
+            maps, hist, truth = [], [], []
+            for history, future, out in forward_windows(model, fold_files(DATA, fold, split), 1):
+                maps.append(vp.decode(out["logits"], out["origin"], out["heading"], config=cfg,
+                                      advance=out.get("advance")))
+                hist.append(history)
+                truth.append(future)
+            parts[split] = tuple(np.concatenate(x) for x in (maps, hist, truth))
+
+        def inputs(split, k, parts=parts, speed=speed, dt=dt):
+            """`(decoded, partner, truth)` of `split`: people standing still by the partner."""
+            decoded, history, truth = parts[split]
+            partner = smoothed(history, k, truth.shape[1])
+            still = standing_still(history, speed, dt)[:, None, None]
+            return np.where(still, partner, decoded), partner, truth
+
+        if steps is None:
+            steps = range(1, parts["val"][1].shape[1])  # k = 1 ... T_obs - 1
+            print("| fold | split | " + " | ".join(f"k = {k}" for k in steps) + " | k val chooses |")
+            print("|---|---|" + "---|" * (len(steps) + 1))
+        rows = {"val": [], "test": []}
+        for k in steps:
+            w, _ = choose_blend(*inputs("val", k))  # the weights chosen on val for this k
+            for split in rows:
+                d, c, t = inputs(split, k)
+                rows[split].append(ade_fde(mixed(d, c, w), t))
+        chosen = steps[int(np.argmin([float(r.split(" / ")[0]) for r in rows["val"]]))]
+        for split, row in rows.items():
+            print(f"| {fold} | {split} | " + " | ".join(row) + f" | {chosen if split == 'val' else ''} |", flush=True)
+
+
 def fmt(s: dict) -> str:
     return f"{s['ade']:.4f} {s['fde']:.4f} {100 * s['col_pred']:5.2f} {100 * s['col_gt']:5.2f}"
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("trial", choices=["scaled-cv", "scene-weights", "growing-clearance"])
+    ap.add_argument("trial", choices=["scaled-cv", "scene-weights", "growing-clearance", "smoothed-cv"])
     ap.add_argument("folds", nargs="+")
     args = ap.parse_args()
-    trials = {"scaled-cv": scaled_cv, "scene-weights": scene_weights, "growing-clearance": growing_clearance}
+    trials = {"scaled-cv": scaled_cv, "scene-weights": scene_weights, "growing-clearance": growing_clearance,
+              "smoothed-cv": smoothed_cv}
     trials[args.trial](args.folds)
 
 
