@@ -19,8 +19,9 @@
 //! A mode's path leaves mode 1's in proportion to time and ends at its endpoint,
 //! `first(s) + (s + 1) / T * (end - first(T))` in the target frame: a future that drifts
 //! steadily from mode 1 (faster, slower, to one side, turning off). On the val splits this
-//! did better than following a peak back through the earlier steps' maps, and better than
-//! placing each step's positions by the same medians on that step's map (docs/modes.md).
+//! did as well as following a peak back through the earlier steps' maps, and better than
+//! placing each step's positions by the same medians on that step's map (docs/modes.md,
+//! docs/DESIGN.md).
 //! The other modes follow mode 1 in order of probability.
 
 use ndarray::{ArrayView2, ArrayView3, ArrayView4, Axis};
