@@ -118,8 +118,9 @@ fn modes_from(
     let mut ends: Vec<[f64; 2]> = std::iter::once(end1)
         .chain(cells[1..].iter().map(|&(h, w)| grid.centre(h, w)))
         .collect();
-    Support::of(last, &grid, SUPPORT_FLOOR).medians(&mut ends);
-    let mass = Support::of(last, &grid, 0.0).masses(&ends);
+    let support = Support::of(last, &grid);
+    support.above(SUPPORT_FLOOR).medians(&mut ends);
+    let mass = support.masses(&ends);
     let mut modes: Vec<Mode> = ends
         .iter()
         .zip(&mass)
@@ -290,15 +291,15 @@ pub const MEDIAN_STEPS: usize = 15;
 pub const SETTLED_M: f64 = 1e-3;
 
 /// A map as a distribution over its cells' centres (local metres): the softmax probability
-/// (unnormalised) of every cell holding at least `floor` of the top cell's; NaN cells weigh
-/// nothing, and a map with no finite cell has no support.
+/// of every cell relative to the top cell's (unnormalised); NaN cells weigh nothing, and a
+/// map with no finite cell has no support.
 struct Support {
     points: Vec<[f64; 2]>,
     weights: Vec<f64>,
 }
 
 impl Support {
-    fn of(map: ArrayView2<f32>, grid: &Grid, floor: f64) -> Self {
+    fn of(map: ArrayView2<f32>, grid: &Grid) -> Self {
         let top = map
             .iter()
             .filter(|v| !v.is_nan())
@@ -312,12 +313,23 @@ impl Support {
         }
         for ((h, w), &v) in map.indexed_iter() {
             let weight = ((v - top) as f64).exp();
-            if weight >= floor {
+            if weight >= 0.0 {
                 support.points.push(grid.centre(h, w));
                 support.weights.push(weight);
             }
         }
         support
+    }
+
+    /// The cells holding at least `floor` of the top cell's probability.
+    fn above(&self, floor: f64) -> Support {
+        let (points, weights) = self
+            .points
+            .iter()
+            .zip(&self.weights)
+            .filter(|(_, &w)| w >= floor)
+            .unzip();
+        Support { points, weights }
     }
 
     /// The endpoint nearest `q` (ties to the earlier) and its squared distance.
@@ -616,7 +628,7 @@ mod tests {
         }
         let grid = Grid::future(&config);
         let last = logits.index_axis(ndarray::Axis(0), t - 1);
-        let support = Support::of(last, &grid, 0.0);
+        let support = Support::of(last, &grid);
         let cost = |ends: &[[f64; 2]]| -> f64 {
             let total: f64 = support.weights.iter().sum();
             support
