@@ -16,7 +16,9 @@
 //! bench_predict sgemm <threads> <n> <iters>
 //!     square sgemm GFLOP/s with the engine's GEMM (`threads` independent GEMMs in parallel)
 //! bench_predict kernels <weights> <targets> <threads> <iters>
-//!     GFLOP/s of the heaviest convolutions on this preset's shapes, one JSON line each
+//!     GFLOP/s of the heaviest convolutions on this preset's shapes (the decoders' last two
+//!     layers on `targets` images, the K-nets' transposed convolutions on `6 targets` pairs),
+//!     one JSON line each
 //! bench_predict stages <weights> <inputs> <threads> <iters>
 //!     milliseconds per forward of each stage and layer (build with `--features profile`)
 //! ```
@@ -393,6 +395,57 @@ fn kernels(weights: &str, targets: usize, threads: usize, iters: usize) -> Resul
         report(
             format!("conv_transpose2d_c{w1}_o{w2}_h{}_k4_n{targets}", g / 2),
             deconv3.flops(g / 2, g / 2) * targets as u64,
+            ms,
+        );
+        // The K-nets' transposed convolutions (`SPEC` §5), once per pair: the first on every
+        // pair at once, the last image by image as Eq. 14's pass calls it.
+        let pairs = 6 * targets;
+        let (q, to) = (g / 4, c.t_obs);
+        let knet1 = ConvTranspose2d::new(
+            "knet.deconv1",
+            Array4::from_shape_vec((2 * to, to / 2, 4, 4), fill(2 * to * to / 2 * 16))?,
+            Some(ndarray::Array1::from_vec(fill(to / 2))),
+            2,
+            1,
+        )?;
+        let x_knet1 = Array4::from_shape_vec((pairs, 2 * to, q, q), fill(pairs * 2 * to * q * q))?;
+        knet1.forward(x_knet1.view())?;
+        let ms = timed(iters, || knet1.forward(x_knet1.view()).unwrap());
+        report(
+            format!("conv_transpose2d_c{}_o{}_h{q}_k4_n{pairs}", 2 * to, to / 2),
+            knet1.flops(q, q) * pairs as u64,
+            ms,
+        );
+        let knet2 = ConvTranspose2d::new(
+            "knet.deconv2",
+            Array4::from_shape_vec((to / 2, to, 4, 4), fill(to / 2 * to * 16))?,
+            Some(ndarray::Array1::from_vec(fill(to))),
+            2,
+            1,
+        )?;
+        let x_knet2 = fill(pairs * to / 2 * 4 * q * q);
+        let image = to / 2 * 4 * q * q;
+        let mut out = vec![0.0f32; to * 16 * q * q];
+        let ms = timed(iters, || {
+            for p in 0..pairs {
+                knet2
+                    .forward_image_into(
+                        &x_knet2[p * image..][..image],
+                        2 * q,
+                        2 * q,
+                        false,
+                        &mut out,
+                    )
+                    .unwrap();
+            }
+        });
+        report(
+            format!(
+                "conv_transpose2d_c{}_o{to}_h{}_k4_n{pairs}_by_image",
+                to / 2,
+                2 * q
+            ),
+            knet2.flops(2 * q, 2 * q) * pairs as u64,
             ms,
         );
         Ok(())

@@ -5,6 +5,9 @@ One engine pass per window, the shipped files' own decoding otherwise. Torch-fre
     python3 scripts/decoding_trials.py scene-weights eth hotel univ zara1 zara2
     python3 scripts/decoding_trials.py growing-clearance zara1
     python3 scripts/decoding_trials.py smoothed-cv eth hotel univ zara1 zara2
+    python3 scripts/decoding_trials.py gated-blend eth hotel univ zara1 zara2
+    python3 scripts/decoding_trials.py crowd-radius eth hotel univ zara1 zara2
+    python3 scripts/decoding_trials.py by-crowd univ
 
 - `scaled-cv`: `cv_blend` mixes the decoded positions with constant velocity; here constant
   velocity's displacement at each step is also scaled by a factor chosen on val with the
@@ -18,6 +21,17 @@ One engine pass per window, the shipped files' own decoding otherwise. Torch-fre
 - `smoothed-cv`: `cv_blend`'s partner extrapolates the mean of the last `k` observed steps
   instead of the last one (`k = 1` is constant velocity), for people standing still too;
   `k` and the weights chosen on val together.
+- `gated-blend`: `cv_blend`'s weights chosen on val per step and per group of targets, the
+  groups cut by what the engine knows at prediction time: the spread of the step's map (the
+  softmax's standard deviation, metres), or the number of neighbours within 2 m at the last
+  observed frame (a crowd measure); the map's spread into equal-count bins at val's quantiles.
+- `crowd-radius`: the mix by crowd (`cv_blend_crowd`, format_version 9) at several radii and
+  numbers of rows, judged without test: each val file of each fold in turn held out, the
+  weights chosen on the fold's other val files by either rule, the held-out file's ADE by the
+  crowd rows over its ADE by one row for all; and, shown, not used, the test scenes.
+- `by-crowd`: no rule; the ADE of the decoded positions mixed by one row of weights (chosen on
+  val) over constant velocity's, by the number of others within 2 m at the last observed frame,
+  for every target and for the slow walkers (0.1-0.5 m/s), on val and test.
 
 Each prints val (which would decide) and test (which may not) beside the shipped rule.
 """
@@ -34,9 +48,10 @@ import visionnet_py as vp
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "training"))
 from visionnet_ref import clearance as cl  # noqa: E402
+from visionnet_ref import cv_blend as cvb  # noqa: E402
 from visionnet_ref.cv_blend import GRID, collect, mix  # noqa: E402
 from visionnet_ref.splits import fold_files  # noqa: E402
-from visionnet_ref.standing import standing_still  # noqa: E402
+from visionnet_ref.standing import constant_velocity, standing_still  # noqa: E402
 from visionnet_ref.weights_file import decode_only, forward_windows  # noqa: E402
 
 DATA = REPO / "data" / "eth_ucy"
@@ -227,17 +242,172 @@ def smoothed_cv(folds: list[str]) -> None:
             print(f"| {fold} | {split} | " + " | ".join(row) + f" | {chosen if split == 'val' else ''} |", flush=True)
 
 
+def gated_inputs(fold: str, split: str) -> dict:
+    """The windows of `split` through the fold's file: `decoded` (people standing still by
+    constant velocity, as `cv_blend.collect`), `cv`, `truth`, `spread` `[N, T]` (the standard
+    deviation in metres of each step's softmax over the cells' centres) and `near` `[N]` (the
+    other agents of the target's window within 2 m of it at the last observed frame)."""
+    model = vp.Model(weights_file(fold), threads=1)
+    speed, dt, cfg = model.config.get("standing_speed"), model.config["dt"], decode_only(model.config)
+    cell = model.config["extent_m"] / model.config["grid"]
+    parts = {k: [] for k in ("decoded", "cv", "truth", "spread", "near")}
+    for history, future, out in forward_windows(model, fold_files(DATA, fold, split), 1):
+        pred = vp.decode(out["logits"], out["origin"], out["heading"], config=cfg, advance=out.get("advance"))
+        cv = constant_velocity(history, future.shape[1])
+        still = standing_still(history, speed, dt)[:, None, None]
+        parts["decoded"].append(np.where(still, cv, pred))
+        parts["cv"].append(cv)
+        parts["truth"].append(future)
+        logits = np.asarray(out["logits"], dtype=np.float64)
+        n, steps, h, w = logits.shape
+        z = logits.reshape(n, steps, h * w)
+        p = np.exp(z - z.max(-1, keepdims=True))
+        p /= p.sum(-1, keepdims=True)
+        rows, cols = (g.ravel() * cell for g in np.meshgrid(np.arange(h), np.arange(w), indexing="ij"))
+        mr, mc = p @ rows, p @ cols
+        parts["spread"].append(np.sqrt(np.maximum(p @ rows**2 - mr**2 + p @ cols**2 - mc**2, 0.0)))
+        gaps = np.linalg.norm(history[:, None, -1] - history[None, :, -1], axis=-1)
+        parts["near"].append((gaps < 2.0).sum(1) - 1)
+    return {k: np.concatenate(v) for k, v in parts.items()}
+
+
+def gated_blend(folds: list[str]) -> None:
+    """`cv_blend` per step and per group: the map's spread (2, 4 or 6 equal-count bins, the
+    edges val's quantiles at each step) or the neighbours within 2 m (0, 1, 2 or more)."""
+    print("| fold | split | shipped rule | spread, 2 bins | spread, 4 bins | spread, 6 bins | neighbours within 2 m |")
+    print("|---|---|---|---|---|---|---|")
+    for fold in folds:
+        val, test = gated_inputs(fold, "val"), gated_inputs(fold, "test")
+        steps = val["truth"].shape[1]
+
+        def groups_of(d, rule, edges, steps=steps):
+            if rule == "near":
+                return np.minimum(d["near"], 2)[:, None].repeat(steps, 1)
+            return np.stack([np.searchsorted(edges[t], d["spread"][:, t]) for t in range(steps)], 1)
+
+        rules = [("near", None)] + [("spread", b) for b in (2, 4, 6)]
+        chosen = {}
+        for rule, bins in rules:
+            edges = None if bins is None else [np.quantile(val["spread"][:, t], np.linspace(0, 1, bins + 1)[1:-1])
+                                              for t in range(steps)]
+            g = groups_of(val, rule, edges)
+            weights = np.ones((g.max() + 1, steps))
+            for k in range(g.max() + 1):
+                for t in range(steps):
+                    m = g[:, t] == k
+                    if m.any():
+                        errs = [np.linalg.norm(mix(val["decoded"][m, t], val["cv"][m, t], w) - val["truth"][m, t],
+                                               axis=-1).mean() for w in GRID]
+                        weights[k, t] = GRID[int(np.argmin(errs))]
+            chosen[(rule, bins)] = (edges, weights)
+        shipped, _ = choose_blend(val["decoded"], val["cv"], val["truth"])
+        for split, d in (("val", val), ("test", test)):
+            cells = [ade_fde(mixed(d["decoded"], d["cv"], shipped), d["truth"])]
+            for rule, bins in rules[1:] + rules[:1]:
+                edges, weights = chosen[(rule, bins)]
+                g = groups_of(d, rule, edges)
+                w = weights[np.minimum(g, len(weights) - 1), np.arange(steps)[None]][..., None]
+                cells.append(ade_fde(w * d["decoded"] + (1 - w) * d["cv"], d["truth"]))
+            print(f"| {fold} | {split} | " + " | ".join(cells) + " |", flush=True)
+
+
+def crowd_inputs(fold: str, split: str) -> dict:
+    """`decoded` (people standing still by constant velocity), `cv`, `truth`, `window` and
+    `file` (indices per target), `last` and `second_last` (each target's last two observed
+    positions) on every window of `split`, for [`crowd_radius`] and [`by_crowd`]."""
+    model = vp.Model(weights_file(fold), threads=1)
+    speed, dt, cfg = model.config.get("standing_speed"), model.config["dt"], decode_only(model.config)
+    parts = {k: [] for k in ("decoded", "cv", "truth", "window", "file", "last", "second_last")}
+    for k, f in enumerate(fold_files(DATA, fold, split)):
+        for history, future, out in forward_windows(model, [f], 1):
+            pred = vp.decode(out["logits"], out["origin"], out["heading"], config=cfg, advance=out.get("advance"))
+            cv = constant_velocity(history, future.shape[1])
+            parts["decoded"].append(np.where(standing_still(history, speed, dt)[:, None, None], cv, pred))
+            parts["cv"].append(cv)
+            parts["truth"].append(future)
+            parts["window"].append(np.full(len(history), len(parts["window"])))
+            parts["file"].append(np.full(len(history), k))
+            parts["last"].append(history[:, -1])
+            parts["second_last"].append(history[:, -2])
+    return {k: np.concatenate(v) for k, v in parts.items()}
+
+
+def near_of(d: dict, radius: float) -> np.ndarray:
+    """Each target's others of its window within `radius` m at the last observed frame."""
+    out = np.zeros(len(d["last"]), dtype=np.int64)
+    for w in np.unique(d["window"]):
+        idx = np.flatnonzero(d["window"] == w)
+        out[idx] = cvb.neighbours(d["last"][idx][:, None], radius)
+    return out
+
+
+def crowd_radius(folds: list[str]) -> None:
+    """The held-out val files' ADE ratio (crowd rows over one row) at each radius and number
+    of rows, and the test scenes' ADE / FDE with each fold's rows chosen on all its val."""
+    settings = [(1.0, 2), (1.0, 3), (1.5, 2), (1.5, 3), (2.0, 2), (2.0, 3), (2.0, 4), (3.0, 2)]
+    data = {f: (crowd_inputs(f, "val"), crowd_inputs(f, "test")) for f in folds}
+    print("| radius | rows | held-out val files: ADE ratio, mean | lower on | "
+          + " | ".join(f"{f} test" for f in folds) + " | test average |")
+    print("|---|---|---|---|" + "---|" * (len(folds) + 1))
+    for radius, rows in settings:
+        ratios, tests = [], []
+        for f in folds:
+            val, test = data[f]
+            near = near_of(val, radius)
+            for k in np.unique(val["file"]):
+                rest, held = val["file"] != k, val["file"] == k
+                one, _ = choose_blend(val["decoded"][rest], val["cv"][rest], val["truth"][rest])
+                first, crowd, _ = cvb.choose_crowd(val["decoded"][rest], val["cv"][rest], val["truth"][rest],
+                                                   near[rest], rows)
+                e1 = cvb.scores(val["decoded"][held], val["cv"][held], val["truth"][held], one)[0]
+                e2 = cvb.scores_crowd(val["decoded"][held], val["cv"][held], val["truth"][held], near[held],
+                                      first, crowd)[0]
+                ratios.append(e2 / e1)
+            first, crowd, _ = cvb.choose_crowd(val["decoded"], val["cv"], val["truth"], near, rows)
+            tests.append(cvb.scores_crowd(test["decoded"], test["cv"], test["truth"], near_of(test, radius),
+                                          first, crowd))
+        lower = sum(r < 1.0 for r in ratios)
+        print(f"| {radius} | {rows} | {np.mean(ratios):.4f} | {lower} of {len(ratios)} | "
+              + " | ".join(f"{a:.4f} / {b:.4f}" for a, b in tests)
+              + f" | {np.mean([a for a, _ in tests]):.4f} / {np.mean([b for _, b in tests]):.4f} |", flush=True)
+
+
+def by_crowd(folds: list[str]) -> None:
+    """ADE of the one-row mix over constant velocity's, by the others within 2 m."""
+    bands = ((0, 1), (1, 2), (2, 4), (4, None))
+    print("| fold | split | " + " | ".join(f"{lo}{'+' if hi is None else f'-{hi - 1}' if hi - 1 > lo else ''} near"
+                                          for lo, hi in bands) + " | slow walkers, 4+ near |")
+    print("|---|---|" + "---|" * (len(bands) + 1))
+    for fold in folds:
+        val, test = crowd_inputs(fold, "val"), crowd_inputs(fold, "test")
+        one, _ = choose_blend(val["decoded"], val["cv"], val["truth"])
+        for split, d in (("val", val), ("test", test)):
+            near = near_of(d, 2.0)
+            mixed_e = np.linalg.norm(mix(d["decoded"], d["cv"], one) - d["truth"], axis=-1).mean(1)
+            cv_e = np.linalg.norm(d["cv"] - d["truth"], axis=-1).mean(1)
+            speed = np.linalg.norm(d["last"] - d["second_last"], axis=-1) / 0.4
+            cells = []
+            for lo, hi in bands:
+                m = (near >= lo) & (near < (hi or 10**9))
+                cells.append(f"{mixed_e[m].mean() / cv_e[m].mean():.3f} ({m.sum()})")
+            m = (near >= 4) & (speed >= 0.1) & (speed < 0.5)
+            cells.append(f"{mixed_e[m].mean() / cv_e[m].mean():.3f} ({m.sum()})" if m.any() else "")
+            print(f"| {fold} | {split} | " + " | ".join(cells) + " |", flush=True)
+
+
 def fmt(s: dict) -> str:
     return f"{s['ade']:.4f} {s['fde']:.4f} {100 * s['col_pred']:5.2f} {100 * s['col_gt']:5.2f}"
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("trial", choices=["scaled-cv", "scene-weights", "growing-clearance", "smoothed-cv"])
+    ap.add_argument("trial", choices=["scaled-cv", "scene-weights", "growing-clearance", "smoothed-cv", "gated-blend",
+                                          "crowd-radius", "by-crowd"])
     ap.add_argument("folds", nargs="+")
     args = ap.parse_args()
     trials = {"scaled-cv": scaled_cv, "scene-weights": scene_weights, "growing-clearance": growing_clearance,
-              "smoothed-cv": smoothed_cv}
+              "smoothed-cv": smoothed_cv, "gated-blend": gated_blend,
+              "crowd-radius": crowd_radius, "by-crowd": by_crowd}
     trials[args.trial](args.folds)
 
 

@@ -66,9 +66,10 @@ while read -r fold epochs schedule augmentation then soup; do
         --centres argmax,mean --threads "$THREADS"
     # People standing still by constant velocity below the speed val prefers (or none).
     python3 -m visionnet_ref.standing "$out" --fold "$fold" --stride 10 --threads "$THREADS"
-    # The decoded positions mixed with constant velocity, a weight per future step, on every
-    # val window (stride 1).
-    python3 -m visionnet_ref.cv_blend "$out" --fold "$fold" --threads "$THREADS"
+    # The decoded positions mixed with constant velocity, a weight per future step and per
+    # crowd (the others within 1.5 m: none, 1, 2, 3 or more), on every val window (stride 1).
+    python3 -m visionnet_ref.cv_blend "$out" --fold "$fold" --threads "$THREADS" \
+        --crowd-radius 1.5 --crowd-rows 3
     # The predictions kept apart by the widest clearance that costs at most 0.25% of val ADE,
     # on every val window, the targets standing still holding their place.
     python3 -m visionnet_ref.clearance "$out" --fold "$fold" --threads "$THREADS"

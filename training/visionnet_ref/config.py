@@ -5,13 +5,14 @@ from __future__ import annotations
 import dataclasses
 import json
 
-FORMAT_VERSION = 8  # 2: `decode_centre` (files of version 1 decode at the argmax);
+FORMAT_VERSION = 9  # 2: `decode_centre` (files of version 1 decode at the argmax);
 # 3: `future_frame`, `future_anchor` (files before it predict in the target frame);
 # 4: `cv_prior` (files before it add no prior to the logits);
 # 5: `standing_speed` (files before it decode every target from its maps);
 # 6: `cv_blend` (files before it use the decoded positions unmixed);
 # 7: `clearance` (files before it leave the predictions where they are decoded);
-# 8: `clearance_holds_standing` (files before it push every target alike)
+# 8: `clearance_holds_standing` (files before it push every target alike);
+# 9: `cv_blend_crowd`, `cv_blend_radius` (files before it mix every target by `cv_blend`)
 
 
 @dataclasses.dataclass
@@ -52,6 +53,10 @@ class Config:
     # The decoded positions' share at each future step, constant velocity taking the rest
     # (None: unmixed). A decoding setting, chosen on val by `visionnet_ref.cv_blend`.
     cv_blend: list[float] | None = None
+    # `cv_blend`'s rows for targets with 1, 2, ... others within `cv_blend_radius` m (the last
+    # row: that many or more), chosen on val with it by `visionnet_ref.cv_blend --crowd-radius`.
+    cv_blend_crowd: list[list[float]] | None = None
+    cv_blend_radius: float | None = None
     # The distance in metres the predictions of two targets of one scene are pushed apart to
     # (None: left as decoded). A decoding setting, chosen on val by `visionnet_ref.clearance`.
     clearance: float | None = None
@@ -82,6 +87,8 @@ class Config:
         d.setdefault("cv_prior", None)
         d.setdefault("standing_speed", None)
         d.setdefault("cv_blend", None)
+        d.setdefault("cv_blend_crowd", None)
+        d.setdefault("cv_blend_radius", None)
         d.setdefault("clearance", None)
         d.setdefault("clearance_holds_standing", False)
         return cls(**d)

@@ -54,6 +54,7 @@ def score_windows(
     """`{(window, centre): (ADE, FDE, targets)}` of the model on the windows of `files` at `stride`."""
     model = vp.Model(str(weights), threads=threads)
     mix, standing = model.config.get("cv_blend"), model.config.get("standing_speed")
+    crowd, radius = model.config.get("cv_blend_crowd"), model.config.get("cv_blend_radius")
     cfg = decode_only(model.config)
     keys = [(k, c) for k in candidates for c in centres]
     errors: dict[tuple[int, str], list[np.ndarray]] = {key: [] for key in keys}
@@ -64,7 +65,7 @@ def score_windows(
                              advance=out.get("advance"))
             # As the file decodes: its standing targets by constant velocity, then its mix
             # with constant velocity.
-            pred = blend(with_standing(pred, history, standing, cfg["dt"]), history, mix)
+            pred = blend(with_standing(pred, history, standing, cfg["dt"]), history, mix, crowd, radius)
             errors[(k, c)].append(np.linalg.norm(pred - future, axis=-1))
     scores = {}
     for k, parts in errors.items():

@@ -40,19 +40,23 @@ from .weights_file import read_header, write_header
 
 REPO = Path(__file__).resolve().parents[2]
 DECODING_KEYS = (
-    "decode_window", "decode_centre", "standing_speed", "cv_blend", "clearance", "clearance_holds_standing",
+    "decode_window", "decode_centre", "standing_speed", "cv_blend", "cv_blend_crowd", "cv_blend_radius", "clearance",
+    "clearance_holds_standing",
 )
 
 
 def decoding_of(config: dict) -> dict:
     """The decoding settings of a config (`decode_centre` absent, format_version 1: argmax;
     `standing_speed` absent, before version 5, `cv_blend`, before version 6, and `clearance`,
-    before version 7: none; `clearance_holds_standing`, before version 8: false)."""
+    before version 7: none; `clearance_holds_standing`, before version 8: false; `cv_blend_crowd`
+    and `cv_blend_radius`, before version 9: none)."""
     return {
         "decode_window": config["decode_window"],
         "decode_centre": config.get("decode_centre", "argmax"),
         "standing_speed": config.get("standing_speed"),
         "cv_blend": config.get("cv_blend"),
+        "cv_blend_crowd": config.get("cv_blend_crowd"),
+        "cv_blend_radius": config.get("cv_blend_radius"),
         "clearance": config.get("clearance"),
         "clearance_holds_standing": bool(config.get("clearance_holds_standing", False)),
     }
@@ -157,7 +161,8 @@ def main(argv=None) -> int:
                 note = {"note": "scored as the last input"}
                 set_decode_window(scored, decoding["decode_window"], note, decoding["decode_centre"])
                 set_standing_speed(scored, decoding["standing_speed"], note)
-                set_cv_blend(scored, decoding["cv_blend"], note)
+                set_cv_blend(scored, decoding["cv_blend"], note, crowd=decoding["cv_blend_crowd"],
+                             radius=decoding["cv_blend_radius"])
                 set_clearance(scored, decoding["clearance"], note, hold=decoding["clearance_holds_standing"])
             s = score_val(scored, val_dir, args.val_stride, args.threads)
             scores.append(s)

@@ -66,6 +66,7 @@ def score_speeds(
 
     model = vp.Model(str(weights), threads=threads)
     mix, dt = model.config.get("cv_blend"), model.config["dt"]
+    crowd, radius = model.config.get("cv_blend_crowd"), model.config.get("cv_blend_radius")
     cfg = decode_only(model.config)
     errors: dict[float | None, list[np.ndarray]] = {s: [] for s in candidates}
     standing: dict[float | None, int] = dict.fromkeys(candidates, 0)
@@ -73,7 +74,7 @@ def score_speeds(
         decoded = vp.decode(out["logits"], out["origin"], out["heading"], config=cfg, advance=out.get("advance"))
         for s in candidates:
             # As the file would decode, its `cv_blend` (if any) after the standing targets.
-            pred = blend(with_standing(decoded, history, s, dt), history, mix)
+            pred = blend(with_standing(decoded, history, s, dt), history, mix, crowd, radius)
             errors[s].append(np.linalg.norm(pred - future, axis=-1))
             standing[s] += int(standing_still(history, s, dt).sum())
     scores = {}

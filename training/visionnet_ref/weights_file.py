@@ -76,9 +76,11 @@ def set_decoding(
 def decode_only(config: dict) -> dict:
     """A copy of a model's `config` for `visionnet_py.decode` in a selector: the settings the
     engine applies to the decoded positions afterwards (`standing_speed`, `cv_blend`,
-    `clearance`, `clearance_holds_standing`) turned off, for the selector to apply itself."""
+    `cv_blend_crowd`, `cv_blend_radius`, `clearance`, `clearance_holds_standing`) turned off, for
+    the selector to apply itself."""
     cfg = dict(config)
-    cfg.update(standing_speed=None, cv_blend=None, clearance=None, clearance_holds_standing=False)
+    cfg.update(standing_speed=None, cv_blend=None, cv_blend_crowd=None, cv_blend_radius=None, clearance=None,
+               clearance_holds_standing=False)
     return cfg
 
 

@@ -14,7 +14,9 @@ use crate::error::{Error, Result};
 /// maps. Version 6 added `cv_blend`; files without it use the decoded positions unmixed.
 /// Version 7 added `clearance`; files without it leave the predictions where they are decoded.
 /// Version 8 added `clearance_holds_standing`; files without it push every target alike.
-pub const FORMAT_VERSION: u32 = 8;
+/// Version 9 added `cv_blend_crowd` and `cv_blend_radius`; files without them mix every
+/// target by `cv_blend`.
+pub const FORMAT_VERSION: u32 = 9;
 
 /// The oldest `format_version` this engine reads.
 pub const OLDEST_FORMAT_VERSION: u32 = 1;
@@ -114,6 +116,18 @@ pub struct Config {
     /// decoding setting chosen on val, like `standing_speed`: the maps are unchanged.
     #[serde(default)]
     pub cv_blend: Option<Vec<f64>>,
+    /// `cv_blend`'s weights for targets in a crowd: row `k - 1` for a target with `k` other
+    /// targets of its scene within `cv_blend_radius` metres at the last observed frame (the
+    /// last row for `k` or more), `cv_blend` itself for one with none (absent before version
+    /// 9, or `null`: every target by `cv_blend`; [`crate::cv_blend`]). Each row
+    /// `T_pred - T_obs` weights in `[0, 1]`; needs `cv_blend` and `cv_blend_radius`. A
+    /// decoding setting chosen on val, like `cv_blend`.
+    #[serde(default)]
+    pub cv_blend_crowd: Option<Vec<Vec<f64>>>,
+    /// The radius in metres within which `cv_blend_crowd` counts a target's neighbours
+    /// (absent before version 9, or `null`; only with `cv_blend_crowd`).
+    #[serde(default)]
+    pub cv_blend_radius: Option<f64>,
     /// The distance in metres the predictions of two targets of one scene are pushed apart to,
     /// at every future step and half-way between steps (absent before version 7, or `null`:
     /// left as decoded; [`crate::separation`]). A decoding setting chosen on val, like
@@ -164,6 +178,8 @@ impl Config {
             cv_prior: None,
             standing_speed: None,
             cv_blend: None,
+            cv_blend_crowd: None,
+            cv_blend_radius: None,
             clearance: None,
             clearance_holds_standing: false,
         }
@@ -269,10 +285,12 @@ impl Config {
                 ));
             }
         }
-        if let Some(w) = &self.cv_blend {
+        let rows = self.cv_blend.iter().map(|w| ("cv_blend".to_string(), w));
+        let crowd = self.cv_blend_crowd.iter().flatten().enumerate();
+        for (name, w) in rows.chain(crowd.map(|(k, w)| (format!("cv_blend_crowd[{k}]"), w))) {
             if w.len() != self.t_future() {
                 return fail(format!(
-                    "cv_blend has {} weights, the model predicts {} steps",
+                    "{name} has {} weights, the model predicts {} steps",
                     w.len(),
                     self.t_future()
                 ));
@@ -283,8 +301,34 @@ impl Config {
                 .find(|(_, v)| !(0.0..=1.0).contains(*v))
             {
                 return fail(format!(
-                    "cv_blend[{t}] = {v} must lie in [0, 1] (the decoded positions' share)"
+                    "{name}[{t}] = {v} must lie in [0, 1] (the decoded positions' share)"
                 ));
+            }
+        }
+        match (&self.cv_blend_crowd, self.cv_blend_radius) {
+            (None, None) => {}
+            (Some(rows), Some(r)) => {
+                if rows.is_empty() {
+                    return fail("cv_blend_crowd: at least one row of weights".into());
+                }
+                if self.cv_blend.is_none() {
+                    return fail(
+                        "cv_blend_crowd: only with cv_blend (the weights of a target with no \
+                         one near)"
+                            .into(),
+                    );
+                }
+                if !(r.is_finite() && r > 0.0) {
+                    return fail(format!(
+                        "cv_blend_radius = {r} must be a positive distance in metres"
+                    ));
+                }
+            }
+            (Some(_), None) => {
+                return fail("cv_blend_crowd: needs cv_blend_radius".into());
+            }
+            (None, Some(_)) => {
+                return fail("cv_blend_radius: only with cv_blend_crowd".into());
             }
         }
         if let Some(c) = self.clearance {
@@ -467,6 +511,56 @@ mod tests {
             let err = Config::from_json(&v.to_string()).unwrap_err().to_string();
             assert!(err.contains(says), "{err}");
         }
+    }
+
+    #[test]
+    fn crowd_rows_need_cv_blend_and_a_radius_and_weights_of_every_step() {
+        let mut v: serde_json::Value = serde_json::from_str(&Config::compact().to_json()).unwrap();
+        let o = v.as_object_mut().unwrap();
+        o.remove("cv_blend_crowd");
+        o.remove("cv_blend_radius");
+        let c = Config::from_json(&v.to_string()).unwrap();
+        assert_eq!((c.cv_blend_crowd, c.cv_blend_radius), (None, None));
+        v["cv_blend"] = serde_json::json!(vec![0.5; 12]);
+        v["cv_blend_crowd"] = serde_json::json!([vec![0.25; 12], vec![0.0; 12]]);
+        v["cv_blend_radius"] = serde_json::json!(1.5);
+        let c = Config::from_json(&v.to_string()).unwrap();
+        assert_eq!(c.cv_blend_crowd, Some(vec![vec![0.25; 12], vec![0.0; 12]]));
+        assert_eq!(c.cv_blend_radius, Some(1.5));
+        let refused = |edit: &dyn Fn(&mut serde_json::Value), says: &str| {
+            let mut bad = v.clone();
+            edit(&mut bad);
+            let err = Config::from_json(&bad.to_string()).unwrap_err().to_string();
+            assert!(err.contains(says), "{err}");
+        };
+        refused(
+            &|b| b["cv_blend_radius"] = serde_json::Value::Null,
+            "needs cv_blend_radius",
+        );
+        refused(
+            &|b| b["cv_blend_crowd"] = serde_json::Value::Null,
+            "cv_blend_radius: only",
+        );
+        refused(
+            &|b| b["cv_blend"] = serde_json::Value::Null,
+            "only with cv_blend",
+        );
+        refused(
+            &|b| b["cv_blend_crowd"] = serde_json::json!([]),
+            "at least one row",
+        );
+        refused(
+            &|b| b["cv_blend_radius"] = serde_json::json!(0.0),
+            "cv_blend_radius = 0",
+        );
+        refused(
+            &|b| b["cv_blend_crowd"] = serde_json::json!([vec![0.5; 12], vec![0.5; 11]]),
+            "cv_blend_crowd[1] has 11 weights",
+        );
+        refused(
+            &|b| b["cv_blend_crowd"][0][3] = serde_json::json!(1.2),
+            "cv_blend_crowd[0][3] = 1.2",
+        );
     }
 
     #[test]

@@ -11,6 +11,13 @@
 //! the first, where constant velocity alone was best (docs/training.md, Round 10). Like
 //! `standing_speed`, a decoding setting chosen on val by `visionnet_ref.cv_blend`: the maps
 //! are unchanged (`--maps`, the NLL), and mode 1 of `--modes` follows the positions.
+//!
+//! With `cv_blend_crowd` (format version 9) the weights depend on the crowd as well: a
+//! target with `k > 0` other targets of its scene within `cv_blend_radius` at the last
+//! observed frame takes row `min(k, rows) - 1` of `cv_blend_crowd`, one with none
+//! `cv_blend`. The fold models' networks learnt from scenes less crowded than some they meet,
+//! and on their val files the closer the others stand, the less the decoded positions gain
+//! over constant velocity (docs/training.md, Round 13).
 
 use crate::baselines::constant_velocity;
 use crate::config::Config;
@@ -21,12 +28,25 @@ use crate::standing::is_standing;
 /// The decoding settings that take constant velocity, applied to `positions[i]` (target
 /// `i`'s decoded world positions, `T` steps) in one pass: a target standing still under
 /// `standing_speed` ([`crate::standing`]) takes constant velocity's positions, every other
-/// target is mixed with them by `cv_blend`; nothing where the config has neither. What every
+/// target is mixed with them by `cv_blend` (by its crowd's row of `cv_blend_crowd`, the
+/// others near counted among `targets`); nothing where the config has neither. What every
 /// decoded prediction goes through (`predict`, `eval`, the bindings). An error where the
 /// counts of targets and predictions, or a prediction's steps and the weights, differ.
 pub fn constant_velocity_decoding(
     config: &Config,
     targets: &[&AgentHistory],
+    positions: &mut [Vec<[f64; 2]>],
+) -> Result<()> {
+    constant_velocity_decoding_among(config, targets, targets, positions)
+}
+
+/// [`constant_velocity_decoding`] of some of a scene's agents, `targets`, among all of them,
+/// `scene` (the targets among them): a target's crowd is counted among the whole scene, as
+/// when every agent is predicted.
+pub fn constant_velocity_decoding_among(
+    config: &Config,
+    targets: &[&AgentHistory],
+    scene: &[&AgentHistory],
     positions: &mut [Vec<[f64; 2]>],
 ) -> Result<()> {
     if config.standing_speed.is_none() && config.cv_blend.is_none() {
@@ -42,8 +62,16 @@ pub fn constant_velocity_decoding(
             ),
         ));
     }
+    let near = match (&config.cv_blend_crowd, config.cv_blend_radius) {
+        (Some(_), Some(radius)) => neighbours_within(targets, scene, radius),
+        _ => vec![0; targets.len()],
+    };
     for (i, (agent, p)) in targets.iter().zip(positions.iter_mut()).enumerate() {
-        if let Some(weights) = config.cv_blend.as_ref().filter(|w| w.len() != p.len()) {
+        let weights = match (&config.cv_blend_crowd, near[i]) {
+            (Some(rows), k) if k > 0 && !rows.is_empty() => Some(&rows[k.min(rows.len()) - 1]),
+            _ => config.cv_blend.as_ref(),
+        };
+        if let Some(weights) = weights.filter(|w| w.len() != p.len()) {
             return Err(Error::invalid(
                 "cv_blend",
                 format!(
@@ -58,11 +86,36 @@ pub fn constant_velocity_decoding(
             .is_some_and(|v| is_standing(&agent.positions, v, config.dt))
         {
             *p = constant_velocity(&agent.positions, p.len());
-        } else if let Some(weights) = &config.cv_blend {
+        } else if let Some(weights) = weights {
             mix(weights, &constant_velocity(&agent.positions, p.len()), p);
         }
     }
     Ok(())
+}
+
+/// For each target, how many of the scene's other agents stand within `radius` metres of it
+/// (strictly) at the last observed frame: the agents of `scene` that near, less the target
+/// itself (each target is one of them); a target without an observed position has none near.
+pub fn neighbours_within(
+    targets: &[&AgentHistory],
+    scene: &[&AgentHistory],
+    radius: f64,
+) -> Vec<usize> {
+    let last: Vec<[f64; 2]> = scene
+        .iter()
+        .filter_map(|a| a.positions.last().copied())
+        .collect();
+    targets
+        .iter()
+        .map(|t| match t.positions.last() {
+            None => 0,
+            Some(a) => last
+                .iter()
+                .filter(|b| (a[0] - b[0]).hypot(a[1] - b[1]) < radius)
+                .count()
+                .saturating_sub(1),
+        })
+        .collect()
 }
 
 /// `p[t] = w_t p[t] + (1 - w_t) cv[t]`, `weights` the decoded positions' share at each step
@@ -165,6 +218,56 @@ mod tests {
         let mut q = decoded.clone();
         constant_velocity_decoding(&Config::compact(), &[&still, &walking], &mut q).unwrap();
         assert_eq!(q, decoded);
+    }
+
+    #[test]
+    fn a_target_in_a_crowd_takes_the_row_of_its_neighbours() {
+        // Four walkers along +x; three stand within 1 m of each other, one 5 m away.
+        let walker = |y: f64, x0: f64| agent((0..8).map(|i| [x0 + i as f64, y]).collect());
+        let (a, b, c, far) = (
+            walker(0.0, 0.0),
+            walker(0.6, 0.0),
+            walker(1.2, 0.0),
+            walker(5.0, 0.0),
+        );
+        let targets = [&a, &b, &c, &far];
+        assert_eq!(neighbours_within(&targets, &targets, 1.0), vec![1, 2, 1, 0]);
+        // Counted among the whole scene when only some are predicted.
+        assert_eq!(neighbours_within(&[&c, &far], &targets, 1.0), vec![1, 0]);
+        let config = Config {
+            cv_blend: Some(vec![1.0; 3]),
+            cv_blend_crowd: Some(vec![vec![0.5; 3], vec![0.0; 3]]),
+            cv_blend_radius: Some(1.0),
+            ..Config::compact()
+        };
+        // Every decoded path 1 m to the side of constant velocity's.
+        let mut p: Vec<Vec<[f64; 2]>> = targets
+            .iter()
+            .map(|t| {
+                let [x, y] = *t.positions.last().unwrap();
+                (1..=3).map(|k| [x + k as f64, y + 1.0]).collect()
+            })
+            .collect();
+        let p_before = p.clone();
+        constant_velocity_decoding(&config, &targets, &mut p).unwrap();
+        let side: Vec<f64> = p
+            .iter()
+            .zip(&targets)
+            .map(|(q, t)| q[2][1] - t.positions[7][1])
+            .collect();
+        // One neighbour: row 0 (half way); two: row 1 (constant velocity); none: cv_blend.
+        for (got, want) in side.iter().zip([0.5, 0.0, 0.5, 1.0]) {
+            assert!((got - want).abs() < 1e-12, "{side:?}");
+        }
+        // Two or more take the last row.
+        assert_eq!(
+            neighbours_within(&targets, &targets, 10.0),
+            vec![3, 3, 3, 3]
+        );
+        // The same rows for one target predicted alone among the scene.
+        let mut alone = vec![p_before[1].clone()];
+        constant_velocity_decoding_among(&config, &[&b], &targets, &mut alone).unwrap();
+        assert_eq!(alone[0], p[1]);
     }
 
     #[test]

@@ -20,7 +20,7 @@
 //! | losses, Eq. 22-24 and `L_ce` (§6) | [`loss`] |
 //! | decoding to positions (§7) | [`decode`] |
 //! | people standing still, by constant velocity | [`standing`] |
-//! | the decoded positions mixed with constant velocity, step by step | [`cv_blend`] |
+//! | the decoded positions mixed with constant velocity, step by step and by crowd | [`cv_blend`] |
 //! | several futures with probabilities | [`modes`] |
 //! | ADE / FDE / MSE and baselines (§7) | [`metrics`], [`baselines`] |
 //! | evaluation of a fold | [`evaluate`] |

@@ -239,7 +239,13 @@ impl VisionNet {
             Some(t) => t.iter().map(|&i| &agents[i]).collect(),
             None => agents.iter().collect(),
         };
-        crate::cv_blend::constant_velocity_decoding(&self.config, &predicted, &mut positions)?;
+        let scene_agents: Vec<&crate::data::AgentHistory> = agents.iter().collect();
+        crate::cv_blend::constant_velocity_decoding_among(
+            &self.config,
+            &predicted,
+            &scene_agents,
+            &mut positions,
+        )?;
         Ok(ScenePrediction {
             positions,
             outputs,

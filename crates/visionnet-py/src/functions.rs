@@ -65,7 +65,7 @@ pub fn rasterize<'py>(
 /// `Model.forward`) moves each future step's map on by that local step; it is required for a
 /// config with `future_frame = "constant_velocity"` and must be zero (or left out) otherwise.
 /// The maps alone: the settings that need the observed histories (`standing_speed`,
-/// `cv_blend`) are `Model.predict`'s.
+/// `cv_blend`, `cv_blend_crowd`) are `Model.predict`'s.
 #[pyfunction]
 #[pyo3(signature = (logits, origin, heading, config=None, advance=None))]
 pub fn decode<'py>(

@@ -126,7 +126,7 @@ impl Model {
 
     /// Predicted world positions `[N, T, 2]` of every agent of one scene (decoded, people
     /// standing still by constant velocity and mixed with it as the file's `standing_speed`
-    /// and `cv_blend` say, then kept apart as its `clearance` and `clearance_holds_standing` say, as
+    /// and `cv_blend` (with `cv_blend_crowd`) say, then kept apart as its `clearance` and `clearance_holds_standing` say, as
     /// `visionnet predict` does); `mirror` and
     /// `turn_standing` average over test-time views (`visionnet predict --mirror
     /// --turn-standing`). With `modes=K`, `(positions [N, K, T, 2], probabilities [N, K])`

@@ -74,7 +74,7 @@ def test_a_file_with_a_clearance_predicts_its_predictions_kept_apart(hotel_copy)
     scene = straight_scene(6, seed=2)
     # Agents 0 and 1 walk side by side, 0.15 m apart.
     scene[1] = scene[0] + [0.1, 0.11]
-    as_older_file(hotel_copy, 6, "clearance")
+    as_older_file(hotel_copy, 6, "cv_blend_crowd", "cv_blend_radius", "clearance")
     model = vn.Model(hotel_copy, threads=1)
     assert model.config["clearance"] is None
     plain = model.predict(scene)
@@ -115,7 +115,7 @@ def test_a_file_with_a_clearance_predicts_its_predictions_kept_apart(hotel_copy)
 
 def test_the_selector_scores_what_the_evaluator_scores(hotel_copy) -> None:
     files = sorted((HOTEL_SLICE / "hotel" / "test").iterdir())
-    as_older_file(hotel_copy, 6, "clearance")
+    as_older_file(hotel_copy, 6, "cv_blend_crowd", "cv_blend_radius", "clearance")
     windows = cl.collect(hotel_copy, files, stride=20, threads=1)
     assert any(standing.any() for _, _, standing in windows)
     for c, hold in ((None, False), (0.45, False), (0.45, True), (1.5, False), (1.5, True)):

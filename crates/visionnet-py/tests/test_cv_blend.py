@@ -72,7 +72,7 @@ def test_the_engine_mixes_after_the_standing_targets(hotel_copy) -> None:
 
 def test_format_version_and_bad_weights(hotel_copy) -> None:
     # The copy made a version 5 file (without the keys of versions 6 and 7).
-    as_older_file(hotel_copy, 5, "cv_blend", "clearance")
+    as_older_file(hotel_copy, 5, "cv_blend", "cv_blend_crowd", "cv_blend_radius", "clearance")
     cb.set_cv_blend(hotel_copy, None, {})
     assert read_header(hotel_copy)[0]["__metadata__"]["format_version"] == "5"
     meta = read_header(hotel_copy)[0]["__metadata__"]
@@ -90,3 +90,58 @@ def test_format_version_and_bad_weights(hotel_copy) -> None:
         cb.set_cv_blend(hotel_copy, [1.0] * 11, {})
     with pytest.raises(ValueError, match="11 weights"):
         cb.blend(np.zeros((1, 12, 2)), np.zeros((1, 8, 2)), [1.0] * 11)
+
+
+CROWD = [[0.5] * 12, [0.25] * 12, [0.0] + [0.1] * 11]
+
+
+def test_the_engine_mixes_each_crowd_by_its_row(hotel_copy) -> None:
+    # Five walkers; agents 0, 1 and 2 end 1 m apart in a line, 3 and 4 far from everyone.
+    scene = straight_scene(5, seed=3)
+    ends = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [20.0, 0.0], [0.0, 30.0]])
+    scene = scene - scene[:, -1:] + ends[:, None]
+    assert list(cb.neighbours(scene, 1.5)) == [1, 2, 1, 0, 0]
+    assert list(cb.neighbours(scene, 2.5)) == [2, 2, 2, 0, 0]
+    cb.set_cv_blend(hotel_copy, None, {})
+    unmixed = vn.Model(hotel_copy, threads=1).predict(scene)
+    cv = st.constant_velocity(scene, 12)
+    for radius in (1.5, 2.5):
+        cb.set_cv_blend(hotel_copy, WEIGHTS, {}, crowd=CROWD, radius=radius)
+        got = vn.Model(hotel_copy, threads=1).predict(scene)
+        want = cb.blend(unmixed, scene, WEIGHTS, CROWD, radius)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+        # Row by row, from the rule itself: a target with k near takes row min(k, 3) - 1.
+        for i, k in enumerate(cb.neighbours(scene, radius)):
+            w = np.asarray(WEIGHTS if k == 0 else CROWD[min(k, 3) - 1])[:, None]
+            np.testing.assert_allclose(got[i], w * unmixed[i] + (1 - w) * cv[i], rtol=0, atol=1e-12)
+    meta = read_header(hotel_copy)[0]["__metadata__"]
+    assert meta["format_version"] == "9"
+    config = vn.Model(hotel_copy, threads=1).config
+    assert (config["cv_blend_crowd"], config["cv_blend_radius"]) == (CROWD, 2.5)
+    # Without the rows every target is mixed by `cv_blend` alone, and the keys go.
+    cb.set_cv_blend(hotel_copy, WEIGHTS, {})
+    config = vn.Model(hotel_copy, threads=1).config
+    assert (config["cv_blend_crowd"], config["cv_blend_radius"]) == (None, None)
+    with pytest.raises(ValueError, match="only with cv_blend"):
+        cb.set_cv_blend(hotel_copy, None, {}, crowd=CROWD, radius=1.5)
+    with pytest.raises(ValueError, match="cv_blend_radius = None"):
+        cb.set_cv_blend(hotel_copy, WEIGHTS, {}, crowd=CROWD)
+    with pytest.raises(ValueError, match=r"cv_blend_crowd\[2\]\[0\] = -0.5"):
+        cb.set_cv_blend(hotel_copy, WEIGHTS, {}, crowd=CROWD[:2] + [[-0.5] * 12], radius=1.5)
+
+
+def test_crowd_scores_match_the_engine_evaluator(hotel_copy) -> None:
+    files = sorted((HOTEL_SLICE / "hotel" / "test").iterdir())
+    cb.set_cv_blend(hotel_copy, None, {})
+    decoded, cv, truth, near = cb.collect_near(hotel_copy, files, stride=20, threads=1, radius=2.0)
+    assert near.max() > 0
+    weights, crowd, counts = cb.choose_crowd(decoded, cv, truth, near, 2)
+    assert len(crowd) == 2 and sum(counts) == decoded.shape[0]
+    cb.set_cv_blend(hotel_copy, weights, {}, crowd=crowd, radius=2.0)
+    r = vn.evaluate(HOTEL_SLICE, "hotel", weights=hotel_copy, split="test", stride=20, threads=1)
+    ade, fde = cb.scores_crowd(decoded, cv, truth, near, weights, crowd)
+    assert ade == pytest.approx(r["overall"]["ade"], rel=1e-9)
+    assert fde == pytest.approx(r["overall"]["fde"], rel=1e-9)
+    # Per crowd the rows are chosen on their own targets: no worse there than one row for all.
+    flat, _ = cb.choose(decoded, cv, truth)
+    assert ade <= cb.scores(decoded, cv, truth, flat)[0] + 1e-12

@@ -44,7 +44,10 @@ def test_centre_key_and_format_version(tmp_path) -> None:
     meta = header["__metadata__"]
     config = json.loads(meta["config"])
     # The keys of later versions go too: a version 1 file has none of them.
-    later = ("decode_centre", "standing_speed", "cv_blend", "clearance", "clearance_holds_standing")
+    later = (
+        "decode_centre", "standing_speed", "cv_blend", "cv_blend_crowd", "cv_blend_radius",
+        "clearance", "clearance_holds_standing",
+    )
     for key in later:
         config.pop(key, None)
     meta.update(config=json.dumps(config), format_version="1")

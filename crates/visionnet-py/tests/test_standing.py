@@ -61,7 +61,7 @@ def test_only_the_standing_targets_take_constant_velocity(hotel_copy) -> None:
 
 def test_format_version_and_bad_speeds(hotel_copy) -> None:
     # The copy made a version 4 file (without the keys of versions 5 to 7).
-    as_older_file(hotel_copy, 4, "cv_blend", "clearance")
+    as_older_file(hotel_copy, 4, "cv_blend", "cv_blend_crowd", "cv_blend_radius", "clearance")
     st.set_standing_speed(hotel_copy, None, {})
     meta = read_header(hotel_copy)[0]["__metadata__"]
     assert meta["format_version"] == "4"
