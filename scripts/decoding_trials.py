@@ -242,47 +242,18 @@ def smoothed_cv(folds: list[str]) -> None:
             print(f"| {fold} | {split} | " + " | ".join(row) + f" | {chosen if split == 'val' else ''} |", flush=True)
 
 
-def gated_inputs(fold: str, split: str) -> dict:
-    """The windows of `split` through the fold's file: `decoded` (people standing still by
-    constant velocity, as `cv_blend.collect`), `cv`, `truth`, `spread` `[N, T]` (the standard
-    deviation in metres of each step's softmax over the cells' centres) and `near` `[N]` (the
-    other agents of the target's window within 2 m of it at the last observed frame)."""
-    model = vp.Model(weights_file(fold), threads=1)
-    speed, dt, cfg = model.config.get("standing_speed"), model.config["dt"], decode_only(model.config)
-    cell = model.config["extent_m"] / model.config["grid"]
-    parts = {k: [] for k in ("decoded", "cv", "truth", "spread", "near")}
-    for history, future, out in forward_windows(model, fold_files(DATA, fold, split), 1):
-        pred = vp.decode(out["logits"], out["origin"], out["heading"], config=cfg, advance=out.get("advance"))
-        cv = constant_velocity(history, future.shape[1])
-        still = standing_still(history, speed, dt)[:, None, None]
-        parts["decoded"].append(np.where(still, cv, pred))
-        parts["cv"].append(cv)
-        parts["truth"].append(future)
-        logits = np.asarray(out["logits"], dtype=np.float64)
-        n, steps, h, w = logits.shape
-        z = logits.reshape(n, steps, h * w)
-        p = np.exp(z - z.max(-1, keepdims=True))
-        p /= p.sum(-1, keepdims=True)
-        rows, cols = (g.ravel() * cell for g in np.meshgrid(np.arange(h), np.arange(w), indexing="ij"))
-        mr, mc = p @ rows, p @ cols
-        parts["spread"].append(np.sqrt(np.maximum(p @ rows**2 - mr**2 + p @ cols**2 - mc**2, 0.0)))
-        gaps = np.linalg.norm(history[:, None, -1] - history[None, :, -1], axis=-1)
-        parts["near"].append((gaps < 2.0).sum(1) - 1)
-    return {k: np.concatenate(v) for k, v in parts.items()}
-
-
 def gated_blend(folds: list[str]) -> None:
     """`cv_blend` per step and per group: the map's spread (2, 4 or 6 equal-count bins, the
     edges val's quantiles at each step) or the neighbours within 2 m (0, 1, 2 or more)."""
     print("| fold | split | shipped rule | spread, 2 bins | spread, 4 bins | spread, 6 bins | neighbours within 2 m |")
     print("|---|---|---|---|---|---|---|")
     for fold in folds:
-        val, test = gated_inputs(fold, "val"), gated_inputs(fold, "test")
+        val, test = crowd_inputs(fold, "val"), crowd_inputs(fold, "test")
         steps = val["truth"].shape[1]
 
         def groups_of(d, rule, edges, steps=steps):
             if rule == "near":
-                return np.minimum(d["near"], 2)[:, None].repeat(steps, 1)
+                return np.minimum(near_of(d, 2.0), 2)[:, None].repeat(steps, 1)
             return np.stack([np.searchsorted(edges[t], d["spread"][:, t]) for t in range(steps)], 1)
 
         rules = [("near", None)] + [("spread", b) for b in (2, 4, 6)]
@@ -306,18 +277,21 @@ def gated_blend(folds: list[str]) -> None:
             for rule, bins in rules[1:] + rules[:1]:
                 edges, weights = chosen[(rule, bins)]
                 g = groups_of(d, rule, edges)
-                w = weights[np.minimum(g, len(weights) - 1), np.arange(steps)[None]][..., None]
-                cells.append(ade_fde(w * d["decoded"] + (1 - w) * d["cv"], d["truth"]))
+                w = weights[np.minimum(g, len(weights) - 1), np.arange(steps)[None]]
+                cells.append(ade_fde(mix(d["decoded"], d["cv"], w), d["truth"]))
             print(f"| {fold} | {split} | " + " | ".join(cells) + " |", flush=True)
 
 
 def crowd_inputs(fold: str, split: str) -> dict:
     """`decoded` (people standing still by constant velocity), `cv`, `truth`, `window` and
     `file` (indices per target), `last` and `second_last` (each target's last two observed
-    positions) on every window of `split`, for [`crowd_radius`] and [`by_crowd`]."""
+    positions) and `spread` `[N, T]` (the standard deviation in metres of each step's softmax
+    over the cells' centres) on every window of `split`, for [`gated_blend`],
+    [`crowd_radius`] and [`by_crowd`]."""
     model = vp.Model(weights_file(fold), threads=1)
     speed, dt, cfg = model.config.get("standing_speed"), model.config["dt"], decode_only(model.config)
-    parts = {k: [] for k in ("decoded", "cv", "truth", "window", "file", "last", "second_last")}
+    cell = model.config["extent_m"] / model.config["grid"]
+    parts = {k: [] for k in ("decoded", "cv", "truth", "window", "file", "last", "second_last", "spread")}
     for k, f in enumerate(fold_files(DATA, fold, split)):
         for history, future, out in forward_windows(model, [f], 1):
             pred = vp.decode(out["logits"], out["origin"], out["heading"], config=cfg, advance=out.get("advance"))
@@ -329,6 +303,14 @@ def crowd_inputs(fold: str, split: str) -> dict:
             parts["file"].append(np.full(len(history), k))
             parts["last"].append(history[:, -1])
             parts["second_last"].append(history[:, -2])
+            logits = np.asarray(out["logits"], dtype=np.float64)
+            n, steps, h, w = logits.shape
+            z = logits.reshape(n, steps, h * w)
+            p = np.exp(z - z.max(-1, keepdims=True))
+            p /= p.sum(-1, keepdims=True)
+            rows, cols = (g.ravel() * cell for g in np.meshgrid(np.arange(h), np.arange(w), indexing="ij"))
+            mr, mc = p @ rows, p @ cols
+            parts["spread"].append(np.sqrt(np.maximum(p @ rows**2 - mr**2 + p @ cols**2 - mc**2, 0.0)))
     return {k: np.concatenate(v) for k, v in parts.items()}
 
 

@@ -42,13 +42,16 @@ GRID = tuple(round(1.0 - 0.05 * k, 2) for k in range(21))
 
 
 def mix(decoded: np.ndarray, cv: np.ndarray, weights) -> np.ndarray:
-    """`w_t decoded_t + (1 - w_t) cv_t` for `[N, T, 2]` positions, `weights` one per step or one
-    for every step (`None`: `decoded` itself)."""
+    """`w_t decoded_t + (1 - w_t) cv_t` for `[N, T, 2]` positions, `weights` one per step, one
+    per target and step (`[N, T]`, as [`crowd_weights`] gives) or one for every step (`None`:
+    `decoded` itself)."""
     if weights is None:
         return decoded
     w = np.asarray(weights, dtype=np.float64)
-    if w.ndim:
+    if w.ndim == 1:
         w = w[None, :, None]
+    elif w.ndim == 2:
+        w = w[..., None]
     return w * decoded + (1.0 - w) * cv
 
 
@@ -80,8 +83,7 @@ def blend(decoded: np.ndarray, history: np.ndarray, weights, crowd=None, radius:
         return mix(decoded, cv, weights)
     if radius is None:
         raise ValueError("cv_blend_crowd needs cv_blend_radius")
-    w = crowd_weights(weights, crowd, neighbours(history, radius))[..., None]
-    return w * decoded + (1.0 - w) * cv
+    return mix(decoded, cv, crowd_weights(weights, crowd, neighbours(history, radius)))
 
 
 def collect(
@@ -144,9 +146,7 @@ def choose_crowd(
 
 def scores_crowd(decoded, cv, truth, near, weights, crowd) -> tuple[float, float]:
     """(ADE, FDE) of `decoded` mixed by each target's crowd's weights ([`crowd_weights`])."""
-    w = crowd_weights(weights, crowd, near)[..., None]
-    e = np.linalg.norm(w * decoded + (1.0 - w) * cv - truth, axis=-1)
-    return float(e.mean()), float(e[:, -1].mean())
+    return scores(decoded, cv, truth, crowd_weights(weights, crowd, near))
 
 
 def scores(decoded: np.ndarray, cv: np.ndarray, truth: np.ndarray, weights) -> tuple[float, float]:

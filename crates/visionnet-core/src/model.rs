@@ -235,11 +235,11 @@ impl VisionNet {
         let outputs = self.forward(&scene.inputs)?;
         let mut positions =
             crate::decode::decode_world(&self.config, outputs.logits.view(), &scene.frames)?;
-        let predicted: Vec<&crate::data::AgentHistory> = match targets {
-            Some(t) => t.iter().map(|&i| &agents[i]).collect(),
-            None => agents.iter().collect(),
-        };
         let scene_agents: Vec<&crate::data::AgentHistory> = agents.iter().collect();
+        let predicted: Vec<&crate::data::AgentHistory> = match targets {
+            Some(t) => t.iter().map(|&i| scene_agents[i]).collect(),
+            None => scene_agents.clone(),
+        };
         crate::cv_blend::constant_velocity_decoding_among(
             &self.config,
             &predicted,
